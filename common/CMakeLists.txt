@@ -1,0 +1,11 @@
+cvml_library(common common SOURCES
+  src/atomic_dir.cpp
+  src/atomic_output.cpp
+  src/error.cpp
+  src/hash.cpp
+  src/log.cpp
+  src/progress.cpp
+  src/prng.cpp
+  src/text.cpp)
+target_link_libraries(cvml_common PUBLIC spdlog::spdlog nlohmann_json::nlohmann_json
+                                  PRIVATE OpenSSL::Crypto)

@@ -1,0 +1,34 @@
+# One Catch2 executable per folder, each test registered with ctest under "<folder>/<name>".
+
+add_library(cvml_test_support STATIC support/test_main.cpp support/test_support.cpp)
+target_include_directories(cvml_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
+target_link_libraries(cvml_test_support PUBLIC Catch2::Catch2)
+get_filename_component(CVML_SHARED_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/data" ABSOLUTE)
+target_compile_definitions(cvml_test_support PUBLIC
+  CVML_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/data"
+  CVML_SHARED_DATA_DIR="${CVML_SHARED_DATA_DIR}"
+  CVML_TOOLS_DIR="${CMAKE_BINARY_DIR}/bin")
+cvml_configure_target(cvml_test_support)
+
+function(cvml_test_executable folder)
+  cmake_parse_arguments(ARG "TORCH" "" "SOURCES;LIBS" ${ARGN})
+  set(target cvml_tests_${folder})
+  add_executable(${target} ${ARG_SOURCES})
+  target_link_libraries(${target} PRIVATE cvml_test_support ${ARG_LIBS})
+  if(ARG_TORCH)
+    cvml_configure_target(${target} TORCH)
+  else()
+    cvml_configure_target(${target})
+  endif()
+  catch_discover_tests(${target} TEST_PREFIX "${folder}/"
+                       PROPERTIES TIMEOUT 600)
+endfunction()
+
+add_subdirectory(common)
+add_subdirectory(geo)
+add_subdirectory(data)
+add_subdirectory(splits)
+if(CVML_BUILD_TRAIN)
+  add_subdirectory(train)
+endif()
+add_subdirectory(tools)

@@ -1,0 +1,26 @@
+#pragma once
+// Helpers shared by the tests. Each test case runs in its own fresh temporary directory (the
+// current directory; see test_main.cpp), so relative paths are private to the test.
+
+#include <filesystem>
+#include <string>
+
+namespace cvml::test {
+
+// tests/data in the source tree (committed fixtures).
+inline std::filesystem::path dataDir() { return CVML_TEST_DATA_DIR; }
+// ../shared/data beside the checkout (real seed files); may be absent for users.
+inline std::filesystem::path sharedDataDir() { return CVML_SHARED_DATA_DIR; }
+inline bool haveSharedData() { return std::filesystem::is_directory(sharedDataDir()); }
+// The build's tools folder (cvml-* executables).
+inline std::filesystem::path toolsDir() { return CVML_TOOLS_DIR; }
+
+struct CommandResult {
+  int exit_code = -1;
+  std::string out;  // stdout
+  std::string err;  // stderr
+};
+// Runs a shell command line (sh -c), capturing stdout and stderr.
+CommandResult runCommand(const std::string& command_line);
+
+}  // namespace cvml::test
