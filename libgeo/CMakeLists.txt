@@ -1,0 +1,9 @@
+cvml_library(geo geo SOURCES
+  src/affine.cpp
+  src/control_points.cpp
+  src/crs.cpp
+  src/gdal_support.cpp
+  src/utm.cpp
+  src/web_mercator.cpp)
+target_include_directories(cvml_geo PRIVATE ${GeographicLib_INCLUDE_DIRS})
+target_link_libraries(cvml_geo PUBLIC cvml::common PRIVATE GDAL::GDAL ${GeographicLib_LIBRARIES})

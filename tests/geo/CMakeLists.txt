@@ -1,0 +1,3 @@
+cvml_test_executable(geo SOURCES
+  test_reference.cpp test_web_mercator.cpp test_affine.cpp test_control_points.cpp
+  LIBS cvml::geo)
