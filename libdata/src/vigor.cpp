@@ -1,0 +1,110 @@
+#include "cvml/data/vigor.hpp"
+
+#include <cmath>
+
+#include "cvml/common/error.hpp"
+#include "cvml/common/text.hpp"
+
+namespace cvml::data {
+
+const std::array<VigorCity, 4>& vigorCities() {
+  // Corrected resolutions per city (SliceMatch's corrected labels; ../shared/data/README.md).
+  static const std::array<VigorCity, 4> kCities = {{{"NewYork", 0.113248},
+                                                    {"Seattle", 0.100817},
+                                                    {"SanFrancisco", 0.118141},
+                                                    {"Chicago", 0.111262}}};
+  return kCities;
+}
+
+const VigorCity* findVigorCity(std::string_view name) {
+  for (const auto& c : vigorCities())
+    if (name == c.name) return &c;
+  return nullptr;
+}
+
+std::optional<VigorPanoName> parseVigorPanoName(std::string_view name) {
+  // "<panoid>,<lat>,<lon>,.jpg" -- the panoid itself never contains a comma.
+  const auto f = split(name, ',');
+  if (f.size() != 4 || f[0].empty() || f[3] != ".jpg") return std::nullopt;
+  VigorPanoName out;
+  out.panoid = std::string(f[0]);
+  if (!tryParseDouble(f[1], out.position.lat_deg) || !tryParseDouble(f[2], out.position.lon_deg))
+    return std::nullopt;
+  return out;
+}
+
+std::optional<geo::LatLon> parseVigorSatelliteName(std::string_view name) {
+  constexpr std::string_view kPrefix = "satellite_", kSuffix = ".png";
+  if (!startsWith(name, kPrefix) || !endsWith(name, kSuffix)) return std::nullopt;
+  const auto body = name.substr(kPrefix.size(), name.size() - kPrefix.size() - kSuffix.size());
+  const auto f = split(body, '_');
+  geo::LatLon p;
+  if (f.size() != 2 || !tryParseDouble(f[0], p.lat_deg) || !tryParseDouble(f[1], p.lon_deg))
+    return std::nullopt;
+  return p;
+}
+
+namespace {
+void checkName(std::string_view name, const std::filesystem::path& path, std::size_t ln) {
+  if (name.find('/') != std::string_view::npos || name.find('\\') != std::string_view::npos ||
+      name == "." || name == "..")
+    throw Error("vigor", where(path, ln) + ": '" + std::string(name) +
+                             "' must be a plain file name (no path)");
+}
+}  // namespace
+
+std::vector<VigorLine> readVigorSplitFile(const std::filesystem::path& path) {
+  const auto lines = readLines(path, "vigor");
+  std::vector<VigorLine> out;
+  out.reserve(lines.size());
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    const std::size_t ln = i + 1;
+    if (trim(lines[i]).empty()) continue;
+    const auto f = splitWhitespace(lines[i]);
+    if (f.size() != 13)
+      throw Error("vigor", where(path, ln) + ": expected 13 fields (panorama and 4 x satellite r c), got " +
+                               std::to_string(f.size()));
+    VigorLine v;
+    checkName(f[0], path, ln);
+    v.panorama = std::string(f[0]);
+    for (int k = 0; k < 4; ++k) {
+      const auto sat = f[1 + 3 * k];
+      checkName(sat, path, ln);
+      v.pairs[k].satellite = std::string(sat);
+      v.pairs[k].r = parseDouble(f[2 + 3 * k], "vigor",
+                                 where(path, ln) + ": field " + std::to_string(3 + 3 * k) + " (r)");
+      v.pairs[k].c = parseDouble(f[3 + 3 * k], "vigor",
+                                 where(path, ln) + ": field " + std::to_string(4 + 3 * k) + " (c)");
+    }
+    v.text = std::string(trim(lines[i]));
+    v.line = ln;
+    out.push_back(std::move(v));
+  }
+  return out;
+}
+
+std::vector<std::string> readVigorSatelliteList(const std::filesystem::path& path) {
+  const auto lines = readLines(path, "vigor");
+  std::vector<std::string> out;
+  out.reserve(lines.size());
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    const auto name = trim(lines[i]);
+    if (name.empty()) continue;
+    checkName(name, path, i + 1);
+    out.emplace_back(name);
+  }
+  return out;
+}
+
+VigorPair offsetFromNames(const geo::LatLon& pano, const geo::LatLon& satellite_centre,
+                          double metres_per_pixel) {
+  const geo::Vec2 p = geo::mercatorFromWgs84(pano);
+  const geo::Vec2 s = geo::mercatorFromWgs84(satellite_centre);
+  const double k = std::cos(satellite_centre.lat_deg * geo::kDegToRad) / metres_per_pixel;
+  VigorPair out;
+  out.r = (s.y - p.y) * k;
+  out.c = (s.x - p.x) * k;
+  return out;
+}
+
+}  // namespace cvml::data
