@@ -1,0 +1,1 @@
+cvml_test_executable(train TORCH SOURCES test_metrics.cpp LIBS cvml::train)
