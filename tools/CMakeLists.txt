@@ -1,0 +1,17 @@
+add_library(cvml_tool_support STATIC support/src/cli.cpp)
+target_include_directories(cvml_tool_support PUBLIC support/include)
+target_link_libraries(cvml_tool_support PUBLIC cvml::common CLI11::CLI11)
+cvml_configure_target(cvml_tool_support)
+
+function(cvml_tool name source)
+  cmake_parse_arguments(ARG "TORCH" "" "LIBS" ${ARGN})
+  add_executable(${name} ${source})
+  target_link_libraries(${name} PRIVATE cvml_tool_support ${ARG_LIBS})
+  if(ARG_TORCH)
+    cvml_configure_target(${name} TORCH)
+  else()
+    cvml_configure_target(${name})
+  endif()
+endfunction()
+
+cvml_tool(cvml-split cvml_split.cpp LIBS cvml::splits)

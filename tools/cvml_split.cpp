@@ -1,0 +1,68 @@
+// cvml-split: reproducible VIGOR splits with manifests, geometry and leakage checks.
+#include <cstdio>
+
+#include "cvml/common/error.hpp"
+#include "cvml/common/log.hpp"
+#include "cvml/splits/vigor_split.hpp"
+#include "cvml/tools/cli.hpp"
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "Reproducible cross-view localization splits.\n\n"
+      "Examples:\n"
+      "  cvml-split vigor --root VIGOR -o splits/\n"
+      "  cvml-split vigor --root VIGOR --compat seed --cities NewYork,Seattle,SanFrancisco,Chicago -o seed_splits/\n"
+      "  cvml-split verify splits/manifest.json\n",
+      "cvml-split"};
+  app.require_subcommand(1);
+  app.fallthrough();  // common options may follow the subcommand
+  cvml::tools::CommonOptions common;
+  cvml::tools::addCommonOptions(app, common, cvml::tools::kWithThreads);
+
+  cvml::splits::VigorSplitOptions vigor;
+  std::string labels = "corrected", compat = "own", samples = "positives";
+  auto* v = app.add_subcommand("vigor", "VIGOR same-area, cross-area and tuning splits");
+  v->add_option("--root", vigor.root, "VIGOR folder (with splits/<City>/ or <City>/ inside)")->required();
+  v->add_option("-o,--output", vigor.output, "Output folder (created; refused if it exists without --overwrite)")->required();
+  v->add_option("--cities", vigor.cities, "Cities in concatenation order (default NewYork,Seattle,SanFrancisco,Chicago)")
+      ->delimiter(',');
+  v->add_option("--labels", labels, "Label files: corrected (*__corrected.txt, per-city m/px) or original (0.114 m/px)")
+      ->check(CLI::IsMember({"corrected", "original"}))->capture_default_str();
+  v->add_option("--compat", compat, "Validation algorithm: own (cvml PRNG) or seed (sklearn train_test_split, bit-exact)")
+      ->check(CLI::IsMember({"own", "seed"}))->capture_default_str();
+  v->add_option("--samples", samples, "Samples listed per part: positives or all (positives + semi-positives)")
+      ->check(CLI::IsMember({"positives", "all"}))->capture_default_str();
+  v->add_option("--seed", vigor.seed, "Seed of the validation split (42 = the seed's random_state)")->capture_default_str();
+  v->add_option("--val-fraction", vigor.val_fraction, "Validation share of the training panoramas")->capture_default_str();
+  v->add_flag("--check-images", vigor.check_images, "Every referenced panorama and satellite image must exist");
+  v->add_flag("--lenient", vigor.lenient, "Geometry violations warn instead of failing");
+  v->add_flag("--overwrite", vigor.overwrite, "Replace an existing output folder");
+
+  std::string manifest, root_override;
+  auto* ver = app.add_subcommand("verify", "Re-hash and regenerate a split from its manifest; list what differs");
+  ver->add_option("manifest", manifest, "OUT/manifest.json")->required();
+  ver->add_option("--root", root_override, "Dataset root, when it moved since the split was made");
+
+  return cvml::tools::runTool(app, argc, argv, common, [&] {
+    if (*v) {
+      vigor.labels = labels == "original" ? cvml::splits::Labels::kOriginal : cvml::splits::Labels::kCorrected;
+      vigor.algorithm = compat == "seed" ? cvml::splits::ValAlgorithm::kSeed : cvml::splits::ValAlgorithm::kOwn;
+      vigor.samples = samples == "all" ? cvml::splits::SampleKinds::kAll : cvml::splits::SampleKinds::kPositives;
+      const auto result = cvml::splits::runVigorSplit(vigor);
+      for (const auto& [setting, parts] : result.manifest["counts"].items()) {
+        std::string line = setting + ":";
+        for (const auto& [part, c] : parts.items()) line += " " + part + " " + std::to_string(c["total"].get<std::size_t>());
+        cvml::log::info("{}", line);
+      }
+      cvml::log::info("wrote {}", (vigor.output / "manifest.json").string());
+    } else if (*ver) {
+      const auto report = cvml::splits::verifySplit(manifest, root_override);
+      if (!report.differences.empty()) {
+        for (const auto& d : report.differences) std::printf("DIFFERS %s\n", d.c_str());
+        throw cvml::Error("split", manifest + ": " + std::to_string(report.differences.size()) +
+                                       " difference(s) found");
+      }
+      std::printf("OK %s: inputs, outputs and regeneration match\n", manifest.c_str());
+    }
+  });
+}
