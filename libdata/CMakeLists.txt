@@ -3,3 +3,4 @@ cvml_library(data data SOURCES
   src/robotcar.cpp
   src/vigor.cpp)
 target_link_libraries(cvml_data PUBLIC cvml::geo)
+add_subdirectory(synth)

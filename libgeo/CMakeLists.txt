@@ -3,6 +3,7 @@ cvml_library(geo geo SOURCES
   src/control_points.cpp
   src/crs.cpp
   src/gdal_support.cpp
+  src/raster.cpp
   src/utm.cpp
   src/web_mercator.cpp)
 target_include_directories(cvml_geo PRIVATE ${GeographicLib_INCLUDE_DIRS})

@@ -7,7 +7,8 @@ get_filename_component(CVML_SHARED_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/dat
 target_compile_definitions(cvml_test_support PUBLIC
   CVML_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/data"
   CVML_SHARED_DATA_DIR="${CVML_SHARED_DATA_DIR}"
-  CVML_TOOLS_DIR="${CMAKE_BINARY_DIR}/bin")
+  CVML_TOOLS_DIR="${CMAKE_BINARY_DIR}/bin"
+  CVML_TEST_CACHE_DIR="${CMAKE_BINARY_DIR}/test-cache")
 cvml_configure_target(cvml_test_support)
 
 function(cvml_test_executable folder)

@@ -15,3 +15,4 @@ function(cvml_tool name source)
 endfunction()
 
 cvml_tool(cvml-split cvml_split.cpp LIBS cvml::splits)
+cvml_tool(cvml-synth cvml_synth.cpp LIBS cvml::synth)

@@ -2,7 +2,6 @@
 
 #include <cstdint>
 #include <cstring>
-#include <regex>
 #include <string>
 
 #include "cvml/common/atomic_output.hpp"
@@ -18,6 +17,17 @@ std::uint32_t readLe(const unsigned char* p, int bytes) {
   std::uint32_t v = 0;
   for (int i = bytes - 1; i >= 0; --i) v = (v << 8) | p[i];
   return v;
+}
+
+// The text after "'key':" in a NumPy header dict, trimmed ("" when the key is absent).
+std::string_view valueOf(std::string_view header, std::string_view key) {
+  const std::string quoted = "'" + std::string(key) + "'";
+  const std::size_t at = header.find(quoted);
+  if (at == std::string_view::npos) return {};
+  std::size_t i = at + quoted.size();
+  while (i < header.size() && header[i] == ' ') ++i;
+  if (i >= header.size() || header[i] != ':') return {};
+  return trim(header.substr(i + 1));
 }
 
 [[noreturn]] void fail(const std::filesystem::path& path, const std::string& what) {
@@ -45,15 +55,16 @@ std::vector<double> readNpy1D(const std::filesystem::path& path) {
   if (header_start + header_len > bytes.size()) fail(path, "truncated header");
   const std::string header = bytes.substr(header_start, header_len);
 
-  static const std::regex descr_re(R"('descr'\s*:\s*'([^']*)')");
-  static const std::regex order_re(R"('fortran_order'\s*:\s*(True|False))");
-  static const std::regex shape_re(R"('shape'\s*:\s*\(([^)]*)\))");
-  std::smatch m;
-  if (!std::regex_search(header, m, descr_re)) fail(path, "header has no 'descr'");
-  const std::string descr = m[1];
-  if (!std::regex_search(header, m, order_re)) fail(path, "header has no 'fortran_order'");
-  if (!std::regex_search(header, m, shape_re)) fail(path, "header has no 'shape'");
-  const std::string shape_text = m[1];
+  const std::string_view descr_v = valueOf(header, "descr");
+  if (descr_v.size() < 2 || descr_v[0] != '\'') fail(path, "header has no 'descr'");
+  const std::string descr(descr_v.substr(1, descr_v.find('\'', 1) - 1));
+  const std::string_view order_v = valueOf(header, "fortran_order");
+  if (!startsWith(order_v, "True") && !startsWith(order_v, "False"))
+    fail(path, "header has no 'fortran_order'");
+  const std::string_view shape_v = valueOf(header, "shape");
+  if (shape_v.empty() || shape_v[0] != '(' || shape_v.find(')') == std::string_view::npos)
+    fail(path, "header has no 'shape'");
+  const std::string shape_text(shape_v.substr(1, shape_v.find(')') - 1));
 
   std::size_t item = 0;
   if (descr == "<f8")

@@ -89,3 +89,9 @@ TEST_CASE("shuffle is a permutation and is reproducible", "[prng]") {
   for (int i = 0; i < 1000; ++i) fixed_points += (v[i] == i);
   CHECK(fixed_points < 10);
 }
+
+TEST_CASE("fnv1a64 matches the FNV reference values", "[prng]") {
+  CHECK(cvml::fnv1a64("") == 0xcbf29ce484222325ULL);
+  CHECK(cvml::fnv1a64("a") == 0xaf63dc4c8601ec8cULL);
+  CHECK(cvml::fnv1a64("foobar") == 0x85944171f73967e8ULL);
+}

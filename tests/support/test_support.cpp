@@ -1,6 +1,9 @@
 #include "test_support.hpp"
 
+#include <fcntl.h>
+#include <sys/file.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <atomic>
 #include <cstdio>
@@ -27,6 +30,29 @@ CommandResult runCommand(const std::string& command_line) {
   r.out = slurp(out_file);
   r.err = slurp(err_file);
   return r;
+}
+
+const std::filesystem::path& synthSmall() {
+  static const std::filesystem::path dir = [] {
+    const std::filesystem::path cache = std::filesystem::path(CVML_TEST_CACHE_DIR);
+    std::filesystem::create_directories(cache);
+    const std::filesystem::path target = cache / "synth-small-seed1";
+    const int fd = ::open((cache / "synth.lock").c_str(), O_CREAT | O_RDWR, 0644);
+    ::flock(fd, LOCK_EX);
+    if (!std::filesystem::exists(target / "manifest.json")) {
+      std::filesystem::remove_all(target);
+      const auto r = runCommand((toolsDir() / "cvml-synth").string() + " -o " + target.string() +
+                                " --seed 1 --threads 2 --quiet");
+      if (r.exit_code != 0) {
+        ::close(fd);
+        throw std::runtime_error("cvml-synth failed: " + r.err);
+      }
+    }
+    ::flock(fd, LOCK_UN);
+    ::close(fd);
+    return target;
+  }();
+  return dir;
 }
 
 }  // namespace cvml::test

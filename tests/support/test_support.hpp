@@ -15,6 +15,10 @@ inline bool haveSharedData() { return std::filesystem::is_directory(sharedDataDi
 // The build's tools folder (cvml-* executables).
 inline std::filesystem::path toolsDir() { return CVML_TOOLS_DIR; }
 
+// A cvml-synth --size small tree (seed 1, all parts), made once per build by the cvml-synth tool
+// under build/test-cache/ and shared by every test that only reads it (guarded by a file lock).
+const std::filesystem::path& synthSmall();
+
 struct CommandResult {
   int exit_code = -1;
   std::string out;  // stdout

@@ -17,10 +17,19 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <string_view>
 #include <utility>
 #include <vector>
 
 namespace cvml {
+
+// FNV-1a, 64-bit: a fixed hash of a string, for deriving PRNG keys from names (std::hash is not
+// the same across standard libraries).
+constexpr std::uint64_t fnv1a64(std::string_view s) {
+  std::uint64_t h = 0xcbf29ce484222325ULL;
+  for (char c : s) h = (h ^ static_cast<unsigned char>(c)) * 0x100000001b3ULL;
+  return h;
+}
 
 class SplitMix64 {
  public:

@@ -1,0 +1,64 @@
+#pragma once
+// cvml-synth's output tree: every input the other tools take, in the real datasets' own formats,
+// plus the truth. Layout (OUT = SynthOptions::output):
+//
+//   OUT/world/satellite.tif     the world's satellite render, EPSG:3857, zoom-20 resolution, tiled
+//   OUT/world/world.json        anchor, CRS, resolution, bounds, every object (truth)
+//   OUT/tiles/<scheme>/...      raw tiles + truth.csv (each tile's exact content geotransform)
+//     utm-en:  <E>_<N>.png, 600x600 Web Mercator images centred on a UTM grid (the seed's tiles)
+//     static:  satellite_<lat>_<lon>.png, 640x640 (x scale) Static-Maps images with a logo strip
+//     xyz:     20/<x>/<y>.png, 256x256 slippy-map tiles
+//     geotiff: <E>_<N>.tif, GeoTIFF tiles on a UTM grid (UTM pixels)
+//   OUT/robotcar/               the seed's Oxford_split layout: training.txt, validation.txt,
+//                               test{1,2,3}_j.txt, lookup_*.txt, *_yaw.npy,
+//                               <date>/ground/<E>_<N>.png, traversals/<date>.csv (every ~1 m pose
+//                               before thinning)
+//   OUT/vigor/                  VIGOR's layout: <City>/panorama/, <City>/satellite/, splits/<City>/
+//                               (plain and __corrected names, same exact labels),
+//                               truth/<City>.json
+//   OUT/manifest.json           options, counts, sha256 of every file
+//
+// truth.csv: file,crs,width,height,gt0,gt1,gt2,gt3,gt4,gt5,shift_x_px,shift_y_px
+//   gt = the georeference of the tile's actual content (GDAL order, pixel-corner convention);
+//   shift = the --misregister offset: tile pixel p shows what the name's nominal georeference puts
+//   at p + shift (so nominal = gt translated by -shift pixels).
+
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "cvml/geo/web_mercator.hpp"
+#include "cvml/synth/world.hpp"
+
+namespace cvml::synth {
+
+struct SynthOptions {
+  std::filesystem::path output;  // output folder (created atomically)
+  bool overwrite = false;
+  std::uint64_t seed = 1;
+  std::string size = "small";            // small | medium | oxford
+  geo::LatLon anchor{51.7566, -1.2599};  // world centre (ignored by --size oxford)
+  std::vector<std::string> parts = {"world", "tiles", "robotcar", "vigor"};
+  std::vector<std::string> schemes = {"utm-en", "static", "xyz", "geotiff"};
+  double misregister_px = 0.0;  // sigma of each tile's content shift, px (0 = none)
+  double utm_step_m = 0.0;      // utm-en grid step, m (0 = the size's default)
+  int static_scale = 1;         // 1 or 2 (scale=2 doubles the pixels, same ground)
+  int logo_px = 22;             // height of the provider logo strip at the bottom of static tiles
+  int satellite_time = 0;       // Appearance::forTime index of satellite renders
+  std::vector<std::string> vigor_cities = {"NewYork", "Seattle", "SanFrancisco", "Chicago"};
+  int threads = 1;
+  void check() const;  // throws cvml::Error("synth", ...)
+};
+
+struct SynthSummary {
+  std::size_t files = 0;
+  std::size_t tiles = 0, robotcar_images = 0, panoramas = 0, vigor_satellites = 0;
+};
+
+SynthSummary writeSynthDataset(const SynthOptions& options);
+
+// The options of the main world that writeSynthDataset renders (for re-rendering the truth).
+WorldOptions mainWorldOptions(const SynthOptions& options);
+
+}  // namespace cvml::synth

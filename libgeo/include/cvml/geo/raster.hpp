@@ -1,0 +1,56 @@
+#pragma once
+// GeoTIFF output through GDAL: tiled, compressed, georeferenced, written block by block so that
+// a raster of any size is produced with bounded memory.
+//
+// Pixels are 8-bit, band-interleaved on disk (PHOTOMETRIC=RGB for 3 bands); callers hand over
+// rows of interleaved samples (RGBRGB... or RGBA...). The file is written at a temporary path
+// and renamed into place by close() (atomic output).
+
+#include <cstdint>
+#include <filesystem>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "cvml/geo/affine.hpp"
+#include "cvml/geo/crs.hpp"
+
+namespace cvml::geo {
+
+struct GeoTiffOptions {
+  int block_size = 512;               // internal tile size, px (multiple of 16)
+  std::string compress = "DEFLATE";   // DEFLATE | ZSTD | LZW | JPEG | WEBP | NONE
+  int predictor = 2;                  // horizontal differencing for DEFLATE/ZSTD/LZW (1 = none)
+  bool alpha = false;                 // last band is alpha (EXTRASAMPLES=unassociated alpha)
+  std::vector<std::string> creation_options;  // extra GDAL KEY=VALUE options, applied last
+  int threads = 1;                    // GDAL's NUM_THREADS for compression
+};
+
+class GeoTiffWriter {
+ public:
+  // bands: 1, 3 or 4. BigTIFF is chosen when the uncompressed size could exceed 4 GB.
+  GeoTiffWriter(const std::filesystem::path& path, int width, int height, int bands,
+                const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& options,
+                bool overwrite, const std::string& component);
+  ~GeoTiffWriter();
+  GeoTiffWriter(const GeoTiffWriter&) = delete;
+  GeoTiffWriter& operator=(const GeoTiffWriter&) = delete;
+
+  int width() const { return width_; }
+  int height() const { return height_; }
+  int bands() const { return bands_; }
+
+  // Writes `rows` full rows starting at `row0`; `pixels` holds rows*width*bands interleaved bytes.
+  void writeRows(int row0, int rows, const std::uint8_t* pixels);
+  // Writes a window (x0, y0, w, h) of interleaved bytes.
+  void writeWindow(int x0, int y0, int w, int h, const std::uint8_t* pixels);
+  // Flushes, closes and renames into place. Without close() the destructor discards the file.
+  void close();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+  int width_, height_, bands_;
+};
+
+}  // namespace cvml::geo

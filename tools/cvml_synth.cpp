@@ -1,0 +1,46 @@
+// cvml-synth: a synthetic cross-view world with known truth, written in the real datasets' formats.
+#include "cvml/common/log.hpp"
+#include "cvml/synth/dataset.hpp"
+#include "cvml/tools/cli.hpp"
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "Writes a procedural city with known truth: the satellite world render, raw satellite tiles\n"
+      "(utm-en, static, xyz, geotiff), a RobotCar-style tree and a VIGOR-style tree.\n\n"
+      "Examples:\n"
+      "  cvml-synth -o synth/                      # small (the demo and the tests), seed 1\n"
+      "  cvml-synth -o synth/ --seed 7 --misregister 3 --parts tiles --schemes utm-en\n"
+      "  cvml-synth -o oxford/ --size oxford --parts world,tiles,robotcar --threads 8\n",
+      "cvml-synth"};
+  cvml::tools::CommonOptions common;
+  common.seed = 1;
+  cvml::tools::addCommonOptions(app, common, cvml::tools::kWithThreads | cvml::tools::kWithOverwrite |
+                                                 cvml::tools::kWithSeed);
+  cvml::synth::SynthOptions o;
+  double lat = o.anchor.lat_deg, lon = o.anchor.lon_deg;
+  app.add_option("-o,--output", o.output, "Output folder (refused if it exists, unless --overwrite)")->required();
+  app.add_option("--size", o.size, "small (seconds), medium, or oxford (the seed's map area, UTM 30U "
+                                   "619200-621000 E, 5734400-5736400 N)")
+      ->check(CLI::IsMember({"small", "medium", "oxford"}))->capture_default_str();
+  app.add_option("--lat", lat, "World centre latitude, deg (not for --size oxford)")->capture_default_str();
+  app.add_option("--lon", lon, "World centre longitude, deg")->capture_default_str();
+  app.add_option("--parts", o.parts, "What to write: world, tiles, robotcar, vigor")->delimiter(',');
+  app.add_option("--schemes", o.schemes, "Tile schemes: utm-en, static, xyz, geotiff")->delimiter(',');
+  app.add_option("--misregister", o.misregister_px, "Sigma (px) of a random shift of each tile's content, recorded in truth.csv")
+      ->capture_default_str();
+  app.add_option("--utm-step", o.utm_step_m, "utm-en tile grid step, m (0 = the size's default)")->capture_default_str();
+  app.add_option("--static-scale", o.static_scale, "Static-Maps scale (1 or 2)")->capture_default_str();
+  app.add_option("--logo-px", o.logo_px, "Logo strip height at the bottom of static tiles, px at scale 1")->capture_default_str();
+  app.add_option("--satellite-time", o.satellite_time, "Appearance preset of satellite renders (sun, colour balance)")
+      ->capture_default_str();
+  app.add_option("--vigor-cities", o.vigor_cities, "VIGOR cities to synthesise")->delimiter(',');
+  return cvml::tools::runTool(app, argc, argv, common, [&] {
+    o.anchor = {lat, lon};
+    o.seed = common.seed;
+    o.threads = static_cast<int>(common.threadCount());
+    o.overwrite = common.overwrite;
+    const auto s = cvml::synth::writeSynthDataset(o);
+    cvml::log::info("synth: wrote {} files ({} tiles, {} RobotCar images, {} panoramas, {} VIGOR satellite images) to {}",
+                    s.files, s.tiles, s.robotcar_images, s.panoramas, s.vigor_satellites, o.output.string());
+  });
+}
