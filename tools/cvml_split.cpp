@@ -3,6 +3,7 @@
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
+#include "cvml/splits/robotcar_split.hpp"
 #include "cvml/splits/vigor_split.hpp"
 #include "cvml/tools/cli.hpp"
 
@@ -12,7 +13,10 @@ int main(int argc, char** argv) {
       "Examples:\n"
       "  cvml-split vigor --root VIGOR -o splits/\n"
       "  cvml-split vigor --root VIGOR --compat seed --cities NewYork,Seattle,SanFrancisco,Chicago -o seed_splits/\n"
-      "  cvml-split verify splits/manifest.json\n",
+      "  cvml-split verify splits/manifest.json\n"
+      "  cvml-split robotcar --lists Oxford_split/                  # counts + spacing statistics\n"
+      "  cvml-split robotcar --traversals synth/robotcar/traversals --role 2015-02-18-08-45-30=train \\\n"
+      "      --role 2015-03-03-15-05-47=validation --role 2015-03-21-16-48-20=test -o rc/\n",
       "cvml-split"};
   app.require_subcommand(1);
   app.fallthrough();  // common options may follow the subcommand
@@ -38,6 +42,17 @@ int main(int argc, char** argv) {
   v->add_flag("--lenient", vigor.lenient, "Geometry violations warn instead of failing");
   v->add_flag("--overwrite", vigor.overwrite, "Replace an existing output folder");
 
+  cvml::splits::RobotCarSplitOptions rc;
+  std::vector<std::string> rc_roles;
+  std::string rc_lists;
+  auto* r = app.add_subcommand("robotcar", "RobotCar lists from traversal tracks, or statistics of existing lists");
+  r->add_option("--traversals", rc.traversals, "Folder of <date>.csv tracks (timestamp_us,easting,northing,yaw_rad)");
+  r->add_option("--role", rc_roles, "DATE=training|validation|test (repeat; test roles become test1_j, test2_j, ... in order)");
+  r->add_option("--min-spacing", rc.min_spacing_m, "Minimum distance between selected poses, m")->capture_default_str();
+  r->add_option("-o,--output", rc.output, "Output folder (with --traversals)");
+  r->add_flag("--overwrite", rc.overwrite, "Replace an existing output folder");
+  r->add_option("--lists", rc_lists, "Report counts and spacing of the seed-format lists in this folder");
+
   std::string manifest, root_override;
   auto* ver = app.add_subcommand("verify", "Re-hash and regenerate a split from its manifest; list what differs");
   ver->add_option("manifest", manifest, "OUT/manifest.json")->required();
@@ -55,6 +70,19 @@ int main(int argc, char** argv) {
         cvml::log::info("{}", line);
       }
       cvml::log::info("wrote {}", (vigor.output / "manifest.json").string());
+    } else if (*r) {
+      if (!rc_lists.empty()) {
+        std::printf("%s\n", cvml::splits::robotCarListStats(rc_lists, rc.min_spacing_m).dump(2).c_str());
+        return;
+      }
+      if (rc.traversals.empty() || rc.output.empty())
+        throw cvml::Error("split", "robotcar: give --lists DIR, or --traversals DIR with --role and -o");
+      for (const auto& t : rc_roles) rc.roles.push_back(cvml::splits::parseRobotCarRole(t));
+      const auto m = cvml::splits::runRobotCarSplit(rc);
+      for (const auto& [list, travs] : m["counts"].items())
+        for (const auto& [date, c] : travs.items())
+          cvml::log::info("{}: {} {} of {} poses", list, date, c["selected"].get<std::size_t>(), c["poses"].get<std::size_t>());
+      cvml::log::info("wrote {}", (rc.output / "manifest.json").string());
     } else if (*ver) {
       const auto report = cvml::splits::verifySplit(manifest, root_override);
       if (!report.differences.empty()) {

@@ -6,6 +6,7 @@
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
+#include "cvml/data/vigor.hpp"
 #include "cvml/splits/vigor_split.hpp"
 #include "split_fixtures.hpp"
 #include "test_support.hpp"
@@ -241,4 +242,60 @@ TEST_CASE("verify detects a single changed byte in any input or output", "[vigor
     std::ofstream(p, std::ios::binary | std::ios::trunc) << original;
   }
   CHECK(verifySplit("out/manifest.json").differences.empty());
+}
+
+TEST_CASE("synthetic VIGOR tree: every setting with consistent counts", "[vigor_split][synth]") {
+  const fs::path root = cvml::test::synthSmall() / "vigor";
+  VigorSplitOptions o;
+  o.root = root;
+  o.output = "out";
+  o.check_images = true;
+  o.samples = SampleKinds::kAll;
+  const auto r = runVigorSplit(o);
+  const auto& c = r.manifest["counts"];
+  REQUIRE(c.contains("same_area"));
+  REQUIRE(c.contains("cross_area"));
+  REQUIRE(c.contains("tuning"));
+  std::size_t same_train = 0, same_test = 0, ny_train = 0;
+  std::size_t all[4] = {0, 0, 0, 0};
+  int k = 0;
+  for (const auto& city : cvml::data::vigorCities()) {
+    const auto tr = cvml::data::readVigorSplitFile(root / "splits" / city.name / "same_area_balanced_train__corrected.txt");
+    const auto te = cvml::data::readVigorSplitFile(root / "splits" / city.name / "same_area_balanced_test__corrected.txt");
+    same_train += tr.size();
+    same_test += te.size();
+    if (std::string(city.name) == "NewYork") ny_train = tr.size();
+    all[k++] = cvml::data::readVigorSplitFile(root / "splits" / city.name / "pano_label_balanced__corrected.txt").size();
+  }
+  const auto ceil20 = [](std::size_t n) { return static_cast<std::size_t>(std::ceil(0.2 * n)); };
+  CHECK(c["same_area"]["val"]["total"] == ceil20(same_train));
+  CHECK(c["same_area"]["train"]["total"] == same_train - ceil20(same_train));
+  CHECK(c["same_area"]["test"]["total"] == same_test);
+  const std::size_t cross_train = all[0] + all[1];  // New York + Seattle
+  CHECK(c["cross_area"]["val"]["total"] == ceil20(cross_train));
+  CHECK(c["cross_area"]["train"]["total"] == cross_train - ceil20(cross_train));
+  CHECK(c["cross_area"]["test"]["total"] == all[2] + all[3]);
+  CHECK(c["cross_area"]["test"].contains("Chicago"));
+  CHECK_FALSE(c["cross_area"]["train"].contains("Chicago"));
+  CHECK(c["tuning"]["val"]["total"] == ceil20(ny_train));
+  // samples.csv lists positives and semi-positives.
+  const auto samples = cvml::readLines("out/same_area/test.samples.csv", "t");
+  CHECK(samples.size() == 1 + 4 * same_test);
+  CHECK(r.warnings == 0);
+}
+
+TEST_CASE("synthetic VIGOR tree: a planted duplicate panorama across train and test is caught", "[vigor_split][synth]") {
+  fs::create_directories("vigor");
+  fs::copy(cvml::test::synthSmall() / "vigor/splits", "vigor/splits", fs::copy_options::recursive | fs::copy_options::create_hard_links);
+  // Hard links would share edits with the cache: replace the one file we change by a copy.
+  const fs::path train = "vigor/splits/Chicago/same_area_balanced_train__corrected.txt";
+  const std::string text = cvml::readFile(train, "t");
+  fs::remove(train);
+  const auto test_lines = cvml::readLines("vigor/splits/Chicago/same_area_balanced_test__corrected.txt", "t");
+  std::ofstream(train) << text << test_lines[2] << "\n";
+  VigorSplitOptions o;
+  o.root = "vigor";
+  o.output = "out";
+  CHECK_THROWS_WITH(runVigorSplit(o), Catch::Contains("same_area: panorama " + field(test_lines[2], 0) + " is in both"));
+  CHECK_FALSE(fs::exists("out"));
 }

@@ -148,6 +148,7 @@ struct Pose {
   Vec2 wpx;
   double bearing_rad;  // compass: 0 = north, clockwise
   std::int64_t t_us;
+  geo::UtmPoint utm;
 };
 
 class Writer {
@@ -517,14 +518,13 @@ class Writer {
         t += static_cast<std::int64_t>(1e6 / v);
         if (rng.uniform01() < 0.003) t += 2000000 + rng.uniformInt(6000000);  // a stop
       }
-      // Thin to >= 5 m between kept poses, as the seed's lists.
+      // Thin to >= 5 m (UTM grid distance, the rule the real lists follow) between kept poses.
+      for (Pose& p : tv.poses) p.utm = geo::utmFromWgs84(wgs84FromWpx(p.wpx), zone);
       std::size_t last = 0;
       tv.kept.push_back(0);
       for (std::size_t i = 1; i < tv.poses.size(); ++i)
-        if (std::hypot(tv.poses[i].wpx.x - tv.poses[last].wpx.x,
-                       tv.poses[i].wpx.y - tv.poses[last].wpx.y) /
-                m >=
-            5.0) {
+        if (std::hypot(tv.poses[i].utm.easting_m - tv.poses[last].utm.easting_m,
+                       tv.poses[i].utm.northing_m - tv.poses[last].utm.northing_m) >= 5.0) {
           tv.kept.push_back(i);
           last = i;
         }
@@ -544,7 +544,7 @@ class Writer {
       for (std::size_t i : tv.kept) is_kept[i] = 1;
       for (std::size_t i = 0; i < tv.poses.size(); ++i) {
         const Pose& p = tv.poses[i];
-        const auto u = geo::utmFromWgs84(wgs84FromWpx(p.wpx), zone);
+        const geo::UtmPoint& u = p.utm;
         const double yaw = std::remainder(p.bearing_rad + 0.5 * geo::kPi, 2 * geo::kPi);
         csv += std::to_string(p.t_us) + "," + formatDouble(u.easting_m) + "," +
                formatDouble(u.northing_m) + "," + formatDouble(yaw) + "," +
