@@ -45,6 +45,7 @@ if(CVML_BUILD_TRAIN)
   add_subdirectory(train)
 endif()
 add_subdirectory(tools)
+add_subdirectory(bench)
 
 if(CVML_BUILD_TESTS)
   enable_testing()

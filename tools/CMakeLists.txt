@@ -16,3 +16,4 @@ endfunction()
 
 cvml_tool(cvml-split cvml_split.cpp LIBS cvml::splits)
 cvml_tool(cvml-synth cvml_synth.cpp LIBS cvml::synth)
+cvml_tool(cvml-sample cvml_sample.cpp LIBS cvml::data)

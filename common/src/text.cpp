@@ -82,8 +82,13 @@ std::int64_t parseInt(std::string_view s, std::string_view component, std::strin
 }
 
 std::string formatDouble(double v) {
-  char buf[64];
-  const auto [ptr, ec] = std::to_chars(buf, buf + sizeof buf, v);
+  // Shortest round-trip digits; plain notation for 1e-4 <= |v| < 1e16 (as Python's repr), so that
+  // 600000 prints as "600000", not "6e+05".
+  char buf[512];
+  const double a = std::abs(v);
+  const bool plain = v == 0 || (a >= 1e-4 && a < 1e16);
+  const auto [ptr, ec] = plain ? std::to_chars(buf, buf + sizeof buf, v, std::chars_format::fixed)
+                               : std::to_chars(buf, buf + sizeof buf, v);
   return std::string(buf, ec == std::errc() ? ptr : buf);
 }
 

@@ -85,3 +85,189 @@ void GeoTiffWriter::close() {
 }
 
 }  // namespace cvml::geo
+
+#include <cstring>
+#include <list>
+#include <mutex>
+#include <unordered_map>
+
+namespace cvml::geo {
+
+struct RasterReader::Impl {
+  std::filesystem::path path;
+  std::string component;
+  int width = 0, height = 0, bands = 0, block_w = 256, block_h = 256;
+  int colour_bands = 3;
+  int alpha_band = 0;  // 1-based, 0 = none
+  bool has_nodata = false;
+  double nodata = 0;
+  GeoTransform gt;
+  std::unique_ptr<Crs> crs;
+  std::size_t cache_bytes;
+
+  struct Block {
+    std::vector<std::uint8_t> rgb, mask;
+    int w = 0, h = 0;
+  };
+  using Key = std::uint64_t;
+  std::mutex cache_mutex;
+  std::list<Key> lru;  // front = most recent
+  std::unordered_map<Key, std::pair<std::shared_ptr<const Block>, std::list<Key>::iterator>> cache;
+  std::size_t cached = 0;
+
+  std::mutex pool_mutex;
+  std::vector<GDALDataset*> pool;
+
+  ~Impl() {
+    for (GDALDataset* ds : pool) GDALClose(ds);
+  }
+
+  GDALDataset* open() {
+    clearGdalError();
+    auto* ds = static_cast<GDALDataset*>(GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
+    if (!ds) throwGdalError(component, path.string() + ": cannot open raster");
+    return ds;
+  }
+  GDALDataset* acquire() {
+    {
+      std::lock_guard<std::mutex> lock(pool_mutex);
+      if (!pool.empty()) {
+        GDALDataset* ds = pool.back();
+        pool.pop_back();
+        return ds;
+      }
+    }
+    return open();
+  }
+  void release(GDALDataset* ds) {
+    std::lock_guard<std::mutex> lock(pool_mutex);
+    pool.push_back(ds);
+  }
+
+  std::shared_ptr<const Block> block(int bx, int by) {
+    const Key key = (static_cast<Key>(by) << 32) | static_cast<Key>(bx);
+    {
+      std::lock_guard<std::mutex> lock(cache_mutex);
+      auto it = cache.find(key);
+      if (it != cache.end()) {
+        lru.splice(lru.begin(), lru, it->second.second);
+        return it->second.first;
+      }
+    }
+    auto b = std::make_shared<Block>();
+    const int x0 = bx * block_w, y0 = by * block_h;
+    b->w = std::min(block_w, width - x0);
+    b->h = std::min(block_h, height - y0);
+    const std::size_t n = static_cast<std::size_t>(b->w) * b->h;
+    b->rgb.resize(n * 3);
+    b->mask.assign(n, 255);
+    GDALDataset* ds = acquire();
+    struct Release {
+      Impl* self;
+      GDALDataset* ds;
+      ~Release() { self->release(ds); }
+    } guard{this, ds};
+    clearGdalError();
+    int bandmap[3] = {1, colour_bands >= 3 ? 2 : 1, colour_bands >= 3 ? 3 : 1};
+    if (ds->RasterIO(GF_Read, x0, y0, b->w, b->h, b->rgb.data(), b->w, b->h, GDT_Byte, 3, bandmap, 3,
+                     static_cast<GSpacing>(3) * b->w, 1, nullptr) != CE_None)
+      throwGdalError(component, path.string() + ": read failed at block (" + std::to_string(bx) + ", " +
+                                    std::to_string(by) + ")");
+    if (alpha_band) {
+      if (ds->GetRasterBand(alpha_band)->RasterIO(GF_Read, x0, y0, b->w, b->h, b->mask.data(), b->w, b->h, GDT_Byte, 1,
+                                                  b->w, nullptr) != CE_None)
+        throwGdalError(component, path.string() + ": alpha read failed");
+      for (auto& m : b->mask) m = m ? 255 : 0;
+    } else if (has_nodata) {
+      const auto nd = static_cast<std::uint8_t>(nodata);
+      for (std::size_t i = 0; i < n; ++i)
+        if (b->rgb[3 * i] == nd && (colour_bands < 3 || (b->rgb[3 * i + 1] == nd && b->rgb[3 * i + 2] == nd)))
+          b->mask[i] = 0;
+    }
+    std::lock_guard<std::mutex> lock(cache_mutex);
+    auto it = cache.find(key);
+    if (it != cache.end()) return it->second.first;  // another thread decoded it meanwhile
+    lru.push_front(key);
+    cache.emplace(key, std::make_pair(b, lru.begin()));
+    cached += n * 4;
+    while (cached > cache_bytes && lru.size() > 1) {
+      const Key old = lru.back();
+      lru.pop_back();
+      auto victim = cache.find(old);
+      cached -= static_cast<std::size_t>(victim->second.first->w) * victim->second.first->h * 4;
+      cache.erase(victim);
+    }
+    return b;
+  }
+};
+
+RasterReader::RasterReader(const std::filesystem::path& path, const std::string& component, std::size_t cache_bytes)
+    : impl_(std::make_unique<Impl>()) {
+  initGdal();
+  impl_->path = path;
+  impl_->component = component;
+  impl_->cache_bytes = cache_bytes;
+  if (!std::filesystem::is_regular_file(path)) throw Error(component, path.string() + ": not found");
+  GDALDataset* ds = impl_->open();
+  impl_->pool.push_back(ds);
+  impl_->width = ds->GetRasterXSize();
+  impl_->height = ds->GetRasterYSize();
+  impl_->bands = ds->GetRasterCount();
+  if (impl_->bands < 1) throw Error(component, path.string() + ": raster has no bands");
+  for (int b = 1; b <= impl_->bands; ++b)
+    if (ds->GetRasterBand(b)->GetRasterDataType() != GDT_Byte)
+      throw Error(component, path.string() + ": band " + std::to_string(b) + " is not 8-bit");
+  impl_->colour_bands = impl_->bands >= 3 ? 3 : 1;
+  for (int b = 1; b <= impl_->bands; ++b)
+    if (ds->GetRasterBand(b)->GetColorInterpretation() == GCI_AlphaBand) impl_->alpha_band = b;
+  if (!impl_->alpha_band && impl_->bands == 2) impl_->alpha_band = 2;
+  int has = 0;
+  impl_->nodata = ds->GetRasterBand(1)->GetNoDataValue(&has);
+  impl_->has_nodata = has != 0;
+  ds->GetRasterBand(1)->GetBlockSize(&impl_->block_w, &impl_->block_h);
+  // Strip-organised files (one row per block) are read in taller chunks.
+  if (impl_->block_h < 64) impl_->block_h = std::min(256, impl_->height);
+  if (impl_->block_w < 64) impl_->block_w = std::min(1024, impl_->width);
+  std::array<double, 6> g{};
+  if (ds->GetGeoTransform(g.data()) != CE_None)
+    throw Error(component, path.string() + ": no georeference (geotransform)");
+  impl_->gt = GeoTransform::fromGdal(g);
+  const OGRSpatialReference* srs = ds->GetSpatialRef();
+  if (!srs) throw Error(component, path.string() + ": no coordinate reference system");
+  char* wkt = nullptr;
+  srs->exportToWkt(&wkt);
+  impl_->crs = std::make_unique<Crs>(Crs::fromWkt(wkt ? wkt : ""));
+  CPLFree(wkt);
+}
+
+RasterReader::~RasterReader() = default;
+const std::filesystem::path& RasterReader::path() const { return impl_->path; }
+int RasterReader::width() const { return impl_->width; }
+int RasterReader::height() const { return impl_->height; }
+const GeoTransform& RasterReader::geoTransform() const { return impl_->gt; }
+const Crs& RasterReader::crs() const { return *impl_->crs; }
+bool RasterReader::hasMask() const { return impl_->alpha_band || impl_->has_nodata; }
+
+void RasterReader::readWindow(int x0, int y0, int w, int h, std::uint8_t* rgb, std::uint8_t* mask) const {
+  std::memset(rgb, 0, static_cast<std::size_t>(w) * h * 3);
+  if (mask) std::memset(mask, 0, static_cast<std::size_t>(w) * h);
+  const int cx0 = std::max(0, x0), cy0 = std::max(0, y0);
+  const int cx1 = std::min(impl_->width, x0 + w), cy1 = std::min(impl_->height, y0 + h);
+  if (cx0 >= cx1 || cy0 >= cy1) return;
+  const int bw = impl_->block_w, bh = impl_->block_h;
+  for (int by = cy0 / bh; by <= (cy1 - 1) / bh; ++by)
+    for (int bx = cx0 / bw; bx <= (cx1 - 1) / bw; ++bx) {
+      const auto b = impl_->block(bx, by);
+      const int ox = bx * bw, oy = by * bh;
+      const int sx0 = std::max(cx0, ox), sx1 = std::min(cx1, ox + b->w);
+      const int sy0 = std::max(cy0, oy), sy1 = std::min(cy1, oy + b->h);
+      for (int y = sy0; y < sy1; ++y) {
+        const std::size_t src = static_cast<std::size_t>(y - oy) * b->w + (sx0 - ox);
+        const std::size_t dst = static_cast<std::size_t>(y - y0) * w + (sx0 - x0);
+        std::memcpy(rgb + 3 * dst, b->rgb.data() + 3 * src, static_cast<std::size_t>(sx1 - sx0) * 3);
+        if (mask) std::memcpy(mask + dst, b->mask.data() + src, static_cast<std::size_t>(sx1 - sx0));
+      }
+    }
+}
+
+}  // namespace cvml::geo

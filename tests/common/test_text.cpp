@@ -20,6 +20,10 @@ TEST_CASE("formatDouble round-trips", "[text]") {
     CHECK(cvml::parseDouble(cvml::formatDouble(v), "t", "x") == v);
   }
   CHECK(cvml::formatDouble(0.5) == "0.5");
+  CHECK(cvml::formatDouble(600000) == "600000");
+  CHECK(cvml::formatDouble(-0.00025) == "-0.00025");
+  CHECK(cvml::formatDouble(1e-7) == "1e-07");
+  CHECK(cvml::formatDouble(1e300) == "1e+300");
 }
 
 TEST_CASE("splitting", "[text]") {

@@ -1,3 +1,5 @@
-cvml_test_executable(data SOURCES test_npy.cpp test_robotcar.cpp test_vigor.cpp test_synth.cpp
+cvml_test_executable(data SOURCES test_npy.cpp test_robotcar.cpp test_vigor.cpp test_synth.cpp test_sampler.cpp
   LIBS cvml::synth)
 add_dependencies(cvml_tests_data cvml-synth)
+target_include_directories(cvml_tests_data PRIVATE ${GeographicLib_INCLUDE_DIRS})
+target_link_libraries(cvml_tests_data PRIVATE ${GeographicLib_LIBRARIES})

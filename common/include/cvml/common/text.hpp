@@ -28,7 +28,8 @@ std::int64_t parseInt(std::string_view s, std::string_view component, std::strin
 bool tryParseDouble(std::string_view s, double& out);
 bool tryParseInt(std::string_view s, std::int64_t& out);
 
-// Shortest decimal text that reads back to exactly the same double ("0.1", "619787.1450088092").
+// Shortest decimal text that reads back to exactly the same double ("0.1", "619787.1450088092",
+// "600000"); plain notation for 1e-4 <= |v| < 1e16, scientific outside.
 std::string formatDouble(double v);
 
 // Whole file as bytes; error names the file.

@@ -54,3 +54,38 @@ class GeoTiffWriter {
 };
 
 }  // namespace cvml::geo
+
+namespace cvml::geo {
+
+// A georeferenced 8-bit raster opened for random window reads from many threads.
+//
+// Decoded blocks go through one LRU cache shared by all threads (bounded by cache_bytes), so a
+// tile of a compressed GeoTIFF is decoded once however many patches overlap it. GDAL handles
+// are pooled: one per concurrently reading thread (GDAL datasets are not thread-safe).
+// Pixels: RGB interleaved. One-band rasters are expanded to grey RGB; a 4th (alpha) band or the
+// nodata value of band 1 defines the validity mask. Outside the raster: black, mask 0.
+class RasterReader {
+ public:
+  RasterReader(const std::filesystem::path& path, const std::string& component,
+               std::size_t cache_bytes = std::size_t{512} << 20);
+  ~RasterReader();
+  RasterReader(const RasterReader&) = delete;
+  RasterReader& operator=(const RasterReader&) = delete;
+
+  const std::filesystem::path& path() const;
+  int width() const;
+  int height() const;
+  const GeoTransform& geoTransform() const;  // world_from_pixel in crs()
+  const Crs& crs() const;
+  bool hasMask() const;  // alpha band or nodata value present
+
+  // Window [x0, x0 + w) x [y0, y0 + h): rgb gets w*h*3 bytes, mask (optional) w*h bytes
+  // (255 = valid). Thread-safe.
+  void readWindow(int x0, int y0, int w, int h, std::uint8_t* rgb, std::uint8_t* mask) const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace cvml::geo

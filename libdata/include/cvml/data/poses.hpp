@@ -1,0 +1,54 @@
+#pragma once
+// Camera poses for patch sampling, from the formats users have: the seed's RobotCar lists + yaw
+// .npy files, a generic CSV, and GPX tracks.
+//
+// Every reader returns positions in its source CRS (x = easting or LONGITUDE, y = northing or
+// latitude: traditional GIS order) and the heading as a COMPASS bearing in degrees relative to
+// TRUE north (0 = north, clockwise). Converting to a map's pixel frame (grid convergence,
+// geotransform rotation) is the sampler's job.
+
+#include <filesystem>
+#include <string>
+#include <vector>
+
+namespace cvml::data {
+
+// Heading conventions of input files.
+//   robotcar: 0 = heading west, clockwise seen from above (the real lists' yaw)
+//   compass:  0 = north, clockwise
+//   enu:      0 = east, counter-clockwise (the maths convention)
+enum class YawConvention { kRobotCar, kCompass, kEnu };
+YawConvention parseYawConvention(const std::string& name);  // throws cvml::Error("poses", ...)
+// Compass degrees (true north, clockwise, in [0, 360)) of a heading given in `convention`;
+// `radians` says the value's unit.
+double compassDegrees(double value, YawConvention convention, bool radians);
+
+struct Pose {
+  std::string ground;        // ground image (relative path) or an identifier
+  double x = 0.0, y = 0.0;   // position in the source CRS
+  double heading_deg = 0.0;  // compass bearing, true north, clockwise, [0, 360)
+  std::string source;        // file the pose came from
+  std::size_t line = 0;      // 1-based line (list line, CSV row, GPX point index)
+};
+
+// The seed's list + yaw file (radians, robotcar convention). Positions in EPSG:32630.
+// Errors: missing files, length mismatch, non-finite or out-of-range yaw (file and line).
+std::vector<Pose> readRobotCarPoses(const std::filesystem::path& list, const std::filesystem::path& yaw_npy);
+
+// CSV with a header naming at least x, y, heading (and optionally ground), any order.
+std::vector<Pose> readCsvPoses(const std::filesystem::path& csv, YawConvention convention, bool radians);
+
+// GPX 1.0/1.1 track points (<trkpt lat= lon=>); x = longitude, y = latitude (EPSG:4326).
+// Heading = initial geodesic bearing to the next point that is at least min_step_m away (the last
+// points take the previous heading); points closer than min_step_m to the previous kept point are
+// dropped so that a parked receiver's jitter gives no headings.
+std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step_m = 1.0);
+
+}  // namespace cvml::data
+
+namespace cvml::data {
+// The poses of one split of the seed's Oxford_split folder: "training" (training.txt +
+// train_yaw.npy), "validation" (validation.txt + val_yaw.npy), "test1".."test3"
+// (testK_j.txt + its slice of test_yaw.npy, which holds test1 + test2 + test3 in that order).
+std::vector<Pose> readRobotCarSplitPoses(const std::filesystem::path& root, const std::string& split);
+}  // namespace cvml::data

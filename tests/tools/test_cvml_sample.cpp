@@ -1,0 +1,138 @@
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+
+#include "cvml/common/text.hpp"
+#include "cvml/data/npy.hpp"
+#include <nlohmann/json.hpp>
+
+#include "test_support.hpp"
+
+namespace fs = std::filesystem;
+using cvml::test::runCommand;
+
+namespace {
+std::string tool() { return (cvml::test::toolsDir() / "cvml-sample").string(); }
+fs::path mapPath() { return cvml::test::synthSmall() / "world/satellite.tif"; }
+int lines(const std::string& s) { return static_cast<int>(std::count(s.begin(), s.end(), '\n')); }
+// The synthetic RobotCar lists and yaw files (no images) in ./rc.
+void copyLists() {
+  fs::remove_all("rc");
+  fs::create_directory("rc");
+  for (auto& e : fs::directory_iterator(cvml::test::synthSmall() / "robotcar"))
+    if (e.is_regular_file()) fs::copy_file(e.path(), fs::path("rc") / e.path().filename());
+}
+std::string base() { return tool() + " --split robotcar --root rc --map " + mapPath().string() + " --quiet"; }
+}  // namespace
+
+TEST_CASE("cvml-sample: same seed, byte-identical manifests and patches whatever --threads", "[cvml-sample]") {
+  copyLists();
+  REQUIRE(runCommand(base() + " --splits training,test1 --resize 256 --threads 1 -o a").exit_code == 0);
+  REQUIRE(runCommand(base() + " --splits training,test1 --resize 256 --threads 2 -o b").exit_code == 0);
+  for (const char* f : {"training/manifest.csv", "test1/manifest.csv", "training/0.png", "training/17.png", "test1/5.png"})
+    CHECK(cvml::readFile(fs::path("a") / f, "t") == cvml::readFile(fs::path("b") / f, "t"));
+  REQUIRE(runCommand(base() + " --splits training --resize 256 --seed 7 -o c").exit_code == 0);
+  CHECK(cvml::readFile("a/training/manifest.csv", "t") != cvml::readFile("c/training/manifest.csv", "t"));
+  // A dry run gives the same manifest (checksums included) without images.
+  REQUIRE(runCommand(base() + " --splits training --resize 256 --dry-run -o d").exit_code == 0);
+  CHECK(cvml::readFile("d/training/manifest.csv", "t") == cvml::readFile("a/training/manifest.csv", "t"));
+  CHECK_FALSE(fs::exists("d/training/0.png"));
+}
+
+TEST_CASE("cvml-sample: orientation mode writes 16 patches per pose", "[cvml-sample]") {
+  copyLists();
+  REQUIRE(runCommand(base() + " --splits test2 --mode orientations --resize 64 -o o").exit_code == 0);
+  const auto m = cvml::readLines("o/test2/manifest.csv", "t");
+  CHECK((m.size() - 1) % 16 == 0);
+  CHECK(fs::exists("o/test2/0_15.png"));
+}
+
+TEST_CASE("cvml-sample bad input: exit 1, one line naming file and line, nothing written", "[cvml-sample]") {
+  SECTION("missing yaw file") {
+    copyLists();
+    fs::remove("rc/val_yaw.npy");
+    const auto r = runCommand(base() + " --splits validation -o out");
+    CHECK(r.exit_code == 1);
+    CHECK(r.err == "cvml-sample: poses: rc/val_yaw.npy: yaw file not found\n");
+  }
+  SECTION("length mismatch") {
+    copyLists();
+    auto yaw = cvml::data::readNpy1D("rc/val_yaw.npy");
+    yaw.pop_back();
+    cvml::data::writeNpy1D("rc/val_yaw.npy", yaw, true);
+    const auto r = runCommand(base() + " --splits validation -o out");
+    CHECK(r.exit_code == 1);
+    CHECK(r.err.find("rc/val_yaw.npy: " + std::to_string(yaw.size()) + " yaw values for the " +
+                     std::to_string(yaw.size() + 1) + " lines of rc/validation.txt") != std::string::npos);
+  }
+  SECTION("NaN yaw") {
+    copyLists();
+    auto yaw = cvml::data::readNpy1D("rc/val_yaw.npy");
+    yaw[3] = std::nan("");
+    cvml::data::writeNpy1D("rc/val_yaw.npy", yaw, true);
+    const auto r = runCommand(base() + " --splits validation -o out");
+    CHECK(r.exit_code == 1);
+    CHECK(r.err.find("rc/val_yaw.npy: value 3 (for rc/validation.txt:4) is nan") != std::string::npos);
+  }
+  SECTION("pose off the map") {
+    copyLists();
+    auto l = cvml::readLines("rc/validation.txt", "t");
+    l[6] = "d/ground/1_2.png d/satellite/1_2.png 600000 5700000";
+    std::ofstream f("rc/validation.txt");
+    for (auto& s : l) f << s << "\n";
+    f.close();
+    const auto r = runCommand(base() + " --splits validation -o out");
+    CHECK(r.exit_code == 1);
+    CHECK(r.err.find("rc/validation.txt:7: pose (600000, 5700000) is outside the map") != std::string::npos);
+  }
+  SECTION("../ in a list path") {
+    copyLists();
+    auto l = cvml::readLines("rc/validation.txt", "t");
+    l[1] = "../" + l[1];
+    std::ofstream f("rc/validation.txt");
+    for (auto& s : l) f << s << "\n";
+    f.close();
+    const auto r = runCommand(base() + " --splits validation -o out");
+    CHECK(r.exit_code == 1);
+    CHECK(r.err.find("rc/validation.txt:2: path '../") != std::string::npos);
+  }
+  SECTION("a patch leaving the map") {
+    copyLists();
+    const auto r = runCommand(base() + " --splits validation --size 3000 -o out");
+    CHECK(r.exit_code == 1);
+    CHECK(r.err.find("leaves the map or meets nodata") != std::string::npos);
+    CHECK(runCommand(base() + " --splits validation --size 3000 --resize 100 --edge pad -o padded").exit_code == 0);
+  }
+  CHECK(lines(runCommand("true").err) == 0);
+  CHECK_FALSE(fs::exists("out"));
+  for (auto& e : fs::directory_iterator("."))
+    CHECK(e.path().filename().string().find("cvml-tmp") == std::string::npos);
+}
+
+TEST_CASE("cvml-sample: GPX and CSV poses", "[cvml-sample]") {
+  // A short GPX drive across the synthetic world (east along its middle).
+  const auto world = nlohmann::json::parse(cvml::readFile(cvml::test::synthSmall() / "world/world.json", "t"));
+  const double lat0 = world["bounds_latlon"][0][0].get<double>(), lon0 = world["bounds_latlon"][0][1].get<double>();
+  const double lat1 = world["bounds_latlon"][1][0].get<double>(), lon1 = world["bounds_latlon"][1][1].get<double>();
+  std::ofstream g("t.gpx");
+  g << "<?xml version=\"1.0\"?>\n<gpx version=\"1.1\"><trk><trkseg>\n";
+  for (int i = 0; i < 20; ++i)
+    g << "<trkpt lat=\"" << cvml::formatDouble(0.5 * (lat0 + lat1)) << "\" lon=\""
+      << cvml::formatDouble(lon0 + (0.3 + 0.02 * i) * (lon1 - lon0)) << "\"><time>2020-01-01T00:00:" << 10 + i << "Z</time></trkpt>\n";
+  g << "</trkseg></trk></gpx>\n";
+  g.close();
+  const auto r = runCommand(tool() + " --poses t.gpx --map " + mapPath().string() + " --mode test --resize 128 -o g --quiet");
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const auto m = cvml::readLines("g/t/manifest.csv", "t");
+  REQUIRE(m.size() == 21);
+  // Heading east: the patch is turned so that east is up; GPX positions are (lon, lat).
+  CHECK(cvml::split(m[1], ',')[4] == "0");
+  std::ofstream c("p.csv");
+  c << "ground,x,y,heading\nа.png,1,2,90\n";
+  c.close();
+  const auto bad = runCommand(tool() + " --poses p.csv --map " + mapPath().string() + " -o h");
+  CHECK(bad.exit_code == 1);
+}
