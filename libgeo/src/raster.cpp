@@ -87,7 +87,9 @@ void GeoTiffWriter::close() {
 }  // namespace cvml::geo
 
 #include <cstring>
+#include <functional>
 #include <list>
+#include <thread>
 #include <mutex>
 #include <unordered_map>
 
@@ -117,6 +119,10 @@ struct RasterReader::Impl {
 
   std::mutex pool_mutex;
   std::vector<GDALDataset*> pool;
+
+  std::once_flag whole_once;
+  std::vector<std::uint8_t> whole_mask, whole_rgbx;
+  bool whole_ok = false;
 
   ~Impl() {
     for (GDALDataset* ds : pool) GDALClose(ds);
@@ -247,6 +253,52 @@ int RasterReader::height() const { return impl_->height; }
 const GeoTransform& RasterReader::geoTransform() const { return impl_->gt; }
 const Crs& RasterReader::crs() const { return *impl_->crs; }
 bool RasterReader::hasMask() const { return impl_->alpha_band || impl_->has_nodata; }
+
+namespace {
+void parallelBands(int rows, int threads, const std::function<void(int, int)>& fn) {
+  threads = std::max(1, std::min(threads, rows));
+  std::vector<std::thread> pool;
+  for (int t = 1; t < threads; ++t) pool.emplace_back(fn, rows * t / threads, rows * (t + 1) / threads);
+  fn(0, rows / threads);
+  for (auto& th : pool) th.join();
+}
+}  // namespace
+
+const std::uint8_t* RasterReader::wholeRgbx(int threads) const {
+  std::call_once(impl_->whole_once, [this, threads] {
+    const std::size_t n = static_cast<std::size_t>(impl_->width) * impl_->height;
+    if (n * (hasMask() ? 5 : 4) > impl_->cache_bytes) return;
+    impl_->whole_rgbx.resize(n * 4);
+    if (hasMask()) impl_->whole_mask.resize(n);
+    // Bands aligned to block rows, decoded in parallel, expanded to RGBX while cache-hot.
+    const int bh = impl_->block_h, nb = (impl_->height + bh - 1) / bh, w = impl_->width;
+    parallelBands(nb, threads, [&](int b0, int b1) {
+      std::vector<std::uint8_t> rgb(static_cast<std::size_t>(w) * bh * 3);
+      for (int b = b0; b < b1; ++b) {
+        const int y0 = b * bh, y1 = std::min(impl_->height, y0 + bh);
+        readWindow(0, y0, w, y1 - y0, rgb.data(),
+                   hasMask() ? impl_->whole_mask.data() + static_cast<std::size_t>(y0) * w : nullptr);
+        std::uint8_t* out = impl_->whole_rgbx.data() + static_cast<std::size_t>(y0) * w * 4;
+        const std::size_t m = static_cast<std::size_t>(w) * (y1 - y0);
+        for (std::size_t i = 0; i < m; ++i) {
+          const std::uint32_t v = rgb[3 * i] | (rgb[3 * i + 1] << 8) | (rgb[3 * i + 2] << 16);
+          std::memcpy(out + 4 * i, &v, 4);  // little-endian: R, G, B, 0 in memory
+        }
+      }
+    });
+    // The blocks are no longer needed: free the cache.
+    std::lock_guard<std::mutex> lock(impl_->cache_mutex);
+    impl_->cache.clear();
+    impl_->lru.clear();
+    impl_->cached = 0;
+    impl_->whole_ok = true;
+  });
+  return impl_->whole_ok ? impl_->whole_rgbx.data() : nullptr;
+}
+
+const std::uint8_t* RasterReader::wholeMask() const {
+  return impl_->whole_ok && hasMask() ? impl_->whole_mask.data() : nullptr;
+}
 
 void RasterReader::readWindow(int x0, int y0, int w, int h, std::uint8_t* rgb, std::uint8_t* mask) const {
   std::memset(rgb, 0, static_cast<std::size_t>(w) * h * 3);

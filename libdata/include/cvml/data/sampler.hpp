@@ -2,6 +2,9 @@
 // Heading-aligned satellite patches at camera poses, with the camera's exact pixel
 // (Xia et al., ECCV 2022, Sec. 4.1: 800 x 800 px patches at 0.0924 m/px around RobotCar poses).
 //
+// Shrinking by k = source_size / patch_size > 1.5: a Gaussian prefilter of sigma = sqrt(k^2 - 1)/2
+// map pixels (anti-aliasing) precedes the single bilinear interpolation.
+//
 // Frames. Map pixels: the mosaic's pixel frame, (0,0) the top-left corner of the top-left pixel,
 // x right, y down (GDAL's). Patch pixels: the same convention in the output patch. The patch is
 // the affine patch_from_map applied to the map:
@@ -77,6 +80,11 @@ class PatchSampler {
   // offset: the same (seed, index) gives the same patch whatever else is sampled.
   std::vector<PatchGeometry> geometries(const MapPose& pose, std::size_t index) const;
 
+  // One-time preparation with `threads` threads: decode the map into memory when it fits the
+  // reader's cache and, for shrinking patches, prefilter it. Optional (warp() does it lazily on
+  // one thread otherwise); call before starting workers.
+  void prepare(int threads) const;
+
   // Warps one patch into rgb (patch_size^2 * 3 bytes). Returns the number of patch pixels that
   // had no valid map data (outside the map or nodata; those are black). Thread-safe.
   std::size_t warp(const PatchGeometry& g, std::uint8_t* rgb) const;
@@ -87,6 +95,11 @@ class PatchSampler {
   const geo::RasterReader& map_;
   SamplerOptions options_;
   std::unique_ptr<geo::CrsTransform> to_wgs84_, wgs84_to_map_;
+  // With an in-memory map and a shrink > 1.5x, the prefilter is applied once to the whole map
+  // (it is linear and shift-invariant) instead of to every patch's window.
+  struct Prefiltered;
+  std::unique_ptr<Prefiltered> prefiltered_;
+  void prefilterWhole(const std::uint8_t* whole, int threads) const;
 };
 
 // 64-bit XXH3 of the patch pixels (RGB bytes, row-major) -- the manifest's checksum; `xxhsum -H3`

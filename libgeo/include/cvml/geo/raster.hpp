@@ -83,6 +83,13 @@ class RasterReader {
   // (255 = valid). Thread-safe.
   void readWindow(int x0, int y0, int w, int h, std::uint8_t* rgb, std::uint8_t* mask) const;
 
+  // The whole raster decoded in memory as 4 bytes per pixel (R, G, B, 0; row stride width*4: one
+  // 32-bit load per pixel for SIMD kernels), when it fits the cache budget: decoded on the first
+  // call (thread-safe; `threads` decode bands of blocks in parallel), nullptr when too large.
+  // The mask is nullptr when the raster has none (every pixel valid).
+  const std::uint8_t* wholeRgbx(int threads = 1) const;
+  const std::uint8_t* wholeMask() const;
+
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;
