@@ -4,7 +4,9 @@ cvml_library(geo geo SOURCES
   src/crs.cpp
   src/gdal_support.cpp
   src/raster.cpp
+  src/stitch.cpp
   src/utm.cpp
   src/web_mercator.cpp)
 target_include_directories(cvml_geo PRIVATE ${GeographicLib_INCLUDE_DIRS})
-target_link_libraries(cvml_geo PUBLIC cvml::common PRIVATE GDAL::GDAL ${GeographicLib_LIBRARIES})
+target_link_libraries(cvml_geo PUBLIC cvml::common PRIVATE GDAL::GDAL ${GeographicLib_LIBRARIES} opencv_core opencv_imgproc)
+target_include_directories(cvml_geo SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

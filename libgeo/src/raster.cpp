@@ -74,6 +74,17 @@ void GeoTiffWriter::writeWindow(int x0, int y0, int w, int h, const std::uint8_t
     throwGdalError(impl_->component, "output " + impl_->out.target().string() + ": write failed");
 }
 
+void GeoTiffWriter::buildOverviews() {
+  if (!impl_->ds) throw Error(impl_->component, "GeoTIFF already closed");
+  std::vector<int> levels;
+  for (int f = 2; std::max(width_, height_) / f >= 256; f *= 2) levels.push_back(f);
+  if (levels.empty()) return;
+  clearGdalError();
+  if (impl_->ds->BuildOverviews("AVERAGE", static_cast<int>(levels.size()), levels.data(), 0, nullptr, nullptr,
+                                nullptr) != CE_None)
+    throwGdalError(impl_->component, "output " + impl_->out.target().string() + ": overviews failed");
+}
+
 void GeoTiffWriter::close() {
   if (!impl_->ds) return;
   clearGdalError();

@@ -44,6 +44,8 @@ class GeoTiffWriter {
   void writeRows(int row0, int rows, const std::uint8_t* pixels);
   // Writes a window (x0, y0, w, h) of interleaved bytes.
   void writeWindow(int x0, int y0, int w, int h, const std::uint8_t* pixels);
+  // Internal overviews (2, 4, 8, ... until < 256 px), "AVERAGE" resampling; before close().
+  void buildOverviews();
   // Flushes, closes and renames into place. Without close() the destructor discards the file.
   void close();
 

@@ -1,0 +1,87 @@
+#pragma once
+// Raw satellite tiles -> one continuous, georeferenced, seamless GeoTIFF mosaic (cvml-stitch).
+//
+// Georeference of each tile, first found wins:
+//   1. embedded (GeoTIFF tags, or anything GDAL reads: .aux.xml; world file .pgw/.jgw/.tfw/.wld
+//      with a .prj beside it, or --src-crs);
+//   2. the --index CSV (file,crs,width,height,gt0,...,gt5 -- cvml-synth's truth.csv format);
+//   3. a name pattern: utm-en  <E>_<N>.<ext>: a Web Mercator image at --zoom (x --scale) centred on
+//                              the point (E, N) of --src-crs (the seed's tiles; Static-Maps
+//                              convention), or with --resolution a north-up image in --src-crs;
+//                      static  satellite_<lat>_<lon>.<ext>: Static-Maps image, --zoom, --scale;
+//                      xyz     <z>/<x>/<y>.<ext>: slippy-map tile, 256 x --scale px, EPSG:3857.
+// --crop-* removes rows/columns (a provider's logo strip) and moves the georeference with them.
+//
+// Grid: the tiles' common CRS and resolution (a mismatch is an error), north-up; bounds = union of
+// the tiles (or bbox), origin on the first tile's pixel grid. A tile whose offset on that grid is
+// an integer is copied; one at a sub-pixel offset (e.g. after --register) is placed by bilinear
+// translation.
+// Registration: phase correlation (OpenCV) on every overlapping pair, then one least-squares
+// solve of all tile corrections with a weak prior to the nominal positions, re-weighted (Huber,
+// IRLS) so that bad pairs lose their pull. A global translation is not observable from content:
+// the prior keeps the mean correction near zero.
+// Blending: last (later tiles win, as gdalbuildvrt), first, or feather (weights grow with the
+// distance to each tile's edge, so seams vanish). Uncovered pixels: alpha 0.
+// Streaming: strips of output rows; tiles are decoded once into a cache bounded by max_memory.
+
+#include <cstdint>
+#include <filesystem>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "cvml/geo/affine.hpp"
+#include "cvml/geo/raster.hpp"
+
+namespace cvml::geo {
+
+struct StitchOptions {
+  std::filesystem::path input;   // folder of tiles
+  bool recursive = false;
+  std::filesystem::path output;  // .tif
+  bool overwrite = false;
+  std::string pattern;           // "", "utm-en", "static", "xyz"
+  std::string src_crs;           // CRS of names / world files without .prj
+  double resolution = 0.0;       // utm-en with a north-up image in src_crs: pixel size, CRS units
+  int zoom = -1;                 // static / utm-en Web Mercator images: zoom level
+  int scale = 1;                 // Static-Maps scale (1 or 2)
+  std::filesystem::path index;   // sidecar CSV
+  int crop_top = 0, crop_bottom = 0, crop_left = 0, crop_right = 0;  // px removed from each tile
+  std::optional<std::array<double, 4>> bbox;  // xmin, ymin, xmax, ymax in the tiles' CRS
+  bool register_tiles = false;
+  double prior_px = 10.0;        // registration prior: std. dev. of a tile's offset, px
+  std::string blend = "feather"; // last | first | feather
+  GeoTiffOptions tiff;
+  bool overviews = false;
+  bool cog = false;
+  std::size_t max_memory = std::size_t{1} << 30;  // decoded-tile cache, bytes
+  int threads = 1;
+  bool skip_bad = false;
+  void check() const;  // throws cvml::Error("stitch", ...)
+};
+
+struct StitchTile {
+  std::filesystem::path path;
+  std::string name;       // relative to the input folder
+  int width = 0, height = 0;  // after cropping
+  int crop_x = 0, crop_y = 0; // first file column/row kept
+  GeoTransform gt;        // world_from_pixel of the cropped tile, tiles' CRS
+  std::string source;     // "embedded", "index", "pattern:<name>"
+  Vec2 correction;        // registration, output px
+};
+
+// Discovery + georeference (no pixels decoded beyond headers). Errors name the tile.
+std::vector<StitchTile> discoverTiles(const StitchOptions& options, std::string* crs_wkt,
+                                      std::vector<std::string>* skipped);
+
+// Pairwise phase correlation + global robust least squares. Returns per-tile corrections (output
+// px, to add to the nominal position) and fills `report` with pair and solve statistics.
+std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double resolution, double prior_px,
+                                int threads, nlohmann::json* report, bool chain = false);
+
+// The whole job: writes the mosaic and <output>.json; returns the report.
+nlohmann::json stitch(const StitchOptions& options);
+
+}  // namespace cvml::geo

@@ -1,0 +1,737 @@
+#include "cvml/geo/stitch.hpp"
+
+#include <GeographicLib/Geodesic.hpp>
+#include <gdal_priv.h>
+#include <gdal_utils.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <exception>
+#include <list>
+#include <map>
+#include <mutex>
+#include <thread>
+#include <unordered_map>
+
+#include "cvml/common/atomic_output.hpp"
+#include "cvml/common/error.hpp"
+#include "cvml/common/log.hpp"
+#include "cvml/common/progress.hpp"
+#include "cvml/common/text.hpp"
+#include "cvml/geo/crs.hpp"
+#include "cvml/geo/gdal_support.hpp"
+#include "cvml/geo/web_mercator.hpp"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace cvml::geo {
+
+namespace {
+
+bool isImage(const fs::path& p) {
+  std::string e = p.extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), ::tolower);
+  return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".tif" || e == ".tiff";
+}
+
+struct Opened {
+  GDALDataset* ds = nullptr;
+  ~Opened() {
+    if (ds) GDALClose(ds);
+  }
+};
+
+// Pixels of one (cropped) tile: RGB interleaved + validity (alpha/nodata), or empty mask.
+struct TileData {
+  std::vector<std::uint8_t> rgb, mask;
+  int w = 0, h = 0;
+};
+
+std::shared_ptr<TileData> decodeTile(const StitchTile& t) {
+  Opened f;
+  clearGdalError();
+  f.ds = static_cast<GDALDataset*>(GDALOpenEx(t.path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
+  if (!f.ds) throwGdalError("stitch", "tile " + t.name + ": cannot read");
+  auto d = std::make_shared<TileData>();
+  d->w = t.width;
+  d->h = t.height;
+  const int nb = f.ds->GetRasterCount();
+  int bands[3] = {1, nb >= 3 ? 2 : 1, nb >= 3 ? 3 : 1};
+  d->rgb.resize(static_cast<std::size_t>(d->w) * d->h * 3);
+  clearGdalError();
+  if (f.ds->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->rgb.data(), d->w, d->h, GDT_Byte, 3, bands, 3,
+                     static_cast<GSpacing>(3) * d->w, 1, nullptr) != CE_None)
+    throwGdalError("stitch", "tile " + t.name + ": cannot decode");
+  int alpha = 0;
+  for (int b = 1; b <= nb; ++b)
+    if (f.ds->GetRasterBand(b)->GetColorInterpretation() == GCI_AlphaBand) alpha = b;
+  if (alpha) {
+    d->mask.resize(static_cast<std::size_t>(d->w) * d->h);
+    if (f.ds->GetRasterBand(alpha)->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->mask.data(), d->w, d->h,
+                                             GDT_Byte, 1, d->w, nullptr) != CE_None)
+      throwGdalError("stitch", "tile " + t.name + ": cannot decode alpha");
+  }
+  return d;
+}
+
+class TileCache {
+ public:
+  TileCache(const std::vector<StitchTile>& tiles, const StitchOptions& o) : tiles_(tiles), o_(o) {}
+  // nullptr when the tile is bad and --skip-bad is on.
+  std::shared_ptr<const TileData> get(std::size_t i) {
+    {
+      std::lock_guard<std::mutex> lock(m_);
+      if (bad_.count(i)) return nullptr;
+      auto it = map_.find(i);
+      if (it != map_.end()) {
+        lru_.splice(lru_.begin(), lru_, it->second.second);
+        return it->second.first;
+      }
+    }
+    std::shared_ptr<TileData> d;
+    try {
+      d = decodeTile(tiles_[i]);
+    } catch (const Error& e) {
+      if (!o_.skip_bad) throw;
+      std::lock_guard<std::mutex> lock(m_);
+      bad_.emplace(i, e.what());
+      log::warn("{} (skipped)", e.what());
+      return nullptr;
+    }
+    std::lock_guard<std::mutex> lock(m_);
+    ++decodes_;
+    auto it = map_.find(i);
+    if (it != map_.end()) return it->second.first;
+    lru_.push_front(i);
+    map_.emplace(i, std::make_pair(d, lru_.begin()));
+    bytes_ += d->rgb.size() + d->mask.size();
+    while (bytes_ > o_.max_memory && lru_.size() > 1) {
+      const std::size_t old = lru_.back();
+      lru_.pop_back();
+      auto v = map_.find(old);
+      bytes_ -= v->second.first->rgb.size() + v->second.first->mask.size();
+      map_.erase(v);
+    }
+    return d;
+  }
+  std::map<std::size_t, std::string> bad() {
+    std::lock_guard<std::mutex> lock(m_);
+    return bad_;
+  }
+  std::size_t decodes() const { return decodes_; }
+
+ private:
+  const std::vector<StitchTile>& tiles_;
+  const StitchOptions& o_;
+  std::mutex m_;
+  std::list<std::size_t> lru_;
+  std::unordered_map<std::size_t, std::pair<std::shared_ptr<TileData>, std::list<std::size_t>::iterator>> map_;
+  std::map<std::size_t, std::string> bad_;
+  std::size_t bytes_ = 0;
+  std::size_t decodes_ = 0;
+};
+
+struct IndexRow {
+  std::string crs;
+  std::array<double, 6> gt;
+};
+
+std::map<std::string, IndexRow> readIndex(const fs::path& p) {
+  const auto lines = readLines(p, "stitch");
+  if (lines.empty()) throw Error("stitch", p.string() + ": empty index");
+  const auto head = split(lines[0], ',');
+  std::map<std::string, std::size_t> col;
+  for (std::size_t i = 0; i < head.size(); ++i) col[std::string(trim(head[i]))] = i;
+  for (const char* need : {"file", "crs", "gt0", "gt1", "gt2", "gt3", "gt4", "gt5"})
+    if (!col.count(need)) throw Error("stitch", where(p, 1) + ": index header needs file,crs,gt0..gt5");
+  std::map<std::string, IndexRow> out;
+  for (std::size_t i = 1; i < lines.size(); ++i) {
+    if (trim(lines[i]).empty()) continue;
+    const auto f = split(lines[i], ',');
+    if (f.size() != head.size()) throw Error("stitch", where(p, i + 1) + ": field count differs from the header");
+    IndexRow r;
+    r.crs = std::string(trim(f[col["crs"]]));
+    for (int k = 0; k < 6; ++k)
+      r.gt[k] = parseDouble(trim(f[col["gt" + std::to_string(k)]]), "stitch", where(p, i + 1) + ": gt" + std::to_string(k));
+    out[std::string(trim(f[col["file"]]))] = r;
+  }
+  return out;
+}
+
+}  // namespace
+
+void StitchOptions::check() const {
+  if (!fs::is_directory(input)) throw Error("stitch", "input " + input.string() + ": not a folder");
+  if (output.empty()) throw Error("stitch", "-o/--output is required");
+  if (blend != "last" && blend != "first" && blend != "feather")
+    throw Error("stitch", "--blend must be last, first or feather");
+  if (!pattern.empty() && pattern != "utm-en" && pattern != "static" && pattern != "xyz")
+    throw Error("stitch", "--pattern must be utm-en, static or xyz");
+  if (crop_top < 0 || crop_bottom < 0 || crop_left < 0 || crop_right < 0) throw Error("stitch", "crops must be >= 0 px");
+  if (scale != 1 && scale != 2) throw Error("stitch", "--scale must be 1 or 2");
+  if (!(prior_px > 0)) throw Error("stitch", "--prior must be positive");
+  if (threads < 1) throw Error("stitch", "threads must be >= 1");
+}
+
+std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::string* crs_wkt, std::vector<std::string>* skipped) {
+  initGdal();
+  std::vector<fs::path> files;
+  if (o.recursive) {
+    for (auto& e : fs::recursive_directory_iterator(o.input))
+      if (e.is_regular_file() && isImage(e.path())) files.push_back(e.path());
+  } else {
+    for (auto& e : fs::directory_iterator(o.input))
+      if (e.is_regular_file() && isImage(e.path())) files.push_back(e.path());
+  }
+  if (o.pattern == "xyz" && !o.recursive)  // z/x/y.png lives in sub-folders
+    for (auto& e : fs::recursive_directory_iterator(o.input))
+      if (e.is_regular_file() && isImage(e.path())) files.push_back(e.path());
+  std::sort(files.begin(), files.end());
+  files.erase(std::unique(files.begin(), files.end()), files.end());
+  if (files.empty())
+    throw Error("stitch", "input " + o.input.string() + ": no tiles (.png, .jpg, .tif)" +
+                              (o.recursive ? "" : " (use --recursive for sub-folders)"));
+  std::map<std::string, IndexRow> index;
+  if (!o.index.empty()) index = readIndex(o.index);
+  std::unique_ptr<Crs> common;
+  std::vector<StitchTile> tiles;
+  for (const fs::path& path : files) {
+    StitchTile t;
+    t.path = path;
+    t.name = fs::relative(path, o.input).generic_string();
+    Opened f;
+    clearGdalError();
+    f.ds = static_cast<GDALDataset*>(GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
+    if (!f.ds) {
+      const std::string msg = "tile " + t.name + ": cannot read (" + lastGdalError() + ")";
+      if (!o.skip_bad) throw Error("stitch", msg);
+      skipped->push_back(msg);
+      continue;
+    }
+    const int w = f.ds->GetRasterXSize(), h = f.ds->GetRasterYSize();
+    std::array<double, 6> g{};
+    std::unique_ptr<Crs> crs;
+    const bool has_gt = f.ds->GetGeoTransform(g.data()) == CE_None &&
+                        !(g[0] == 0 && g[1] == 1 && g[2] == 0 && g[3] == 0 && g[4] == 0 && g[5] == 1);
+    if (has_gt) {
+      t.source = "embedded";
+      if (const OGRSpatialReference* srs = f.ds->GetSpatialRef()) {
+        char* wkt = nullptr;
+        srs->exportToWkt(&wkt);
+        crs = std::make_unique<Crs>(Crs::fromWkt(wkt ? wkt : ""));
+        CPLFree(wkt);
+      } else {
+        fs::path prj = path;
+        prj.replace_extension(".prj");
+        if (fs::is_regular_file(prj)) crs = std::make_unique<Crs>(Crs::fromUserInput(prj.string()));
+        else if (!o.src_crs.empty()) crs = std::make_unique<Crs>(Crs::fromUserInput(o.src_crs));
+        else throw Error("stitch", "tile " + t.name + ": world file but no CRS: add a .prj beside it or give --src-crs");
+      }
+    } else if (index.count(t.name) || index.count(path.filename().string())) {
+      const IndexRow& r = index.count(t.name) ? index.at(t.name) : index.at(path.filename().string());
+      g = r.gt;
+      crs = std::make_unique<Crs>(Crs::fromUserInput(r.crs));
+      t.source = "index";
+    } else if (!o.pattern.empty()) {
+      const std::string stem = path.stem().string();
+      t.source = "pattern:" + o.pattern;
+      if (o.pattern == "static") {
+        if (o.zoom < 0) throw Error("stitch", "--pattern static needs --zoom");
+        const auto ll = stem.rfind("satellite_", 0) == 0 ? split(std::string_view(stem).substr(10), '_') : std::vector<std::string_view>{};
+        double lat, lon;
+        if (ll.size() != 2 || !tryParseDouble(ll[0], lat) || !tryParseDouble(ll[1], lon))
+          throw Error("stitch", "tile " + t.name + ": name is not satellite_<lat>_<lon> (--pattern static)");
+        const int sw = w / o.scale, sh = h / o.scale;
+        g = staticMapGeoTransform({lat, lon}, o.zoom, sw, sh, o.scale).toGdal();
+        crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
+      } else if (o.pattern == "xyz") {
+        const auto parts = split(t.name, '/');
+        std::int64_t z, x, y;
+        if (parts.size() < 3 || !tryParseInt(parts[parts.size() - 3], z) || !tryParseInt(parts[parts.size() - 2], x) ||
+            !tryParseInt(stem, y))
+          throw Error("stitch", "tile " + t.name + ": path is not <z>/<x>/<y>.<ext> (--pattern xyz)");
+        const double res = mercatorMetresPerPixel(static_cast<int>(z), 1.0) * 256.0 / w;
+        const Vec2 tl = mercatorFromGlobalPixel({256.0 * x, 256.0 * y}, static_cast<int>(z), 1.0);
+        g = {tl.x, res, 0, tl.y, 0, -res};
+        crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
+      } else {  // utm-en
+        const auto en = split(stem, '_');
+        double e, n;
+        if (en.size() != 2 || !tryParseDouble(en[0], e) || !tryParseDouble(en[1], n))
+          throw Error("stitch", "tile " + t.name + ": name is not <E>_<N> (--pattern utm-en)");
+        if (o.src_crs.empty()) throw Error("stitch", "--pattern utm-en needs --src-crs (e.g. EPSG:32630)");
+        const Crs src = Crs::fromUserInput(o.src_crs);
+        if (o.resolution > 0) {
+          g = {e - 0.5 * w * o.resolution, o.resolution, 0, n + 0.5 * h * o.resolution, 0, -o.resolution};
+          crs = std::make_unique<Crs>(src);
+        } else if (o.zoom >= 0) {
+          const Vec2 m = CrsTransform(src, Crs::fromEpsg(3857)).apply({e, n});
+          const LatLon ll = wgs84FromMercator(m);
+          g = staticMapGeoTransform(ll, o.zoom, w / o.scale, h / o.scale, o.scale).toGdal();
+          crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
+        } else {
+          throw Error("stitch", "--pattern utm-en needs --zoom (Web Mercator images) or --resolution (north-up in --src-crs)");
+        }
+      }
+    } else {
+      throw Error("stitch", "tile " + t.name + ": no georeference: embed one (GeoTIFF), add a world file + .prj, "
+                                               "give --index FILE, or --pattern utm-en|static|xyz");
+    }
+    if (g[2] != 0 || g[4] != 0) throw Error("stitch", "tile " + t.name + ": rotated geotransforms are not supported");
+    if (!common) {
+      common = std::make_unique<Crs>(*crs);
+    } else if (!common->isSame(*crs)) {
+      throw Error("stitch", "tile " + t.name + ": CRS " + crs->name() + " differs from " + common->name() +
+                                " of the first tile (reprojecting mixed CRSs is not supported yet)");
+    }
+    t.crop_x = o.crop_left;
+    t.crop_y = o.crop_top;
+    t.width = w - o.crop_left - o.crop_right;
+    t.height = h - o.crop_top - o.crop_bottom;
+    if (t.width <= 0 || t.height <= 0) throw Error("stitch", "tile " + t.name + ": cropped away entirely");
+    const Affine2 full = Affine2::fromGdal(g);
+    t.gt = GeoTransform(full * Affine2::translation(o.crop_left, o.crop_top));
+    tiles.push_back(std::move(t));
+  }
+  if (tiles.empty()) throw Error("stitch", "input " + o.input.string() + ": no readable tiles");
+  *crs_wkt = common->wkt();
+  // One resolution for all.
+  const auto& a0 = tiles[0].gt.world_from_pixel();
+  for (const auto& t : tiles) {
+    const auto& a = t.gt.world_from_pixel();
+    if (std::abs(a.a() - a0.a()) > 1e-9 * std::abs(a0.a()) || std::abs(a.e() - a0.e()) > 1e-9 * std::abs(a0.e()))
+      throw Error("stitch", "tile " + t.name + ": resolution " + formatDouble(a.a()) + " x " + formatDouble(-a.e()) +
+                                " differs from " + formatDouble(a0.a()) + " x " + formatDouble(-a0.e()) +
+                                " of " + tiles[0].name + " (resampling to a common grid is not supported yet)");
+  }
+  return tiles;
+}
+
+namespace {
+
+struct Grid {
+  double x0, y0, res_x, res_y;  // top-left corner, pixel sizes (> 0)
+  int width, height;
+  Vec2 origin(const StitchTile& t) const {  // tile's (0,0) corner in output px, before corrections
+    const Vec2 p = t.gt.worldFromPixel({0, 0});
+    return {(p.x - x0) / res_x, (y0 - p.y) / res_y};
+  }
+};
+
+Grid makeGrid(const std::vector<StitchTile>& tiles, const std::optional<std::array<double, 4>>& bbox) {
+  const auto& a0 = tiles[0].gt.world_from_pixel();
+  const double rx = a0.a(), ry = -a0.e();
+  const Vec2 t0 = tiles[0].gt.worldFromPixel({0, 0});
+  double minx = 1e300, maxx = -1e300, miny = 1e300, maxy = -1e300;
+  for (const auto& t : tiles) {
+    const Vec2 tl = t.gt.worldFromPixel({0, 0}), br = t.gt.worldFromPixel({double(t.width), double(t.height)});
+    minx = std::min(minx, tl.x);
+    maxx = std::max(maxx, br.x);
+    maxy = std::max(maxy, tl.y);
+    miny = std::min(miny, br.y);
+  }
+  if (bbox) {
+    minx = std::max(minx, (*bbox)[0]);
+    miny = std::max(miny, (*bbox)[1]);
+    maxx = std::min(maxx, (*bbox)[2]);
+    maxy = std::min(maxy, (*bbox)[3]);
+    if (minx >= maxx || miny >= maxy) throw Error("stitch", "--bbox does not meet the tiles");
+  }
+  Grid g;
+  g.res_x = rx;
+  g.res_y = ry;
+  // On the first tile's pixel grid.
+  g.x0 = t0.x + std::floor((minx - t0.x) / rx + 1e-9) * rx;
+  g.y0 = t0.y - std::floor((t0.y - maxy) / ry + 1e-9) * ry;
+  g.width = static_cast<int>(std::ceil((maxx - g.x0) / rx - 1e-9));
+  g.height = static_cast<int>(std::ceil((g.y0 - miny) / ry - 1e-9));
+  return g;
+}
+
+cv::Mat greyOf(const TileData& d) {
+  cv::Mat rgb(d.h, d.w, CV_8UC3, const_cast<std::uint8_t*>(d.rgb.data())), g, f;
+  cv::cvtColor(rgb, g, cv::COLOR_RGB2GRAY);
+  g.convertTo(f, CV_32F);
+  return f;
+}
+
+}  // namespace
+
+std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double, double prior_px, int threads,
+                                json* report, bool chain) {
+  const Grid grid = makeGrid(tiles, std::nullopt);
+  struct Pair {
+    std::size_t a, b;
+    Vec2 d;          // measured c_a - c_b
+    double response;
+  };
+  // Candidate pairs: overlap >= 64 px both ways.
+  std::vector<Vec2> org(tiles.size());
+  for (std::size_t i = 0; i < tiles.size(); ++i) org[i] = grid.origin(tiles[i]);
+  std::vector<std::pair<std::size_t, std::size_t>> cand;
+  for (std::size_t i = 0; i < tiles.size(); ++i)
+    for (std::size_t j = i + 1; j < tiles.size(); ++j) {
+      const double ox = std::min(org[i].x + tiles[i].width, org[j].x + tiles[j].width) - std::max(org[i].x, org[j].x);
+      const double oy = std::min(org[i].y + tiles[i].height, org[j].y + tiles[j].height) - std::max(org[i].y, org[j].y);
+      if (ox >= 64 && oy >= 64) cand.push_back({i, j});
+    }
+  if (chain) {
+    // The seed's way: each tile against its predecessor in a serpentine order only.
+    std::vector<std::pair<std::size_t, std::size_t>> keep;
+    std::vector<std::size_t> order(tiles.size());
+    for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
+    std::sort(order.begin(), order.end(), [&](auto p, auto q) {
+      const long rp = std::lround(org[p].y / 50), rq = std::lround(org[q].y / 50);
+      if (rp != rq) return rp < rq;
+      return (rp % 2 == 0) ? org[p].x < org[q].x : org[p].x > org[q].x;
+    });
+    for (std::size_t k = 1; k < order.size(); ++k) keep.push_back({std::min(order[k - 1], order[k]), std::max(order[k - 1], order[k])});
+    cand = keep;
+  }
+  std::vector<Pair> pairs(cand.size());
+  std::vector<char> ok(cand.size(), 0);
+  std::atomic<std::size_t> next{0};
+  std::mutex cache_m;
+  std::map<std::size_t, cv::Mat> greys;
+  const auto grey = [&](std::size_t i) {
+    {
+      std::lock_guard<std::mutex> lock(cache_m);
+      auto it = greys.find(i);
+      if (it != greys.end()) return it->second;
+    }
+    const auto td = decodeTile(tiles[i]);
+    cv::Mat g = greyOf(*td);
+    std::lock_guard<std::mutex> lock(cache_m);
+    greys[i] = g;
+    return g;
+  };
+  std::exception_ptr error;
+  const auto work = [&] {
+    for (std::size_t k; (k = next++) < cand.size();) {
+      try {
+        const auto [i, j] = cand[k];
+        // Overlap rectangle in output px, rounded inwards; the same rectangle cut from both tiles.
+        const int x0 = static_cast<int>(std::ceil(std::max(org[i].x, org[j].x))) + 2;
+        const int y0 = static_cast<int>(std::ceil(std::max(org[i].y, org[j].y))) + 2;
+        const int x1 = static_cast<int>(std::floor(std::min(org[i].x + tiles[i].width, org[j].x + tiles[j].width))) - 2;
+        const int y1 = static_cast<int>(std::floor(std::min(org[i].y + tiles[i].height, org[j].y + tiles[j].height))) - 2;
+        if (x1 - x0 < 48 || y1 - y0 < 48) continue;
+        const cv::Mat gi = grey(i), gj = grey(j);
+        const auto cut = [&](const cv::Mat& g, Vec2 o_) {
+          // Sub-pixel origins: resample the cut by the fractional offset (bilinear).
+          cv::Mat out;
+          const cv::Matx23d m(1, 0, x0 - o_.x, 0, 1, y0 - o_.y);
+          cv::warpAffine(g, out, m, cv::Size(x1 - x0, y1 - y0), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_REPLICATE);
+          return out;
+        };
+        const cv::Mat A = cut(gi, org[i]), B = cut(gj, org[j]);
+        cv::Mat win;
+        cv::createHanningWindow(win, A.size(), CV_32F);
+        double response = 0;
+        const cv::Point2d s = cv::phaseCorrelate(A, B, win, &response);
+        // B's content appears moved by s relative to A: s = (-c_j) - (-c_i) = c_i - c_j.
+        pairs[k] = {i, j, {s.x, s.y}, response};
+        ok[k] = 1;
+      } catch (...) {
+        error = std::current_exception();
+        return;
+      }
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < threads; ++t) pool.emplace_back(work);
+  work();
+  for (auto& th : pool) th.join();
+  if (error) std::rethrow_exception(error);
+  std::vector<Pair> good;
+  for (std::size_t k = 0; k < pairs.size(); ++k)
+    if (ok[k] && pairs[k].response > 0.02) good.push_back(pairs[k]);
+
+  // Robust least squares: minimise sum_w w_ab |c_a - c_b - d_ab|^2 + sum_i |c_i|^2 / prior^2.
+  // Conjugate gradients on the (sparse) normal equations, x and y separately; Huber IRLS.
+  const std::size_t n = tiles.size();
+  std::vector<Vec2> c(n, {0, 0});
+  std::vector<double> w(good.size());
+  for (std::size_t k = 0; k < good.size(); ++k) w[k] = std::min(1.0, good[k].response * 4);
+  const double lambda = 1.0 / (prior_px * prior_px);
+  const auto solve = [&](int axis) {
+    std::vector<double> x(n, 0.0), r(n), p(n), ap(n), b(n, 0.0);
+    for (std::size_t k = 0; k < good.size(); ++k) {
+      const double d = axis == 0 ? good[k].d.x : good[k].d.y;
+      b[good[k].a] += w[k] * d;
+      b[good[k].b] -= w[k] * d;
+    }
+    const auto mul = [&](const std::vector<double>& v, std::vector<double>& out) {
+      for (std::size_t i = 0; i < n; ++i) out[i] = lambda * v[i];
+      for (std::size_t k = 0; k < good.size(); ++k) {
+        const double diff = w[k] * (v[good[k].a] - v[good[k].b]);
+        out[good[k].a] += diff;
+        out[good[k].b] -= diff;
+      }
+    };
+    for (std::size_t i = 0; i < n; ++i) x[i] = axis == 0 ? c[i].x : c[i].y;
+    mul(x, ap);
+    double rr = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      r[i] = b[i] - ap[i];
+      p[i] = r[i];
+      rr += r[i] * r[i];
+    }
+    for (int it = 0; it < 2000 && rr > 1e-20; ++it) {
+      mul(p, ap);
+      double pap = 0;
+      for (std::size_t i = 0; i < n; ++i) pap += p[i] * ap[i];
+      const double alpha = rr / pap;
+      double rr2 = 0;
+      for (std::size_t i = 0; i < n; ++i) {
+        x[i] += alpha * p[i];
+        r[i] -= alpha * ap[i];
+        rr2 += r[i] * r[i];
+      }
+      for (std::size_t i = 0; i < n; ++i) p[i] = r[i] + rr2 / rr * p[i];
+      rr = rr2;
+    }
+    for (std::size_t i = 0; i < n; ++i) (axis == 0 ? c[i].x : c[i].y) = x[i];
+  };
+  std::vector<double> base_w = w;
+  for (int irls = 0; irls < 6; ++irls) {
+    solve(0);
+    solve(1);
+    for (std::size_t k = 0; k < good.size(); ++k) {
+      const double res = std::hypot(c[good[k].a].x - c[good[k].b].x - good[k].d.x, c[good[k].a].y - c[good[k].b].y - good[k].d.y);
+      w[k] = base_w[k] * (res <= 1.0 ? 1.0 : 1.0 / res);  // Huber, delta = 1 px
+    }
+  }
+  if (report) {
+    std::vector<double> res;
+    for (const auto& pr : good)
+      res.push_back(std::hypot(c[pr.a].x - c[pr.b].x - pr.d.x, c[pr.a].y - c[pr.b].y - pr.d.y));
+    std::sort(res.begin(), res.end());
+    json corr = json::array();
+    for (std::size_t i = 0; i < n; ++i) corr.push_back({{"tile", tiles[i].name}, {"dx_px", c[i].x}, {"dy_px", c[i].y}});
+    (*report) = {{"method", chain ? "serpentine chain" : "all overlapping pairs, robust global least squares"},
+                 {"pairs_candidate", cand.size()},
+                 {"pairs_used", good.size()},
+                 {"prior_px", prior_px},
+                 {"residual_median_px", res.empty() ? 0.0 : res[res.size() / 2]},
+                 {"residual_max_px", res.empty() ? 0.0 : res.back()},
+                 {"corrections", corr}};
+  }
+  return c;
+}
+
+}  // namespace cvml::geo
+
+namespace cvml::geo {
+
+json stitch(const StitchOptions& o) {
+  o.check();
+  initGdal();
+  const auto t_start = std::chrono::steady_clock::now();
+  checkOutputPath(o.output, o.overwrite, "stitch");  // fail before any work
+  checkOutputPath(o.output.string() + ".json", o.overwrite, "stitch");
+  std::string wkt;
+  std::vector<std::string> skipped;
+  std::vector<StitchTile> tiles = discoverTiles(o, &wkt, &skipped);
+  const Grid grid = makeGrid(tiles, o.bbox);
+  const Crs crs = Crs::fromWkt(wkt);
+  log::info("stitch: {} tiles -> {} x {} px, {}", tiles.size(), grid.width, grid.height, crs.name());
+
+  json reg = json::object();
+  std::vector<Vec2> corr(tiles.size(), {0, 0});
+  if (o.register_tiles) {
+    corr = registerTiles(tiles, grid.res_x, o.prior_px, o.threads, &reg);
+    for (std::size_t i = 0; i < tiles.size(); ++i) tiles[i].correction = corr[i];
+  }
+  struct Placed {
+    Vec2 origin;  // output px of the tile's (0,0) corner
+    bool integer;
+  };
+  std::vector<Placed> placed(tiles.size());
+  for (std::size_t i = 0; i < tiles.size(); ++i) {
+    const Vec2 p = grid.origin(tiles[i]) + corr[i];
+    const bool integer = std::abs(p.x - std::round(p.x)) < 1e-6 && std::abs(p.y - std::round(p.y)) < 1e-6;
+    placed[i] = {integer ? Vec2{std::round(p.x), std::round(p.y)} : p, integer};
+  }
+
+  GeoTiffOptions topt = o.tiff;
+  topt.threads = std::max(topt.threads, o.threads);
+  topt.alpha = true;
+  const GeoTransform out_gt = GeoTransform::northUp(grid.x0, grid.y0, grid.res_x, grid.res_y);
+  // A COG is made by GDAL's COG driver from a finished GeoTIFF: write that beside the output first.
+  const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
+  GeoTiffWriter writer(tiff_path, grid.width, grid.height, 4, out_gt, crs, topt, o.overwrite || o.cog, "stitch");
+  TileCache cache(tiles, o);
+  const int strip = 512;
+  const int strips = (grid.height + strip - 1) / strip;
+  Progress progress("stitch", static_cast<std::uint64_t>(strips));
+  std::uint64_t covered = 0;
+  std::mutex covered_m;
+  const auto render = [&](int s, std::vector<std::uint8_t>& out) {
+    const int r0 = s * strip, rows = std::min(strip, grid.height - r0), W = grid.width;
+    out.assign(static_cast<std::size_t>(W) * rows * 4, 0);
+    std::vector<float> acc, wsum;
+    const bool feather = o.blend == "feather";
+    if (feather) {
+      acc.assign(static_cast<std::size_t>(W) * rows * 3, 0.f);
+      wsum.assign(static_cast<std::size_t>(W) * rows, 0.f);
+    }
+    const auto visit = [&](std::size_t i) {
+      const Placed& pl = placed[i];
+      const StitchTile& t = tiles[i];
+      const int ty0 = static_cast<int>(std::floor(pl.origin.y)), ty1 = static_cast<int>(std::ceil(pl.origin.y + t.height));
+      if (ty1 <= r0 || ty0 >= r0 + rows) return;
+      const auto d = cache.get(i);
+      if (!d) return;
+      const int y_lo = std::max(r0, ty0), y_hi = std::min(r0 + rows, ty1);
+      const int x_lo = std::max(0, static_cast<int>(std::floor(pl.origin.x))),
+                x_hi = std::min(W, static_cast<int>(std::ceil(pl.origin.x + t.width)));
+      for (int y = y_lo; y < y_hi; ++y) {
+        std::uint8_t* orow = out.data() + static_cast<std::size_t>(y - r0) * W * 4;
+        for (int x = x_lo; x < x_hi; ++x) {
+          // Tile pixel-centre index of the output pixel centre.
+          const double u = x - pl.origin.x, v = y - pl.origin.y;
+          std::uint8_t px[3];
+          if (pl.integer) {
+            const int iu = static_cast<int>(u), iv = static_cast<int>(v);
+            if (iu < 0 || iv < 0 || iu >= t.width || iv >= t.height) continue;
+            const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
+            if (!d->mask.empty() && !d->mask[k]) continue;
+            std::copy_n(&d->rgb[3 * k], 3, px);
+          } else {
+            if (u < 0 || v < 0 || u > t.width - 1 || v > t.height - 1) continue;
+            const int iu = std::min(static_cast<int>(u), t.width - 2), iv = std::min(static_cast<int>(v), t.height - 2);
+            const double fu = u - iu, fv = v - iv;
+            const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
+            if (!d->mask.empty() && !(d->mask[k] && d->mask[k + 1] && d->mask[k + t.width] && d->mask[k + t.width + 1])) continue;
+            for (int ch = 0; ch < 3; ++ch) {
+              const double top = d->rgb[3 * k + ch] * (1 - fu) + d->rgb[3 * (k + 1) + ch] * fu;
+              const double bot = d->rgb[3 * (k + t.width) + ch] * (1 - fu) + d->rgb[3 * (k + t.width + 1) + ch] * fu;
+              px[ch] = static_cast<std::uint8_t>(std::lround(top * (1 - fv) + bot * fv));
+            }
+          }
+          std::uint8_t* op = orow + 4 * x;
+          if (feather) {
+            // Distance (px) of the sample to the tile's nearest edge.
+            const double wgt = std::max(0.0, std::min({u + 0.5, t.width - 0.5 - u, v + 0.5, t.height - 0.5 - v}));
+            const std::size_t q = static_cast<std::size_t>(y - r0) * W + x;
+            for (int ch = 0; ch < 3; ++ch) acc[3 * q + ch] += static_cast<float>(wgt) * px[ch];
+            wsum[q] += static_cast<float>(wgt);
+            op[3] = 255;
+          } else if (o.blend == "last" || op[3] == 0) {
+            op[0] = px[0];
+            op[1] = px[1];
+            op[2] = px[2];
+            op[3] = 255;
+          }
+        }
+      }
+    };
+    for (std::size_t i = 0; i < tiles.size(); ++i) visit(i);
+    if (feather)
+      for (std::size_t q = 0; q < wsum.size(); ++q)
+        if (wsum[q] > 0)
+          for (int ch = 0; ch < 3; ++ch)
+            out[4 * q + ch] = static_cast<std::uint8_t>(std::min(255.0f, acc[3 * q + ch] / wsum[q] + 0.5f));
+    std::uint64_t c = 0;
+    for (std::size_t q = 3; q < out.size(); q += 4) c += out[q] != 0;
+    std::lock_guard<std::mutex> lock(covered_m);
+    covered += c;
+  };
+  // Strips in parallel batches, written in order.
+  const int batch = std::max(1, o.threads);
+  std::vector<std::vector<std::uint8_t>> bufs(batch);
+  for (int s0 = 0; s0 < strips; s0 += batch) {
+    const int n = std::min(batch, strips - s0);
+    std::exception_ptr error;
+    std::mutex em;
+    std::vector<std::thread> pool;
+    for (int k = 1; k < n; ++k)
+      pool.emplace_back([&, k] {
+        try {
+          render(s0 + k, bufs[k]);
+        } catch (...) {
+          std::lock_guard<std::mutex> lock(em);
+          error = std::current_exception();
+        }
+      });
+    try {
+      render(s0, bufs[0]);
+    } catch (...) {
+      std::lock_guard<std::mutex> lock(em);
+      error = std::current_exception();
+    }
+    for (auto& th : pool) th.join();
+    if (error) std::rethrow_exception(error);
+    for (int k = 0; k < n; ++k) {
+      const int r0 = (s0 + k) * strip;
+      writer.writeRows(r0, std::min(strip, grid.height - r0), bufs[k].data());
+      progress.add();
+    }
+  }
+  if (o.overviews && !o.cog) writer.buildOverviews();
+  writer.close();
+  progress.finish();
+  if (o.cog) {
+    struct Remove {
+      fs::path p;
+      ~Remove() {
+        std::error_code ec;
+        fs::remove(p, ec);
+      }
+    } cleanup{tiff_path};
+    AtomicOutput out(o.output, o.overwrite, "stitch");
+    GDALDataset* src = static_cast<GDALDataset*>(GDALOpen(tiff_path.c_str(), GA_ReadOnly));
+    GDALDriver* cog = GetGDALDriverManager()->GetDriverByName("COG");
+    if (!src || !cog) throw Error("stitch", "COG driver unavailable");
+    CPLStringList co;
+    co.SetNameValue("COMPRESS", o.tiff.compress.c_str());
+    co.SetNameValue("BLOCKSIZE", std::to_string(o.tiff.block_size).c_str());
+    co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
+    if (o.tiff.compress == "DEFLATE" || o.tiff.compress == "ZSTD" || o.tiff.compress == "LZW") co.SetNameValue("PREDICTOR", "YES");
+    co.SetNameValue("BIGTIFF", "IF_SAFER");
+    clearGdalError();
+    GDALDataset* dst = cog->CreateCopy(out.tempPath().c_str(), src, FALSE, co.List(), nullptr, nullptr);
+    GDALClose(src);
+    if (!dst) throwGdalError("stitch", "output " + o.output.string() + ": COG creation failed");
+    GDALClose(dst);
+    out.commit();
+  }
+
+  // Metres per pixel at the centre (geodesic, WGS84).
+  double mpp_x = 0, mpp_y = 0;
+  try {
+    const CrsTransform to_ll(crs, Crs::fromEpsg(4326));
+    const Vec2 c = out_gt.worldFromPixel({grid.width / 2.0, grid.height / 2.0});
+    const Vec2 a = to_ll.apply(c), bx = to_ll.apply(c + Vec2{grid.res_x, 0}), by = to_ll.apply(c + Vec2{0, grid.res_y});
+    const auto& g = GeographicLib::Geodesic::WGS84();
+    g.Inverse(a.y, a.x, bx.y, bx.x, mpp_x);
+    g.Inverse(a.y, a.x, by.y, by.x, mpp_y);
+  } catch (const Error&) {
+  }
+  for (const auto& [i, msg] : cache.bad()) skipped.push_back(msg);
+  json inputs = json::array();
+  for (const auto& t : tiles) inputs.push_back({{"tile", t.name}, {"width", t.width}, {"height", t.height}, {"georeference", t.source}});
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  json report = {{"tool", "cvml-stitch"},
+                 {"output", o.output.string()},
+                 {"inputs", inputs},
+                 {"skipped", skipped},
+                 {"grid", {{"crs", crs.name()}, {"epsg", crs.epsg() ? json(*crs.epsg()) : json(nullptr)}, {"width", grid.width},
+                           {"height", grid.height}, {"geotransform", out_gt.toGdal()},
+                           {"metres_per_pixel_at_centre", {mpp_x, mpp_y}}}},
+                 {"blend", o.blend},
+                 {"registration", reg},
+                 {"coverage", static_cast<double>(covered) / (static_cast<double>(grid.width) * grid.height)},
+                 {"tile_decodes", cache.decodes()},
+                 {"seconds", secs}};
+  writeFileAtomic(o.output.string() + ".json", report.dump(2) + "\n", o.overwrite, "stitch");
+  return report;
+}
+
+}  // namespace cvml::geo

@@ -1,0 +1,324 @@
+// cvml-stitch: GDAL equivalence, registration, feathering, real imagery, bad input.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "cvml/common/error.hpp"
+#include "cvml/common/prng.hpp"
+#include "cvml/common/text.hpp"
+#include "cvml/geo/raster.hpp"
+#include "cvml/geo/stitch.hpp"
+#include "test_support.hpp"
+
+namespace fs = std::filesystem;
+using namespace cvml;
+using namespace cvml::geo;
+using cvml::test::runCommand;
+
+namespace {
+struct Image {
+  int w = 0, h = 0;
+  std::vector<std::uint8_t> rgb, mask;
+  std::array<double, 6> gt{};
+};
+Image load(const fs::path& p) {
+  const RasterReader r(p, "test");
+  Image im;
+  im.w = r.width();
+  im.h = r.height();
+  im.rgb.resize(static_cast<std::size_t>(im.w) * im.h * 3);
+  im.mask.resize(static_cast<std::size_t>(im.w) * im.h);
+  r.readWindow(0, 0, im.w, im.h, im.rgb.data(), im.mask.data());
+  im.gt = r.geoTransform().toGdal();
+  return im;
+}
+
+// Cuts `src` into an n x n grid of overlapping GeoTIFF tiles tile_<r>_<c>.tif; each tile's
+// pixels get `brightness(k)` added (k = tile number), so that the blend order shows.
+void cutTiles(const fs::path& src, const fs::path& dir, int n, int overlap, const std::function<int(int)>& brightness) {
+  fs::create_directories(dir);
+  const Image im = load(src);
+  const RasterReader r(src, "test");
+  const int tw = (im.w + (n - 1) * overlap) / n, th = (im.h + (n - 1) * overlap) / n;
+  int k = 0;
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j < n; ++j, ++k) {
+      // The last row/column of tiles ends on the raster's edge.
+      const int x0 = j == n - 1 ? im.w - tw : j * (tw - overlap), y0 = i == n - 1 ? im.h - th : i * (th - overlap);
+      std::vector<std::uint8_t> buf(static_cast<std::size_t>(tw) * th * 3);
+      for (int y = 0; y < th; ++y)
+        for (int x = 0; x < tw * 3; ++x)
+          buf[static_cast<std::size_t>(y) * tw * 3 + x] = static_cast<std::uint8_t>(
+              std::clamp(im.rgb[(static_cast<std::size_t>(y0 + y) * im.w) * 3 + x0 * 3 + x] + brightness(k), 0, 255));
+      const GeoTransform gt(Affine2::fromGdal(im.gt) * Affine2::translation(x0, y0));
+      GeoTiffWriter wr(dir / ("tile_" + std::to_string(i) + "_" + std::to_string(j) + ".tif"), tw, th, 3, gt, r.crs(), {},
+                       false, "test");
+      wr.writeRows(0, th, buf.data());
+      wr.close();
+    }
+}
+
+double seamEnergy(const Image& im, int n, int overlap) {
+  // Squared horizontal/vertical gradients summed over the 4 px bands around the tile borders.
+  const int tw = (im.w + (n - 1) * overlap) / n, th = (im.h + (n - 1) * overlap) / n;
+  double e = 0;
+  for (int j = 1; j < n; ++j)
+    for (int seam : {j * (tw - overlap), j * (tw - overlap) + overlap - tw + tw}) {
+      for (int y = 0; y < im.h; ++y)
+        for (int x = seam - 2; x < seam + 2; ++x) {
+          const std::size_t a = (static_cast<std::size_t>(y) * im.w + x) * 3;
+          for (int c = 0; c < 3; ++c) e += std::pow(im.rgb[a + 3 + c] - im.rgb[a + c], 2);
+        }
+    }
+  for (int i = 1; i < n; ++i) {
+    const int seam = i * (th - overlap);
+    for (int y = seam - 2; y < seam + 2; ++y)
+      for (int x = 0; x < im.w; ++x) {
+        const std::size_t a = (static_cast<std::size_t>(y) * im.w + x) * 3;
+        for (int c = 0; c < 3; ++c) e += std::pow(im.rgb[a + 3 * im.w + c] - im.rgb[a + c], 2);
+      }
+  }
+  return e;
+}
+
+fs::path worldSubset() {
+  // A 1500 x 1300 piece of the synthetic world as a GeoTIFF (EPSG:3857).
+  const fs::path src = test::synthSmall() / "world/satellite.tif";
+  const auto r = runCommand("gdal_translate -q -srcwin 700 900 1500 1300 " + src.string() + " piece.tif");
+  REQUIRE(r.exit_code == 0);
+  return "piece.tif";
+}
+}  // namespace
+
+TEST_CASE("blend last: identical to gdalbuildvrt + gdal_translate on the same tiles", "[stitch]") {
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 3, 120, [](int k) { return 8 * k - 30; });
+  StitchOptions o;
+  o.input = "tiles";
+  o.output = "ours.tif";
+  o.blend = "last";
+  o.threads = 2;
+  stitch(o);
+  // GDAL: the same files in the same (sorted) order; later sources win in a VRT.
+  std::string files;
+  std::vector<fs::path> sorted;
+  for (auto& e : fs::directory_iterator("tiles")) sorted.push_back(e.path());
+  std::sort(sorted.begin(), sorted.end());
+  for (auto& p : sorted) files += " " + p.string();
+  REQUIRE(runCommand("gdalbuildvrt -q gdal.vrt" + files).exit_code == 0);
+  REQUIRE(runCommand("gdal_translate -q -co TILED=YES -co COMPRESS=DEFLATE gdal.vrt gdal.tif").exit_code == 0);
+  const Image a = load("ours.tif"), b = load("gdal.tif");
+  REQUIRE(a.w == b.w);
+  REQUIRE(a.h == b.h);
+  for (int k = 0; k < 6; ++k) CHECK(std::abs(a.gt[k] - b.gt[k]) <= 1e-9 * std::max(1.0, std::abs(b.gt[k])));
+  CHECK(a.rgb == b.rgb);
+  // Every pixel is covered (alpha 255) and the pieces add up to the original's grid.
+  CHECK(std::all_of(a.mask.begin(), a.mask.end(), [](std::uint8_t m) { return m == 255; }));
+  const Image orig = load(piece);
+  CHECK(orig.gt == a.gt);
+  const auto info = runCommand("gdalinfo ours.tif");
+  CHECK(info.out.find("WGS 84 / Pseudo-Mercator") != std::string::npos);
+  const auto report = nlohmann::json::parse(readFile("ours.tif.json", "t"));
+  CHECK(report["coverage"] == 1.0);
+  CHECK(report["inputs"].size() == 9);
+  CHECK(report["grid"]["metres_per_pixel_at_centre"][0].get<double>() == Approx(0.0924).epsilon(0.01));
+}
+
+TEST_CASE("tiles without brightness changes stitch back to the original exactly", "[stitch]") {
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 4, 64, [](int) { return 0; });
+  for (const char* blend : {"last", "first", "feather"}) {
+    StitchOptions o;
+    o.input = "tiles";
+    o.output = std::string("m_") + blend + ".tif";
+    o.blend = blend;
+    stitch(o);
+    CHECK(load(o.output).rgb == load(piece).rgb);
+  }
+}
+
+TEST_CASE("feathering: seams carry no more gradient energy than last-wins", "[stitch]") {
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 3, 120, [](int k) { return (k % 2 ? 18 : -14) + 3 * k; });
+  StitchOptions o;
+  o.input = "tiles";
+  o.blend = "last";
+  o.output = "last.tif";
+  stitch(o);
+  o.blend = "feather";
+  o.output = "feather.tif";
+  stitch(o);
+  const double e_last = seamEnergy(load("last.tif"), 3, 120), e_feather = seamEnergy(load("feather.tif"), 3, 120);
+  INFO("seam energy last " << e_last << " feather " << e_feather);
+  CHECK(e_feather <= e_last);
+  CHECK(e_feather < 0.8 * e_last);
+}
+
+TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", "[stitch]") {
+  const auto synth = runCommand((test::toolsDir() / "cvml-synth").string() +
+                                " -o mis --parts tiles --schemes utm-en --misregister 3 --quiet --threads 2");
+  REQUIRE(synth.exit_code == 0);
+  StitchOptions o;
+  o.input = "mis/tiles/utm-en";
+  o.output = "reg.tif";
+  o.pattern = "utm-en";
+  o.src_crs = "EPSG:32630";
+  o.zoom = 20;
+  o.register_tiles = true;
+  o.threads = 2;
+  const auto rep = stitch(o);
+  std::map<std::string, Vec2> truth;
+  const auto lines = readLines("mis/tiles/utm-en/truth.csv", "t");
+  for (std::size_t i = 1; i < lines.size(); ++i) {
+    const auto f = split(lines[i], ',');
+    truth[std::string(f[0])] = {parseDouble(f[10], "t", "sx"), parseDouble(f[11], "t", "sy")};
+  }
+  const auto& corr = rep["registration"]["corrections"];
+  REQUIRE(corr.size() == truth.size());
+  // A common translation of all tiles is not observable from content: compare after removing it.
+  Vec2 mean{0, 0};
+  for (const auto& c : corr) mean = mean + (1.0 / corr.size()) * (Vec2{c["dx_px"], c["dy_px"]} - truth.at(c["tile"]));
+  double sum2 = 0, sum2_none = 0;
+  for (const auto& c : corr) {
+    const Vec2 t = truth.at(c["tile"]);
+    const Vec2 e = Vec2{c["dx_px"], c["dy_px"]} - t - mean;
+    sum2 += e.x * e.x + e.y * e.y;
+    sum2_none += t.x * t.x + t.y * t.y;
+  }
+  const double rms = std::sqrt(sum2 / (2 * corr.size()));
+  INFO("RMS " << rms << " px (unregistered " << std::sqrt(sum2_none / (2 * corr.size())) << ")");
+  CHECK(rms <= 0.5);
+  CHECK(rep["registration"]["pairs_used"].get<int>() > 100);
+}
+
+TEST_CASE("utm-en names: mosaic georeference agrees with PROJ's cs2cs within 1 cm", "[stitch]") {
+  StitchOptions o;
+  o.input = test::synthSmall() / "tiles/utm-en";
+  o.output = "utm.tif";
+  o.pattern = "utm-en";
+  o.src_crs = "EPSG:32630";
+  o.zoom = 20;
+  o.blend = "last";
+  const auto rep = stitch(o);
+  // The first tile (sorted names) is centred on its UTM name; our grid is on its pixel grid.
+  std::vector<fs::path> names;
+  for (auto& e : fs::directory_iterator(o.input))
+    if (e.path().extension() == ".png") names.push_back(e.path());
+  std::sort(names.begin(), names.end());
+  const std::string stem = names[0].stem().string();
+  const auto en = split(stem, '_');
+  const auto cs = runCommand("echo " + std::string(en[0]) + " " + std::string(en[1]) + " | cs2cs -f %.6f EPSG:32630 EPSG:3857");
+  REQUIRE(cs.exit_code == 0);
+  const auto xy = splitWhitespace(cs.out);
+  const double cx = parseDouble(xy[0], "t", "x"), cy = parseDouble(xy[1], "t", "y");
+  const auto gt = rep["grid"]["geotransform"];
+  const double res = gt[1].get<double>();
+  // Tile centre = (300, 300) px from its corner; its corner sits an integer number of px from ours.
+  const double kx = (cx - 300 * res - gt[0].get<double>()) / res, ky = (gt[3].get<double>() - (cy + 300 * res)) / res;
+  CHECK(std::abs(kx - std::round(kx)) * res <= 0.01);
+  CHECK(std::abs(ky - std::round(ky)) * res <= 0.01);
+  CHECK(runCommand("gdalinfo utm.tif").out.find("Pseudo-Mercator") != std::string::npos);
+}
+
+TEST_CASE("real aerial and Landsat GeoTIFFs cut into tiles stitch back identically", "[stitch][real]") {
+  // Debian ships them in r-cran-rgdal / r-cran-stars; fetched with apt-get download + dpkg-deb -x.
+  const fs::path cache = fs::path(CVML_TEST_CACHE_DIR) / "debian-rasters";
+  const auto fetch = [&](const std::string& pkg, const std::string& inner) -> fs::path {
+    const fs::path dst = cache / pkg;
+    const fs::path file = dst / inner;
+    if (!fs::exists(file)) {
+      fs::create_directories(dst);
+      runCommand("cd " + dst.string() + " && apt-get download " + pkg + " >/dev/null 2>&1 && dpkg-deb -x " + pkg +
+                 "_*.deb x >/dev/null 2>&1");
+      const auto found = runCommand("find " + dst.string() + "/x -path '*" + inner + "' | head -1");
+      if (!trim(found.out).empty()) {
+        fs::create_directories(file.parent_path());
+        fs::copy_file(std::string(trim(found.out)), file, fs::copy_options::overwrite_existing);
+      }
+    }
+    return fs::exists(file) ? file : fs::path();
+  };
+  int checked = 0;
+  for (const auto& [pkg, inner] : std::vector<std::pair<std::string, std::string>>{{"r-cran-rgdal", "pictures/SP27GTIF.TIF"},
+                                                                                  {"r-cran-stars", "tif/L7_ETMs.tif"}}) {
+    const fs::path src = fetch(pkg, inner);
+    if (src.empty()) {
+      WARN(pkg << " could not be downloaded: skipped");
+      continue;
+    }
+    INFO(src.string());
+    // 8-bit RGB (or grey) copy of the first bands, as the tiles' source.
+    const std::string rgb = "src_" + std::to_string(checked) + ".tif";
+    const auto bands = runCommand("gdalinfo " + src.string() + " | grep -c '^Band '");
+    const int nb = std::atoi(bands.out.c_str());
+    const std::string sel = nb >= 3 ? "-b 1 -b 2 -b 3" : "-b 1";
+    REQUIRE(runCommand("gdal_translate -q -ot Byte " + sel + " " + src.string() + " " + rgb).exit_code == 0);
+    const std::string dir = "real_tiles_" + std::to_string(checked);
+    cutTiles(rgb, dir, 3, 37, [](int) { return 0; });
+    StitchOptions o;
+    o.input = dir;
+    o.output = "real_" + std::to_string(checked) + ".tif";
+    o.blend = "feather";
+    stitch(o);
+    const Image a = load(o.output), b = load(rgb);
+    CHECK(a.gt == b.gt);
+    CHECK(a.rgb == b.rgb);
+    ++checked;
+  }
+  if (checked == 0) WARN("no real rasters available offline");
+}
+
+TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch]") {
+  const std::string tool = (test::toolsDir() / "cvml-stitch").string();
+  const auto lines = [](const std::string& s) { return std::count(s.begin(), s.end(), '\n'); };
+  fs::create_directories("empty");
+  auto r = runCommand(tool + " empty -o o.tif");
+  CHECK(r.exit_code == 1);
+  CHECK(lines(r.err) == 1);
+  CHECK(r.err.find("no tiles") != std::string::npos);
+  // No georeference and no pattern.
+  fs::create_directories("plain");
+  fs::copy_file(test::synthSmall() / "tiles/xyz/20" / fs::directory_iterator(test::synthSmall() / "tiles/xyz/20")->path().filename() /
+                    fs::directory_iterator(*fs::directory_iterator(test::synthSmall() / "tiles/xyz/20"))->path().filename(),
+                "plain/a.png");
+  r = runCommand(tool + " plain -o o.tif");
+  CHECK(r.exit_code == 1);
+  CHECK(r.err.find("tile a.png: no georeference: embed one (GeoTIFF), add a world file + .prj, give --index FILE, or --pattern") !=
+        std::string::npos);
+  // A corrupt tile is named; --skip-bad carries on and lists it.
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 2, 40, [](int) { return 0; });
+  std::ofstream("tiles/tile_9_9.tif") << "this is not a TIFF";
+  r = runCommand(tool + " tiles -o o.tif");
+  CHECK(r.exit_code == 1);
+  CHECK(lines(r.err) == 1);
+  CHECK(r.err.find("tile tile_9_9.tif: cannot read") != std::string::npos);
+  r = runCommand(tool + " tiles -o skip.tif --skip-bad --quiet");
+  CHECK(r.exit_code == 0);
+  CHECK(nlohmann::json::parse(readFile("skip.tif.json", "t"))["skipped"].size() == 1);
+  fs::remove("tiles/tile_9_9.tif");
+  // Mixed CRS.
+  REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:4326 tiles/tile_1_1.tif tiles/tile_z.tif").exit_code == 0);
+  r = runCommand(tool + " tiles -o o.tif");
+  CHECK(r.exit_code == 1);
+  CHECK(r.err.find("differs from WGS 84 / Pseudo-Mercator") != std::string::npos);
+  fs::remove("tiles/tile_z.tif");
+  // Unwritable output: fails before any work.
+  r = runCommand(tool + " tiles -o no/such/dir/o.tif");
+  CHECK(r.exit_code == 1);
+  CHECK(r.err == "cvml-stitch: stitch: output no/such/dir/o.tif: folder no/such/dir does not exist\n");
+  // Existing output without --overwrite.
+  r = runCommand(tool + " tiles -o skip.tif");
+  CHECK(r.exit_code == 1);
+  CHECK(r.err.find("already exists (use --overwrite") != std::string::npos);
+  CHECK_FALSE(fs::exists("o.tif"));
+  CHECK_FALSE(fs::exists("o.tif.json"));
+  for (auto& e : fs::directory_iterator(".")) CHECK(e.path().filename().string().find("cvml-tmp") == std::string::npos);
+  CHECK(runCommand(tool + " tiles -o m.tif --overwrite --quiet").exit_code == 0);
+}

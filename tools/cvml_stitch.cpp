@@ -1,0 +1,64 @@
+// cvml-stitch: raw satellite tiles -> one continuous, georeferenced, seamless GeoTIFF.
+#include <algorithm>
+
+#include "cvml/common/error.hpp"
+#include "cvml/common/log.hpp"
+#include "cvml/geo/stitch.hpp"
+#include "cvml/tools/cli.hpp"
+
+using namespace cvml;
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "Stitches raw satellite tiles into one tiled, compressed, georeferenced GeoTIFF (+ a JSON report\n"
+      "beside it). Georeference per tile: embedded GeoTIFF / world file, --index CSV, or a name --pattern.\n\n"
+      "Examples:\n"
+      "  cvml-stitch tiles/ -o mosaic.tif                                   # GeoTIFF or world-file tiles\n"
+      "  cvml-stitch tiles/ --pattern utm-en --src-crs EPSG:32630 --zoom 20 --register -o oxford.tif\n"
+      "  cvml-stitch tiles/ --pattern static --zoom 20 --crop-bottom 22 -o m.tif\n"
+      "  cvml-stitch tiles/ --pattern xyz --blend last --compress zstd --cog -o m.tif\n"
+      "  cvml-stitch tiles/ --index truth.csv -o m.tif\n",
+      "cvml-stitch"};
+  tools::CommonOptions common;
+  tools::addCommonOptions(app, common, tools::kWithThreads | tools::kWithOverwrite);
+  geo::StitchOptions o;
+  std::string compress = "deflate";
+  std::vector<double> bbox;
+  double max_memory_mb = 1024;
+  app.add_option("input", o.input, "Folder of tiles (.png .jpg .tif)")->required();
+  app.add_option("-o,--output", o.output, "Output GeoTIFF")->required();
+  app.add_flag("--recursive", o.recursive, "Also look in sub-folders");
+  app.add_option("--pattern", o.pattern, "Georeference from names: utm-en, static, xyz")->check(CLI::IsMember({"utm-en", "static", "xyz"}));
+  app.add_option("--src-crs", o.src_crs, "CRS of utm-en names and of world files without .prj (e.g. EPSG:32630)");
+  app.add_option("--resolution", o.resolution, "utm-en: tiles are north-up in --src-crs with this pixel size");
+  app.add_option("--zoom", o.zoom, "static / utm-en: Web Mercator zoom of the images");
+  app.add_option("--scale", o.scale, "Static-Maps scale (1 or 2)")->capture_default_str();
+  app.add_option("--index", o.index, "Sidecar CSV: file,crs,width,height,gt0..gt5 (cvml-synth's truth.csv)");
+  app.add_option("--crop-top", o.crop_top, "Rows removed at the top of each tile");
+  app.add_option("--crop-bottom", o.crop_bottom, "Rows removed at the bottom (a provider's logo strip)");
+  app.add_option("--crop-left", o.crop_left, "Columns removed at the left");
+  app.add_option("--crop-right", o.crop_right, "Columns removed at the right");
+  app.add_option("--bbox", bbox, "xmin ymin xmax ymax in the tiles' CRS")->expected(4);
+  app.add_flag("--register", o.register_tiles, "Refine tile positions by phase correlation + robust global least squares");
+  app.add_option("--prior", o.prior_px, "Registration prior: expected tile offset, px")->capture_default_str();
+  app.add_option("--blend", o.blend, "last (as gdalbuildvrt), first, feather (seamless)")
+      ->check(CLI::IsMember({"last", "first", "feather"}))->capture_default_str();
+  app.add_option("--compress", compress, "deflate, zstd, lzw, jpeg, webp, none")
+      ->check(CLI::IsMember({"deflate", "zstd", "lzw", "jpeg", "webp", "none"}))->capture_default_str();
+  app.add_option("--co", o.tiff.creation_options, "GDAL creation option KEY=VALUE (repeatable)");
+  app.add_flag("--overviews", o.overviews, "Build internal overviews");
+  app.add_flag("--cog", o.cog, "Write a Cloud Optimized GeoTIFF");
+  app.add_option("--max-memory", max_memory_mb, "Decoded-tile cache, MB")->capture_default_str();
+  app.add_flag("--skip-bad", o.skip_bad, "Skip unreadable tiles (listed in the report) instead of failing");
+  return tools::runTool(app, argc, argv, common, [&] {
+    std::transform(compress.begin(), compress.end(), compress.begin(), ::toupper);
+    o.tiff.compress = compress;
+    if (!bbox.empty()) o.bbox = std::array<double, 4>{bbox[0], bbox[1], bbox[2], bbox[3]};
+    o.max_memory = static_cast<std::size_t>(max_memory_mb * 1024 * 1024);
+    o.threads = static_cast<int>(common.threadCount());
+    o.overwrite = common.overwrite;
+    const auto r = geo::stitch(o);
+    log::info("stitch: wrote {} ({} x {} px, coverage {:.1f}%)", o.output.string(), r["grid"]["width"].get<int>(),
+              r["grid"]["height"].get<int>(), 100.0 * r["coverage"].get<double>());
+  });
+}
