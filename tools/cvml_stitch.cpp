@@ -24,7 +24,7 @@ int main(int argc, char** argv) {
   geo::StitchOptions o;
   std::string compress = "deflate";
   std::vector<double> bbox;
-  double max_memory_mb = 1024;
+  double max_memory_mb = 256;
   app.add_option("input", o.input, "Folder of tiles (.png .jpg .tif)")->required();
   app.add_option("-o,--output", o.output, "Output GeoTIFF")->required();
   app.add_flag("--recursive", o.recursive, "Also look in sub-folders");

@@ -56,6 +56,21 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
   auto gt = world_from_pixel.toGdal();
   impl_->ds->SetGeoTransform(gt.data());
   impl_->ds->SetSpatialRef(&crs.ogr());
+  if (o.mask) {
+    CPLSetThreadLocalConfigOption("GDAL_TIFF_INTERNAL_MASK", "YES");
+    const CPLErr err = impl_->ds->CreateMaskBand(GMF_PER_DATASET);
+    CPLSetThreadLocalConfigOption("GDAL_TIFF_INTERNAL_MASK", nullptr);
+    if (err != CE_None) throwGdalError(component, "output " + path.string() + ": cannot create the mask band");
+  }
+}
+
+void GeoTiffWriter::writeMaskRows(int row0, int rows, const std::uint8_t* mask) {
+  if (!impl_->ds) throw Error(impl_->component, "GeoTIFF already closed");
+  clearGdalError();
+  GDALRasterBand* m = impl_->ds->GetRasterBand(1)->GetMaskBand();
+  if (m->RasterIO(GF_Write, 0, row0, width_, rows, const_cast<std::uint8_t*>(mask), width_, rows, GDT_Byte, 1, width_,
+                  nullptr) != CE_None)
+    throwGdalError(impl_->component, "output " + impl_->out.target().string() + ": mask write failed");
 }
 
 GeoTiffWriter::~GeoTiffWriter() = default;

@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cstring>
 #include <cmath>
 #include <exception>
 #include <list>
@@ -118,6 +119,20 @@ class TileCache {
       map_.erase(v);
     }
     return d;
+  }
+  // Drops tiles that end above `row` (output px): strips go top to bottom, they are done.
+  void evictAbove(double row, const std::vector<double>& bottom) {
+    std::lock_guard<std::mutex> lock(m_);
+    for (auto it = lru_.begin(); it != lru_.end();) {
+      if (bottom[*it] <= row) {
+        auto v = map_.find(*it);
+        bytes_ -= v->second.first->rgb.size() + v->second.first->mask.size();
+        map_.erase(v);
+        it = lru_.erase(it);
+      } else {
+        ++it;
+      }
+    }
   }
   std::map<std::size_t, std::string> bad() {
     std::lock_guard<std::mutex> lock(m_);
@@ -561,11 +576,13 @@ json stitch(const StitchOptions& o) {
 
   GeoTiffOptions topt = o.tiff;
   topt.threads = std::max(topt.threads, o.threads);
-  topt.alpha = true;
+  topt.mask = true;  // holes: an internal 1-bit mask (cheaper than a 4th band)
+  // Decoded tiles live in our own cache; GDAL's block cache only needs the blocks in flight.
+  GDALSetCacheMax64(std::min<GIntBig>(GDALGetCacheMax64(), GIntBig{64} << 20));
   const GeoTransform out_gt = GeoTransform::northUp(grid.x0, grid.y0, grid.res_x, grid.res_y);
   // A COG is made by GDAL's COG driver from a finished GeoTIFF: write that beside the output first.
   const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
-  GeoTiffWriter writer(tiff_path, grid.width, grid.height, 4, out_gt, crs, topt, o.overwrite || o.cog, "stitch");
+  GeoTiffWriter writer(tiff_path, grid.width, grid.height, 3, out_gt, crs, topt, o.overwrite || o.cog, "stitch");
   TileCache cache(tiles, o);
   const int strip = 512;
   const int strips = (grid.height + strip - 1) / strip;
@@ -593,6 +610,22 @@ json stitch(const StitchOptions& o) {
                 x_hi = std::min(W, static_cast<int>(std::ceil(pl.origin.x + t.width)));
       for (int y = y_lo; y < y_hi; ++y) {
         std::uint8_t* orow = out.data() + static_cast<std::size_t>(y - r0) * W * 4;
+        if (pl.integer && !feather && d->mask.empty()) {
+          // Whole-row copy: aligned tile, no mask.
+          const int iv = y - static_cast<int>(pl.origin.y);
+          const int u0 = x_lo - static_cast<int>(pl.origin.x);
+          const std::uint8_t* src = &d->rgb[(static_cast<std::size_t>(iv) * t.width + u0) * 3];
+          std::uint8_t* op = orow + 4 * x_lo;
+          const bool last = o.blend == "last";
+          for (int x = x_lo; x < x_hi; ++x, src += 3, op += 4)
+            if (last || op[3] == 0) {
+              op[0] = src[0];
+              op[1] = src[1];
+              op[2] = src[2];
+              op[3] = 255;
+            }
+          continue;
+        }
         for (int x = x_lo; x < x_hi; ++x) {
           // Tile pixel-centre index of the output pixel centre.
           const double u = x - pl.origin.x, v = y - pl.origin.y;
@@ -646,6 +679,9 @@ json stitch(const StitchOptions& o) {
   // Strips in parallel batches, written in order.
   const int batch = std::max(1, o.threads);
   std::vector<std::vector<std::uint8_t>> bufs(batch);
+  std::vector<std::uint8_t> rgb_out, mask_out;
+  std::vector<double> placed_bottom(tiles.size());
+  for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].origin.y + tiles[i].height;
   for (int s0 = 0; s0 < strips; s0 += batch) {
     const int n = std::min(batch, strips - s0);
     std::exception_ptr error;
@@ -669,8 +705,17 @@ json stitch(const StitchOptions& o) {
     for (auto& th : pool) th.join();
     if (error) std::rethrow_exception(error);
     for (int k = 0; k < n; ++k) {
-      const int r0 = (s0 + k) * strip;
-      writer.writeRows(r0, std::min(strip, grid.height - r0), bufs[k].data());
+      const int r0 = (s0 + k) * strip, rows = std::min(strip, grid.height - r0);
+      const std::size_t px = static_cast<std::size_t>(grid.width) * rows;
+      rgb_out.resize(px * 3);
+      mask_out.resize(px);
+      for (std::size_t q = 0; q < px; ++q) {
+        std::memcpy(&rgb_out[3 * q], &bufs[k][4 * q], 3);
+        mask_out[q] = bufs[k][4 * q + 3];
+      }
+      writer.writeRows(r0, rows, rgb_out.data());
+      writer.writeMaskRows(r0, rows, mask_out.data());
+      cache.evictAbove(static_cast<double>(r0 + rows), placed_bottom);
       progress.add();
     }
   }

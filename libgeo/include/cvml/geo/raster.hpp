@@ -22,6 +22,7 @@ struct GeoTiffOptions {
   std::string compress = "DEFLATE";   // DEFLATE | ZSTD | LZW | JPEG | WEBP | NONE
   int predictor = 2;                  // horizontal differencing for DEFLATE/ZSTD/LZW (1 = none)
   bool alpha = false;                 // last band is alpha (EXTRASAMPLES=unassociated alpha)
+  bool mask = false;                  // an internal per-dataset mask band (1 bit, deflated)
   std::vector<std::string> creation_options;  // extra GDAL KEY=VALUE options, applied last
   int threads = 1;                    // GDAL's NUM_THREADS for compression
 };
@@ -44,6 +45,8 @@ class GeoTiffWriter {
   void writeRows(int row0, int rows, const std::uint8_t* pixels);
   // Writes a window (x0, y0, w, h) of interleaved bytes.
   void writeWindow(int x0, int y0, int w, int h, const std::uint8_t* pixels);
+  // Mask rows (0 = nodata, 255 = valid), with GeoTiffOptions::mask.
+  void writeMaskRows(int row0, int rows, const std::uint8_t* mask);
   // Internal overviews (2, 4, 8, ... until < 256 px), "AVERAGE" resampling; before close().
   void buildOverviews();
   // Flushes, closes and renames into place. Without close() the destructor discards the file.

@@ -21,8 +21,9 @@
 // IRLS) so that bad pairs lose their pull. A global translation is not observable from content:
 // the prior keeps the mean correction near zero.
 // Blending: last (later tiles win, as gdalbuildvrt), first, or feather (weights grow with the
-// distance to each tile's edge, so seams vanish). Uncovered pixels: alpha 0.
-// Streaming: strips of output rows; tiles are decoded once into a cache bounded by max_memory.
+// distance to each tile's edge, so seams vanish). Uncovered pixels: 0 in the internal mask band.
+// Streaming: strips of output rows; tiles are decoded once into a cache bounded by max_memory and
+// dropped when the strips have passed them; GDAL's own block cache is capped at 64 MB.
 
 #include <cstdint>
 #include <filesystem>
@@ -56,7 +57,7 @@ struct StitchOptions {
   GeoTiffOptions tiff;
   bool overviews = false;
   bool cog = false;
-  std::size_t max_memory = std::size_t{1} << 30;  // decoded-tile cache, bytes
+  std::size_t max_memory = std::size_t{256} << 20;  // decoded-tile cache, bytes
   int threads = 1;
   bool skip_bad = false;
   void check() const;  // throws cvml::Error("stitch", ...)
