@@ -127,6 +127,7 @@ struct RasterReader::Impl {
   int width = 0, height = 0, bands = 0, block_w = 256, block_h = 256;
   int colour_bands = 3;
   int alpha_band = 0;  // 1-based, 0 = none
+  bool mask_band = false;  // a per-dataset mask band (e.g. cvml-stitch's internal mask)
   bool has_nodata = false;
   double nodata = 0;
   GeoTransform gt;
@@ -210,6 +211,11 @@ struct RasterReader::Impl {
                                                   b->w, nullptr) != CE_None)
         throwGdalError(component, path.string() + ": alpha read failed");
       for (auto& m : b->mask) m = m ? 255 : 0;
+    } else if (mask_band) {
+      if (ds->GetRasterBand(1)->GetMaskBand()->RasterIO(GF_Read, x0, y0, b->w, b->h, b->mask.data(), b->w, b->h, GDT_Byte,
+                                                        1, b->w, nullptr) != CE_None)
+        throwGdalError(component, path.string() + ": mask read failed");
+      for (auto& m : b->mask) m = m ? 255 : 0;
     } else if (has_nodata) {
       const auto nd = static_cast<std::uint8_t>(nodata);
       for (std::size_t i = 0; i < n; ++i)
@@ -253,6 +259,8 @@ RasterReader::RasterReader(const std::filesystem::path& path, const std::string&
   for (int b = 1; b <= impl_->bands; ++b)
     if (ds->GetRasterBand(b)->GetColorInterpretation() == GCI_AlphaBand) impl_->alpha_band = b;
   if (!impl_->alpha_band && impl_->bands == 2) impl_->alpha_band = 2;
+  const int flags = ds->GetRasterBand(1)->GetMaskFlags();
+  impl_->mask_band = !impl_->alpha_band && (flags & GMF_PER_DATASET) && !(flags & (GMF_ALL_VALID | GMF_NODATA | GMF_ALPHA));
   int has = 0;
   impl_->nodata = ds->GetRasterBand(1)->GetNoDataValue(&has);
   impl_->has_nodata = has != 0;
@@ -278,7 +286,7 @@ int RasterReader::width() const { return impl_->width; }
 int RasterReader::height() const { return impl_->height; }
 const GeoTransform& RasterReader::geoTransform() const { return impl_->gt; }
 const Crs& RasterReader::crs() const { return *impl_->crs; }
-bool RasterReader::hasMask() const { return impl_->alpha_band || impl_->has_nodata; }
+bool RasterReader::hasMask() const { return impl_->alpha_band || impl_->mask_band || impl_->has_nodata; }
 
 namespace {
 void parallelBands(int rows, int threads, const std::function<void(int, int)>& fn) {

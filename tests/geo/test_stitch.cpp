@@ -122,6 +122,7 @@ TEST_CASE("blend last: identical to gdalbuildvrt + gdal_translate on the same ti
   CHECK(std::all_of(a.mask.begin(), a.mask.end(), [](std::uint8_t m) { return m == 255; }));
   const Image orig = load(piece);
   CHECK(orig.gt == a.gt);
+  CHECK(RasterReader("ours.tif", "t").hasMask());
   const auto info = runCommand("gdalinfo ours.tif");
   CHECK(info.out.find("WGS 84 / Pseudo-Mercator") != std::string::npos);
   const auto report = nlohmann::json::parse(readFile("ours.tif.json", "t"));
@@ -300,6 +301,7 @@ TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch
   CHECK(lines(r.err) == 1);
   CHECK(r.err.find("tile tile_9_9.tif: cannot read") != std::string::npos);
   r = runCommand(tool + " tiles -o skip.tif --skip-bad --quiet");
+  INFO(r.err);
   CHECK(r.exit_code == 0);
   CHECK(nlohmann::json::parse(readFile("skip.tif.json", "t"))["skipped"].size() == 1);
   fs::remove("tiles/tile_9_9.tif");
@@ -321,4 +323,18 @@ TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch
   CHECK_FALSE(fs::exists("o.tif.json"));
   for (auto& e : fs::directory_iterator(".")) CHECK(e.path().filename().string().find("cvml-tmp") == std::string::npos);
   CHECK(runCommand(tool + " tiles -o m.tif --overwrite --quiet").exit_code == 0);
+}
+
+TEST_CASE("holes stay nodata in the mask band", "[stitch]") {
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 3, 60, [](int) { return 0; });
+  fs::remove("tiles/tile_1_1.tif");  // the middle tile: a hole
+  StitchOptions o;
+  o.input = "tiles";
+  o.output = "holes.tif";
+  const auto rep = stitch(o);
+  CHECK(rep["coverage"].get<double>() < 0.95);
+  const Image im = load("holes.tif");
+  CHECK(im.mask[static_cast<std::size_t>(im.h / 2) * im.w + im.w / 2] == 0);
+  CHECK(im.mask[10] == 255);
 }

@@ -67,8 +67,9 @@ namespace cvml::geo {
 // Decoded blocks go through one LRU cache shared by all threads (bounded by cache_bytes), so a
 // tile of a compressed GeoTIFF is decoded once however many patches overlap it. GDAL handles
 // are pooled: one per concurrently reading thread (GDAL datasets are not thread-safe).
-// Pixels: RGB interleaved. One-band rasters are expanded to grey RGB; a 4th (alpha) band or the
-// nodata value of band 1 defines the validity mask. Outside the raster: black, mask 0.
+// Pixels: RGB interleaved. One-band rasters are expanded to grey RGB; an alpha band, a per-dataset
+// mask band (as cvml-stitch writes) or the nodata value of band 1 defines the validity mask.
+// Outside the raster: black, mask 0.
 class RasterReader {
  public:
   RasterReader(const std::filesystem::path& path, const std::string& component,
