@@ -20,7 +20,8 @@ int main(int argc, char** argv) {
       "  cvml-sample --split robotcar --root synth/robotcar --map synth/world/satellite.tif --resize 512 -o p/\n"
       "  cvml-sample --poses track.gpx --map oxford.tif --mode test -o gpx_patches/\n"
       "  cvml-sample --poses poses.csv --pose-crs EPSG:27700 --yaw-convention compass --map m.tif -o out/\n"
-      "  cvml-sample --split robotcar --root R --map M --mode orientations --splits test1 --dry-run -o o/\n",
+      "  cvml-sample --split robotcar --root R --map M --mode orientations --splits test1 --dry-run -o o/\n"
+      "  cvml-sample --split vigor --root VIGOR --resize 512 -o vigor_512/\n",
       "cvml-sample"};
   tools::CommonOptions common;
   tools::addCommonOptions(app, common, tools::kWithThreads | tools::kWithOverwrite | tools::kWithSeed);
@@ -30,8 +31,13 @@ int main(int argc, char** argv) {
   data::SamplerOptions so;
   int resize = 0;
   bool dry_run = false, manifest_only = false;
-  app.add_option("--split", split, "Dataset layout: robotcar (the seed's lists + yaw under --root)")
-      ->check(CLI::IsMember({"robotcar"}));
+  app.add_option("--split", split, "Dataset layout: robotcar (the seed's lists + yaw under --root) or vigor "
+                                   "(per-city manifests of the VIGOR split files under --root)")
+      ->check(CLI::IsMember({"robotcar", "vigor"}));
+  std::vector<std::string> cities;
+  std::string labels = "corrected";
+  app.add_option("--cities", cities, "VIGOR cities (default: all four)")->delimiter(',');
+  app.add_option("--labels", labels, "VIGOR label files: corrected or original")->check(CLI::IsMember({"corrected", "original"}));
   app.add_option("--root", root, "Folder of the seed's Oxford_split files (with --split robotcar)");
   app.add_option("--splits", splits, "Which RobotCar splits (training, validation, test1, test2, test3)")->delimiter(',');
   app.add_option("--poses", poses, "A pose file instead of --split: .csv (x,y,heading[,ground]), .gpx, or a RobotCar list");
@@ -39,7 +45,7 @@ int main(int argc, char** argv) {
   app.add_option("--yaw-convention", yaw_conv, "Heading convention of a CSV: robotcar, compass, enu")
       ->check(CLI::IsMember({"robotcar", "compass", "enu"}))->capture_default_str();
   app.add_option("--heading-unit", unit, "deg or rad (default: rad for robotcar, deg otherwise)")->check(CLI::IsMember({"deg", "rad"}));
-  app.add_option("--map", map, "The mosaic (GeoTIFF or any GDAL raster with a georeference)")->required();
+  app.add_option("--map", map, "The mosaic (GeoTIFF or any GDAL raster with a georeference); not for --split vigor");
   app.add_option("-o,--output", output, "Output folder (refused if it exists, unless --overwrite)")->required();
   app.add_option("--mode", mode, "train (random offsets), test (50%-overlap grid), orientations (16 rotations); "
                                  "default: train for training, test otherwise")
@@ -59,7 +65,23 @@ int main(int argc, char** argv) {
     so.offset_distribution = offset == "disc" ? data::OffsetDistribution::kDisc : data::OffsetDistribution::kSeed;
     so.seed = common.seed;
     so.check();
-    if (split.empty() == poses.empty()) throw Error("sample", "give either --split robotcar --root DIR or --poses FILE");
+    if (split.empty() == poses.empty()) throw Error("sample", "give either --split robotcar|vigor --root DIR or --poses FILE");
+    if (split == "vigor") {
+      if (root.empty()) throw Error("sample", "--split vigor needs --root");
+      data::VigorSampleJob vj;
+      vj.root = root;
+      vj.output_dir = output;
+      vj.cities = cities;
+      vj.corrected = labels == "corrected";
+      vj.resize = resize;
+      vj.write_images = !(dry_run || manifest_only);
+      vj.overwrite = common.overwrite;
+      vj.threads = static_cast<int>(common.threadCount());
+      const std::size_t n = data::runVigorSampleJob(vj);
+      log::info("sample: vigor: {} panorama-satellite pairs", n);
+      return;
+    }
+    if (map.empty()) throw Error("sample", "--map is required");
     AtomicDirectory out(output, common.overwrite, "sample");
     const auto modeOf = [&](const std::string& s) {
       const std::string m = !mode.empty() ? mode : (s == "training" ? "train" : "test");

@@ -406,7 +406,7 @@ SampleReport runSampleJob(const SampleJob& job) {
     const auto& m = t.g.patch_from_map;
     char sum[24];
     std::snprintf(sum, sizeof sum, "%016llx", static_cast<unsigned long long>(t.checksum));
-    csv += p.ground + "," + t.name + "," + formatDouble(t.g.cam_patch.x) + "," + formatDouble(t.g.cam_patch.y) + "," +
+    csv += csvField(p.ground) + "," + t.name + "," + formatDouble(t.g.cam_patch.x) + "," + formatDouble(t.g.cam_patch.y) + "," +
            formatDouble(t.g.heading_deg) + "," + formatDouble(t.g.mpp) + "," + formatDouble(p.x) + "," + formatDouble(p.y) +
            "," + formatDouble(t.g.cam_map.x) + "," + formatDouble(t.g.cam_map.y) + "," + formatDouble(m.a()) + "," +
            formatDouble(m.b()) + "," + formatDouble(m.c()) + "," + formatDouble(m.d()) + "," + formatDouble(m.e()) + "," +
@@ -430,6 +430,89 @@ SampleReport runSampleJob(const SampleJob& job) {
   writeFileAtomic(tmp / "report.json", rep.dump(2) + "\n", false, "sample");
   out_dir.commit();
   return report;
+}
+
+}  // namespace cvml::data
+
+#include "cvml/data/vigor.hpp"
+
+namespace cvml::data {
+
+std::size_t runVigorSampleJob(const VigorSampleJob& job) {
+  std::vector<std::string> cities = job.cities;
+  if (cities.empty())
+    for (const auto& c : vigorCities()) cities.push_back(c.name);
+  if (job.resize < 0 || job.resize > 4096) throw Error("sample", "--resize must be in [0, 4096]");
+  const fs::path splits = fs::is_directory(job.root / "splits") ? job.root / "splits" : job.root;
+  AtomicDirectory out(job.output_dir, job.overwrite, "sample");
+  cv::setNumThreads(1);
+  const std::string suffix = job.corrected ? "__corrected" : "";
+  std::size_t rows = 0;
+  for (const std::string& city : cities) {
+    const VigorCity* info = findVigorCity(city);
+    if (!info) throw Error("sample", "unknown VIGOR city '" + city + "'");
+    const double mpp = job.corrected ? info->metres_per_pixel : kVigorOriginalMetresPerPixel;
+    std::vector<VigorLine> lines;
+    const fs::path all = splits / city / ("pano_label_balanced" + suffix + ".txt");
+    if (fs::is_regular_file(all)) {
+      lines = readVigorSplitFile(all);
+    } else {
+      for (const char* part : {"same_area_balanced_train", "same_area_balanced_test"}) {
+        const fs::path p = splits / city / (std::string(part) + suffix + ".txt");
+        if (!fs::is_regular_file(p)) throw Error("sample", "city " + city + ": " + p.string() + " not found");
+        const auto l = readVigorSplitFile(p);
+        lines.insert(lines.end(), l.begin(), l.end());
+      }
+    }
+    const double s = job.resize > 0 ? job.resize / static_cast<double>(kVigorSatelliteSizePx) : 1.0;
+    std::string csv = "panorama,satellite,kind,cam_x,cam_y,mpp\n";
+    std::vector<std::string> sats;
+    for (const VigorLine& l : lines)
+      for (int k = 0; k < 4; ++k) {
+        const auto& p = l.pairs[k];
+        const geo::Vec2 cam = panoPixelInSatellite(p);
+        csv += csvField(l.panorama) + "," + csvField(p.satellite) + "," + (k == 0 ? "positive" : "semi_positive") + "," +
+               formatDouble(cam.x * s) + "," + formatDouble(cam.y * s) + "," + formatDouble(mpp / s) + "\n";
+        sats.push_back(p.satellite);
+        ++rows;
+      }
+    fs::create_directories(out.tempPath() / city);
+    writeFileAtomic(out.tempPath() / city / "manifest.csv", csv, false, "sample");
+    if (job.write_images && job.resize > 0) {
+      std::sort(sats.begin(), sats.end());
+      sats.erase(std::unique(sats.begin(), sats.end()), sats.end());
+      fs::create_directories(out.tempPath() / city / "satellite");
+      std::atomic<std::size_t> next{0};
+      std::exception_ptr error;
+      std::mutex em;
+      Progress progress("sample vigor " + city, sats.size());
+      const auto work = [&] {
+        for (std::size_t i; (i = next++) < sats.size();) {
+          try {
+            const fs::path src = job.root / city / "satellite" / sats[i];
+            const cv::Mat img = cv::imread(src.string(), cv::IMREAD_COLOR);
+            if (img.empty()) throw Error("sample", src.string() + ": cannot read the satellite image");
+            cv::Mat small;
+            cv::resize(img, small, cv::Size(job.resize, job.resize), 0, 0, cv::INTER_AREA);
+            if (!cv::imwrite((out.tempPath() / city / "satellite" / sats[i]).string(), small))
+              throw Error("sample", (job.output_dir / city / "satellite" / sats[i]).string() + ": cannot write");
+            progress.add();
+          } catch (...) {
+            std::lock_guard<std::mutex> lock(em);
+            if (!error) error = std::current_exception();
+            return;
+          }
+        }
+      };
+      std::vector<std::thread> pool;
+      for (int t = 1; t < std::max(1, job.threads); ++t) pool.emplace_back(work);
+      work();
+      for (auto& th : pool) th.join();
+      if (error) std::rethrow_exception(error);
+    }
+  }
+  out.commit();
+  return rows;
 }
 
 }  // namespace cvml::data

@@ -223,7 +223,7 @@ void writePart(const fs::path& dir, const std::string& rel, const Part& part, Sa
     const int n = kinds == SampleKinds::kAll ? 4 : 1;
     for (int k = 0; k < n; ++k) {
       const auto& p = s.line->pairs[k];
-      samples += s.line->panorama + "," + p.satellite + "," + (k == 0 ? "positive" : "semi_positive") +
+      samples += csvField(s.line->panorama) + "," + csvField(p.satellite) + "," + (k == 0 ? "positive" : "semi_positive") +
                  "," + formatDouble(p.r) + "," + formatDouble(p.c) + "," + s.city + "\n";
     }
   }

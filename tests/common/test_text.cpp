@@ -60,3 +60,15 @@ TEST_CASE("readLines drops CR and the final newline", "[text]") {
   CHECK_THROWS_WITH(cvml::readLines("missing.txt", "t"),
                     "t: missing.txt: cannot open: No such file or directory");
 }
+
+TEST_CASE("CSV fields with commas are quoted and read back", "[text]") {
+  const std::string pano = "XG6c328wOughEQGYixsp9H,40.749866,-73.981900,.jpg";
+  CHECK(cvml::csvField(pano) == "\"" + pano + "\"");
+  CHECK(cvml::csvField("plain") == "plain");
+  CHECK(cvml::csvField("a\"b") == "\"a\"\"b\"");
+  const auto f = cvml::splitCsvLine(cvml::csvField(pano) + ",x.png," + cvml::csvField("a\"b"));
+  REQUIRE(f.size() == 3);
+  CHECK(f[0] == pano);
+  CHECK(f[1] == "x.png");
+  CHECK(f[2] == "a\"b");
+}

@@ -136,3 +136,25 @@ TEST_CASE("cvml-sample: GPX and CSV poses", "[cvml-sample]") {
   const auto bad = runCommand(tool() + " --poses p.csv --map " + mapPath().string() + " -o h");
   CHECK(bad.exit_code == 1);
 }
+
+TEST_CASE("cvml-sample --split vigor: per-city manifests, camera pixels, resized images", "[cvml-sample]") {
+  const fs::path root = cvml::test::synthSmall() / "vigor";
+  const auto r = runCommand(tool() + " --split vigor --root " + root.string() + " --resize 320 --cities NewYork,Chicago -o v --quiet");
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const auto lines = cvml::readLines("v/NewYork/manifest.csv", "t");
+  REQUIRE(lines.at(0) == "panorama,satellite,kind,cam_x,cam_y,mpp");
+  const auto split_lines = cvml::readLines(root / "splits/NewYork/pano_label_balanced__corrected.txt", "t");
+  REQUIRE(lines.size() == 1 + 4 * split_lines.size());
+  // Row 1 = the first line's positive: camera at ((320 - c) / 2, (320 + r) / 2) in the 320 px image.
+  const auto f = cvml::splitCsvLine(lines[1]);
+  const auto t = cvml::splitWhitespace(split_lines[0]);
+  REQUIRE(f.size() == 6);
+  CHECK(f[0] == std::string(t[0]));
+  CHECK(f[2] == "positive");
+  CHECK(cvml::parseDouble(f[3], "t", "x") == (320 - cvml::parseDouble(t[3], "t", "c")) / 2);
+  CHECK(cvml::parseDouble(f[4], "t", "y") == (320 + cvml::parseDouble(t[2], "t", "r")) / 2);
+  CHECK(cvml::parseDouble(f[5], "t", "mpp") == Approx(0.113248 * 2));
+  CHECK(fs::exists(fs::path("v/NewYork/satellite") / std::string(t[1])));
+  CHECK_FALSE(fs::exists("v/Seattle"));
+}

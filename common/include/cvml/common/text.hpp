@@ -37,6 +37,12 @@ std::string readFile(const std::filesystem::path& path, std::string_view compone
 // Lines without their '\n' (and a trailing '\r' removed); a final newline adds no empty line.
 std::vector<std::string> readLines(const std::filesystem::path& path, std::string_view component);
 
+// A CSV field (RFC 4180): quoted, with doubled quotes, when it holds a comma, quote or newline
+// (VIGOR's panorama names hold commas); unchanged otherwise.
+std::string csvField(std::string_view s);
+// Splits one CSV line honouring such quotes.
+std::vector<std::string> splitCsvLine(std::string_view line);
+
 // Joins "path:line" for messages.
 std::string where(const std::filesystem::path& path, std::size_t line_number);
 

@@ -130,3 +130,27 @@ inline constexpr const char* kManifestHeader =
     "ground,patch,cam_x,cam_y,heading_deg,mpp,pose_x,pose_y,map_x,map_y,m00,m01,m02,m10,m11,m12,seed,checksum";
 
 }  // namespace cvml::data
+
+namespace cvml::data {
+
+// `cvml-sample --split vigor`: per city, the manifest of every panorama-satellite pair of the
+// VIGOR split files (pano_label_balanced, or the same-area train + test files when absent):
+//   OUT/<City>/manifest.csv  panorama,satellite,kind,cam_x,cam_y,mpp   (RFC 4180 quoting: VIGOR's
+//                            panorama names hold commas)
+// with kind positive|semi_positive, the camera pixel in the (optionally resized) satellite image
+// (pixel-corner frame: x = (320 - c) * s, y = (320 + r) * s with s = resize / 640) and metres per
+// pixel (city m/px / s). With resize > 0 and images, the resized satellite images are written to
+// OUT/<City>/satellite/ (INTER_AREA).
+struct VigorSampleJob {
+  std::filesystem::path root;       // VIGOR folder (<City>/satellite/, splits/<City>/)
+  std::filesystem::path output_dir;
+  std::vector<std::string> cities;  // default: all four
+  bool corrected = true;            // *__corrected.txt labels (per-city m/px) or the original (0.114)
+  int resize = 0;                   // 0 = keep 640 px
+  bool write_images = false;
+  bool overwrite = false;
+  int threads = 1;
+};
+std::size_t runVigorSampleJob(const VigorSampleJob& job);  // returns the number of rows
+
+}  // namespace cvml::data
