@@ -34,8 +34,17 @@ int main(int argc, char** argv) {
   app.add_option("--satellite-time", o.satellite_time, "Appearance preset of satellite renders (sun, colour balance)")
       ->capture_default_str();
   app.add_option("--vigor-cities", o.vigor_cities, "VIGOR cities to synthesise")->delimiter(',');
+  std::vector<int> ground_size;
+  app.add_option("--ground-size", ground_size, "RobotCar ground images W H, px (default 384 288 small, 512 384 otherwise)")
+      ->expected(2);
+  app.add_option("--hfov", o.hfov_deg, "RobotCar camera horizontal field of view, deg (default 80)");
+  app.add_option("--panorama-width", o.panorama_width, "VIGOR panorama width, px (height = width / 2; default 1024 small, 2048 otherwise)");
   return cvml::tools::runTool(app, argc, argv, common, [&] {
     o.anchor = {lat, lon};
+    if (ground_size.size() == 2) {
+      o.pinhole_width = ground_size[0];
+      o.pinhole_height = ground_size[1];
+    }
     o.seed = common.seed;
     o.threads = static_cast<int>(common.threadCount());
     o.overwrite = common.overwrite;

@@ -154,7 +154,12 @@ struct Pose {
 class Writer {
  public:
   Writer(const SynthOptions& o, const fs::path& root)
-      : o_(o), root_(root), preset_(presetFor(o.size)) {}
+      : o_(o), root_(root), preset_(presetFor(o.size)) {
+    if (o.pinhole_width > 0) preset_.pin_w = o.pinhole_width;
+    if (o.pinhole_height > 0) preset_.pin_h = o.pinhole_height;
+    if (o.hfov_deg > 0) preset_.hfov_deg = o.hfov_deg;
+    if (o.panorama_width > 0) preset_.pano_w = o.panorama_width;
+  }
 
   SynthSummary run() {
     const World world = World::generate(mainWorldOptions(o_));
@@ -843,6 +848,11 @@ void SynthOptions::check() const {
   if (static_scale != 1 && static_scale != 2) throw Error("synth", "--static-scale must be 1 or 2");
   if (logo_px < 0 || logo_px > 200) throw Error("synth", "--logo-px must be in [0, 200]");
   if (threads < 1) throw Error("synth", "threads must be >= 1");
+  if (pinhole_width < 0 || pinhole_height < 0 || pinhole_width > 8192 || pinhole_height > 8192)
+    throw Error("synth", "--ground-size must be within 1 .. 8192 px");
+  if (!(hfov_deg == 0 || (hfov_deg > 1 && hfov_deg < 170))) throw Error("synth", "--hfov must be in (1, 170) deg");
+  if (panorama_width < 0 || panorama_width % 2 || panorama_width > 16384)
+    throw Error("synth", "--panorama-width must be even and at most 16384 px");
 }
 
 SynthSummary writeSynthDataset(const SynthOptions& options) {
@@ -872,6 +882,8 @@ SynthSummary writeSynthDataset(const SynthOptions& options) {
                    {"misregister_px", options.misregister_px},
                    {"static_scale", options.static_scale},
                    {"satellite_time", options.satellite_time},
+                   {"pinhole", {options.pinhole_width, options.pinhole_height, options.hfov_deg}},
+                   {"panorama_width", options.panorama_width},
                    {"vigor_cities", options.vigor_cities},
                    {"counts",
                     {{"tiles", summary.tiles},

@@ -46,6 +46,9 @@ struct SynthOptions {
   int static_scale = 1;         // 1 or 2 (scale=2 doubles the pixels, same ground)
   int logo_px = 22;             // height of the provider logo strip at the bottom of static tiles
   int satellite_time = 0;       // Appearance::forTime index of satellite renders
+  int pinhole_width = 0, pinhole_height = 0;  // RobotCar ground images, px (0 = the size's default)
+  double hfov_deg = 0.0;      // their horizontal field of view, deg (0 = default, 80)
+  int panorama_width = 0;     // VIGOR panoramas, px; height = width / 2 (0 = default)
   std::vector<std::string> vigor_cities = {"NewYork", "Seattle", "SanFrancisco", "Chicago"};
   int threads = 1;
   void check() const;  // throws cvml::Error("synth", ...)
