@@ -215,20 +215,24 @@ class Writer {
     summary_.files += 2;
   }
 
+  // The world's corners in UTM: {emin, emax, nmin, nmax}, metres.
+  static std::array<double, 4> utmBox(const World& world, const geo::UtmZone& zone) {
+    std::array<double, 4> b = {1e300, -1e300, 1e300, -1e300};
+    for (Vec2 c : {world.lo(), world.hi(), Vec2{world.lo().x, world.hi().y},
+                   Vec2{world.hi().x, world.lo().y}}) {
+      const auto u = geo::utmFromWgs84(wgs84FromWpx(c), zone);
+      b = {std::min(b[0], u.easting_m), std::max(b[1], u.easting_m), std::min(b[2], u.northing_m),
+           std::max(b[3], u.northing_m)};
+    }
+    return b;
+  }
+
   std::vector<TileJob> utmEnTiles(const World& world, Pcg32& rng) const {
     std::vector<TileJob> jobs;
     const geo::UtmZone zone = utmZone(world);
     const double step = o_.utm_step_m > 0 ? o_.utm_step_m : preset_.utm_step_m;
     // UTM box inside the world, 30 m from its edges (a 600 px tile spans ~55 m).
-    double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;
-    for (Vec2 c : {world.lo(), world.hi(), Vec2{world.lo().x, world.hi().y},
-                   Vec2{world.hi().x, world.lo().y}}) {
-      const auto u = geo::utmFromWgs84(wgs84FromWpx(c), zone);
-      emin = std::min(emin, u.easting_m);
-      emax = std::max(emax, u.easting_m);
-      nmin = std::min(nmin, u.northing_m);
-      nmax = std::max(nmax, u.northing_m);
-    }
+    const auto [emin, emax, nmin, nmax] = utmBox(world, zone);
     const double margin = 32;
     const double e0 = std::ceil((emin + margin) / step) * step,
                  n0 = std::floor((nmax - margin) / step) * step;
@@ -306,15 +310,7 @@ class Writer {
     const geo::UtmZone zone = utmZone(world);
     const double res = 0.1, size_m = 50.0;
     const int px = static_cast<int>(std::lround(size_m / res));
-    double emin = 1e300, emax = -1e300, nmin = 1e300, nmax = -1e300;
-    for (Vec2 c : {world.lo(), world.hi(), Vec2{world.lo().x, world.hi().y},
-                   Vec2{world.hi().x, world.lo().y}}) {
-      const auto u = geo::utmFromWgs84(wgs84FromWpx(c), zone);
-      emin = std::min(emin, u.easting_m);
-      emax = std::max(emax, u.easting_m);
-      nmin = std::min(nmin, u.northing_m);
-      nmax = std::max(nmax, u.northing_m);
-    }
+    const auto [emin, emax, nmin, nmax] = utmBox(world, zone);
     for (double n = std::floor((nmax - 10) / size_m) * size_m; n - size_m >= nmin + 10; n -= size_m)
       for (double e = std::ceil((emin + 10) / size_m) * size_m; e + size_m <= emax - 10;
            e += size_m) {
