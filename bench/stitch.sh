@@ -4,6 +4,7 @@
 # creation options (tiled 512, DEFLATE, PREDICTOR=2) and the same threads, in one run.
 # Prints both throughputs (output Mpx/s), both peak RSS and the ratios.
 # Goal (issue cvml-stitch): >= 1.6x GDAL's throughput at <= half its peak memory.
+# Then registration: cvml's global solve vs the seed's serpentine chain on sigma = 3 px tiles.
 #   bash bench/stitch.sh [WORKDIR] [THREADS]      (after bash setup.sh)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -54,3 +55,6 @@ print(json.dumps({"what": "gdalbuildvrt + gdal_translate", "threads": int(thread
 print(json.dumps({"throughput_ratio_vs_gdal": round(t_gdal / t_cvml, 2), "peak_rss_ratio_vs_gdal": round(rss_cvml / rss_gdal, 2),
                   "goal": ">= 1.6x throughput at <= 0.5x peak RSS"}))
 PY
+[ -f "$work/mis/tiles/utm-en/truth.csv" ] || $bin/cvml-synth -o "$work/mis" --parts tiles --schemes utm-en --misregister 3 \
+  --quiet --threads "$threads"
+$bin/cvml-bench-stitch-register "$work/mis/tiles/utm-en"
