@@ -377,7 +377,7 @@ cv::Mat greyOf(const TileData& d) {
 
 }  // namespace
 
-std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double, double prior_px, int threads,
+std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double prior_px, int threads,
                                 json* report, bool chain) {
   const Grid grid = makeGrid(tiles, std::nullopt);
   struct Pair {
@@ -560,7 +560,7 @@ json stitch(const StitchOptions& o) {
   json reg = json::object();
   std::vector<Vec2> corr(tiles.size(), {0, 0});
   if (o.register_tiles) {
-    corr = registerTiles(tiles, grid.res_x, o.prior_px, o.threads, &reg);
+    corr = registerTiles(tiles, o.prior_px, o.threads, &reg);
     for (std::size_t i = 0; i < tiles.size(); ++i) tiles[i].correction = corr[i];
   }
   struct Placed {

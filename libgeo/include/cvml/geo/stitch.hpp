@@ -78,9 +78,11 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& options, std::string*
                                       std::vector<std::string>* skipped);
 
 // Pairwise phase correlation + global robust least squares. Returns per-tile corrections (output
-// px, to add to the nominal position) and fills `report` with pair and solve statistics.
-std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double resolution, double prior_px,
-                                int threads, nlohmann::json* report, bool chain = false);
+// px, to add to the nominal position) and fills `report` (optional) with pair and solve
+// statistics. chain = true uses only consecutive tiles of a serpentine order, as the seed did
+// (for comparison).
+std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double prior_px, int threads,
+                                nlohmann::json* report, bool chain = false);
 
 // The whole job: writes the mosaic and <output>.json; returns the report.
 nlohmann::json stitch(const StitchOptions& options);
