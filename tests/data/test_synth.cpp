@@ -135,7 +135,8 @@ TEST_CASE("misregistered tiles: content shifted by the recorded offset from the 
   for (std::size_t i = 0; i < rows.size(); i += 9) {
     const TruthRow& r = rows[i];
     // Nominal position from the name: the tile centre is the UTM point <E>_<N>.
-    const auto en = split(r.file.substr(0, r.file.size() - 4), '_');
+    const std::string stem = r.file.substr(0, r.file.size() - 4);
+    const auto en = split(stem, '_');
     const geo::LatLon ll = geo::wgs84FromUtm(geo::parseUtmZone("30U"), parseDouble(en[0], "t", "e"),
                                              parseDouble(en[1], "t", "n"));
     const geo::Vec2 nominal_origin = wpxFromWgs84(ll) - geo::Vec2{300, 300};
