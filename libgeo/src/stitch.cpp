@@ -584,7 +584,9 @@ json stitch(const StitchOptions& o) {
   const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
   GeoTiffWriter writer(tiff_path, grid.width, grid.height, 3, out_gt, crs, topt, o.overwrite || o.cog, "stitch");
   TileCache cache(tiles, o);
-  const int strip = 512;
+  // Strip height: 512 rows (one block row), or 256 for very wide mosaics so that the strips in
+  // flight (RGBA + feather accumulators, ~20 bytes/px each) stay near 128 MB.
+  const int strip = static_cast<double>(grid.width) * 512 * 20 * std::max(1, o.threads) > 128e6 ? 256 : 512;
   const int strips = (grid.height + strip - 1) / strip;
   Progress progress("stitch", static_cast<std::uint64_t>(strips));
   std::uint64_t covered = 0;

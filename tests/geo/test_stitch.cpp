@@ -338,3 +338,23 @@ TEST_CASE("holes stay nodata in the mask band", "[stitch]") {
   CHECK(im.mask[static_cast<std::size_t>(im.h / 2) * im.w + im.w / 2] == 0);
   CHECK(im.mask[10] == 255);
 }
+
+#include <sys/resource.h>
+
+TEST_CASE("Oxford scale: cvml-synth --size oxford tiles stitch with peak RSS <= 1 GB", "[stitch][oxford]") {
+  // ~2250 tiles of 600 x 600 on a 40 m UTM grid over the seed's map area (about 21k x 24k px out).
+  const std::string synth = (test::toolsDir() / "cvml-synth").string();
+  REQUIRE(runCommand(synth + " -o ox --size oxford --parts tiles --schemes utm-en --threads 2 --quiet").exit_code == 0);
+  const std::string stitch_cmd = (test::toolsDir() / "cvml-stitch").string() +
+                                 " ox/tiles/utm-en --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o ox.tif --threads 2 --quiet";
+  REQUIRE(runCommand(stitch_cmd).exit_code == 0);
+  // The largest child so far is the stitcher (cvml-synth streams: ~100 MB).
+  rusage ru{};
+  getrusage(RUSAGE_CHILDREN, &ru);
+  const double peak_mb = ru.ru_maxrss / 1024.0;
+  const auto rep = nlohmann::json::parse(readFile("ox.tif.json", "t"));
+  INFO("peak RSS " << peak_mb << " MB for " << rep["grid"]["width"] << " x " << rep["grid"]["height"] << " px");
+  CHECK(rep["grid"]["width"].get<int>() * static_cast<double>(rep["grid"]["height"].get<int>()) > 4e8);
+  CHECK(peak_mb <= 1024);
+  fs::remove_all("ox");
+}
