@@ -369,10 +369,9 @@ Grid makeGrid(const std::vector<StitchTile>& tiles, const std::optional<std::arr
 }
 
 cv::Mat greyOf(const TileData& d) {
-  cv::Mat rgb(d.h, d.w, CV_8UC3, const_cast<std::uint8_t*>(d.rgb.data())), g, f;
+  cv::Mat rgb(d.h, d.w, CV_8UC3, const_cast<std::uint8_t*>(d.rgb.data())), g;
   cv::cvtColor(rgb, g, cv::COLOR_RGB2GRAY);
-  g.convertTo(f, CV_32F);
-  return f;
+  return g;
 }
 
 }  // namespace
@@ -412,7 +411,11 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
   std::vector<char> ok(cand.size(), 0);
   std::atomic<std::size_t> next{0};
   std::mutex cache_m;
+  // Grey tiles, decoded once and dropped after the last pair that needs them (pairs are handed
+  // out in order), so memory follows the overlap front, not the tile count.
   std::map<std::size_t, cv::Mat> greys;
+  std::vector<std::size_t> last_use(tiles.size(), 0);
+  for (std::size_t k = 0; k < cand.size(); ++k) last_use[cand[k].first] = last_use[cand[k].second] = k;
   const auto grey = [&](std::size_t i) {
     {
       std::lock_guard<std::mutex> lock(cache_m);
@@ -439,9 +442,10 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
         const cv::Mat gi = grey(i), gj = grey(j);
         const auto cut = [&](const cv::Mat& g, Vec2 o_) {
           // Sub-pixel origins: resample the cut by the fractional offset (bilinear).
-          cv::Mat out;
+          cv::Mat f, out;
+          g.convertTo(f, CV_32F);
           const cv::Matx23d m(1, 0, x0 - o_.x, 0, 1, y0 - o_.y);
-          cv::warpAffine(g, out, m, cv::Size(x1 - x0, y1 - y0), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_REPLICATE);
+          cv::warpAffine(f, out, m, cv::Size(x1 - x0, y1 - y0), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_REPLICATE);
           return out;
         };
         const cv::Mat A = cut(gi, org[i]), B = cut(gj, org[j]);
@@ -452,6 +456,9 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
         // B's content appears moved by s relative to A: s = (-c_j) - (-c_i) = c_i - c_j.
         pairs[k] = {i, j, {s.x, s.y}, response};
         ok[k] = 1;
+        std::lock_guard<std::mutex> lock(cache_m);
+        for (std::size_t t : {i, j})
+          if (last_use[t] == k) greys.erase(t);
       } catch (...) {
         error = std::current_exception();
         return;
