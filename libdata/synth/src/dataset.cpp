@@ -240,17 +240,22 @@ class Writer {
       for (double e = e0; e <= emax - margin; e += step) {
         const Vec2 centre = wpxFromWgs84(geo::wgs84FromUtm(zone, e, n));
         const Vec2 shift = shiftDraw(rng);
-        TileJob t;
-        t.rel = "tiles/utm-en/" + formatDouble(e) + "_" + formatDouble(n) + ".png";
-        t.width = t.height = 600;
-        const Vec2 origin = centre - Vec2{300, 300} + shift;
-        t.wpx_from_pixel = geo::Affine2::translation(origin.x, origin.y);
-        t.crs = "EPSG:3857";
-        t.gt = mercGtOfOrigin(origin, 1.0);
-        t.shift = shift;
-        jobs.push_back(t);
+        jobs.push_back(mercatorTile("tiles/utm-en/" + formatDouble(e) + "_" + formatDouble(n) + ".png", 600,
+                                    centre - Vec2{300, 300} + shift, shift));
       }
     return jobs;
+  }
+
+  // A square Web Mercator tile at zoom 20, scale 1, whose pixel (0,0) corner is `origin` (wpx).
+  static TileJob mercatorTile(std::string rel, int size, Vec2 origin, Vec2 shift) {
+    TileJob t;
+    t.rel = std::move(rel);
+    t.width = t.height = size;
+    t.wpx_from_pixel = geo::Affine2::translation(origin.x, origin.y);
+    t.crs = "EPSG:3857";
+    t.gt = mercGtOfOrigin(origin, 1.0);
+    t.shift = shift;
+    return t;
   }
 
   Vec2 shiftDraw(Pcg32& rng) const {
@@ -292,15 +297,8 @@ class Writer {
     for (long long ty = y0; ty < y1; ++ty)
       for (long long tx = x0; tx < x1; ++tx) {
         const Vec2 shift = shiftDraw(rng);
-        TileJob t;
-        t.rel = "tiles/xyz/20/" + std::to_string(tx) + "/" + std::to_string(ty) + ".png";
-        t.width = t.height = 256;
-        const Vec2 origin = Vec2{256.0 * tx, 256.0 * ty} + shift;
-        t.wpx_from_pixel = geo::Affine2::translation(origin.x, origin.y);
-        t.crs = "EPSG:3857";
-        t.gt = mercGtOfOrigin(origin, 1.0);
-        t.shift = shift;
-        jobs.push_back(t);
+        jobs.push_back(mercatorTile("tiles/xyz/20/" + std::to_string(tx) + "/" + std::to_string(ty) + ".png", 256,
+                                    Vec2{256.0 * tx, 256.0 * ty} + shift, shift));
       }
     return jobs;
   }
