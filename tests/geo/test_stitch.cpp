@@ -358,3 +358,37 @@ TEST_CASE("Oxford scale: cvml-synth --size oxford tiles stitch with peak RSS <= 
   CHECK(peak_mb <= 1024);
   fs::remove_all("ox");
 }
+
+TEST_CASE("static-map names and the truth index give the same mosaic; COG with overviews", "[stitch]") {
+  const fs::path tiles = test::synthSmall() / "tiles/static";
+  StitchOptions a;
+  a.input = tiles;
+  a.output = "names.tif";
+  a.pattern = "static";
+  a.zoom = 20;
+  a.crop_bottom = 22;  // the logo strip cvml-synth draws
+  const auto ra = stitch(a);
+  StitchOptions b = a;
+  b.pattern.clear();
+  b.index = tiles / "truth.csv";
+  b.output = "index.tif";
+  const auto rb = stitch(b);
+  for (int k = 0; k < 6; ++k)
+    CHECK(std::abs(ra["grid"]["geotransform"][k].get<double>() - rb["grid"]["geotransform"][k].get<double>()) <= 1e-6);
+  const Image ia = load("names.tif"), ib = load("index.tif");
+  REQUIRE(ia.w == ib.w);
+  std::size_t differ = 0;
+  for (std::size_t i = 0; i < ia.rgb.size(); ++i) differ += std::abs(ia.rgb[i] - ib.rgb[i]) > 1;
+  CHECK(differ <= ia.rgb.size() / 1000);
+  StitchOptions c;
+  c.input = test::synthSmall() / "tiles/xyz";
+  c.recursive = true;
+  c.pattern = "xyz";
+  c.output = "cog.tif";
+  c.cog = true;
+  stitch(c);
+  const auto info = runCommand("gdalinfo cog.tif");
+  CHECK(info.out.find("LAYOUT=COG") != std::string::npos);
+  CHECK(info.out.find("Overviews:") != std::string::npos);
+  CHECK_FALSE(fs::exists("cog.tif.cvml-gtiff.tif"));
+}
