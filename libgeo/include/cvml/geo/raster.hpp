@@ -83,7 +83,7 @@ class RasterReader {
   int height() const;
   const GeoTransform& geoTransform() const;  // world_from_pixel in crs()
   const Crs& crs() const;
-  bool hasMask() const;  // alpha band or nodata value present
+  bool hasMask() const;  // alpha band, per-dataset mask band or nodata value present
 
   // Window [x0, x0 + w) x [y0, y0 + h): rgb gets w*h*3 bytes, mask (optional) w*h bytes
   // (255 = valid). Thread-safe.
@@ -92,7 +92,7 @@ class RasterReader {
   // The whole raster decoded in memory as 4 bytes per pixel (R, G, B, 0; row stride width*4: one
   // 32-bit load per pixel for SIMD kernels), when it fits the cache budget: decoded on the first
   // call (thread-safe; `threads` decode bands of blocks in parallel), nullptr when too large.
-  // The mask is nullptr when the raster has none (every pixel valid).
+  // wholeMask() is nullptr when the raster has no mask (every pixel valid) or before wholeRgbx().
   const std::uint8_t* wholeRgbx(int threads = 1) const;
   const std::uint8_t* wholeMask() const;
 
