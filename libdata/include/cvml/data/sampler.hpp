@@ -33,7 +33,13 @@
 
 namespace cvml::data {
 
-enum class SampleMode { kTrain, kTest, kOrientations };
+enum class SampleMode {
+  kTrain,         // centre = camera - random offset (see SamplerOptions), turned to the heading
+  kTest,          // north-up windows of source_size px centred at map pixels (i, j) * source_size / 2,
+                  // i, j >= 1 (50 % overlap); the closest centre to the camera, turned to the heading
+                  // about itself (the seed's rule: the camera lies in the patch's central half)
+  kOrientations   // centred on the camera, 16 patches with up at k * 22.5 deg clockwise from map-up
+};
 enum class EdgePolicy { kError, kSkip, kPad };
 enum class OffsetDistribution { kSeed, kDisc };
 
