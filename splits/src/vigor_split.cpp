@@ -84,7 +84,6 @@ class Reader {
   void violation(const std::string& msg) {
     if (!o_.lenient) throw Error("split", msg);
     if (warnings_.size() < 1000) warnings_.push_back(msg);
-    ++violations_;
     log::warn("{}", msg);
   }
 
@@ -150,7 +149,6 @@ class Reader {
   std::vector<std::string>& warnings_;
   json& geometry_;
   fs::path split_dir_;
-  std::size_t violations_ = 0;
 };
 
 Part allOf(const std::vector<const CityData*>& cities,

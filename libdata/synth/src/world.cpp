@@ -588,7 +588,6 @@ void World::buildIndex() {
   }
   // Index extends a little beyond the bounds (roads run past the edges).
   const double pad = 256;
-  lo_ = {lo_.x, lo_.y};
   const Vec2 ilo{lo_.x - pad, lo_.y - pad};
   cols_ = static_cast<int>(std::ceil((hi_.x - lo_.x + 2 * pad) / kCellWpx));
   rows_ = static_cast<int>(std::ceil((hi_.y - lo_.y + 2 * pad) / kCellWpx));
