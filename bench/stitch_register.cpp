@@ -22,9 +22,8 @@ int main(int argc, char** argv) {
   o.pattern = "utm-en";
   o.src_crs = "EPSG:32630";
   o.zoom = 20;
-  std::string wkt;
   std::vector<std::string> skipped;
-  const auto tiles = geo::discoverTiles(o, &wkt, &skipped);
+  const auto tiles = geo::discoverTiles(o, &skipped);
   std::map<std::string, geo::Vec2> truth;
   const auto lines = readLines(o.input / "truth.csv", "bench");
   for (std::size_t i = 1; i < lines.size(); ++i) {

@@ -5,6 +5,7 @@ cvml_library(geo geo SOURCES
   src/gdal_support.cpp
   src/raster.cpp
   src/stitch.cpp
+  src/tile_warp.cpp
   src/utm.cpp
   src/web_mercator.cpp)
 target_include_directories(cvml_geo PRIVATE ${GeographicLib_INCLUDE_DIRS})

@@ -17,13 +17,14 @@ int main(int argc, char** argv) {
       "  cvml-stitch tiles/ --pattern utm-en --src-crs EPSG:32630 --zoom 20 --register -o oxford.tif\n"
       "  cvml-stitch tiles/ --pattern static --zoom 20 --crop-bottom 22 -o m.tif\n"
       "  cvml-stitch tiles/ --pattern xyz --blend last --compress zstd --cog -o m.tif\n"
-      "  cvml-stitch tiles/ --index truth.csv -o m.tif\n",
+      "  cvml-stitch tiles/ --index truth.csv -o m.tif\n"
+      "  cvml-stitch utm_tiles/ --dst-crs EPSG:3857 --tr 0.15 --resample cubic -o m.tif  # reprojected (GDAL warper)\n",
       "cvml-stitch"};
   tools::CommonOptions common;
   tools::addCommonOptions(app, common, tools::kWithThreads | tools::kWithOverwrite);
   geo::StitchOptions o;
   std::string compress = "deflate";
-  std::vector<double> bbox;
+  std::vector<double> bbox, tr;
   double max_memory_mb = 256;
   app.add_option("input", o.input, "Folder of tiles (.png .jpg .tif)")->required();
   app.add_option("-o,--output", o.output, "Output GeoTIFF")->required();
@@ -38,7 +39,13 @@ int main(int argc, char** argv) {
   app.add_option("--crop-bottom", o.crop_bottom, "Rows removed at the bottom (a provider's logo strip)");
   app.add_option("--crop-left", o.crop_left, "Columns removed at the left");
   app.add_option("--crop-right", o.crop_right, "Columns removed at the right");
-  app.add_option("--bbox", bbox, "xmin ymin xmax ymax in the tiles' CRS")->expected(4);
+  app.add_option("--bbox", bbox, "xmin ymin xmax ymax in the output CRS (with --tr: exactly gdalwarp's -te grid)")->expected(4);
+  app.add_option("--dst-crs", o.dst_crs, "Output CRS (default: the tiles' common CRS); other tiles are reprojected");
+  app.add_option("--tr", tr, "Output pixel size: XRES [YRES] in output CRS units (default: the tiles' own)")->expected(1, 2);
+  app.add_option("--resample", o.resample,
+                 "Resampling for reprojected/resized tiles: near, bilinear (default), cubic, cubicspline, lanczos, average, ...");
+  app.add_option("--warp-error", o.warp_error_px, "Reprojection approximation error, px (gdalwarp's -et; 0 = exact)")
+      ->capture_default_str();
   app.add_flag("--register", o.register_tiles, "Refine tile positions by phase correlation + robust global least squares");
   app.add_option("--prior", o.prior_px, "Registration prior: expected tile offset, px")->capture_default_str();
   app.add_option("--blend", o.blend, "last (as gdalbuildvrt), first, feather (seamless)")
@@ -53,6 +60,7 @@ int main(int argc, char** argv) {
   return tools::runTool(app, argc, argv, common, [&] {
     std::transform(compress.begin(), compress.end(), compress.begin(), ::toupper);
     o.tiff.compress = compress;
+    if (!tr.empty()) o.tr = std::array<double, 2>{tr[0], tr.size() > 1 ? tr[1] : tr[0]};
     if (!bbox.empty()) o.bbox = std::array<double, 4>{bbox[0], bbox[1], bbox[2], bbox[3]};
     o.max_memory = static_cast<std::size_t>(max_memory_mb * 1024 * 1024);
     o.threads = static_cast<int>(common.threadCount());

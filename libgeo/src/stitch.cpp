@@ -12,6 +12,7 @@
 #include <cstring>
 #include <cmath>
 #include <exception>
+#include <limits>
 #include <list>
 #include <map>
 #include <mutex>
@@ -26,6 +27,7 @@
 #include "cvml/geo/crs.hpp"
 #include "cvml/geo/gdal_support.hpp"
 #include "cvml/geo/web_mercator.hpp"
+#include "tile_warp.hpp"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -191,9 +193,15 @@ void StitchOptions::check() const {
   if (scale != 1 && scale != 2) throw Error("stitch", "--scale must be 1 or 2");
   if (!(prior_px > 0)) throw Error("stitch", "--prior must be positive");
   if (threads < 1) throw Error("stitch", "threads must be >= 1");
+  if (tr && !((*tr)[0] > 0 && (*tr)[1] > 0 && std::isfinite((*tr)[0]) && std::isfinite((*tr)[1])))
+    throw Error("stitch", "--tr must be positive pixel sizes");
+  if (bbox && !((*bbox)[0] < (*bbox)[2] && (*bbox)[1] < (*bbox)[3]))
+    throw Error("stitch", "--bbox must be xmin ymin xmax ymax with xmin < xmax and ymin < ymax");
+  if (!resample.empty()) detail::resampleAlgorithm(resample);
+  if (!(warp_error_px >= 0)) throw Error("stitch", "--warp-error must be >= 0 px");
 }
 
-std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::string* crs_wkt, std::vector<std::string>* skipped) {
+std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::string>* skipped) {
   initGdal();
   std::vector<fs::path> files;
   if (o.recursive) {
@@ -213,7 +221,7 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::string* crs_w
                               (o.recursive ? "" : " (use --recursive for sub-folders)"));
   std::map<std::string, IndexRow> index;
   if (!o.index.empty()) index = readIndex(o.index);
-  std::unique_ptr<Crs> common;
+  std::vector<std::shared_ptr<const Crs>> crss;  // the distinct CRSs met so far
   std::vector<StitchTile> tiles;
   for (const fs::path& path : files) {
     StitchTile t;
@@ -298,11 +306,11 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::string* crs_w
                                                "give --index FILE, or --pattern utm-en|static|xyz");
     }
     if (g[2] != 0 || g[4] != 0) throw Error("stitch", "tile " + t.name + ": rotated geotransforms are not supported");
-    if (!common) {
-      common = std::make_unique<Crs>(*crs);
-    } else if (!common->isSame(*crs)) {
-      throw Error("stitch", "tile " + t.name + ": CRS " + crs->name() + " differs from " + common->name() +
-                                " of the first tile (reprojecting mixed CRSs is not supported yet)");
+    for (const auto& c : crss)
+      if (c->isSame(*crs)) t.crs = c;
+    if (!t.crs) {
+      crss.push_back(std::make_shared<const Crs>(*crs));
+      t.crs = crss.back();
     }
     t.crop_x = o.crop_left;
     t.crop_y = o.crop_top;
@@ -314,58 +322,186 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::string* crs_w
     tiles.push_back(std::move(t));
   }
   if (tiles.empty()) throw Error("stitch", "input " + o.input.string() + ": no readable tiles");
-  *crs_wkt = common->wkt();
-  // One resolution for all.
-  const auto& a0 = tiles[0].gt.world_from_pixel();
-  for (const auto& t : tiles) {
-    const auto& a = t.gt.world_from_pixel();
-    if (std::abs(a.a() - a0.a()) > 1e-9 * std::abs(a0.a()) || std::abs(a.e() - a0.e()) > 1e-9 * std::abs(a0.e()))
-      throw Error("stitch", "tile " + t.name + ": resolution " + formatDouble(a.a()) + " x " + formatDouble(-a.e()) +
-                                " differs from " + formatDouble(a0.a()) + " x " + formatDouble(-a0.e()) +
-                                " of " + tiles[0].name + " (resampling to a common grid is not supported yet)");
-  }
   return tiles;
 }
 
 namespace {
 
-struct Grid {
-  double x0, y0, res_x, res_y;  // top-left corner, pixel sizes (> 0)
-  int width, height;
-  Vec2 origin(const StitchTile& t) const {  // tile's (0,0) corner in output px, before corrections
-    const Vec2 p = t.gt.worldFromPixel({0, 0});
-    return {(p.x - x0) / res_x, (y0 - p.y) / res_y};
+bool sameSize(double a, double b) { return std::abs(a - b) <= 1e-9 * std::abs(b); }
+
+// Output px of each tile's (0,0) corner on the first tile's pixel grid (tile 0 at the origin):
+// the frame registration works in. Every tile must be in tile 0's CRS at its pixel size.
+std::vector<Vec2> relativeOrigins(const std::vector<StitchTile>& tiles) {
+  const auto& a0 = tiles[0].gt.world_from_pixel();
+  const Vec2 t0 = tiles[0].gt.worldFromPixel({0, 0});
+  std::vector<Vec2> org(tiles.size());
+  for (std::size_t i = 0; i < tiles.size(); ++i) {
+    const auto& a = tiles[i].gt.world_from_pixel();
+    if (!tiles[i].crs->isSame(*tiles[0].crs) || !sameSize(a.a(), a0.a()) || !sameSize(a.e(), a0.e()))
+      throw Error("stitch", "--register: tile " + tiles[i].name + " is not in the CRS and pixel size of " + tiles[0].name +
+                                " (register tiles of one grid, then reproject the mosaic)");
+    const Vec2 p = tiles[i].gt.worldFromPixel({0, 0});
+    org[i] = {(p.x - t0.x) / a0.a(), (p.y - t0.y) / a0.e()};
   }
+  return org;
+}
+
+// Where each tile goes on the output grid and how its pixels get there.
+struct Placement {
+  enum Kind { kCopy, kShift, kWarp } kind = kCopy;
+  Vec2 origin;                         // kCopy/kShift: output px of the tile's (0,0) corner
+  int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // footprint in output px, clipped to the grid (may be empty)
+  double margin = 0;                   // kWarp: source px near the tile's edge that the kernel
+                                       // would need pixels beyond it for
+  static const char* name(Kind k) { return k == kCopy ? "copy" : k == kShift ? "shift" : "warp"; }
 };
 
-Grid makeGrid(const std::vector<StitchTile>& tiles, const std::optional<std::array<double, 4>>& bbox) {
-  const auto& a0 = tiles[0].gt.world_from_pixel();
-  const double rx = a0.a(), ry = -a0.e();
-  const Vec2 t0 = tiles[0].gt.worldFromPixel({0, 0});
-  double minx = 1e300, maxx = -1e300, miny = 1e300, maxy = -1e300;
-  for (const auto& t : tiles) {
-    const Vec2 tl = t.gt.worldFromPixel({0, 0}), br = t.gt.worldFromPixel({double(t.width), double(t.height)});
-    minx = std::min(minx, tl.x);
-    maxx = std::max(maxx, br.x);
-    maxy = std::max(maxy, tl.y);
-    miny = std::min(miny, br.y);
+struct Plan {
+  std::shared_ptr<const Crs> crs;
+  double x0 = 0, y0 = 0, res_x = 0, res_y = 0;  // top-left corner; pixel sizes (> 0)
+  int width = 0, height = 0;
+  std::vector<char> direct;                     // tile already in crs at (res_x, res_y)
+  std::vector<detail::WarpSuggestion> suggestion;  // for tiles that are not direct
+  GDALResampleAlg alg = GRA_Bilinear;
+  std::vector<Placement> placed;
+  GeoTransform gt() const { return GeoTransform::northUp(x0, y0, res_x, res_y); }
+};
+
+Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
+  Plan plan;
+  if (!o.dst_crs.empty()) {
+    plan.crs = std::make_shared<const Crs>(Crs::fromUserInput(o.dst_crs));
+  } else {
+    plan.crs = tiles[0].crs;
+    for (const auto& t : tiles)
+      if (t.crs != tiles[0].crs)
+        throw Error("stitch", "tile " + t.name + ": CRS " + t.crs->name() + " differs from " + tiles[0].crs->name() + " of " +
+                                  tiles[0].name + ": give --dst-crs to reproject all tiles onto one grid");
   }
-  if (bbox) {
-    minx = std::max(minx, (*bbox)[0]);
-    miny = std::max(miny, (*bbox)[1]);
-    maxx = std::min(maxx, (*bbox)[2]);
-    maxy = std::min(maxy, (*bbox)[3]);
+  if (!o.resample.empty()) plan.alg = detail::resampleAlgorithm(o.resample);
+  const std::size_t n = tiles.size();
+  std::vector<char> same(n);
+  std::map<const Crs*, bool> same_of;
+  for (std::size_t i = 0; i < n; ++i) {
+    auto it = same_of.find(tiles[i].crs.get());
+    if (it == same_of.end()) it = same_of.emplace(tiles[i].crs.get(), tiles[i].crs->isSame(*plan.crs)).first;
+    same[i] = it->second;
+  }
+  plan.suggestion.resize(n);
+  for (std::size_t i = 0; i < n; ++i)
+    if (!same[i]) plan.suggestion[i] = detail::suggestWarp(tiles[i].width, tiles[i].height, tiles[i].gt, *tiles[i].crs, *plan.crs);
+  // Pixel size.
+  const auto own = [&](std::size_t i) {
+    const auto& a = tiles[i].gt.world_from_pixel();
+    return std::array<double, 2>{a.a(), -a.e()};
+  };
+  if (o.tr) {
+    plan.res_x = (*o.tr)[0];
+    plan.res_y = (*o.tr)[1];
+  } else {
+    // The finest of the tiles already in the output CRS; only when there are none, the finest of
+    // gdalwarp's suggestions for the reprojected ones.
+    const bool any_same = std::any_of(same.begin(), same.end(), [](char c) { return c != 0; });
+    plan.res_x = plan.res_y = 1e300;
+    for (std::size_t i = 0; i < n; ++i) {
+      if (any_same && !same[i]) continue;
+      const auto r = same[i] ? own(i) : std::array<double, 2>{plan.suggestion[i].resolution, plan.suggestion[i].resolution};
+      if (same[i] && same[0] && o.resample.empty()) {
+        const auto r0 = own(0);
+        if (!sameSize(r[0], r0[0]) || !sameSize(r[1], r0[1]))
+          throw Error("stitch", "tile " + tiles[i].name + ": pixel size " + formatDouble(r[0]) + " x " + formatDouble(r[1]) +
+                                    " differs from " + formatDouble(r0[0]) + " x " + formatDouble(r0[1]) + " of " + tiles[0].name +
+                                    ": give --resample METHOD (and --tr) to resample onto one grid");
+      }
+      plan.res_x = std::min(plan.res_x, r[0]);
+      plan.res_y = std::min(plan.res_y, r[1]);
+    }
+  }
+  plan.direct.resize(n);
+  for (std::size_t i = 0; i < n; ++i)
+    plan.direct[i] = same[i] && sameSize(own(i)[0], plan.res_x) && sameSize(own(i)[1], plan.res_y);
+  // Bounds: union of the footprints, cut to --bbox.
+  double minx = 1e300, maxx = -1e300, miny = 1e300, maxy = -1e300;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (same[i]) {
+      const Vec2 tl = tiles[i].gt.worldFromPixel({0, 0});
+      const Vec2 br = tiles[i].gt.worldFromPixel({double(tiles[i].width), double(tiles[i].height)});
+      minx = std::min(minx, tl.x);
+      maxx = std::max(maxx, br.x);
+      maxy = std::max(maxy, tl.y);
+      miny = std::min(miny, br.y);
+    } else {
+      minx = std::min(minx, plan.suggestion[i].min_x);
+      maxx = std::max(maxx, plan.suggestion[i].max_x);
+      miny = std::min(miny, plan.suggestion[i].min_y);
+      maxy = std::max(maxy, plan.suggestion[i].max_y);
+    }
+  }
+  if (o.bbox && o.tr) {  // exactly the asked-for grid, as gdalwarp -te -tr
+    if (minx >= (*o.bbox)[2] || maxx <= (*o.bbox)[0] || miny >= (*o.bbox)[3] || maxy <= (*o.bbox)[1])
+      throw Error("stitch", "--bbox does not meet the tiles");
+    minx = (*o.bbox)[0];
+    miny = (*o.bbox)[1];
+    maxx = (*o.bbox)[2];
+    maxy = (*o.bbox)[3];
+  } else if (o.bbox) {
+    minx = std::max(minx, (*o.bbox)[0]);
+    miny = std::max(miny, (*o.bbox)[1]);
+    maxx = std::min(maxx, (*o.bbox)[2]);
+    maxy = std::min(maxy, (*o.bbox)[3]);
     if (minx >= maxx || miny >= maxy) throw Error("stitch", "--bbox does not meet the tiles");
   }
-  Grid g;
-  g.res_x = rx;
-  g.res_y = ry;
-  // On the first tile's pixel grid.
-  g.x0 = t0.x + std::floor((minx - t0.x) / rx + 1e-9) * rx;
-  g.y0 = t0.y - std::floor((t0.y - maxy) / ry + 1e-9) * ry;
-  g.width = static_cast<int>(std::ceil((maxx - g.x0) / rx - 1e-9));
-  g.height = static_cast<int>(std::ceil((g.y0 - miny) / ry - 1e-9));
-  return g;
+  if (plan.direct[0] && !(o.bbox && o.tr)) {
+    // On the first tile's pixel grid: aligned tiles are copied, never resampled.
+    const Vec2 t0 = tiles[0].gt.worldFromPixel({0, 0});
+    plan.x0 = t0.x + std::floor((minx - t0.x) / plan.res_x + 1e-9) * plan.res_x;
+    plan.y0 = t0.y - std::floor((t0.y - maxy) / plan.res_y + 1e-9) * plan.res_y;
+  } else {
+    plan.x0 = minx;
+    plan.y0 = maxy;
+  }
+  const double w = std::ceil((maxx - plan.x0) / plan.res_x - 1e-9), h = std::ceil((plan.y0 - miny) / plan.res_y - 1e-9);
+  if (!(w >= 1 && h >= 1) || w > 4e9 || h > 4e9 || w > std::numeric_limits<int>::max() || h > std::numeric_limits<int>::max())
+    throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px is not possible (check --tr and --bbox)");
+  plan.width = static_cast<int>(w);
+  plan.height = static_cast<int>(h);
+  return plan;
+}
+
+// Fills plan.placed; corrections (output px) move direct tiles.
+void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vector<Vec2>& corr, const StitchOptions& o) {
+  plan.placed.assign(tiles.size(), {});
+  const bool shift_ok = o.resample.empty() || o.resample == "bilinear";
+  const auto clip = [&](Placement& p, double x0, double y0, double x1, double y1) {
+    p.x0 = std::clamp(static_cast<int>(std::floor(x0)), 0, plan.width);
+    p.y0 = std::clamp(static_cast<int>(std::floor(y0)), 0, plan.height);
+    p.x1 = std::clamp(static_cast<int>(std::ceil(x1)), p.x0, plan.width);
+    p.y1 = std::clamp(static_cast<int>(std::ceil(y1)), p.y0, plan.height);
+  };
+  for (std::size_t i = 0; i < tiles.size(); ++i) {
+    Placement& p = plan.placed[i];
+    const StitchTile& t = tiles[i];
+    if (plan.direct[i]) {
+      const Vec2 tl = t.gt.worldFromPixel({0, 0});
+      const Vec2 q = Vec2{(tl.x - plan.x0) / plan.res_x, (plan.y0 - tl.y) / plan.res_y} + corr[i];
+      const bool integer = std::abs(q.x - std::round(q.x)) < 1e-6 && std::abs(q.y - std::round(q.y)) < 1e-6;
+      if (integer || shift_ok) {
+        p.kind = integer ? Placement::kCopy : Placement::kShift;
+        p.origin = integer ? Vec2{std::round(q.x), std::round(q.y)} : q;
+        clip(p, p.origin.x, p.origin.y, p.origin.x + t.width, p.origin.y + t.height);
+        continue;
+      }
+    }
+    p.kind = Placement::kWarp;
+    const auto s = plan.direct[i] || plan.suggestion[i].resolution == 0
+                       ? detail::suggestWarp(t.width, t.height, t.gt, *t.crs, *plan.crs)
+                       : plan.suggestion[i];
+    clip(p, (s.min_x - plan.x0) / plan.res_x - 2, (plan.y0 - s.max_y) / plan.res_y - 2, (s.max_x - plan.x0) / plan.res_x + 2,
+         (plan.y0 - s.min_y) / plan.res_y + 2);
+    // The kernel widens with down-sampling (output px larger than the tile's), as in GDAL's warper.
+    const double scale = std::max({1.0, plan.res_x / s.resolution, plan.res_y / s.resolution});
+    p.margin = detail::kernelRadius(plan.alg) * scale + 1.0;
+  }
 }
 
 cv::Mat greyOf(const TileData& d) {
@@ -378,15 +514,13 @@ cv::Mat greyOf(const TileData& d) {
 
 std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double prior_px, int threads,
                                 json* report, bool chain) {
-  const Grid grid = makeGrid(tiles, std::nullopt);
   struct Pair {
     std::size_t a, b;
     Vec2 d;          // measured c_a - c_b
     double response;
   };
   // Candidate pairs: overlap >= 64 px both ways.
-  std::vector<Vec2> org(tiles.size());
-  for (std::size_t i = 0; i < tiles.size(); ++i) org[i] = grid.origin(tiles[i]);
+  const std::vector<Vec2> org = relativeOrigins(tiles);
   std::vector<std::pair<std::size_t, std::size_t>> cand;
   for (std::size_t i = 0; i < tiles.size(); ++i)
     for (std::size_t j = i + 1; j < tiles.size(); ++j) {
@@ -557,49 +691,45 @@ json stitch(const StitchOptions& o) {
   const auto t_start = std::chrono::steady_clock::now();
   checkOutputPath(o.output, o.overwrite, "stitch");  // fail before any work
   checkOutputPath(o.output.string() + ".json", o.overwrite, "stitch");
-  std::string wkt;
   std::vector<std::string> skipped;
-  std::vector<StitchTile> tiles = discoverTiles(o, &wkt, &skipped);
-  const Grid grid = makeGrid(tiles, o.bbox);
-  const Crs crs = Crs::fromWkt(wkt);
-  log::info("stitch: {} tiles -> {} x {} px, {}", tiles.size(), grid.width, grid.height, crs.name());
+  std::vector<StitchTile> tiles = discoverTiles(o, &skipped);
+  Plan plan = planGrid(tiles, o);
+  const Crs& crs = *plan.crs;
+  log::info("stitch: {} tiles -> {} x {} px, {}", tiles.size(), plan.width, plan.height, crs.name());
 
   json reg = json::object();
   std::vector<Vec2> corr(tiles.size(), {0, 0});
   if (o.register_tiles) {
+    for (std::size_t i = 0; i < tiles.size(); ++i)
+      if (!plan.direct[i])
+        throw Error("stitch", "--register: tile " + tiles[i].name + " would be reprojected or resampled; register tiles in "
+                                  "the output CRS at their own pixel size, then reproject the mosaic");
     corr = registerTiles(tiles, o.prior_px, o.threads, &reg);
     for (std::size_t i = 0; i < tiles.size(); ++i) tiles[i].correction = corr[i];
   }
-  struct Placed {
-    Vec2 origin;  // output px of the tile's (0,0) corner
-    bool integer;
-  };
-  std::vector<Placed> placed(tiles.size());
-  for (std::size_t i = 0; i < tiles.size(); ++i) {
-    const Vec2 p = grid.origin(tiles[i]) + corr[i];
-    const bool integer = std::abs(p.x - std::round(p.x)) < 1e-6 && std::abs(p.y - std::round(p.y)) < 1e-6;
-    placed[i] = {integer ? Vec2{std::round(p.x), std::round(p.y)} : p, integer};
-  }
+  placeTiles(plan, tiles, corr, o);
+  const std::vector<Placement>& placed = plan.placed;
+  const bool any_warp = std::any_of(placed.begin(), placed.end(), [](const Placement& p) { return p.kind == Placement::kWarp; });
 
   GeoTiffOptions topt = o.tiff;
   topt.threads = std::max(topt.threads, o.threads);
   topt.mask = true;  // holes: an internal 1-bit mask (cheaper than a 4th band)
   // Decoded tiles live in our own cache; GDAL's block cache only needs the blocks in flight.
   GDALSetCacheMax64(std::min<GIntBig>(GDALGetCacheMax64(), GIntBig{64} << 20));
-  const GeoTransform out_gt = GeoTransform::northUp(grid.x0, grid.y0, grid.res_x, grid.res_y);
+  const GeoTransform out_gt = plan.gt();
   // A COG is made by GDAL's COG driver from a finished GeoTIFF: write that beside the output first.
   const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
-  GeoTiffWriter writer(tiff_path, grid.width, grid.height, 3, out_gt, crs, topt, o.overwrite || o.cog, "stitch");
+  GeoTiffWriter writer(tiff_path, plan.width, plan.height, 3, out_gt, crs, topt, o.overwrite || o.cog, "stitch");
   TileCache cache(tiles, o);
   // Strip height: 512 rows (one block row), or 256 for very wide mosaics so that the strips in
   // flight (RGBA + feather accumulators, ~20 bytes/px each) stay near 128 MB.
-  const int strip = static_cast<double>(grid.width) * 512 * 20 * std::max(1, o.threads) > 128e6 ? 256 : 512;
-  const int strips = (grid.height + strip - 1) / strip;
+  const int strip = static_cast<double>(plan.width) * 512 * 20 * std::max(1, o.threads) > 128e6 ? 256 : 512;
+  const int strips = (plan.height + strip - 1) / strip;
   Progress progress("stitch", static_cast<std::uint64_t>(strips));
   std::uint64_t covered = 0;
   std::mutex covered_m;
   const auto render = [&](int s, std::vector<std::uint8_t>& out) {
-    const int r0 = s * strip, rows = std::min(strip, grid.height - r0), W = grid.width;
+    const int r0 = s * strip, rows = std::min(strip, plan.height - r0), W = plan.width;
     out.assign(static_cast<std::size_t>(W) * rows * 4, 0);
     std::vector<float> acc, wsum;
     const bool feather = o.blend == "feather";
@@ -607,19 +737,48 @@ json stitch(const StitchOptions& o) {
       acc.assign(static_cast<std::size_t>(W) * rows * 3, 0.f);
       wsum.assign(static_cast<std::size_t>(W) * rows, 0.f);
     }
+    std::vector<std::uint8_t> warped;
+    std::vector<float> edge;
     const auto visit = [&](std::size_t i) {
-      const Placed& pl = placed[i];
+      const Placement& pl = placed[i];
       const StitchTile& t = tiles[i];
-      const int ty0 = static_cast<int>(std::floor(pl.origin.y)), ty1 = static_cast<int>(std::ceil(pl.origin.y + t.height));
-      if (ty1 <= r0 || ty0 >= r0 + rows) return;
+      const int y_lo = std::max(r0, pl.y0), y_hi = std::min(r0 + rows, pl.y1);
+      const int x_lo = pl.x0, x_hi = pl.x1;
+      if (y_lo >= y_hi || x_lo >= x_hi) return;
       const auto d = cache.get(i);
       if (!d) return;
-      const int y_lo = std::max(r0, ty0), y_hi = std::min(r0 + rows, ty1);
-      const int x_lo = std::max(0, static_cast<int>(std::floor(pl.origin.x))),
-                x_hi = std::min(W, static_cast<int>(std::ceil(pl.origin.x + t.width)));
+      if (pl.kind == Placement::kWarp) {
+        // GDAL's warper into this strip's part of the footprint, then blended like any tile;
+        // feather weight = distance to the tile's edge beyond the kernel's reach (plus a trace,
+        // so that a pixel no other tile covers keeps the warper's value).
+        const int ww = x_hi - x_lo, wh = y_hi - y_lo;
+        const GeoTransform win_gt(out_gt.world_from_pixel() * Affine2::translation(x_lo, y_lo));
+        const detail::WarpSource src{d->rgb.data(), d->mask.empty() ? nullptr : d->mask.data(), t.width, t.height, t.gt,
+                                     t.crs.get()};
+        detail::warpTile(src, win_gt, crs, ww, wh, plan.alg, o.warp_error_px, warped, feather ? &edge : nullptr);
+        for (int y = 0; y < wh; ++y)
+          for (int x = 0; x < ww; ++x) {
+            const std::size_t k = static_cast<std::size_t>(y) * ww + x;
+            const std::uint8_t* px = &warped[4 * k];
+            if (px[3] == 0) continue;
+            const std::size_t q = static_cast<std::size_t>(y + y_lo - r0) * W + x + x_lo;
+            std::uint8_t* op = &out[4 * q];
+            if (feather) {
+              const float wgt = px[3] / 255.f * (std::max(0.f, edge[k] - static_cast<float>(pl.margin)) + 1e-3f);
+              for (int ch = 0; ch < 3; ++ch) acc[3 * q + ch] += wgt * px[ch];
+              wsum[q] += wgt;
+              op[3] = 255;
+            } else if (o.blend == "last" || op[3] == 0) {
+              std::copy_n(px, 3, op);
+              op[3] = 255;
+            }
+          }
+        return;
+      }
+      const bool integer = pl.kind == Placement::kCopy;
       for (int y = y_lo; y < y_hi; ++y) {
         std::uint8_t* orow = out.data() + static_cast<std::size_t>(y - r0) * W * 4;
-        if (pl.integer && !feather && d->mask.empty()) {
+        if (integer && !feather && d->mask.empty()) {
           // Whole-row copy: aligned tile, no mask.
           const int iv = y - static_cast<int>(pl.origin.y);
           const int u0 = x_lo - static_cast<int>(pl.origin.x);
@@ -639,7 +798,7 @@ json stitch(const StitchOptions& o) {
           // Tile pixel-centre index of the output pixel centre.
           const double u = x - pl.origin.x, v = y - pl.origin.y;
           std::uint8_t px[3];
-          if (pl.integer) {
+          if (integer) {
             const int iu = static_cast<int>(u), iv = static_cast<int>(v);
             if (iu < 0 || iv < 0 || iu >= t.width || iv >= t.height) continue;
             const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
@@ -690,7 +849,7 @@ json stitch(const StitchOptions& o) {
   std::vector<std::vector<std::uint8_t>> bufs(batch);
   std::vector<std::uint8_t> rgb_out, mask_out;
   std::vector<double> placed_bottom(tiles.size());
-  for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].origin.y + tiles[i].height;
+  for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].y1;
   for (int s0 = 0; s0 < strips; s0 += batch) {
     const int n = std::min(batch, strips - s0);
     std::exception_ptr error;
@@ -714,8 +873,8 @@ json stitch(const StitchOptions& o) {
     for (auto& th : pool) th.join();
     if (error) std::rethrow_exception(error);
     for (int k = 0; k < n; ++k) {
-      const int r0 = (s0 + k) * strip, rows = std::min(strip, grid.height - r0);
-      const std::size_t px = static_cast<std::size_t>(grid.width) * rows;
+      const int r0 = (s0 + k) * strip, rows = std::min(strip, plan.height - r0);
+      const std::size_t px = static_cast<std::size_t>(plan.width) * rows;
       rgb_out.resize(px * 3);
       mask_out.resize(px);
       for (std::size_t q = 0; q < px; ++q) {
@@ -761,8 +920,8 @@ json stitch(const StitchOptions& o) {
   double mpp_x = 0, mpp_y = 0;
   try {
     const CrsTransform to_ll(crs, Crs::fromEpsg(4326));
-    const Vec2 c = out_gt.worldFromPixel({grid.width / 2.0, grid.height / 2.0});
-    const Vec2 a = to_ll.apply(c), bx = to_ll.apply(c + Vec2{grid.res_x, 0}), by = to_ll.apply(c + Vec2{0, grid.res_y});
+    const Vec2 c = out_gt.worldFromPixel({plan.width / 2.0, plan.height / 2.0});
+    const Vec2 a = to_ll.apply(c), bx = to_ll.apply(c + Vec2{plan.res_x, 0}), by = to_ll.apply(c + Vec2{0, plan.res_y});
     const auto& g = GeographicLib::Geodesic::WGS84();
     g.Inverse(a.y, a.x, bx.y, bx.x, mpp_x);
     g.Inverse(a.y, a.x, by.y, by.x, mpp_y);
@@ -770,18 +929,24 @@ json stitch(const StitchOptions& o) {
   }
   for (const auto& [i, msg] : cache.bad()) skipped.push_back(msg);
   json inputs = json::array();
-  for (const auto& t : tiles) inputs.push_back({{"tile", t.name}, {"width", t.width}, {"height", t.height}, {"georeference", t.source}});
+  for (std::size_t i = 0; i < tiles.size(); ++i)
+    inputs.push_back({{"tile", tiles[i].name}, {"width", tiles[i].width}, {"height", tiles[i].height},
+                      {"georeference", tiles[i].source}, {"crs", tiles[i].crs->name()},
+                      {"placement", Placement::name(placed[i].kind)}});
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   json report = {{"tool", "cvml-stitch"},
                  {"output", o.output.string()},
                  {"inputs", inputs},
                  {"skipped", skipped},
-                 {"grid", {{"crs", crs.name()}, {"epsg", crs.epsg() ? json(*crs.epsg()) : json(nullptr)}, {"width", grid.width},
-                           {"height", grid.height}, {"geotransform", out_gt.toGdal()},
+                 {"grid", {{"crs", crs.name()}, {"epsg", crs.epsg() ? json(*crs.epsg()) : json(nullptr)}, {"width", plan.width},
+                           {"height", plan.height}, {"geotransform", out_gt.toGdal()},
                            {"metres_per_pixel_at_centre", {mpp_x, mpp_y}}}},
+                 {"resample", any_warp ? json({{"method", o.resample.empty() ? "bilinear" : o.resample},
+                                               {"warp_error_px", o.warp_error_px}})
+                                       : json(nullptr)},
                  {"blend", o.blend},
                  {"registration", reg},
-                 {"coverage", static_cast<double>(covered) / (static_cast<double>(grid.width) * grid.height)},
+                 {"coverage", static_cast<double>(covered) / (static_cast<double>(plan.width) * plan.height)},
                  {"tile_decodes", cache.decodes()},
                  {"seconds", secs}};
   writeFileAtomic(o.output.string() + ".json", report.dump(2) + "\n", o.overwrite, "stitch");

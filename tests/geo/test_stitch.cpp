@@ -227,10 +227,15 @@ TEST_CASE("utm-en names: mosaic georeference agrees with PROJ's cs2cs within 1 c
   CHECK(runCommand("gdalinfo utm.tif").out.find("Pseudo-Mercator") != std::string::npos);
 }
 
-TEST_CASE("real aerial and Landsat GeoTIFFs cut into tiles stitch back identically", "[stitch][real]") {
-  // Debian ships them in r-cran-rgdal / r-cran-stars; fetched with apt-get download + dpkg-deb -x.
+namespace {
+// Debian's real rasters (r-cran-rgdal: an aerial photo of Chicago in NAD27 / Illinois East;
+// r-cran-stars: Landsat 7 in SIRGAS 2000 / UTM 25S), fetched once with apt-get download +
+// dpkg-deb -x, as 8-bit copies of their first (up to 3) bands. Empty when offline.
+std::vector<fs::path> realRasters() {
   const fs::path cache = fs::path(CVML_TEST_CACHE_DIR) / "debian-rasters";
-  const auto fetch = [&](const std::string& pkg, const std::string& inner) -> fs::path {
+  std::vector<fs::path> out;
+  for (const auto& [pkg, inner] : std::vector<std::pair<std::string, std::string>>{{"r-cran-rgdal", "pictures/SP27GTIF.TIF"},
+                                                                                  {"r-cran-stars", "tif/L7_ETMs.tif"}}) {
     const fs::path dst = cache / pkg;
     const fs::path file = dst / inner;
     if (!fs::exists(file)) {
@@ -243,36 +248,157 @@ TEST_CASE("real aerial and Landsat GeoTIFFs cut into tiles stitch back identical
         fs::copy_file(std::string(trim(found.out)), file, fs::copy_options::overwrite_existing);
       }
     }
-    return fs::exists(file) ? file : fs::path();
-  };
-  int checked = 0;
-  for (const auto& [pkg, inner] : std::vector<std::pair<std::string, std::string>>{{"r-cran-rgdal", "pictures/SP27GTIF.TIF"},
-                                                                                  {"r-cran-stars", "tif/L7_ETMs.tif"}}) {
-    const fs::path src = fetch(pkg, inner);
-    if (src.empty()) {
+    if (!fs::exists(file)) {
       WARN(pkg << " could not be downloaded: skipped");
       continue;
     }
-    INFO(src.string());
-    // 8-bit RGB (or grey) copy of the first bands, as the tiles' source.
-    const std::string rgb = "src_" + std::to_string(checked) + ".tif";
-    const auto bands = runCommand("gdalinfo " + src.string() + " | grep -c '^Band '");
-    const int nb = std::atoi(bands.out.c_str());
-    const std::string sel = nb >= 3 ? "-b 1 -b 2 -b 3" : "-b 1";
-    REQUIRE(runCommand("gdal_translate -q -ot Byte " + sel + " " + src.string() + " " + rgb).exit_code == 0);
-    const std::string dir = "real_tiles_" + std::to_string(checked);
-    cutTiles(rgb, dir, 3, 37, [](int) { return 0; });
+    const std::string rgb = "src_" + std::to_string(out.size()) + ".tif";
+    const auto bands = runCommand("gdalinfo " + file.string() + " | grep -c '^Band '");
+    const std::string sel = std::atoi(bands.out.c_str()) >= 3 ? "-b 1 -b 2 -b 3" : "-b 1";
+    REQUIRE(runCommand("gdal_translate -q -ot Byte " + sel + " " + file.string() + " " + rgb).exit_code == 0);
+    out.push_back(rgb);
+  }
+  if (out.empty()) WARN("no real rasters available offline");
+  return out;
+}
+}  // namespace
+
+TEST_CASE("real aerial and Landsat GeoTIFFs cut into tiles stitch back identically", "[stitch][real]") {
+  const auto sources = realRasters();
+  for (std::size_t k = 0; k < sources.size(); ++k) {
+    INFO(sources[k].string());
+    const std::string dir = "real_tiles_" + std::to_string(k);
+    cutTiles(sources[k], dir, 3, 37, [](int) { return 0; });
     StitchOptions o;
     o.input = dir;
-    o.output = "real_" + std::to_string(checked) + ".tif";
+    o.output = "real_" + std::to_string(k) + ".tif";
     o.blend = "feather";
     stitch(o);
-    const Image a = load(o.output), b = load(rgb);
+    const Image a = load(o.output), b = load(sources[k]);
     CHECK(a.gt == b.gt);
     CHECK(a.rgb == b.rgb);
-    ++checked;
   }
-  if (checked == 0) WARN("no real rasters available offline");
+}
+
+TEST_CASE("real imagery tiles reprojected to EPSG:3857 match gdalwarp of the whole image", "[stitch][real][warp]") {
+  // gdalwarp on the uncut image defines the grid (its own suggestion, passed back to cvml-stitch
+  // as --bbox/--tr) and the truth; the tiles overlap by 37 px, more than any kernel needs, so
+  // the mosaic must equal the warp of the whole. Both sides use the exact transformer (-et 0):
+  // with gdalwarp's default 0.125 px approximation the coordinates depend on how the output is
+  // chunked, and 25 % of these pixels would differ by more than 1 DN on either side's whim.
+  const auto sources = realRasters();
+  for (std::size_t k = 0; k < sources.size(); ++k) {
+    const std::string dir = "real_tiles_" + std::to_string(k);
+    cutTiles(sources[k], dir, 3, 37, [](int) { return 0; });
+    for (const std::string method : {"near", "bilinear", "cubic"}) {
+      INFO(sources[k].string() << ", " << method);
+      const std::string ref = "ref_" + std::to_string(k) + "_" + method + ".tif";
+      REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:3857 -r " + method + " -et 0 -dstalpha " + sources[k].string() + " " + ref)
+                  .exit_code == 0);
+      const RasterReader rr(ref, "test");
+      const auto g = rr.geoTransform().toGdal();
+      StitchOptions o;
+      o.input = dir;
+      o.output = "warped_" + std::to_string(k) + "_" + method + ".tif";
+      o.dst_crs = "EPSG:3857";
+      o.tr = std::array<double, 2>{g[1], -g[5]};
+      o.bbox = std::array<double, 4>{g[0], g[3] + rr.height() * g[5], g[0] + rr.width() * g[1], g[3]};
+      o.resample = method;
+      o.warp_error_px = 0;
+      o.threads = 2;
+      const auto rep = stitch(o);
+      for (const auto& in : rep["inputs"]) CHECK(in["placement"] == "warp");
+      const Image a = load(o.output), b = load(ref);
+      REQUIRE(a.w == b.w);
+      REQUIRE(a.h == b.h);
+      for (int i = 0; i < 6; ++i) CHECK(std::abs(a.gt[i] - b.gt[i]) <= 1e-9 * std::max(1.0, std::abs(b.gt[i])));
+      std::size_t both = 0, close = 0, mask_same = 0;
+      int worst = 0;
+      for (std::size_t q = 0; q < a.mask.size(); ++q) {
+        mask_same += (a.mask[q] != 0) == (b.mask[q] != 0);
+        if (!a.mask[q] || !b.mask[q]) continue;
+        ++both;
+        int d = 0;
+        for (int c = 0; c < 3; ++c) d = std::max(d, std::abs(a.rgb[3 * q + c] - b.rgb[3 * q + c]));
+        close += d <= 1;
+        worst = std::max(worst, d);
+      }
+      INFO(both << " px in both, " << both - close << " differ by > 1 DN (worst " << worst << ")");
+      CHECK(both > a.mask.size() / 2);
+      CHECK(static_cast<double>(mask_same) >= 0.999 * static_cast<double>(a.mask.size()));
+      CHECK(static_cast<double>(close) >= 0.999 * static_cast<double>(both));
+    }
+  }
+}
+
+TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through the warper", "[stitch][warp]") {
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 2, 40, [](int) { return 0; });
+  const Image orig = load(piece);
+  const double res = orig.gt[1];
+  // tile_1_1 arrives in EPSG:4326 and tile_0_1 at twice the pixel size.
+  REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:4326 -r bilinear tiles/tile_1_1.tif geo.tif").exit_code == 0);
+  fs::rename("geo.tif", "tiles/tile_1_1.tif");
+  REQUIRE(runCommand("gdalwarp -q -tr " + formatDouble(2 * res) + " " + formatDouble(2 * res) +
+                     " -r average tiles/tile_0_1.tif coarse.tif").exit_code == 0);
+  fs::rename("coarse.tif", "tiles/tile_0_1.tif");
+  StitchOptions o;
+  o.input = "tiles";
+  o.output = "mixed.tif";
+  o.dst_crs = "EPSG:3857";
+  o.threads = 2;
+  // Different pixel sizes need an explicit --resample.
+  try {
+    stitch(o);
+    FAIL("no error for tiles of different pixel sizes");
+  } catch (const Error& e) {
+    CHECK(std::string(e.what()).find("tile tile_0_1.tif: pixel size") != std::string::npos);
+    CHECK(std::string(e.what()).find("give --resample METHOD") != std::string::npos);
+  }
+  CHECK_FALSE(fs::exists("mixed.tif"));
+  o.resample = "bilinear";
+  o.warp_error_px = 0;
+  o.blend = "first";
+  const auto rep = stitch(o);
+  std::map<std::string, std::string> placement;
+  for (const auto& in : rep["inputs"]) placement[in["tile"]] = in["placement"];
+  CHECK(placement == std::map<std::string, std::string>{
+                         {"tile_0_0.tif", "copy"}, {"tile_0_1.tif", "warp"}, {"tile_1_0.tif", "copy"}, {"tile_1_1.tif", "warp"}});
+  CHECK(rep["grid"]["geotransform"][1].get<double>() == Approx(res).epsilon(1e-12));
+  const Image a = load("mixed.tif");
+  REQUIRE(a.w == orig.w);
+  REQUIRE(a.h == orig.h);
+  CHECK(a.gt == orig.gt);
+  // Copied tiles: the original's bytes. Where only tile_1_1 reaches (first wins: below and right
+  // of the others), gdalwarp of that one file onto the same grid.
+  const int tw = (orig.w + 40) / 2, th = (orig.h + 40) / 2;
+  bool copied_equal = true;
+  for (int y = 0; y < th; ++y)
+    for (int x = 0; x < tw * 3; ++x) copied_equal &= a.rgb[static_cast<std::size_t>(y) * orig.w * 3 + x] == orig.rgb[static_cast<std::size_t>(y) * orig.w * 3 + x];
+  CHECK(copied_equal);
+  const double x1 = orig.gt[0] + orig.w * res, y1 = orig.gt[3] - orig.h * res;
+  REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:3857 -r bilinear -et 0 -dstalpha -tr " + formatDouble(res) + " " + formatDouble(res) +
+                     " -te " + formatDouble(orig.gt[0]) + " " + formatDouble(y1) + " " + formatDouble(x1) + " " +
+                     formatDouble(orig.gt[3]) + " tiles/tile_1_1.tif ref11.tif")
+              .exit_code == 0);
+  const Image r = load("ref11.tif");
+  std::size_t n = 0, close = 0;
+  for (int y = th + 2; y < orig.h; ++y)
+    for (int x = tw + 2; x < orig.w; ++x) {
+      const std::size_t q = static_cast<std::size_t>(y) * orig.w + x;
+      if (!r.mask[q] || !a.mask[q]) continue;
+      ++n;
+      int d = 0;
+      for (int c = 0; c < 3; ++c) d = std::max(d, std::abs(a.rgb[3 * q + c] - r.rgb[3 * q + c]));
+      close += d <= 1;
+    }
+  INFO(n << " px compared, " << n - close << " differ by > 1 DN");
+  CHECK(n > static_cast<std::size_t>((orig.w - tw) * (orig.h - th)) / 2);
+  CHECK(static_cast<double>(close) >= 0.999 * static_cast<double>(n));
+  // Registration needs one grid.
+  o.register_tiles = true;
+  o.output = "reg.tif";
+  CHECK_THROWS_WITH(stitch(o), Catch::Contains("--register: tile tile_0_1.tif would be reprojected or resampled"));
 }
 
 TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch]") {

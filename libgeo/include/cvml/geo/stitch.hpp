@@ -12,10 +12,20 @@
 //                      xyz     <z>/<x>/<y>.<ext>: slippy-map tile, 256 x --scale px, EPSG:3857.
 // --crop-* removes rows/columns (a provider's logo strip) and moves the georeference with them.
 //
-// Grid: the tiles' common CRS and resolution (a mismatch is an error), north-up; bounds = union of
-// the tiles (or bbox), origin on the first tile's pixel grid. A tile whose offset on that grid is
-// an integer is copied; one at a sub-pixel offset (e.g. after --register) is placed by bilinear
-// translation.
+// Grid: --dst-crs (default: the tiles' common CRS; tiles in several CRSs need it), pixel size --tr
+// (default: the finest of the tiles already in the output CRS -- tiles of different sizes need
+// --resample -- or, when every tile is reprojected, the finest of gdalwarp's suggestions for
+// them), north-up; bounds = union of
+// the tiles, cut to --bbox (in the output CRS). When the first tile is already in the output CRS
+// at the output pixel size, the grid's origin lies on its pixel grid (no resampling anywhere for
+// aligned tiles); otherwise it is the bounds' top-left corner (with --bbox and --tr: exactly
+// gdalwarp's -te/-tr grid).
+// Placement per tile: "copy" (output CRS and pixel size, integer offset: bytes copied), "shift"
+// (sub-pixel offset, e.g. after --register: bilinear translation), "warp" (anything else: GDAL's
+// warper with --resample, default bilinear, transformer approximated within --warp-error px like
+// gdalwarp's -et). A warped tile's pixels within the kernel's reach of its own edge are
+// incomplete; feathering gives them no weight where another tile covers the same place, so a
+// mosaic of overlapping tiles reprojects as the whole image would.
 // Registration: phase correlation (OpenCV) on every overlapping pair, then one least-squares
 // solve of all tile corrections with a weak prior to the nominal positions, re-weighted (Huber,
 // IRLS) so that bad pairs lose their pull. A global translation is not observable from content:
@@ -50,7 +60,11 @@ struct StitchOptions {
   int scale = 1;                 // Static-Maps scale (1 or 2)
   std::filesystem::path index;   // sidecar CSV
   int crop_top = 0, crop_bottom = 0, crop_left = 0, crop_right = 0;  // px removed from each tile
-  std::optional<std::array<double, 4>> bbox;  // xmin, ymin, xmax, ymax in the tiles' CRS
+  std::optional<std::array<double, 4>> bbox;  // xmin, ymin, xmax, ymax in the output CRS
+  std::string dst_crs;           // output CRS ("" = the tiles' common one)
+  std::optional<std::array<double, 2>> tr;    // output pixel size x, y (> 0, output CRS units)
+  std::string resample;          // "" = none needed (reprojection defaults to bilinear)
+  double warp_error_px = 0.125;  // approximation of the reprojection, px (gdalwarp's -et; 0 = exact)
   bool register_tiles = false;
   double prior_px = 10.0;        // registration prior: std. dev. of a tile's offset, px
   std::string blend = "feather"; // last | first | feather
@@ -68,17 +82,17 @@ struct StitchTile {
   std::string name;       // relative to the input folder
   int width = 0, height = 0;  // after cropping
   int crop_x = 0, crop_y = 0; // first file column/row kept
-  GeoTransform gt;        // world_from_pixel of the cropped tile, tiles' CRS
+  GeoTransform gt;        // world_from_pixel of the cropped tile, in crs
+  std::shared_ptr<const Crs> crs;  // tiles in one CRS share the object
   std::string source;     // "embedded", "index", "pattern:<name>"
   Vec2 correction;        // registration, output px
 };
 
 // Discovery + georeference (no pixels decoded beyond headers). Errors name the tile.
-std::vector<StitchTile> discoverTiles(const StitchOptions& options, std::string* crs_wkt,
-                                      std::vector<std::string>* skipped);
+std::vector<StitchTile> discoverTiles(const StitchOptions& options, std::vector<std::string>* skipped);
 
 // Pairwise phase correlation + global robust least squares. Returns per-tile corrections (output
-// px, to add to the nominal position) and fills `report` (optional) with pair and solve
+// px, to add to the nominal position; every tile in the first tile's CRS at its pixel size) and fills `report` (optional) with pair and solve
 // statistics. chain = true uses only consecutive tiles of a serpentine order, as the seed did
 // (for comparison).
 std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double prior_px, int threads,
