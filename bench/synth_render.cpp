@@ -17,14 +17,17 @@ int main() {
   const double gen_s = std::chrono::duration<double>(Clock::now() - t0).count();
   std::printf("{\"what\": \"world generation\", \"seconds\": %.3f, \"buildings\": %zu, \"trees\": %zu}\n", gen_s,
               world.buildings().size(), world.trees().size());
-  const SatelliteRenderer sat(world, Appearance::forTime(0));
   const cvml::geo::Vec2 c = 0.5 * (world.lo() + world.hi());
-  for (int threads : {1, 2}) {
-    const int size = 2048;
-    const auto s0 = Clock::now();
-    const cv::Mat img = sat.render(cvml::geo::Affine2::translation(c.x - size / 2, c.y - size / 2), size, size, threads);
-    const double s = std::chrono::duration<double>(Clock::now() - s0).count();
-    std::printf("{\"what\": \"satellite\", \"threads\": %d, \"mpx_per_s\": %.2f}\n", threads, size * size / 1e6 / s);
+  for (const Sampling sampling : {Sampling::kSensor, Sampling::kPoint}) {
+    const SatelliteRenderer sat(world, Appearance::forTime(0), sampling);
+    for (int threads : {1, 2}) {
+      const int size = 2048;
+      const auto s0 = Clock::now();
+      const cv::Mat img = sat.render(cvml::geo::Affine2::translation(c.x - size / 2, c.y - size / 2), size, size, threads);
+      const double s = std::chrono::duration<double>(Clock::now() - s0).count();
+      std::printf("{\"what\": \"satellite, %s sampling\", \"threads\": %d, \"mpx_per_s\": %.2f}\n",
+                  sampling == Sampling::kSensor ? "sensor" : "point", threads, size * size / 1e6 / s);
+    }
   }
   const GroundRenderer ground(world, Appearance::forTime(0));
   for (int w : {1024, 2048}) {

@@ -31,6 +31,9 @@ int main(int argc, char** argv) {
   app.add_option("--utm-step", o.utm_step_m, "utm-en tile grid step, m (0 = the size's default)")->capture_default_str();
   app.add_option("--static-scale", o.static_scale, "Static-Maps scale (1 or 2)")->capture_default_str();
   app.add_option("--logo-px", o.logo_px, "Logo strip height at the bottom of static tiles, px at scale 1")->capture_default_str();
+  app.add_flag("--point-sampling", o.point_sampling,
+               "Satellite pixels sample the world at their centres only: 4x faster, aliased (default: a sensor's "
+               "anti-aliased integration)");
   app.add_option("--satellite-time", o.satellite_time, "Appearance preset of satellite renders (sun, colour balance)")
       ->capture_default_str();
   app.add_option("--vigor-cities", o.vigor_cities, "VIGOR cities to synthesise")->delimiter(',');

@@ -14,6 +14,9 @@
 #include "cvml/common/text.hpp"
 #include "cvml/geo/raster.hpp"
 #include "cvml/geo/stitch.hpp"
+#include "cvml/geo/web_mercator.hpp"
+#include "cvml/synth/dataset.hpp"
+#include "cvml/synth/render.hpp"
 #include "test_support.hpp"
 
 namespace fs = std::filesystem;
@@ -196,6 +199,48 @@ TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", 
   INFO("RMS " << rms << " px (unregistered " << std::sqrt(sum2_none / (2 * corr.size())) << ")");
   CHECK(rms <= 0.5);
   CHECK(rep["registration"]["pairs_used"].get<int>() > 100);
+
+  // The mosaic against the world rendered on its own grid. Mosaic pixel p shows tile pixel
+  // p - (nominal + c) = world at p - mean (truth origin = nominal + shift): render there.
+  synth::SynthOptions so;  // cvml-synth's defaults, as run above
+  const synth::World world = synth::World::generate(synth::mainWorldOptions(so));
+  const synth::SatelliteRenderer sat(world, synth::Appearance::forTime(so.satellite_time), synth::satelliteSampling(so));
+  const auto psnr = [&](const fs::path& path, Vec2 offset) {
+    const Image m = load(path);
+    const Affine2 merc_from_px = Affine2::fromGdal(m.gt);
+    const Vec2 w00 = globalPixelFromMercator(merc_from_px * Vec2{0, 0}, 20);
+    const Vec2 w11 = globalPixelFromMercator(merc_from_px * Vec2{1, 1}, 20);
+    const Affine2 wpx_from_px =
+        Affine2(w11.x - w00.x, 0, w00.x, 0, w11.y - w00.y, w00.y) * Affine2::translation(-offset.x, -offset.y);
+    const cv::Mat truth_img = sat.render(wpx_from_px, m.w, m.h, 2);
+    double se = 0;
+    std::size_t n = 0;
+    for (int y = 0; y < m.h; ++y)
+      for (int x = 0; x < m.w; ++x) {
+        const std::size_t q = static_cast<std::size_t>(y) * m.w + x;
+        if (!m.mask[q]) continue;
+        const cv::Vec3b t = truth_img.at<cv::Vec3b>(y, x);
+        for (int c = 0; c < 3; ++c) se += std::pow(static_cast<double>(m.rgb[3 * q + c]) - t[c], 2);
+        ++n;
+      }
+    CHECK(n > static_cast<std::size_t>(m.w) * m.h / 2);
+    return 10 * std::log10(255.0 * 255.0 / (se / (3.0 * n)));
+  };
+  const double p_reg = psnr("reg.tif", mean);
+  StitchOptions ot = o;
+  ot.register_tiles = false;
+  ot.pattern.clear();
+  ot.index = "mis/tiles/utm-en/truth.csv";
+  ot.output = "truth.tif";
+  stitch(ot);
+  const double p_truth = psnr("truth.tif", {0, 0});
+  StitchOptions on = o;
+  on.register_tiles = false;
+  on.output = "nominal.tif";
+  stitch(on);
+  const double p_nominal = psnr("nominal.tif", {0, 0});
+  INFO("mosaic vs world render: PSNR " << p_reg << " dB registered, " << p_truth << " dB at the true positions, " << p_nominal << " dB unregistered");
+  CHECK(p_reg >= 40);
 }
 
 TEST_CASE("utm-en names: mosaic georeference agrees with PROJ's cs2cs within 1 cm", "[stitch]") {
@@ -470,7 +515,7 @@ TEST_CASE("holes stay nodata in the mask band", "[stitch]") {
 TEST_CASE("Oxford scale: cvml-synth --size oxford tiles stitch with peak RSS <= 1 GB", "[stitch][oxford]") {
   // ~2250 tiles of 600 x 600 on a 40 m UTM grid over the seed's map area (about 21k x 24k px out).
   const std::string synth = (test::toolsDir() / "cvml-synth").string();
-  REQUIRE(runCommand(synth + " -o ox --size oxford --parts tiles --schemes utm-en --threads 2 --quiet").exit_code == 0);
+  REQUIRE(runCommand(synth + " -o ox --size oxford --parts tiles --schemes utm-en --point-sampling --threads 2 --quiet").exit_code == 0);
   const std::string stitch_cmd = (test::toolsDir() / "cvml-stitch").string() +
                                  " ox/tiles/utm-en --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o ox.tif --threads 2 --quiet";
   REQUIRE(runCommand(stitch_cmd).exit_code == 0);

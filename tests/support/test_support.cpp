@@ -39,7 +39,14 @@ const std::filesystem::path& synthSmall() {
     const std::filesystem::path target = cache / "synth-small-seed1";
     const int fd = ::open((cache / "synth.lock").c_str(), O_CREAT | O_RDWR, 0644);
     ::flock(fd, LOCK_EX);
-    if (!std::filesystem::exists(target / "manifest.json")) {
+    // Keyed on the cvml-synth binary (size + mtime): a rebuilt generator regenerates the tree.
+    const std::filesystem::path tool = toolsDir() / "cvml-synth";
+    const std::string stamp = std::to_string(std::filesystem::file_size(tool)) + " " +
+                              std::to_string(std::filesystem::last_write_time(tool).time_since_epoch().count());
+    const std::filesystem::path stamp_file = cache / "synth-small-seed1.stamp";
+    std::string old_stamp;
+    if (std::ifstream in(stamp_file); in) std::getline(in, old_stamp);
+    if (!std::filesystem::exists(target / "manifest.json") || old_stamp != stamp) {
       std::filesystem::remove_all(target);
       const auto r = runCommand((toolsDir() / "cvml-synth").string() + " -o " + target.string() +
                                 " --seed 1 --threads 2 --quiet");
@@ -47,6 +54,7 @@ const std::filesystem::path& synthSmall() {
         ::close(fd);
         throw std::runtime_error("cvml-synth failed: " + r.err);
       }
+      std::ofstream(stamp_file) << stamp << "\n";
     }
     ::flock(fd, LOCK_UN);
     ::close(fd);

@@ -168,7 +168,7 @@ class Writer {
     const auto want = [&](const char* p) {
       return std::find(o_.parts.begin(), o_.parts.end(), p) != o_.parts.end();
     };
-    const SatelliteRenderer sat(world, Appearance::forTime(o_.satellite_time));
+    const SatelliteRenderer sat(world, Appearance::forTime(o_.satellite_time), satelliteSampling(o_));
     if (want("world")) writeWorld(world, sat);
     if (want("tiles")) writeTiles(world, sat);
     if (want("robotcar")) writeRobotCar(world);
@@ -758,7 +758,7 @@ class Writer {
     writeFileAtomic(root_ / "vigor/truth" / (city + ".json"), truth.dump(1) + "\n", false, "synth");
     summary_.files += 8;
 
-    const SatelliteRenderer sat(world, Appearance::forTime(o_.satellite_time));
+    const SatelliteRenderer sat(world, Appearance::forTime(o_.satellite_time), satelliteSampling(o_));
     Progress ps("synth vigor " + city + " satellite", sats.size());
     parallelFor(
         sats.size(), o_.threads,
@@ -796,6 +796,8 @@ class Writer {
 };
 
 }  // namespace
+
+Sampling satelliteSampling(const SynthOptions& o) { return o.point_sampling ? Sampling::kPoint : Sampling::kSensor; }
 
 WorldOptions mainWorldOptions(const SynthOptions& o) {
   const Preset preset = presetFor(o.size);
@@ -876,6 +878,7 @@ SynthSummary writeSynthDataset(const SynthOptions& options) {
                    {"misregister_px", options.misregister_px},
                    {"static_scale", options.static_scale},
                    {"satellite_time", options.satellite_time},
+                   {"satellite_sampling", options.point_sampling ? "point" : "sensor"},
                    {"pinhole", {options.pinhole_width, options.pinhole_height, options.hfov_deg}},
                    {"panorama_width", options.panorama_width},
                    {"vigor_cities", options.vigor_cities},

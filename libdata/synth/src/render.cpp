@@ -187,9 +187,10 @@ struct SatelliteRenderer::Shadows {
   }
 };
 
-SatelliteRenderer::SatelliteRenderer(const World& world, const Appearance& appearance)
+SatelliteRenderer::SatelliteRenderer(const World& world, const Appearance& appearance, Sampling sampling)
     : world_(world),
       appearance_(appearance),
+      sampling_(sampling),
       shadows_(std::make_unique<Shadows>(world, appearance)) {}
 
 SatelliteRenderer::~SatelliteRenderer() = default;
@@ -232,16 +233,59 @@ Rgb SatelliteRenderer::shade(Vec2 p) const {
           s.colour.b * k * appearance_.gain.b * (shadow ? 1.08f : 1.0f)};
 }
 
+namespace {
+// The sensor model: 6-tap binomial weights (1 5 10 10 5 1)/32 on the half-pixel sample lattice.
+constexpr float kTap[6] = {1.f / 32, 5.f / 32, 10.f / 32, 10.f / 32, 5.f / 32, 1.f / 32};
+Rgb taps(const Rgb* s, std::size_t step) {
+  Rgb v;
+  for (int k = 0; k < 6; ++k) {
+    const Rgb& x = s[k * step];
+    v = {v.r + kTap[k] * x.r, v.g + kTap[k] * x.g, v.b + kTap[k] * x.b};
+  }
+  return v;
+}
+}  // namespace
+
 void SatelliteRenderer::renderInto(const geo::Affine2& wpx_from_pixel, int width, int height,
                                    std::uint8_t* rgb, std::size_t stride, int threads) const {
+  const auto store = [](std::uint8_t* px, const Rgb& v) {
+    px[0] = toByte(v.r);
+    px[1] = toByte(v.g);
+    px[2] = toByte(v.b);
+  };
+  if (sampling_ == Sampling::kPoint) {
+    parallelRows(height, threads, [&](int r0, int r1) {
+      for (int r = r0; r < r1; ++r) {
+        std::uint8_t* row = rgb + static_cast<std::size_t>(r) * stride;
+        for (int c = 0; c < width; ++c) store(row + 3 * c, shade(wpx_from_pixel.apply({c + 0.5, r + 0.5})));
+      }
+    });
+    return;
+  }
+  // Sensor sampling: the world is shaded on the lattice of half-pixel steps whose points sit at
+  // pixel coordinates (k + 0.5) / 2, and each pixel is the separable binomial mean of the 6 x 6
+  // lattice points around its centre (offsets +-0.25, +-0.75, +-1.25 px). All these coordinates
+  // are multiples of 0.25, exact in double, so a pixel's value depends only on its own position
+  // on the grid: blocks, bands and tiles on a common grid render bit-identically.
   parallelRows(height, threads, [&](int r0, int r1) {
-    for (int r = r0; r < r1; ++r) {
-      std::uint8_t* row = rgb + static_cast<std::size_t>(r) * stride;
-      for (int c = 0; c < width; ++c) {
-        const Rgb v = shade(wpx_from_pixel.apply({c + 0.5, r + 0.5}));
-        row[3 * c] = toByte(v.r);
-        row[3 * c + 1] = toByte(v.g);
-        row[3 * c + 2] = toByte(v.b);
+    constexpr int kBlock = 8;  // output rows per pass
+    const int sw = 2 * width + 4;
+    std::vector<Rgb> lattice, across;
+    for (int b0 = r0; b0 < r1; b0 += kBlock) {
+      const int b1 = std::min(r1, b0 + kBlock), sh = 2 * (b1 - b0) + 4;
+      lattice.resize(static_cast<std::size_t>(sw) * sh);
+      across.resize(static_cast<std::size_t>(width) * sh);
+      for (int j = 0; j < sh; ++j) {
+        const double y = b0 + (j - 1.5) / 2.0;  // lattice row j of this pass
+        Rgb* l = &lattice[static_cast<std::size_t>(j) * sw];
+        for (int i = 0; i < sw; ++i) l[i] = shade(wpx_from_pixel.apply({(i - 1.5) / 2.0, y}));
+        Rgb* a = &across[static_cast<std::size_t>(j) * width];
+        for (int c = 0; c < width; ++c) a[c] = taps(l + 2 * c, 1);
+      }
+      for (int r = b0; r < b1; ++r) {
+        std::uint8_t* row = rgb + static_cast<std::size_t>(r) * stride;
+        const Rgb* a = &across[static_cast<std::size_t>(2 * (r - b0)) * width];
+        for (int c = 0; c < width; ++c) store(row + 3 * c, taps(a + c, width));
       }
     }
   });

@@ -29,6 +29,7 @@
 #include <vector>
 
 #include "cvml/geo/web_mercator.hpp"
+#include "cvml/synth/render.hpp"
 #include "cvml/synth/world.hpp"
 
 namespace cvml::synth {
@@ -46,6 +47,7 @@ struct SynthOptions {
   int static_scale = 1;         // 1 or 2 (scale=2 doubles the pixels, same ground)
   int logo_px = 22;             // height of the provider logo strip at the bottom of static tiles
   int satellite_time = 0;       // Appearance::forTime index of satellite renders
+  bool point_sampling = false;  // satellite renders: Sampling::kPoint (fast, aliased) instead of kSensor
   int pinhole_width = 0, pinhole_height = 0;  // RobotCar ground images, px (0 = the size's default)
   double hfov_deg = 0.0;      // their horizontal field of view, deg (0 = default, 80)
   int panorama_width = 0;     // VIGOR panoramas, px; height = width / 2 (0 = default)
@@ -63,5 +65,7 @@ SynthSummary writeSynthDataset(const SynthOptions& options);
 
 // The options of the main world that writeSynthDataset renders (for re-rendering the truth).
 WorldOptions mainWorldOptions(const SynthOptions& options);
+// ... and the sampling of its satellite renders.
+Sampling satelliteSampling(const SynthOptions& options);
 
 }  // namespace cvml::synth

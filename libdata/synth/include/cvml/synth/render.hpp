@@ -4,8 +4,8 @@
 // ray marching over the 2.5-D world with correct occlusion.
 //
 // Both are pure functions of the sample positions: a pixel's colour depends only on the world
-// point at its centre (and the appearance), so an image rendered in blocks, or a tile rendered on
-// its own, is bit-identical to the same pixels of any other render on the same grid.
+// around its centre on its grid (and the appearance), so an image rendered in blocks, or a tile
+// rendered on its own, is bit-identical to the same pixels of any other render on the same grid.
 // Images are cv::Mat CV_8UC3 in RGB order (convert before cv::imwrite, which expects BGR).
 
 #include <memory>
@@ -30,16 +30,25 @@ struct Appearance {
   static Appearance forTime(int index);
 };
 
+// How a satellite pixel integrates the world.
+//   kSensor (default): like a camera's optics and detector -- the weighted mean over a 3 x 3 px
+//     neighbourhood of the pixel centre (separable binomial 1 5 10 10 5 1 on a half-pixel lattice,
+//     sigma = 0.56 px), so edges are anti-aliased and the image is band-limited as real imagery is:
+//     resampling it (a sub-pixel shift, a reprojection) predicts a render on the new grid.
+//   kPoint: the world at the pixel centre only (4x faster, aliased: for scale tests).
+enum class Sampling { kSensor, kPoint };
+
 class SatelliteRenderer {
  public:
-  SatelliteRenderer(const World& world, const Appearance& appearance);
+  SatelliteRenderer(const World& world, const Appearance& appearance, Sampling sampling = Sampling::kSensor);
   ~SatelliteRenderer();
   SatelliteRenderer(const SatelliteRenderer&) = delete;
   SatelliteRenderer& operator=(const SatelliteRenderer&) = delete;
 
   // The colour at one world point (wpx).
   Rgb shade(Vec2 wpx) const;
-  // width x height pixels; pixel (col, row) shows the world at wpx_from_pixel * (col+0.5, row+0.5).
+  // width x height pixels; pixel (col, row) shows the world around wpx_from_pixel * (col+0.5,
+  // row+0.5) (see Sampling; the lattice offsets are in this grid's pixels).
   cv::Mat render(const geo::Affine2& wpx_from_pixel, int width, int height, int threads = 1) const;
   // Into an existing RGB buffer (row stride in bytes).
   void renderInto(const geo::Affine2& wpx_from_pixel, int width, int height, std::uint8_t* rgb,
@@ -51,6 +60,7 @@ class SatelliteRenderer {
   struct Shadows;
   const World& world_;
   Appearance appearance_;
+  Sampling sampling_;
   std::unique_ptr<Shadows> shadows_;
 };
 
