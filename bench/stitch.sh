@@ -2,7 +2,8 @@
 # bench/stitch: cvml-stitch vs GDAL (gdalbuildvrt + gdal_translate) on the same 64 GeoTIFF tiles
 # of 1280 x 1280 px (8 x 8, 40 px overlap, cut from a cvml-synth --size medium world), same
 # creation options (tiled 512, DEFLATE, PREDICTOR=2) and the same threads, in one run.
-# Prints both throughputs (output Mpx/s), both peak RSS and the ratios.
+# Prints both throughputs (output Mpx/s), both peak RSS and the ratios; then the same uncompressed
+# (the pipelines apart from the codec they share).
 # Goal (issue cvml-stitch): >= 1.6x GDAL's throughput at <= half its peak memory.
 # Then registration: cvml's global solve vs the seed's serpentine chain on sigma = 3 px tiles.
 #   bash bench/stitch.sh [WORKDIR] [THREADS]      (after bash setup.sh)
@@ -21,39 +22,43 @@ if [ ! -f "$work/tiles/t_7_7.tif" ]; then
   done; done
 fi
 tiles=$(ls "$work"/tiles/t_*.tif | sort)
-rm -f "$work"/gdal.vrt "$work"/gdal.tif "$work"/cvml.tif "$work"/cvml.tif.json
 /usr/bin/python3 - "$work" "$threads" "$bin" $tiles <<'PY'
-import json, os, resource, subprocess, sys, time
+import json, os, subprocess, sys
 work, threads, bin_, tiles = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
-def run(cmd, env=None):
-    t0 = time.perf_counter()
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    p = subprocess.run(cmd, env=env)
-    assert p.returncode == 0, cmd
-    return time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-env = dict(os.environ, GDAL_NUM_THREADS=threads)
-co = ["-co", "TILED=YES", "-co", "BLOCKXSIZE=512", "-co", "BLOCKYSIZE=512", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=2",
-      "-co", "NUM_THREADS=" + threads]
-# Children's peak RSS is a running maximum: measure cvml first (smaller), then GDAL in a fresh interpreter.
-t_cvml, rss_cvml = run([bin_ + "/cvml-stitch", work + "/tiles", "-o", work + "/cvml.tif", "--blend", "last",
-                        "--threads", threads, "--quiet"])
-gdal = subprocess.run([sys.executable, "-c", f"""
+def measure(compress):
+    """One cvml-stitch run and one GDAL run with the same creation options; returns the figures."""
+    for f in ("gdal.vrt", "gdal.tif", "cvml.tif", "cvml.tif.json"):
+        if os.path.exists(work + "/" + f):
+            os.remove(work + "/" + f)
+    co = ["-co", "TILED=YES", "-co", "BLOCKXSIZE=512", "-co", "BLOCKYSIZE=512", "-co", "COMPRESS=" + compress.upper(),
+          "-co", "NUM_THREADS=" + threads] + (["-co", "PREDICTOR=2"] if compress != "none" else [])
+    # Children's peak RSS is a running maximum: each side runs in its own fresh interpreter.
+    side = lambda cmds: json.loads(subprocess.run([sys.executable, "-c", f"""
 import resource, subprocess, time, os, json
 env = dict(os.environ, GDAL_NUM_THREADS={threads!r})
 t0 = time.perf_counter()
-subprocess.run(["gdalbuildvrt", "-q", {work!r} + "/gdal.vrt"] + {tiles!r}, check=True)
-subprocess.run(["gdal_translate", "-q"] + {co!r} + [{work!r} + "/gdal.vrt", {work!r} + "/gdal.tif"], check=True, env=env)
+for c in {cmds!r}:
+    subprocess.run(c, check=True, env=env)
 print(json.dumps([time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss]))
-"""], capture_output=True, text=True, check=True)
-t_gdal, rss_gdal = json.loads(gdal.stdout)
-mpx = json.load(open(work + "/cvml.tif.json"))["grid"]
-mpx = mpx["width"] * mpx["height"] / 1e6
-print(json.dumps({"what": "cvml-stitch", "threads": int(threads), "seconds": round(t_cvml, 2), "mpx_per_s": round(mpx / t_cvml, 1),
-                  "peak_rss_mb": round(rss_cvml / 1024, 1)}))
-print(json.dumps({"what": "gdalbuildvrt + gdal_translate", "threads": int(threads), "seconds": round(t_gdal, 2),
-                  "mpx_per_s": round(mpx / t_gdal, 1), "peak_rss_mb": round(rss_gdal / 1024, 1)}))
-print(json.dumps({"throughput_ratio_vs_gdal": round(t_gdal / t_cvml, 2), "peak_rss_ratio_vs_gdal": round(rss_cvml / rss_gdal, 2),
+"""], capture_output=True, text=True, check=True).stdout)
+    t_cvml, rss_cvml = side([[bin_ + "/cvml-stitch", work + "/tiles", "-o", work + "/cvml.tif", "--blend", "last",
+                              "--compress", compress, "--threads", threads, "--quiet"]])
+    t_gdal, rss_gdal = side([["gdalbuildvrt", "-q", work + "/gdal.vrt"] + tiles,
+                             ["gdal_translate", "-q"] + co + [work + "/gdal.vrt", work + "/gdal.tif"]])
+    g = json.load(open(work + "/cvml.tif.json"))["grid"]
+    mpx = g["width"] * g["height"] / 1e6
+    print(json.dumps({"what": "cvml-stitch", "compress": compress, "threads": int(threads), "seconds": round(t_cvml, 2),
+                      "mpx_per_s": round(mpx / t_cvml, 1), "peak_rss_mb": round(rss_cvml / 1024, 1)}))
+    print(json.dumps({"what": "gdalbuildvrt + gdal_translate", "compress": compress, "threads": int(threads),
+                      "seconds": round(t_gdal, 2), "mpx_per_s": round(mpx / t_gdal, 1), "peak_rss_mb": round(rss_gdal / 1024, 1)}))
+    return t_gdal / t_cvml, rss_cvml / rss_gdal
+ratio, rss_ratio = measure("deflate")
+print(json.dumps({"throughput_ratio_vs_gdal": round(ratio, 2), "peak_rss_ratio_vs_gdal": round(rss_ratio, 2),
                   "goal": ">= 1.6x throughput at <= 0.5x peak RSS"}))
+# The same without compression: what the two pipelines cost apart from the codec, which both
+# sides share (libdeflate at level 6, ~85 % of either side's CPU time above).
+ratio0, _ = measure("none")
+print(json.dumps({"throughput_ratio_vs_gdal_uncompressed": round(ratio0, 2)}))
 PY
 [ -f "$work/mis/tiles/utm-en/truth.csv" ] || $bin/cvml-synth -o "$work/mis" --parts tiles --schemes utm-en --misregister 3 \
   --quiet --threads "$threads"

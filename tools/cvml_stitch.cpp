@@ -34,7 +34,8 @@ int main(int argc, char** argv) {
   app.add_option("--resolution", o.resolution, "utm-en: tiles are north-up in --src-crs with this pixel size");
   app.add_option("--zoom", o.zoom, "static / utm-en: Web Mercator zoom of the images");
   app.add_option("--scale", o.scale, "Static-Maps scale (1 or 2)")->capture_default_str();
-  app.add_option("--index", o.index, "Sidecar CSV: file,crs,width,height,gt0..gt5 (cvml-synth's truth.csv)");
+  app.add_option("--index", o.index, "Sidecar CSV: file,crs,width,height,gt0..gt5 (cvml-synth's truth.csv; crs 'local': "
+                 "relative positions only, see --gcp)");
   app.add_option("--crop-top", o.crop_top, "Rows removed at the top of each tile");
   app.add_option("--crop-bottom", o.crop_bottom, "Rows removed at the bottom (a provider's logo strip)");
   app.add_option("--crop-left", o.crop_left, "Columns removed at the left");
@@ -56,6 +57,8 @@ int main(int argc, char** argv) {
   app.add_flag("--overviews", o.overviews, "Build internal overviews");
   app.add_flag("--cog", o.cog, "Write a Cloud Optimized GeoTIFF");
   app.add_option("--max-memory", max_memory_mb, "Decoded-tile cache, MB")->capture_default_str();
+  app.add_option("--gcp", o.gcp, "Control points CSV (col,row,x,y[,tile][,name]): an affine fit georeferences the mosaic");
+  app.add_option("--gcp-crs", o.gcp_crs, "CRS of the control points' x,y (default: the tiles')");
   app.add_flag("--skip-bad", o.skip_bad, "Skip unreadable tiles (listed in the report) instead of failing");
   return tools::runTool(app, argc, argv, common, [&] {
     std::transform(compress.begin(), compress.end(), compress.begin(), ::toupper);

@@ -24,6 +24,7 @@
 #include "cvml/common/log.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
+#include "cvml/geo/control_points.hpp"
 #include "cvml/geo/crs.hpp"
 #include "cvml/geo/gdal_support.hpp"
 #include "cvml/geo/web_mercator.hpp"
@@ -153,6 +154,10 @@ class TileCache {
   std::size_t decodes_ = 0;
 };
 
+// The frame of --index rows whose crs is "local": positions without a CRS (see --gcp).
+constexpr const char* kLocalFrameWkt =
+    "LOCAL_CS[\"cvml-stitch local frame\",UNIT[\"metre\",1],AXIS[\"Easting\",EAST],AXIS[\"Northing\",NORTH]]";
+
 struct IndexRow {
   std::string crs;
   std::array<double, 6> gt;
@@ -258,7 +263,7 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
     } else if (index.count(t.name) || index.count(path.filename().string())) {
       const IndexRow& r = index.count(t.name) ? index.at(t.name) : index.at(path.filename().string());
       g = r.gt;
-      crs = std::make_unique<Crs>(Crs::fromUserInput(r.crs));
+      crs = std::make_unique<Crs>(r.crs == "local" ? Crs::fromWkt(kLocalFrameWkt) : Crs::fromUserInput(r.crs));
       t.source = "index";
     } else if (!o.pattern.empty()) {
       const std::string stem = path.stem().string();
@@ -504,6 +509,59 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
   }
 }
 
+// --gcp: reads the control points, fits world_from_mosaic_pixel, warns outliers; the report part.
+json georeferenceFromGcps(const fs::path& path, const std::vector<StitchTile>& tiles,
+                          const std::vector<Placement>& placed, GeoTransform* out_gt) {
+  const auto lines = readLines(path, "stitch");
+  std::size_t first = 0;
+  while (first < lines.size() && (trim(lines[first]).empty() || trim(lines[first])[0] == '#')) ++first;
+  if (first == lines.size()) throw Error("stitch", path.string() + ": no header (col,row,x,y[,tile][,name])");
+  const auto head = splitCsvLine(lines[first]);
+  std::map<std::string, std::size_t> col;
+  for (std::size_t i = 0; i < head.size(); ++i) col[std::string(trim(head[i]))] = i;
+  for (const char* need : {"col", "row", "x", "y"})
+    if (!col.count(need)) throw Error("stitch", where(path, first + 1) + ": header needs col,row,x,y (and may have tile, name)");
+  std::map<std::string, std::size_t> tile_of;
+  for (std::size_t i = 0; i < tiles.size(); ++i) tile_of[tiles[i].name] = i;
+  std::vector<ControlPoint> pts;
+  std::vector<std::string> names;
+  for (std::size_t l = first + 1; l < lines.size(); ++l) {
+    if (trim(lines[l]).empty() || trim(lines[l])[0] == '#') continue;
+    const std::string at = where(path, l + 1);
+    const auto f = splitCsvLine(lines[l]);
+    if (f.size() != head.size()) throw Error("stitch", at + ": field count differs from the header");
+    const auto num = [&](const char* k) { return parseDouble(trim(f[col[k]]), "stitch", at + ": " + k); };
+    Vec2 px{num("col"), num("row")};
+    if (col.count("tile") && !trim(f[col["tile"]]).empty()) {
+      const std::string t(trim(f[col["tile"]]));
+      const auto it = tile_of.find(t);
+      if (it == tile_of.end()) throw Error("stitch", at + ": tile " + t + " is not among the input tiles");
+      px = px + placed[it->second].origin;
+    }
+    pts.push_back({px, {num("x"), num("y")}});
+    names.push_back(col.count("name") ? std::string(trim(f[col["name"]])) : "line " + std::to_string(l + 1));
+  }
+  AffineFit fit;
+  try {
+    fit = fitAffine(pts);
+  } catch (const Error& e) {
+    throw Error("stitch", path.string() + ": " + e.what());
+  }
+  *out_gt = GeoTransform(fit.to_from_from);
+  json points = json::array(), outliers = json::array();
+  for (std::size_t i = 0; i < pts.size(); ++i)
+    points.push_back({{"name", names[i]}, {"mosaic_px", {pts[i].from.x, pts[i].from.y}}, {"world", {pts[i].to.x, pts[i].to.y}},
+                      {"residual", fit.residuals[i]}});
+  for (std::size_t i : fit.outliers) {
+    log::warn("stitch: control point {} ({}): residual {} is an outlier (rms {})", names[i], path.string(),
+              formatDouble(fit.residuals[i]), formatDouble(fit.rms));
+    outliers.push_back(names[i]);
+  }
+  const AffineDecomposition dec = decompose(fit.to_from_from);
+  return {{"file", path.string()}, {"points", points}, {"rms", fit.rms}, {"max_residual", fit.max_residual},
+          {"outliers", outliers}, {"rotation_deg", dec.rotation_deg}, {"scale", {dec.scale_x, dec.scale_y}}};
+}
+
 cv::Mat greyOf(const TileData& d) {
   cv::Mat rgb(d.h, d.w, CV_8UC3, const_cast<std::uint8_t*>(d.rgb.data())), g;
   cv::cvtColor(rgb, g, cv::COLOR_RGB2GRAY);
@@ -716,10 +774,22 @@ json stitch(const StitchOptions& o) {
   topt.mask = true;  // holes: an internal 1-bit mask (cheaper than a 4th band)
   // Decoded tiles live in our own cache; GDAL's block cache only needs the blocks in flight.
   GDALSetCacheMax64(std::min<GIntBig>(GDALGetCacheMax64(), GIntBig{64} << 20));
-  const GeoTransform out_gt = plan.gt();
+  // The georeference written: the grid's, or the --gcp fit's.
+  GeoTransform out_gt = plan.gt();
+  Crs out_crs = crs;
+  json gcp_report = nullptr;
+  if (!o.gcp.empty()) {
+    for (std::size_t i = 0; i < tiles.size(); ++i)
+      if (placed[i].kind == Placement::kWarp)
+        throw Error("stitch", "--gcp: tile " + tiles[i].name + " would be reprojected; control points georeference a "
+                                  "mosaic of tiles on one grid");
+    if (!o.gcp_crs.empty()) out_crs = Crs::fromUserInput(o.gcp_crs);
+    gcp_report = georeferenceFromGcps(o.gcp, tiles, placed, &out_gt);
+    gcp_report["crs"] = out_crs.name();
+  }
   // A COG is made by GDAL's COG driver from a finished GeoTIFF: write that beside the output first.
   const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
-  GeoTiffWriter writer(tiff_path, plan.width, plan.height, 3, out_gt, crs, topt, o.overwrite || o.cog, "stitch");
+  GeoTiffWriter writer(tiff_path, plan.width, plan.height, 3, out_gt, out_crs, topt, o.overwrite || o.cog, "stitch");
   TileCache cache(tiles, o);
   // Strip height: 512 rows (one block row), or 256 for very wide mosaics so that the strips in
   // flight (RGBA + feather accumulators, ~20 bytes/px each) stay near 128 MB.
@@ -752,7 +822,7 @@ json stitch(const StitchOptions& o) {
         // feather weight = distance to the tile's edge beyond the kernel's reach (plus a trace,
         // so that a pixel no other tile covers keeps the warper's value).
         const int ww = x_hi - x_lo, wh = y_hi - y_lo;
-        const GeoTransform win_gt(out_gt.world_from_pixel() * Affine2::translation(x_lo, y_lo));
+        const GeoTransform win_gt(plan.gt().world_from_pixel() * Affine2::translation(x_lo, y_lo));
         const detail::WarpSource src{d->rgb.data(), d->mask.empty() ? nullptr : d->mask.data(), t.width, t.height, t.gt,
                                      t.crs.get()};
         detail::warpTile(src, win_gt, crs, ww, wh, plan.alg, o.warp_error_px, warped, feather ? &edge : nullptr);
@@ -919,9 +989,10 @@ json stitch(const StitchOptions& o) {
   // Metres per pixel at the centre (geodesic, WGS84).
   double mpp_x = 0, mpp_y = 0;
   try {
-    const CrsTransform to_ll(crs, Crs::fromEpsg(4326));
-    const Vec2 c = out_gt.worldFromPixel({plan.width / 2.0, plan.height / 2.0});
-    const Vec2 a = to_ll.apply(c), bx = to_ll.apply(c + Vec2{plan.res_x, 0}), by = to_ll.apply(c + Vec2{0, plan.res_y});
+    const CrsTransform to_ll(out_crs, Crs::fromEpsg(4326));
+    const Vec2 c{plan.width / 2.0, plan.height / 2.0};
+    const Vec2 a = to_ll.apply(out_gt.worldFromPixel(c)), bx = to_ll.apply(out_gt.worldFromPixel(c + Vec2{1, 0})),
+               by = to_ll.apply(out_gt.worldFromPixel(c + Vec2{0, 1}));
     const auto& g = GeographicLib::Geodesic::WGS84();
     g.Inverse(a.y, a.x, bx.y, bx.x, mpp_x);
     g.Inverse(a.y, a.x, by.y, by.x, mpp_y);
@@ -938,7 +1009,7 @@ json stitch(const StitchOptions& o) {
                  {"output", o.output.string()},
                  {"inputs", inputs},
                  {"skipped", skipped},
-                 {"grid", {{"crs", crs.name()}, {"epsg", crs.epsg() ? json(*crs.epsg()) : json(nullptr)}, {"width", plan.width},
+                 {"grid", {{"crs", out_crs.name()}, {"epsg", out_crs.epsg() ? json(*out_crs.epsg()) : json(nullptr)}, {"width", plan.width},
                            {"height", plan.height}, {"geotransform", out_gt.toGdal()},
                            {"metres_per_pixel_at_centre", {mpp_x, mpp_y}}}},
                  {"resample", any_warp ? json({{"method", o.resample.empty() ? "bilinear" : o.resample},
@@ -946,6 +1017,7 @@ json stitch(const StitchOptions& o) {
                                        : json(nullptr)},
                  {"blend", o.blend},
                  {"registration", reg},
+                 {"gcp", gcp_report},
                  {"coverage", static_cast<double>(covered) / (static_cast<double>(plan.width) * plan.height)},
                  {"tile_decodes", cache.decodes()},
                  {"seconds", secs}};

@@ -446,6 +446,83 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   CHECK_THROWS_WITH(stitch(o), Catch::Contains("--register: tile tile_0_1.tif would be reprojected or resampled"));
 }
 
+TEST_CASE("--gcp georeferences tiles that carry only relative positions", "[stitch][gcp]") {
+  // The truth index (EPSG:3857) and the same tiles in a local frame: translated and in pixel units.
+  const fs::path tiles = test::synthSmall() / "tiles/utm-en";
+  const auto lines = readLines(tiles / "truth.csv", "t");
+  REQUIRE(lines.size() > 10);
+  const auto f1 = split(lines[1], ',');
+  const double X0 = parseDouble(f1[4], "t", "gt0") + 1234.5, Y0 = parseDouble(f1[7], "t", "gt3") - 777.25,
+               res = parseDouble(f1[5], "t", "gt1");
+  std::ostringstream local;
+  local << "file,crs,width,height,gt0,gt1,gt2,gt3,gt4,gt5\n";
+  std::map<std::string, Vec2> corner;  // each tile's (0,0) corner, EPSG:3857
+  for (std::size_t i = 1; i < lines.size(); ++i) {
+    const auto f = split(lines[i], ',');
+    const double gx = parseDouble(f[4], "t", "gt0"), gy = parseDouble(f[7], "t", "gt3");
+    corner[std::string(f[0])] = {gx, gy};
+    local << f[0] << ",local," << f[2] << "," << f[3] << "," << formatDouble((gx - X0) / res) << ",1,0,"
+          << formatDouble((gy - Y0) / res) << ",0,-1\n";
+  }
+  std::ofstream("local.csv") << local.str();
+  StitchOptions t;
+  t.input = tiles;
+  t.index = tiles / "truth.csv";
+  t.output = "truth.tif";
+  t.blend = "last";
+  const auto rt = stitch(t);
+  const auto tg = rt["grid"]["geotransform"].get<std::array<double, 6>>();
+  const Affine2 world_from_px = Affine2::fromGdal(tg);
+  // Five control points on the mosaic, one given in a tile's own pixels.
+  const int W = rt["grid"]["width"], H = rt["grid"]["height"];
+  std::ostringstream gcp;
+  gcp << "# control points: mosaic or tile pixels -> EPSG:3857\nname,tile,col,row,x,y\n";
+  for (const Vec2 p : {Vec2{10, 20}, Vec2{W - 5.0, 12}, Vec2{W / 2.0, H / 2.0}, Vec2{15, H - 9.0}}) {
+    const Vec2 w = world_from_px * p;
+    gcp << "p" << p.x << ",," << formatDouble(p.x) << "," << formatDouble(p.y) << "," << formatDouble(w.x) << ","
+        << formatDouble(w.y) << "\n";
+  }
+  const auto& [tname, tc] = *std::next(corner.begin(), 7);
+  const Vec2 in_tile{123.5, 456.25};
+  const Vec2 w_tile{tc.x + in_tile.x * res, tc.y - in_tile.y * res};
+  gcp << "in_tile," << tname << "," << formatDouble(in_tile.x) << "," << formatDouble(in_tile.y) << "," << formatDouble(w_tile.x)
+      << "," << formatDouble(w_tile.y) << "\n";
+  std::ofstream("gcp.csv") << gcp.str();
+  StitchOptions o = t;
+  o.index = "local.csv";
+  o.output = "gcp.tif";
+  o.gcp = "gcp.csv";
+  o.gcp_crs = "EPSG:3857";
+  const auto rg = stitch(o);
+  const auto gg = rg["grid"]["geotransform"].get<std::array<double, 6>>();
+  // Corners within 1 mm of the truth mosaic's, pixels identical.
+  for (const Vec2 c : {Vec2{0, 0}, Vec2{double(W), 0}, Vec2{0, double(H)}, Vec2{double(W), double(H)}}) {
+    const Vec2 a = Affine2::fromGdal(gg) * c, b = world_from_px * c;
+    CHECK(std::hypot(a.x - b.x, a.y - b.y) <= 1e-3);
+  }
+  CHECK(rg["gcp"]["rms"].get<double>() <= 1e-6);
+  CHECK(rg["gcp"]["outliers"].empty());
+  CHECK(rg["grid"]["epsg"] == 3857);
+  CHECK(load("gcp.tif").rgb == load("truth.tif").rgb);
+  CHECK(runCommand("gdalinfo gcp.tif").out.find("Pseudo-Mercator") != std::string::npos);
+  // One wrong point (30 m off): warned, listed, and the fit still close (rms reported).
+  std::ofstream("gcp.csv", std::ios::app) << "bad,," << W / 3 << "," << H / 3 << "," << formatDouble((world_from_px * Vec2{W / 3.0, H / 3.0}).x + 30)
+                                         << "," << formatDouble((world_from_px * Vec2{W / 3.0, H / 3.0}).y) << "\n";
+  const auto r = runCommand((test::toolsDir() / "cvml-stitch").string() + " " + tiles.string() +
+                            " --index local.csv --gcp gcp.csv --gcp-crs EPSG:3857 -o gcp2.tif");
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK(r.err.find("control point bad (gcp.csv)") != std::string::npos);
+  const auto rep2 = nlohmann::json::parse(readFile("gcp2.tif.json", "t"));
+  CHECK(rep2["gcp"]["outliers"] == nlohmann::json::array({"bad"}));
+  // Collinear points: refused, naming the file.
+  std::ofstream("line.csv") << "col,row,x,y\n0,0,0,0\n1,1,1,1\n2,2,2,2\n";
+  o.gcp = "line.csv";
+  o.output = "line.tif";
+  CHECK_THROWS_WITH(stitch(o), Catch::Contains("line.csv: "));
+  CHECK_FALSE(fs::exists("line.tif"));
+}
+
 TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch]") {
   const std::string tool = (test::toolsDir() / "cvml-stitch").string();
   const auto lines = [](const std::string& s) { return std::count(s.begin(), s.end(), '\n'); };

@@ -10,7 +10,15 @@
 //                              convention), or with --resolution a north-up image in --src-crs;
 //                      static  satellite_<lat>_<lon>.<ext>: Static-Maps image, --zoom, --scale;
 //                      xyz     <z>/<x>/<y>.<ext>: slippy-map tile, 256 x --scale px, EPSG:3857.
+//   (--index rows may say crs "local": tiles positioned in a local frame, with no CRS; --gcp
+//   georeferences the mosaic.)
 // --crop-* removes rows/columns (a provider's logo strip) and moves the georeference with them.
+// --gcp FILE: CSV with a header naming col,row,x,y (optional tile, name): pixel (col, row) of the
+// mosaic -- or of `tile`, when given (cropped tile pixels; pixel-corner convention, so a pixel's
+// centre is col + 0.5) -- shows the point (x, y) of --gcp-crs (default: the tiles' CRS). A
+// least-squares affine fit (libgeo fitAffine; rotation allowed) replaces the mosaic's
+// georeference; its residuals go in the report and outliers (> 3x the median residual) are warned.
+// Tiles must not need reprojection.
 //
 // Grid: --dst-crs (default: the tiles' common CRS; tiles in several CRSs need it), pixel size --tr
 // (default: the finest of the tiles already in the output CRS -- tiles of different sizes need
@@ -74,6 +82,8 @@ struct StitchOptions {
   std::size_t max_memory = std::size_t{256} << 20;  // decoded-tile cache, bytes
   int threads = 1;
   bool skip_bad = false;
+  std::filesystem::path gcp;     // control points CSV (see above)
+  std::string gcp_crs;           // CRS of their world coordinates ("" = the tiles')
   void check() const;  // throws cvml::Error("stitch", ...)
 };
 
