@@ -34,8 +34,8 @@ int main(int argc, char** argv) {
   app.add_option("--resolution", o.resolution, "utm-en: tiles are north-up in --src-crs with this pixel size");
   app.add_option("--zoom", o.zoom, "static / utm-en: Web Mercator zoom of the images");
   app.add_option("--scale", o.scale, "Static-Maps scale (1 or 2)")->capture_default_str();
-  app.add_option("--index", o.index, "Sidecar CSV: file,crs,width,height,gt0..gt5 (cvml-synth's truth.csv; crs 'local': "
-                 "relative positions only, see --gcp)");
+  app.add_option("--index", o.index, "Sidecar CSV: file + crs,gt0..gt5 (cvml-synth's truth.csv) | crs,cx,cy,resolution | "
+                 "crs,x0,y0,resolution | lat,lon,zoom[,scale]; crs 'local': relative positions only, see --gcp");
   app.add_option("--crop-top", o.crop_top, "Rows removed at the top of each tile");
   app.add_option("--crop-bottom", o.crop_bottom, "Rows removed at the bottom (a provider's logo strip)");
   app.add_option("--crop-left", o.crop_left, "Columns removed at the left");

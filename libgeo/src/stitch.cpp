@@ -158,28 +158,79 @@ class TileCache {
 constexpr const char* kLocalFrameWkt =
     "LOCAL_CS[\"cvml-stitch local frame\",UNIT[\"metre\",1],AXIS[\"Easting\",EAST],AXIS[\"Northing\",NORTH]]";
 
+// One --index row. Recognised layouts (header names; `file` always):
+//   crs,gt0..gt5                    the geotransform (GDAL order), as cvml-synth's truth.csv;
+//   crs,cx,cy,resolution            north-up, centre (cx, cy) in crs, square pixels;
+//   crs,x0,y0,resolution            north-up, top-left corner (x0, y0) in crs;
+//   lat,lon,zoom[,scale]            a Static-Maps image centred on (lat, lon) (EPSG:3857).
+// crs "local": positions in a frame without CRS (see --gcp). The image size comes from the file.
 struct IndexRow {
+  enum Kind { kGeoTransform, kCentre, kCorner, kStaticMap } kind = kGeoTransform;
   std::string crs;
-  std::array<double, 6> gt;
+  std::array<double, 6> gt{};
+  double x = 0, y = 0, resolution = 0;  // kCentre / kCorner; kStaticMap: x = lon, y = lat
+  int zoom = 0, scale = 1;
+  std::array<double, 6> geoTransform(int w, int h) const {
+    switch (kind) {
+      case kCentre: return {x - 0.5 * w * resolution, resolution, 0, y + 0.5 * h * resolution, 0, -resolution};
+      case kCorner: return {x, resolution, 0, y, 0, -resolution};
+      case kStaticMap: return staticMapGeoTransform({y, x}, zoom, w / scale, h / scale, scale).toGdal();
+      default: return gt;
+    }
+  }
 };
 
 std::map<std::string, IndexRow> readIndex(const fs::path& p) {
   const auto lines = readLines(p, "stitch");
   if (lines.empty()) throw Error("stitch", p.string() + ": empty index");
-  const auto head = split(lines[0], ',');
+  const auto head = splitCsvLine(lines[0]);
   std::map<std::string, std::size_t> col;
   for (std::size_t i = 0; i < head.size(); ++i) col[std::string(trim(head[i]))] = i;
-  for (const char* need : {"file", "crs", "gt0", "gt1", "gt2", "gt3", "gt4", "gt5"})
-    if (!col.count(need)) throw Error("stitch", where(p, 1) + ": index header needs file,crs,gt0..gt5");
+  const auto has = [&](std::initializer_list<const char*> names) {
+    return std::all_of(names.begin(), names.end(), [&](const char* n) { return col.count(n) > 0; });
+  };
+  IndexRow::Kind kind;
+  if (has({"file", "crs", "gt0", "gt1", "gt2", "gt3", "gt4", "gt5"})) kind = IndexRow::kGeoTransform;
+  else if (has({"file", "crs", "cx", "cy", "resolution"})) kind = IndexRow::kCentre;
+  else if (has({"file", "crs", "x0", "y0", "resolution"})) kind = IndexRow::kCorner;
+  else if (has({"file", "lat", "lon", "zoom"})) kind = IndexRow::kStaticMap;
+  else
+    throw Error("stitch", where(p, 1) + ": index header needs file and one of: crs,gt0..gt5 | crs,cx,cy,resolution | "
+                                        "crs,x0,y0,resolution | lat,lon,zoom[,scale]");
   std::map<std::string, IndexRow> out;
   for (std::size_t i = 1; i < lines.size(); ++i) {
     if (trim(lines[i]).empty()) continue;
-    const auto f = split(lines[i], ',');
-    if (f.size() != head.size()) throw Error("stitch", where(p, i + 1) + ": field count differs from the header");
+    const std::string at = where(p, i + 1);
+    const auto f = splitCsvLine(lines[i]);
+    if (f.size() != head.size()) throw Error("stitch", at + ": field count differs from the header");
+    const auto num = [&](const std::string& k) { return parseDouble(trim(f[col.at(k)]), "stitch", at + ": " + k); };
     IndexRow r;
-    r.crs = std::string(trim(f[col["crs"]]));
-    for (int k = 0; k < 6; ++k)
-      r.gt[k] = parseDouble(trim(f[col["gt" + std::to_string(k)]]), "stitch", where(p, i + 1) + ": gt" + std::to_string(k));
+    r.kind = kind;
+    if (col.count("crs")) r.crs = std::string(trim(f[col["crs"]]));
+    switch (kind) {
+      case IndexRow::kGeoTransform:
+        for (int k = 0; k < 6; ++k) r.gt[k] = num("gt" + std::to_string(k));
+        break;
+      case IndexRow::kCentre:
+      case IndexRow::kCorner:
+        r.x = num(kind == IndexRow::kCentre ? "cx" : "x0");
+        r.y = num(kind == IndexRow::kCentre ? "cy" : "y0");
+        r.resolution = num("resolution");
+        if (!(r.resolution > 0)) throw Error("stitch", at + ": resolution must be positive");
+        break;
+      case IndexRow::kStaticMap: {
+        r.crs = "EPSG:3857";
+        r.y = num("lat");
+        r.x = num("lon");
+        const double z = num("zoom"), sc = col.count("scale") ? num("scale") : 1.0;
+        if (z != std::floor(z) || z < 0 || z > 30) throw Error("stitch", at + ": zoom must be an integer in [0, 30]");
+        if (sc != 1 && sc != 2) throw Error("stitch", at + ": scale must be 1 or 2");
+        if (!(std::abs(r.y) < kMaxLatitudeDeg)) throw Error("stitch", at + ": lat outside Web Mercator's range");
+        r.zoom = static_cast<int>(z);
+        r.scale = static_cast<int>(sc);
+        break;
+      }
+    }
     out[std::string(trim(f[col["file"]]))] = r;
   }
   return out;
@@ -262,7 +313,7 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       }
     } else if (index.count(t.name) || index.count(path.filename().string())) {
       const IndexRow& r = index.count(t.name) ? index.at(t.name) : index.at(path.filename().string());
-      g = r.gt;
+      g = r.geoTransform(w, h);
       crs = std::make_unique<Crs>(r.crs == "local" ? Crs::fromWkt(kLocalFrameWkt) : Crs::fromUserInput(r.crs));
       t.source = "index";
     } else if (!o.pattern.empty()) {

@@ -628,6 +628,43 @@ TEST_CASE("static-map names and the truth index give the same mosaic; COG with o
   std::size_t differ = 0;
   for (std::size_t i = 0; i < ia.rgb.size(); ++i) differ += std::abs(ia.rgb[i] - ib.rgb[i]) > 1;
   CHECK(differ <= ia.rgb.size() / 1000);
+  // The other index layouts: centre + resolution, corner + resolution, lat/lon/zoom.
+  {
+    const auto lines = readLines(tiles / "truth.csv", "t");
+    std::ostringstream centre, corner, latlon;
+    centre << "file,crs,cx,cy,resolution\n";
+    corner << "file,crs,x0,y0,resolution\n";
+    latlon << "file,lat,lon,zoom,scale\n";
+    for (std::size_t i = 1; i < lines.size(); ++i) {
+      const auto f = split(lines[i], ',');
+      const double w = parseDouble(f[2], "t", "w"), h = parseDouble(f[3], "t", "h"), x0 = parseDouble(f[4], "t", "gt0"),
+                   r = parseDouble(f[5], "t", "gt1"), y0 = parseDouble(f[7], "t", "gt3");
+      centre << f[0] << ",EPSG:3857," << formatDouble(x0 + 0.5 * w * r) << "," << formatDouble(y0 - 0.5 * h * r) << ","
+             << formatDouble(r) << "\n";
+      corner << f[0] << ",EPSG:3857," << formatDouble(x0) << "," << formatDouble(y0) << "," << formatDouble(r) << "\n";
+      const auto ll = split(std::string_view(f[0]).substr(10, f[0].size() - 14), '_');  // satellite_<lat>_<lon>.png
+      latlon << f[0] << "," << ll[0] << "," << ll[1] << ",20,1\n";
+    }
+    std::ofstream("centre.csv") << centre.str();
+    std::ofstream("corner.csv") << corner.str();
+    std::ofstream("latlon.csv") << latlon.str();
+    for (const char* idx : {"centre.csv", "corner.csv", "latlon.csv"}) {
+      INFO(idx);
+      StitchOptions d = b;
+      d.index = idx;
+      d.output = std::string(idx) + ".tif";
+      const auto rd = stitch(d);
+      for (int k = 0; k < 6; ++k)
+        CHECK(std::abs(rd["grid"]["geotransform"][k].get<double>() - rb["grid"]["geotransform"][k].get<double>()) <= 1e-6);
+      CHECK(load(d.output).rgb == (std::string(idx) == "latlon.csv" ? ia.rgb : ib.rgb));
+    }
+    std::ofstream("bad_index.csv") << "file,where\na.png,here\n";
+    StitchOptions e = b;
+    e.index = "bad_index.csv";
+    e.output = "bad_index.tif";
+    CHECK_THROWS_WITH(stitch(e), Catch::Contains("bad_index.csv:1: index header needs file and one of"));
+    CHECK_FALSE(fs::exists("bad_index.tif"));
+  }
   StitchOptions c;
   c.input = test::synthSmall() / "tiles/xyz";
   c.recursive = true;

@@ -4,7 +4,9 @@
 // Georeference of each tile, first found wins:
 //   1. embedded (GeoTIFF tags, or anything GDAL reads: .aux.xml; world file .pgw/.jgw/.tfw/.wld
 //      with a .prj beside it, or --src-crs);
-//   2. the --index CSV (file,crs,width,height,gt0,...,gt5 -- cvml-synth's truth.csv format);
+//   2. the --index CSV: file + crs,gt0..gt5 (cvml-synth's truth.csv) | crs,cx,cy,resolution
+//      (north-up, centre) | crs,x0,y0,resolution (north-up, corner) | lat,lon,zoom[,scale]
+//      (Static-Maps centre);
 //   3. a name pattern: utm-en  <E>_<N>.<ext>: a Web Mercator image at --zoom (x --scale) centred on
 //                              the point (E, N) of --src-crs (the seed's tiles; Static-Maps
 //                              convention), or with --resolution a north-up image in --src-crs;
