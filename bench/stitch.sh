@@ -25,7 +25,7 @@ tiles=$(ls "$work"/tiles/t_*.tif | sort)
 /usr/bin/python3 - "$work" "$threads" "$bin" $tiles <<'PY'
 import json, os, subprocess, sys
 work, threads, bin_, tiles = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
-def measure(compress):
+def measure(compress, extra=()):
     """One cvml-stitch run and one GDAL run with the same creation options; returns the figures."""
     for f in ("gdal.vrt", "gdal.tif", "cvml.tif", "cvml.tif.json"):
         if os.path.exists(work + "/" + f):
@@ -42,21 +42,27 @@ for c in {cmds!r}:
 print(json.dumps([time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss]))
 """], capture_output=True, text=True, check=True).stdout)
     t_cvml, rss_cvml = side([[bin_ + "/cvml-stitch", work + "/tiles", "-o", work + "/cvml.tif", "--blend", "last",
-                              "--compress", compress, "--threads", threads, "--quiet"]])
+                              "--compress", compress, "--threads", threads, "--quiet"] + list(extra)])
     t_gdal, rss_gdal = side([["gdalbuildvrt", "-q", work + "/gdal.vrt"] + tiles,
                              ["gdal_translate", "-q"] + co + [work + "/gdal.vrt", work + "/gdal.tif"]])
     g = json.load(open(work + "/cvml.tif.json"))["grid"]
     mpx = g["width"] * g["height"] / 1e6
-    print(json.dumps({"what": "cvml-stitch", "compress": compress, "threads": int(threads), "seconds": round(t_cvml, 2),
-                      "mpx_per_s": round(mpx / t_cvml, 1), "peak_rss_mb": round(rss_cvml / 1024, 1)}))
+    size = lambda f: round(os.path.getsize(work + "/" + f) / 1e6, 1)
+    print(json.dumps({"what": "cvml-stitch " + " ".join(extra), "compress": compress, "threads": int(threads),
+                      "seconds": round(t_cvml, 2), "mpx_per_s": round(mpx / t_cvml, 1), "peak_rss_mb": round(rss_cvml / 1024, 1),
+                      "file_mb": size("cvml.tif")}))
     print(json.dumps({"what": "gdalbuildvrt + gdal_translate", "compress": compress, "threads": int(threads),
-                      "seconds": round(t_gdal, 2), "mpx_per_s": round(mpx / t_gdal, 1), "peak_rss_mb": round(rss_gdal / 1024, 1)}))
+                      "seconds": round(t_gdal, 2), "mpx_per_s": round(mpx / t_gdal, 1), "peak_rss_mb": round(rss_gdal / 1024, 1),
+                      "file_mb": size("gdal.tif")}))
     return t_gdal / t_cvml, rss_cvml / rss_gdal
 ratio, rss_ratio = measure("deflate")
 print(json.dumps({"throughput_ratio_vs_gdal": round(ratio, 2), "peak_rss_ratio_vs_gdal": round(rss_ratio, 2),
                   "goal": ">= 1.6x throughput at <= 0.5x peak RSS"}))
-# The same without compression: what the two pipelines cost apart from the codec, which both
-# sides share (libdeflate at level 6, ~85 % of either side's CPU time above).
+# cvml's DEFLATE is libdeflate level 6 (zlib 6's ratio); GDAL's default ZLEVEL=6 runs libdeflate at
+# level 7 through libtiff (a ~2.5 % smaller file for twice the CPU). At GDAL's effort:
+ratio7, _ = measure("deflate", ("--deflate-level", "7"))
+print(json.dumps({"throughput_ratio_vs_gdal_at_equal_deflate_effort": round(ratio7, 2)}))
+# Without compression: the two pipelines apart from the codec.
 ratio0, _ = measure("none")
 print(json.dumps({"throughput_ratio_vs_gdal_uncompressed": round(ratio0, 2)}))
 PY

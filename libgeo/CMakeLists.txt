@@ -9,5 +9,5 @@ cvml_library(geo geo SOURCES
   src/utm.cpp
   src/web_mercator.cpp)
 target_include_directories(cvml_geo PRIVATE ${GeographicLib_INCLUDE_DIRS})
-target_link_libraries(cvml_geo PUBLIC cvml::common PRIVATE GDAL::GDAL ${GeographicLib_LIBRARIES} opencv_core opencv_imgproc)
+target_link_libraries(cvml_geo PUBLIC cvml::common PRIVATE GDAL::GDAL TIFF::TIFF PkgConfig::LIBDEFLATE ${GeographicLib_LIBRARIES} opencv_core opencv_imgproc)
 target_include_directories(cvml_geo SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -1,6 +1,12 @@
 #include "cvml/geo/raster.hpp"
 
 #include <gdal_priv.h>
+#include <libdeflate.h>
+#include <tiffio.h>
+
+#include <algorithm>
+#include <atomic>
+#include <thread>
 
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
@@ -8,13 +14,170 @@
 
 namespace cvml::geo {
 
+namespace {
+
+// GeoTiffOptions::own_deflate: compressed tiles written raw (TIFFWriteRawTile) into a GeoTIFF that
+// GDAL created sparse (header, georeference, tile arrays, the internal mask's IFD). Tiles of one
+// block row are compressed in parallel and written in tile order, so the bytes do not depend on
+// the thread count. libtiff's errors reach CPLError through the handler GDAL installs.
+class DeflateTiles {
+ public:
+  DeflateTiles(const std::string& path, int width, int height, int bands, bool mask, int threads, int level,
+               const std::string& component)
+      : path_(path), component_(component), W_(width), H_(height), spp_(bands), mask_(mask),
+        threads_(std::max(1, threads)), level_(level) {
+    if (level < 1 || level > 12) throw Error(component, "DEFLATE level must be in 1..12");
+    clearGdalError();
+    tif_ = TIFFOpen(path.c_str(), "r+");
+    if (!tif_) throwGdalError(component, "output " + path + ": cannot reopen the GeoTIFF");
+    std::uint32_t tw = 0, th = 0;
+    std::uint16_t comp = 0, pred = 1, spp = 0, bits = 0, planar = 0;
+    TIFFGetField(tif_, TIFFTAG_TILEWIDTH, &tw);
+    TIFFGetField(tif_, TIFFTAG_TILELENGTH, &th);
+    TIFFGetField(tif_, TIFFTAG_COMPRESSION, &comp);
+    TIFFGetFieldDefaulted(tif_, TIFFTAG_PREDICTOR, &pred);
+    TIFFGetField(tif_, TIFFTAG_SAMPLESPERPIXEL, &spp);
+    TIFFGetField(tif_, TIFFTAG_BITSPERSAMPLE, &bits);
+    TIFFGetFieldDefaulted(tif_, TIFFTAG_PLANARCONFIG, &planar);
+    if (tw != th || tw == 0 || comp != COMPRESSION_ADOBE_DEFLATE || spp != bands || bits != 8 ||
+        planar != PLANARCONFIG_CONTIG || (pred != 1 && pred != 2))
+      throw Error(component, "output " + path + ": unexpected GeoTIFF layout for the DEFLATE writer");
+    block_ = static_cast<int>(tw);
+    predictor_ = pred;
+    tiles_x_ = (W_ + block_ - 1) / block_;
+    rows_.assign(static_cast<std::size_t>(block_) * W_ * spp_, 0);
+    if (mask_) masks_.assign(static_cast<std::size_t>(block_) * W_, 0);
+  }
+  ~DeflateTiles() {
+    if (tif_) TIFFClose(tif_);
+  }
+
+  void rows(int row0, int n, const std::uint8_t* px) { feed(row0, n, px, false); }
+  void maskRows(int row0, int n, const std::uint8_t* m) { feed(row0, n, m, true); }
+
+  // Writes the mask's tiles (kept compressed in memory: a few bytes per mostly valid tile) and closes.
+  void finish() {
+    if (next_row_ != H_ || (mask_ && next_mask_row_ != H_))
+      throw Error(component_, "output " + path_ + ": closed before every row was written");
+    clearGdalError();
+    if (!TIFFFlush(tif_)) throwGdalError(component_, "output " + path_ + ": write failed");
+    if (mask_) {
+      if (!TIFFSetDirectory(tif_, 1)) throwGdalError(component_, "output " + path_ + ": no mask directory");
+      std::uint32_t tw = 0;
+      std::uint16_t comp = 0, bits = 0, pred = 1;
+      TIFFGetField(tif_, TIFFTAG_TILEWIDTH, &tw);
+      TIFFGetField(tif_, TIFFTAG_COMPRESSION, &comp);
+      TIFFGetField(tif_, TIFFTAG_BITSPERSAMPLE, &bits);
+      TIFFGetFieldDefaulted(tif_, TIFFTAG_PREDICTOR, &pred);
+      if (static_cast<int>(tw) != block_ || comp != COMPRESSION_ADOBE_DEFLATE || bits != 1 || pred != 1)
+        throw Error(component_, "output " + path_ + ": unexpected mask layout for the DEFLATE writer");
+      for (std::size_t t = 0; t < mask_tiles_.size(); ++t)
+        if (TIFFWriteRawTile(tif_, static_cast<std::uint32_t>(t), mask_tiles_[t].data(),
+                             static_cast<tmsize_t>(mask_tiles_[t].size())) < 0)
+          throwGdalError(component_, "output " + path_ + ": mask write failed");
+      if (!TIFFFlush(tif_)) throwGdalError(component_, "output " + path_ + ": write failed");
+    }
+    TIFFClose(tif_);
+    tif_ = nullptr;
+    if (CPLGetLastErrorType() == CE_Failure) throwGdalError(component_, "output " + path_ + ": close failed");
+  }
+
+ private:
+  void feed(int row0, int n, const std::uint8_t* src, bool mask) {
+    int& next = mask ? next_mask_row_ : next_row_;
+    if (row0 != next || n < 0 || row0 + n > H_)
+      throw Error(component_, "output " + path_ + ": rows must be written in order (DEFLATE writer)");
+    std::vector<std::uint8_t>& buf = mask ? masks_ : rows_;
+    const std::size_t row_bytes = static_cast<std::size_t>(W_) * (mask ? 1 : spp_);
+    while (n > 0) {
+      const int in_block = next % block_, take = std::min(n, block_ - in_block);
+      std::copy_n(src, row_bytes * take, buf.data() + row_bytes * in_block);
+      src += row_bytes * take;
+      next += take;
+      n -= take;
+      if (next % block_ == 0 || next == H_) {
+        const int r0 = (next - 1) / block_ * block_;
+        flushBlockRow(r0, next - r0, mask);
+      }
+    }
+  }
+
+  // Compresses the tiles of the block row starting at row r0 (n rows valid) and writes them.
+  void flushBlockRow(int r0, int n, bool mask) {
+    std::vector<std::vector<std::uint8_t>> out(tiles_x_);
+    std::atomic<bool> failed{false};
+    const int workers = std::min(threads_, tiles_x_);
+    const auto work = [&](int k) {
+      libdeflate_compressor* c = libdeflate_alloc_compressor(level_);
+      if (!c) {
+        failed = true;
+        return;
+      }
+      const std::size_t tile_row = mask ? (block_ + 7) / 8 : static_cast<std::size_t>(block_) * spp_;
+      std::vector<std::uint8_t> tile(tile_row * block_);
+      for (int tx = k; tx < tiles_x_; tx += workers) {
+        std::fill(tile.begin(), tile.end(), 0);
+        const int x0 = tx * block_, w = std::min(block_, W_ - x0);
+        for (int y = 0; y < n; ++y) {
+          std::uint8_t* t = tile.data() + tile_row * y;
+          if (mask) {
+            const std::uint8_t* m = masks_.data() + static_cast<std::size_t>(y) * W_ + x0;
+            for (int x = 0; x < w; ++x)
+              if (m[x]) t[x >> 3] |= static_cast<std::uint8_t>(0x80u >> (x & 7));
+          } else {
+            std::copy_n(rows_.data() + (static_cast<std::size_t>(y) * W_ + x0) * spp_, static_cast<std::size_t>(w) * spp_, t);
+            if (predictor_ == 2)
+              for (std::size_t i = tile_row - 1; i >= static_cast<std::size_t>(spp_); --i) t[i] -= t[i - spp_];
+          }
+        }
+        // Rows below the image (last block row): zeros, as the predictor leaves them.
+        std::vector<std::uint8_t>& o = out[tx];
+        o.resize(libdeflate_zlib_compress_bound(c, tile.size()));
+        o.resize(libdeflate_zlib_compress(c, tile.data(), tile.size(), o.data(), o.size()));
+      }
+      libdeflate_free_compressor(c);
+    };
+    std::vector<std::thread> pool;
+    for (int k = 1; k < workers; ++k) pool.emplace_back(work, k);
+    work(0);
+    for (auto& t : pool) t.join();
+    if (failed) throw Error(component_, "output " + path_ + ": out of memory for the DEFLATE compressor");
+    const int by = r0 / block_;
+    if (mask) {
+      for (auto& o : out) mask_tiles_.push_back(std::move(o));
+      return;
+    }
+    clearGdalError();
+    for (int tx = 0; tx < tiles_x_; ++tx) {
+      const std::uint32_t idx = TIFFComputeTile(tif_, static_cast<std::uint32_t>(tx * block_), static_cast<std::uint32_t>(by * block_), 0, 0);
+      if (TIFFWriteRawTile(tif_, idx, out[tx].data(), static_cast<tmsize_t>(out[tx].size())) < 0)
+        throwGdalError(component_, "output " + path_ + ": write failed");
+    }
+  }
+
+  std::string path_, component_;
+  int W_, H_, spp_;
+  bool mask_;
+  int threads_, level_;
+  TIFF* tif_ = nullptr;
+  int block_ = 0, predictor_ = 1, tiles_x_ = 0;
+  std::vector<std::uint8_t> rows_, masks_;  // the block row being filled
+  int next_row_ = 0, next_mask_row_ = 0;
+  std::vector<std::vector<std::uint8_t>> mask_tiles_;
+};
+
+}  // namespace
+
 struct GeoTiffWriter::Impl {
   std::string component;
   AtomicOutput out;
   GDALDataset* ds = nullptr;
+  std::unique_ptr<DeflateTiles> own;  // GeoTiffOptions::own_deflate
+  bool own_finished = false;
   Impl(const std::filesystem::path& p, bool overwrite, const std::string& c)
       : component(c), out(p, overwrite, c) {}
   ~Impl() {
+    own.reset();
     if (ds) GDALClose(ds);
   }
 };
@@ -43,7 +206,9 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
   if (o.alpha || bands == 4) co.SetNameValue("ALPHA", "YES");
   const double raw = static_cast<double>(width) * height * bands;
   co.SetNameValue("BIGTIFF", raw > 3.9e9 ? "YES" : "NO");
-  if (o.threads > 1) co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
+  const bool own = o.own_deflate && o.compress == "DEFLATE" && o.creation_options.empty();
+  if (own) co.SetNameValue("SPARSE_OK", "TRUE");
+  else if (o.threads > 1) co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
   for (const auto& kv : o.creation_options) {
     const auto eq = kv.find('=');
     if (eq == std::string::npos || eq == 0)
@@ -62,9 +227,19 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
     CPLSetThreadLocalConfigOption("GDAL_TIFF_INTERNAL_MASK", nullptr);
     if (err != CE_None) throwGdalError(component, "output " + path.string() + ": cannot create the mask band");
   }
+  if (own) {
+    // GDAL has laid out the file (SPARSE_OK: no tile data); from here libtiff writes raw tiles.
+    clearGdalError();
+    GDALClose(impl_->ds);
+    impl_->ds = nullptr;
+    if (CPLGetLastErrorType() == CE_Failure) throwGdalError(component, "output " + path.string() + ": cannot create GeoTIFF");
+    impl_->own = std::make_unique<DeflateTiles>(impl_->out.tempPath().string(), width, height, bands, o.mask,
+                                                o.threads, o.deflate_level, component);
+  }
 }
 
 void GeoTiffWriter::writeMaskRows(int row0, int rows, const std::uint8_t* mask) {
+  if (impl_->own && !impl_->own_finished) return impl_->own->maskRows(row0, rows, mask);
   if (!impl_->ds) throw Error(impl_->component, "GeoTIFF already closed");
   clearGdalError();
   GDALRasterBand* m = impl_->ds->GetRasterBand(1)->GetMaskBand();
@@ -76,10 +251,12 @@ void GeoTiffWriter::writeMaskRows(int row0, int rows, const std::uint8_t* mask) 
 GeoTiffWriter::~GeoTiffWriter() = default;
 
 void GeoTiffWriter::writeRows(int row0, int rows, const std::uint8_t* pixels) {
+  if (impl_->own && !impl_->own_finished) return impl_->own->rows(row0, rows, pixels);
   writeWindow(0, row0, width_, rows, pixels);
 }
 
 void GeoTiffWriter::writeWindow(int x0, int y0, int w, int h, const std::uint8_t* pixels) {
+  if (impl_->own) throw Error(impl_->component, "the DEFLATE writer takes whole rows in order (writeRows)");
   if (!impl_->ds) throw Error(impl_->component, "GeoTIFF already closed");
   clearGdalError();
   const CPLErr err = impl_->ds->RasterIO(
@@ -90,6 +267,13 @@ void GeoTiffWriter::writeWindow(int x0, int y0, int w, int h, const std::uint8_t
 }
 
 void GeoTiffWriter::buildOverviews() {
+  if (impl_->own && !impl_->own_finished) {
+    impl_->own->finish();
+    impl_->own_finished = true;
+    clearGdalError();
+    impl_->ds = static_cast<GDALDataset*>(GDALOpen(impl_->out.tempPath().c_str(), GA_Update));
+    if (!impl_->ds) throwGdalError(impl_->component, "output " + impl_->out.target().string() + ": cannot reopen");
+  }
   if (!impl_->ds) throw Error(impl_->component, "GeoTIFF already closed");
   std::vector<int> levels;
   for (int f = 2; std::max(width_, height_) / f >= 256; f *= 2) levels.push_back(f);
@@ -101,6 +285,12 @@ void GeoTiffWriter::buildOverviews() {
 }
 
 void GeoTiffWriter::close() {
+  if (impl_->own && !impl_->own_finished) {
+    impl_->own->finish();
+    impl_->own_finished = true;
+    impl_->out.commit();
+    return;
+  }
   if (!impl_->ds) return;
   clearGdalError();
   GDALClose(impl_->ds);  // flushes; failures are reported through CPLError

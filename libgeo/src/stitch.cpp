@@ -823,6 +823,7 @@ json stitch(const StitchOptions& o) {
   GeoTiffOptions topt = o.tiff;
   topt.threads = std::max(topt.threads, o.threads);
   topt.mask = true;  // holes: an internal 1-bit mask (cheaper than a 4th band)
+  topt.own_deflate = !o.cog;  // our parallel DEFLATE (the COG driver re-encodes anyway)
   // Decoded tiles live in our own cache; GDAL's block cache only needs the blocks in flight.
   GDALSetCacheMax64(std::min<GIntBig>(GDALGetCacheMax64(), GIntBig{64} << 20));
   // The georeference written: the grid's, or the --gcp fit's.

@@ -25,6 +25,13 @@ struct GeoTiffOptions {
   bool mask = false;                  // an internal per-dataset mask band (1 bit, deflated)
   std::vector<std::string> creation_options;  // extra GDAL KEY=VALUE options, applied last
   int threads = 1;                    // GDAL's NUM_THREADS for compression
+  // DEFLATE written by cvml itself (libdeflate at level 6 -- zlib level 6's ratio; through
+  // libtiff, GDAL's default ZLEVEL=6 runs libdeflate at level 7: ~2.5 % smaller files for twice
+  // the CPU), `threads` tiles at a time, raw tile writes into the GeoTIFF that GDAL laid out.
+  // Applies to COMPRESS=DEFLATE without creation_options; then rows must come in order, full
+  // width (writeRows), and the file is byte-identical for any thread count.
+  bool own_deflate = false;
+  int deflate_level = 6;              // own_deflate: libdeflate level, 1..12
 };
 
 class GeoTiffWriter {
@@ -42,6 +49,7 @@ class GeoTiffWriter {
   int bands() const { return bands_; }
 
   // Writes `rows` full rows starting at `row0`; `pixels` holds rows*width*bands interleaved bytes.
+  // (With own_deflate: in order, top to bottom.)
   void writeRows(int row0, int rows, const std::uint8_t* pixels);
   // Writes a window (x0, y0, w, h) of interleaved bytes.
   void writeWindow(int x0, int y0, int w, int h, const std::uint8_t* pixels);
