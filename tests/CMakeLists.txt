@@ -21,6 +21,16 @@ function(cvml_test_executable folder)
   else()
     cvml_configure_target(${target})
   endif()
+  # ctest runs each test by name: a ';' splits the name into lists and a leading '-' reads as a
+  # Catch option, and either silently runs nothing. Refuse such names at configure time.
+  foreach(src ${ARG_SOURCES})
+    file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/${src} cases REGEX "TEST_CASE\\(\"")
+    foreach(line IN LISTS cases)
+      if(line MATCHES "TEST_CASE\\(\"-" OR line MATCHES "TEST_CASE\\(\"[^\"]*;")
+        message(FATAL_ERROR "${folder}/${src}: test names must not start with '-' or hold ';': ${line}")
+      endif()
+    endforeach()
+  endforeach()
   catch_discover_tests(${target} TEST_PREFIX "${folder}/"
                        PROPERTIES TIMEOUT 600)
 endfunction()

@@ -29,7 +29,9 @@ int main(int argc, char** argv) {
   app.add_option("input", o.input, "Folder of tiles (.png .jpg .tif)")->required();
   app.add_option("-o,--output", o.output, "Output GeoTIFF")->required();
   app.add_flag("--recursive", o.recursive, "Also look in sub-folders");
-  app.add_option("--pattern", o.pattern, "Georeference from names: utm-en, static, xyz")->check(CLI::IsMember({"utm-en", "static", "xyz"}));
+  app.add_option("--pattern", o.pattern,
+                 "Georeference from names: utm-en ({e}_{n}.{*}), static (satellite_{lat}_{lon}.{*}), xyz ({z}/{x}/{y}.{*}), "
+                 "or a template with {e} {n} | {x0} {y0} | {lat} {lon} | [{z}] {x} {y}, and {*}");
   app.add_option("--src-crs", o.src_crs, "CRS of utm-en names and of world files without .prj (e.g. EPSG:32630)");
   app.add_option("--resolution", o.resolution, "utm-en: tiles are north-up in --src-crs with this pixel size");
   app.add_option("--zoom", o.zoom, "static / utm-en: Web Mercator zoom of the images");

@@ -14,6 +14,8 @@
 #include <exception>
 #include <limits>
 #include <list>
+#include <regex>
+#include <set>
 #include <map>
 #include <mutex>
 #include <thread>
@@ -236,6 +238,71 @@ std::map<std::string, IndexRow> readIndex(const fs::path& p) {
   return out;
 }
 
+// --pattern: a preset or a template of the tile's name (or, when it holds a '/', of the end of its
+// path below the input folder) with numeric fields {e} {n} (centre in --src-crs), {x0} {y0} (top-left
+// corner in --src-crs), {lat} {lon} (Static-Maps centre), {z} {x} {y} (slippy-map tile) and {*}
+// (anything). Presets: utm-en = {e}_{n}.{*}, static = satellite_{lat}_{lon}.{*}, xyz = {z}/{x}/{y}.{*}.
+class NamePattern {
+ public:
+  explicit NamePattern(const std::string& spec) : text_(spec) {
+    const std::string t = spec == "utm-en" ? "{e}_{n}.{*}" : spec == "static" ? "satellite_{lat}_{lon}.{*}"
+                          : spec == "xyz"  ? "{z}/{x}/{y}.{*}"
+                                           : spec;
+    if (t.find('{') == std::string::npos)
+      throw Error("stitch", "--pattern " + spec + ": not a preset (utm-en, static, xyz) and no {field} in it");
+    path_ = t.find('/') != std::string::npos;
+    std::string re = path_ ? "(?:.*/)?" : "";
+    static const std::string kNumber = "([-+]?(?:[0-9]+\\.?[0-9]*|\\.[0-9]+)(?:[eE][-+]?[0-9]+)?)";
+    for (std::size_t i = 0; i < t.size();) {
+      if (t[i] == '{') {
+        const std::size_t close = t.find('}', i);
+        if (close == std::string::npos) throw Error("stitch", "--pattern " + spec + ": '{' without '}'");
+        const std::string field = t.substr(i + 1, close - i - 1);
+        static const std::set<std::string> kFields = {"e", "n", "x0", "y0", "lat", "lon", "z", "x", "y"};
+        if (field == "*") {
+          re += path_ ? "[^/]*" : ".*";
+        } else if (kFields.count(field)) {
+          if (std::find(fields_.begin(), fields_.end(), field) != fields_.end())
+            throw Error("stitch", "--pattern " + spec + ": {" + field + "} twice");
+          fields_.push_back(field);
+          re += kNumber;
+        } else {
+          throw Error("stitch", "--pattern " + spec + ": unknown field {" + field + "} (e n x0 y0 lat lon z x y *)");
+        }
+        i = close + 1;
+      } else {
+        if (std::strchr(".^$|()[]*+?}\\", t[i])) re += '\\';
+        re += t[i++];
+      }
+    }
+    const auto has = [&](const char* k) { return std::find(fields_.begin(), fields_.end(), k) != fields_.end(); };
+    const int sets = (has("e") && has("n")) + (has("x0") && has("y0")) + (has("lat") && has("lon")) + (has("x") && has("y"));
+    const std::size_t expected = has("e") || has("x0") || has("lat") ? 2 : has("z") ? 3 : 2;
+    if (sets != 1 || fields_.size() != expected)
+      throw Error("stitch", "--pattern " + spec + ": needs exactly one of {e}{n}, {x0}{y0}, {lat}{lon}, {x}{y} (with optional {z})");
+    re_ = std::regex(re);
+  }
+  std::optional<std::map<std::string, double>> match(const std::string& rel) const {
+    const std::string subject = path_ ? rel : fs::path(rel).filename().string();
+    std::smatch m;
+    if (!std::regex_match(subject, m, re_)) return std::nullopt;
+    std::map<std::string, double> out;
+    for (std::size_t k = 0; k < fields_.size(); ++k) {
+      double v;
+      if (!tryParseDouble(m[k + 1].str(), v)) return std::nullopt;
+      out[fields_[k]] = v;
+    }
+    return out;
+  }
+  const std::string& text() const { return text_; }
+
+ private:
+  std::string text_;
+  bool path_ = false;
+  std::vector<std::string> fields_;
+  std::regex re_;
+};
+
 }  // namespace
 
 void StitchOptions::check() const {
@@ -243,8 +310,7 @@ void StitchOptions::check() const {
   if (output.empty()) throw Error("stitch", "-o/--output is required");
   if (blend != "last" && blend != "first" && blend != "feather")
     throw Error("stitch", "--blend must be last, first or feather");
-  if (!pattern.empty() && pattern != "utm-en" && pattern != "static" && pattern != "xyz")
-    throw Error("stitch", "--pattern must be utm-en, static or xyz");
+  if (!pattern.empty()) NamePattern check_pattern(pattern);
   if (crop_top < 0 || crop_bottom < 0 || crop_left < 0 || crop_right < 0) throw Error("stitch", "crops must be >= 0 px");
   if (scale != 1 && scale != 2) throw Error("stitch", "--scale must be 1 or 2");
   if (!(prior_px > 0)) throw Error("stitch", "--prior must be positive");
@@ -267,7 +333,7 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
     for (auto& e : fs::directory_iterator(o.input))
       if (e.is_regular_file() && isImage(e.path())) files.push_back(e.path());
   }
-  if (o.pattern == "xyz" && !o.recursive)  // z/x/y.png lives in sub-folders
+  if (!o.recursive && (o.pattern == "xyz" || o.pattern.find('/') != std::string::npos))  // z/x/y.png lives in sub-folders
     for (auto& e : fs::recursive_directory_iterator(o.input))
       if (e.is_regular_file() && isImage(e.path())) files.push_back(e.path());
   std::sort(files.begin(), files.end());
@@ -277,6 +343,8 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
                               (o.recursive ? "" : " (use --recursive for sub-folders)"));
   std::map<std::string, IndexRow> index;
   if (!o.index.empty()) index = readIndex(o.index);
+  std::optional<NamePattern> pattern;
+  if (!o.pattern.empty()) pattern.emplace(o.pattern);
   std::vector<std::shared_ptr<const Crs>> crss;  // the distinct CRSs met so far
   std::vector<StitchTile> tiles;
   for (const fs::path& path : files) {
@@ -316,45 +384,44 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       g = r.geoTransform(w, h);
       crs = std::make_unique<Crs>(r.crs == "local" ? Crs::fromWkt(kLocalFrameWkt) : Crs::fromUserInput(r.crs));
       t.source = "index";
-    } else if (!o.pattern.empty()) {
-      const std::string stem = path.stem().string();
+    } else if (pattern) {
       t.source = "pattern:" + o.pattern;
-      if (o.pattern == "static") {
-        if (o.zoom < 0) throw Error("stitch", "--pattern static needs --zoom");
-        const auto ll = stem.rfind("satellite_", 0) == 0 ? split(std::string_view(stem).substr(10), '_') : std::vector<std::string_view>{};
-        double lat, lon;
-        if (ll.size() != 2 || !tryParseDouble(ll[0], lat) || !tryParseDouble(ll[1], lon))
-          throw Error("stitch", "tile " + t.name + ": name is not satellite_<lat>_<lon> (--pattern static)");
-        const int sw = w / o.scale, sh = h / o.scale;
-        g = staticMapGeoTransform({lat, lon}, o.zoom, sw, sh, o.scale).toGdal();
+      const auto fields = pattern->match(t.name);
+      if (!fields) throw Error("stitch", "tile " + t.name + ": name does not match --pattern " + pattern->text());
+      const auto has = [&](const char* k) { return fields->count(k) > 0; };
+      if (has("lat")) {  // Static-Maps image centred on (lat, lon)
+        if (o.zoom < 0) throw Error("stitch", "--pattern " + pattern->text() + " needs --zoom");
+        const double lat = fields->at("lat"), lon = fields->at("lon");
+        if (!(std::abs(lat) < kMaxLatitudeDeg)) throw Error("stitch", "tile " + t.name + ": latitude outside Web Mercator's range");
+        g = staticMapGeoTransform({lat, lon}, o.zoom, w / o.scale, h / o.scale, o.scale).toGdal();
         crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
-      } else if (o.pattern == "xyz") {
-        const auto parts = split(t.name, '/');
-        std::int64_t z, x, y;
-        if (parts.size() < 3 || !tryParseInt(parts[parts.size() - 3], z) || !tryParseInt(parts[parts.size() - 2], x) ||
-            !tryParseInt(stem, y))
-          throw Error("stitch", "tile " + t.name + ": path is not <z>/<x>/<y>.<ext> (--pattern xyz)");
-        const double res = mercatorMetresPerPixel(static_cast<int>(z), 1.0) * 256.0 / w;
-        const Vec2 tl = mercatorFromGlobalPixel({256.0 * x, 256.0 * y}, static_cast<int>(z), 1.0);
+      } else if (has("x")) {  // slippy-map tile z/x/y
+        const double zf = has("z") ? fields->at("z") : o.zoom;
+        if (zf < 0 || zf > 30 || zf != std::floor(zf) || fields->at("x") != std::floor(fields->at("x")) || fields->at("y") != std::floor(fields->at("y")))
+          throw Error("stitch", "tile " + t.name + ": z/x/y must be integers (z in 0..30, or --zoom)");
+        const int z = static_cast<int>(zf);
+        const double res = mercatorMetresPerPixel(z, 1.0) * 256.0 / w;
+        const Vec2 tl = mercatorFromGlobalPixel({256.0 * fields->at("x"), 256.0 * fields->at("y")}, z, 1.0);
         g = {tl.x, res, 0, tl.y, 0, -res};
         crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
-      } else {  // utm-en
-        const auto en = split(stem, '_');
-        double e, n;
-        if (en.size() != 2 || !tryParseDouble(en[0], e) || !tryParseDouble(en[1], n))
-          throw Error("stitch", "tile " + t.name + ": name is not <E>_<N> (--pattern utm-en)");
-        if (o.src_crs.empty()) throw Error("stitch", "--pattern utm-en needs --src-crs (e.g. EPSG:32630)");
+      } else {  // a point of --src-crs: the centre (e, n) or the top-left corner (x0, y0)
+        const bool centre = has("e");
+        const double e = fields->at(centre ? "e" : "x0"), n = fields->at(centre ? "n" : "y0");
+        if (o.src_crs.empty()) throw Error("stitch", "--pattern " + pattern->text() + " needs --src-crs (e.g. EPSG:32630)");
         const Crs src = Crs::fromUserInput(o.src_crs);
         if (o.resolution > 0) {
-          g = {e - 0.5 * w * o.resolution, o.resolution, 0, n + 0.5 * h * o.resolution, 0, -o.resolution};
+          const double x0 = centre ? e - 0.5 * w * o.resolution : e, y0 = centre ? n + 0.5 * h * o.resolution : n;
+          g = {x0, o.resolution, 0, y0, 0, -o.resolution};
           crs = std::make_unique<Crs>(src);
-        } else if (o.zoom >= 0) {
+        } else if (o.zoom >= 0 && centre) {
           const Vec2 m = CrsTransform(src, Crs::fromEpsg(3857)).apply({e, n});
           const LatLon ll = wgs84FromMercator(m);
           g = staticMapGeoTransform(ll, o.zoom, w / o.scale, h / o.scale, o.scale).toGdal();
           crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
         } else {
-          throw Error("stitch", "--pattern utm-en needs --zoom (Web Mercator images) or --resolution (north-up in --src-crs)");
+          throw Error("stitch", "--pattern " + pattern->text() +
+                                    (centre ? " needs --zoom (Web Mercator images) or --resolution (north-up in --src-crs)"
+                                            : " needs --resolution (north-up in --src-crs)"));
         }
       }
     } else {
@@ -508,15 +575,16 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
     if (minx >= maxx || miny >= maxy) throw Error("stitch", "--bbox does not meet the tiles");
   }
   if (plan.direct[0] && !(o.bbox && o.tr)) {
-    // On the first tile's pixel grid: aligned tiles are copied, never resampled.
+    // On the first tile's pixel grid: aligned tiles are copied, never resampled. (Tolerance
+    // 1e-6 px, as for "integer" placements: georeferences printed in decimal are not exact.)
     const Vec2 t0 = tiles[0].gt.worldFromPixel({0, 0});
-    plan.x0 = t0.x + std::floor((minx - t0.x) / plan.res_x + 1e-9) * plan.res_x;
-    plan.y0 = t0.y - std::floor((t0.y - maxy) / plan.res_y + 1e-9) * plan.res_y;
+    plan.x0 = t0.x + std::floor((minx - t0.x) / plan.res_x + 1e-6) * plan.res_x;
+    plan.y0 = t0.y - std::floor((t0.y - maxy) / plan.res_y + 1e-6) * plan.res_y;
   } else {
     plan.x0 = minx;
     plan.y0 = maxy;
   }
-  const double w = std::ceil((maxx - plan.x0) / plan.res_x - 1e-9), h = std::ceil((plan.y0 - miny) / plan.res_y - 1e-9);
+  const double w = std::ceil((maxx - plan.x0) / plan.res_x - 1e-6), h = std::ceil((plan.y0 - miny) / plan.res_y - 1e-6);
   if (!(w >= 1 && h >= 1) || w > 4e9 || h > 4e9 || w > std::numeric_limits<int>::max() || h > std::numeric_limits<int>::max())
     throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px is not possible (check --tr and --bbox)");
   plan.width = static_cast<int>(w);

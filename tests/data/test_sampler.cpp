@@ -194,7 +194,7 @@ TEST_CASE("orientation mode: the true heading's class is the closest rotation", 
   }
 }
 
-TEST_CASE("real RobotCar poses: inside the seed's map; travel points up, convergence helps", "[sampler][real]") {
+TEST_CASE("real RobotCar poses: inside the seed's map, travel points up, convergence helps", "[sampler][real]") {
   // The seed's map frame: its five control points fitted as an affine UTM -> map pixel.
   const std::vector<geo::ControlPoint> gcps = {{{619400, 5736195}, {900, 900}},     {{619400, 5734600}, {492, 18168}},
                                                {{620795, 5736195}, {15966, 1260}},  {{620795, 5734600}, {15553, 18528}},

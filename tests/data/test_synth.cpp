@@ -76,7 +76,7 @@ SynthOptions smallOptions() {
 }
 }  // namespace
 
-TEST_CASE("same seed gives a byte-identical tree whatever the threads; another seed differs", "[synth]") {
+TEST_CASE("same seed gives a byte-identical tree whatever the threads, another seed differs", "[synth]") {
   const fs::path cached = test::synthSmall();  // made with --threads 2
   SynthOptions o = smallOptions();
   o.output = "again";
@@ -251,7 +251,7 @@ TEST_CASE("the VIGOR tree parses with the real files' rules", "[synth]") {
   }
 }
 
-TEST_CASE("the RobotCar tree parses like the real lists; yaw follows the direction of travel", "[synth]") {
+TEST_CASE("the RobotCar tree parses like the real lists, yaw follows the direction of travel", "[synth]") {
   const fs::path root = test::synthSmall() / "robotcar";
   const auto yaw_train = data::readNpy1D(root / "train_yaw.npy");
   CHECK(data::readRobotCarList(root / "training.txt").size() == yaw_train.size());

@@ -66,8 +66,8 @@ TEST_CASE("own DEFLATE writer: same pixels and mask as GDAL's writer, bytes inde
     std::vector<std::uint8_t> ra(1300 * 1100 * 3), ma(1300 * 1100), rb(ra.size()), mb(ma.size());
     a.readWindow(0, 0, 1300, 1100, ra.data(), ma.data());
     b.readWindow(0, 0, 1300, 1100, rb.data(), mb.data());
-    CHECK(ra == rb);
-    CHECK(ma == mb);
+    CHECK(test::bytesDiffer(ra, rb) == "");
+    CHECK(test::bytesDiffer(ma, mb) == "");
     if (bands != 4) CHECK(std::count(mb.begin(), mb.end(), 0) > 10000);  // 4 bands: the alpha band rules
     const auto info = test::runCommand("gdalinfo own1.tif");
     CHECK(info.out.find("COMPRESSION=DEFLATE") != std::string::npos);

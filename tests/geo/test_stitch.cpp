@@ -120,7 +120,7 @@ TEST_CASE("blend last: identical to gdalbuildvrt + gdal_translate on the same ti
   REQUIRE(a.w == b.w);
   REQUIRE(a.h == b.h);
   for (int k = 0; k < 6; ++k) CHECK(std::abs(a.gt[k] - b.gt[k]) <= 1e-9 * std::max(1.0, std::abs(b.gt[k])));
-  CHECK(a.rgb == b.rgb);
+  CHECK(test::bytesDiffer(a.rgb, b.rgb) == "");
   // Every pixel is covered (alpha 255) and the pieces add up to the original's grid.
   CHECK(std::all_of(a.mask.begin(), a.mask.end(), [](std::uint8_t m) { return m == 255; }));
   const Image orig = load(piece);
@@ -143,7 +143,7 @@ TEST_CASE("tiles without brightness changes stitch back to the original exactly"
     o.output = std::string("m_") + blend + ".tif";
     o.blend = blend;
     stitch(o);
-    CHECK(load(o.output).rgb == load(piece).rgb);
+    CHECK(test::bytesDiffer(load(o.output).rgb, load(piece).rgb) == "");
   }
 }
 
@@ -321,7 +321,7 @@ TEST_CASE("real aerial and Landsat GeoTIFFs cut into tiles stitch back identical
     stitch(o);
     const Image a = load(o.output), b = load(sources[k]);
     CHECK(a.gt == b.gt);
-    CHECK(a.rgb == b.rgb);
+    CHECK(test::bytesDiffer(a.rgb, b.rgb) == "");
   }
 }
 
@@ -446,7 +446,7 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   CHECK_THROWS_WITH(stitch(o), Catch::Contains("--register: tile tile_0_1.tif would be reprojected or resampled"));
 }
 
-TEST_CASE("--gcp georeferences tiles that carry only relative positions", "[stitch][gcp]") {
+TEST_CASE("control points (--gcp) georeference tiles that carry only relative positions", "[stitch][gcp]") {
   // The truth index (EPSG:3857) and the same tiles in a local frame: translated and in pixel units.
   const fs::path tiles = test::synthSmall() / "tiles/utm-en";
   const auto lines = readLines(tiles / "truth.csv", "t");
@@ -503,7 +503,7 @@ TEST_CASE("--gcp georeferences tiles that carry only relative positions", "[stit
   CHECK(rg["gcp"]["rms"].get<double>() <= 1e-6);
   CHECK(rg["gcp"]["outliers"].empty());
   CHECK(rg["grid"]["epsg"] == 3857);
-  CHECK(load("gcp.tif").rgb == load("truth.tif").rgb);
+  CHECK(test::bytesDiffer(load("gcp.tif").rgb, load("truth.tif").rgb) == "");
   CHECK(runCommand("gdalinfo gcp.tif").out.find("Pseudo-Mercator") != std::string::npos);
   // One wrong point (30 m off): warned, listed, and the fit still close (rms reported).
   std::ofstream("gcp.csv", std::ios::app) << "bad,," << W / 3 << "," << H / 3 << "," << formatDouble((world_from_px * Vec2{W / 3.0, H / 3.0}).x + 30)
@@ -521,6 +521,87 @@ TEST_CASE("--gcp georeferences tiles that carry only relative positions", "[stit
   o.output = "line.tif";
   CHECK_THROWS_WITH(stitch(o), Catch::Contains("line.csv: "));
   CHECK_FALSE(fs::exists("line.tif"));
+}
+
+TEST_CASE("name templates (--pattern) with named fields give the presets' georeference", "[stitch][pattern]") {
+  const fs::path root = test::synthSmall() / "tiles";
+  const auto same = [](const nlohmann::json& a, const nlohmann::json& b) {
+    for (int k = 0; k < 6; ++k)
+      CHECK(std::abs(a["grid"]["geotransform"][k].get<double>() - b["grid"]["geotransform"][k].get<double>()) <= 1e-9 * 2e7);
+    CHECK(a["grid"]["width"] == b["grid"]["width"]);
+    CHECK(a["grid"]["height"] == b["grid"]["height"]);
+  };
+  // {e}_{n} with a prefix and a free suffix, against the utm-en preset.
+  fs::create_directories("en");
+  for (auto& e : fs::directory_iterator(root / "utm-en"))
+    if (e.path().extension() == ".png") fs::copy_file(e.path(), "en/tile_" + e.path().stem().string() + "_v2.png");
+  StitchOptions p;
+  p.input = root / "utm-en";
+  p.output = "preset.tif";
+  p.pattern = "utm-en";
+  p.src_crs = "EPSG:32630";
+  p.zoom = 20;
+  p.blend = "last";
+  const auto rp = stitch(p);
+  StitchOptions q = p;
+  q.input = "en";
+  q.output = "template.tif";
+  q.pattern = "tile_{e}_{n}_{*}.png";
+  same(stitch(q), rp);
+  CHECK(test::bytesDiffer(load("template.tif").rgb, load("preset.tif").rgb) == "");
+  // {lat},{lon} against the static preset.
+  fs::create_directories("ll");
+  for (auto& e : fs::directory_iterator(root / "static"))
+    if (e.path().extension() == ".png") {
+      const std::string stem = e.path().stem().string();  // satellite_<lat>_<lon>
+      const auto f = split(std::string_view(stem).substr(10), '_');
+      fs::copy_file(e.path(), "ll/" + std::string(f[0]) + "," + std::string(f[1]) + ".png");
+    }
+  StitchOptions s1;
+  s1.input = root / "static";
+  s1.output = "static.tif";
+  s1.pattern = "static";
+  s1.zoom = 20;
+  s1.crop_bottom = 22;
+  const auto rs = stitch(s1);
+  StitchOptions s2 = s1;
+  s2.input = "ll";
+  s2.output = "ll.tif";
+  s2.pattern = "{lat},{lon}.png";
+  same(stitch(s2), rs);
+  // {x0}_{y0}: top-left corners in --src-crs with --resolution, on plain PNGs cut from a GeoTIFF.
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "cut", 2, 40, [](int) { return 0; });
+  fs::create_directories("corner");
+  double res = 0;
+  for (auto& e : fs::directory_iterator("cut")) {
+    const Image im = load(e.path());
+    res = im.gt[1];
+    REQUIRE(runCommand("gdal_translate -q -of PNG " + e.path().string() + " corner/" + formatDouble(im.gt[0]) + "_" +
+                       formatDouble(im.gt[3]) + ".png").exit_code == 0);
+  }
+  for (auto& e : fs::directory_iterator("corner"))
+    if (e.path().extension() != ".png") fs::remove(e.path());  // .aux.xml: the names alone must do
+  StitchOptions c;
+  c.input = "corner";
+  c.output = "corner.tif";
+  c.pattern = "{x0}_{y0}.png";
+  c.src_crs = "EPSG:3857";
+  c.resolution = res;
+  stitch(c);
+  const Image a = load("corner.tif"), orig = load(piece);
+  for (int k = 0; k < 6; ++k) CHECK(std::abs(a.gt[k] - orig.gt[k]) <= 1e-6);
+  CHECK(test::bytesDiffer(a.rgb, orig.rgb) == "");
+  // Bad templates and names that do not match.
+  StitchOptions bad = c;
+  bad.output = "bad.tif";
+  bad.pattern = "{q}_{y0}.png";
+  CHECK_THROWS_WITH(stitch(bad), Catch::Contains("unknown field {q}"));
+  bad.pattern = "{x0}.png";
+  CHECK_THROWS_WITH(stitch(bad), Catch::Contains("needs exactly one of"));
+  bad.pattern = "t_{x0}_{y0}.png";
+  CHECK_THROWS_WITH(stitch(bad), Catch::Contains(": name does not match --pattern t_{x0}_{y0}.png"));
+  CHECK_FALSE(fs::exists("bad.tif"));
 }
 
 TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch]") {
@@ -607,7 +688,7 @@ TEST_CASE("Oxford scale: cvml-synth --size oxford tiles stitch with peak RSS <= 
   fs::remove_all("ox");
 }
 
-TEST_CASE("static-map names and the truth index give the same mosaic; COG with overviews", "[stitch]") {
+TEST_CASE("static-map names and the truth index give the same mosaic, and a COG has overviews", "[stitch]") {
   const fs::path tiles = test::synthSmall() / "tiles/static";
   StitchOptions a;
   a.input = tiles;
@@ -656,7 +737,7 @@ TEST_CASE("static-map names and the truth index give the same mosaic; COG with o
       const auto rd = stitch(d);
       for (int k = 0; k < 6; ++k)
         CHECK(std::abs(rd["grid"]["geotransform"][k].get<double>() - rb["grid"]["geotransform"][k].get<double>()) <= 1e-6);
-      CHECK(load(d.output).rgb == (std::string(idx) == "latlon.csv" ? ia.rgb : ib.rgb));
+      CHECK(test::bytesDiffer(load(d.output).rgb, (std::string(idx) == "latlon.csv" ? ia.rgb : ib.rgb)) == "");
     }
     std::ofstream("bad_index.csv") << "file,where\na.png,here\n";
     StitchOptions e = b;

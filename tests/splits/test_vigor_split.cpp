@@ -62,7 +62,7 @@ TEST_CASE("excerpt: counts follow ceil(0.2 n), outputs are VIGOR lines", "[vigor
   CHECK(cvml::readLines("out/same_area/train.samples.csv", "t").size() == 289);
 }
 
-TEST_CASE("same inputs and seed give byte-identical outputs; another seed differs", "[vigor_split]") {
+TEST_CASE("same inputs and seed give byte-identical outputs, another seed differs", "[vigor_split]") {
   const auto root = copyExcerpt();
   runVigorSplit(excerptOptions(root, "a"));
   runVigorSplit(excerptOptions(root, "b"));

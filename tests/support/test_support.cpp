@@ -63,4 +63,16 @@ const std::filesystem::path& synthSmall() {
   return dir;
 }
 
+std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<std::uint8_t>& b) {
+  if (a.size() != b.size()) return "sizes differ: " + std::to_string(a.size()) + " vs " + std::to_string(b.size());
+  std::size_t n = 0, first = a.size();
+  for (std::size_t i = 0; i < a.size(); ++i)
+    if (a[i] != b[i]) {
+      if (n++ == 0) first = i;
+    }
+  if (n == 0) return "";
+  return std::to_string(n) + " of " + std::to_string(a.size()) + " bytes differ, the first at " + std::to_string(first) +
+         " (" + std::to_string(a[first]) + " vs " + std::to_string(b[first]) + ")";
+}
+
 }  // namespace cvml::test

@@ -2,8 +2,10 @@
 // Helpers shared by the tests. Each test case runs in its own fresh temporary directory (the
 // current directory; see test_main.cpp), so relative paths are private to the test.
 
+#include <cstdint>
 #include <filesystem>
 #include <string>
+#include <vector>
 
 namespace cvml::test {
 
@@ -26,5 +28,9 @@ struct CommandResult {
 };
 // Runs a shell command line (sh -c), capturing stdout and stderr.
 CommandResult runCommand(const std::string& command_line);
+
+// Equality of two (large) byte buffers for CHECK(): "" when equal, else what differs (sizes, the
+// count of differing bytes and the first one) -- Catch would otherwise print millions of values.
+std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<std::uint8_t>& b);
 
 }  // namespace cvml::test

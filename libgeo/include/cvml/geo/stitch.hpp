@@ -11,7 +11,10 @@
 //                              the point (E, N) of --src-crs (the seed's tiles; Static-Maps
 //                              convention), or with --resolution a north-up image in --src-crs;
 //                      static  satellite_<lat>_<lon>.<ext>: Static-Maps image, --zoom, --scale;
-//                      xyz     <z>/<x>/<y>.<ext>: slippy-map tile, 256 x --scale px, EPSG:3857.
+//                      xyz     <z>/<x>/<y>.<ext>: slippy-map tile, 256 x --scale px, EPSG:3857;
+//      or a template with named numeric fields, e.g. "tile_{x0}_{y0}.png" (top-left corner in
+//      --src-crs, --resolution), "{lat},{lon}.jpg" (Static-Maps centre, --zoom), "{e}_{n}_{*}.png",
+//      "{z}/{x}/{y}.png"; {*} matches anything; a '/' makes it match the end of the path.
 //   (--index rows may say crs "local": tiles positioned in a local frame, with no CRS; --gcp
 //   georeferences the mosaic.)
 // --crop-* removes rows/columns (a provider's logo strip) and moves the georeference with them.
@@ -63,7 +66,7 @@ struct StitchOptions {
   bool recursive = false;
   std::filesystem::path output;  // .tif
   bool overwrite = false;
-  std::string pattern;           // "", "utm-en", "static", "xyz"
+  std::string pattern;           // "", "utm-en", "static", "xyz" or a {field} template
   std::string src_crs;           // CRS of names / world files without .prj
   double resolution = 0.0;       // utm-en with a north-up image in src_crs: pixel size, CRS units
   int zoom = -1;                 // static / utm-en Web Mercator images: zoom level
