@@ -866,11 +866,14 @@ json stitch(const StitchOptions& o) {
   o.check();
   initGdal();
   const auto t_start = std::chrono::steady_clock::now();
+  const auto since = [&t_start] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count(); };
+  json timings = json::object();  // seconds since the start at the end of each phase
   checkOutputPath(o.output, o.overwrite, "stitch");  // fail before any work
   checkOutputPath(o.output.string() + ".json", o.overwrite, "stitch");
   std::vector<std::string> skipped;
   std::vector<StitchTile> tiles = discoverTiles(o, &skipped);
   Plan plan = planGrid(tiles, o);
+  timings["discovery_and_grid"] = since();
   const Crs& crs = *plan.crs;
   log::info("stitch: {} tiles -> {} x {} px, {}", tiles.size(), plan.width, plan.height, crs.name());
 
@@ -882,6 +885,7 @@ json stitch(const StitchOptions& o) {
         throw Error("stitch", "--register: tile " + tiles[i].name + " would be reprojected or resampled; register tiles in "
                                   "the output CRS at their own pixel size, then reproject the mosaic");
     corr = registerTiles(tiles, o.prior_px, o.threads, &reg);
+    timings["registration"] = since();
     for (std::size_t i = 0; i < tiles.size(); ++i) tiles[i].correction = corr[i];
   }
   placeTiles(plan, tiles, corr, o);
@@ -1079,6 +1083,7 @@ json stitch(const StitchOptions& o) {
   }
   if (o.overviews && !o.cog) writer.buildOverviews();
   writer.close();
+  timings["mosaic_written"] = since();
   progress.finish();
   if (o.cog) {
     struct Remove {
@@ -1104,6 +1109,7 @@ json stitch(const StitchOptions& o) {
     if (!dst) throwGdalError("stitch", "output " + o.output.string() + ": COG creation failed");
     GDALClose(dst);
     out.commit();
+    timings["cog_written"] = since();
   }
 
   // Metres per pixel at the centre (geodesic, WGS84).
@@ -1140,6 +1146,7 @@ json stitch(const StitchOptions& o) {
                  {"gcp", gcp_report},
                  {"coverage", static_cast<double>(covered) / (static_cast<double>(plan.width) * plan.height)},
                  {"tile_decodes", cache.decodes()},
+                 {"timings_s", timings},
                  {"seconds", secs}};
   writeFileAtomic(o.output.string() + ".json", report.dump(2) + "\n", o.overwrite, "stitch");
   return report;

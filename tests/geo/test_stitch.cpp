@@ -132,6 +132,9 @@ TEST_CASE("blend last: identical to gdalbuildvrt + gdal_translate on the same ti
   CHECK(report["coverage"] == 1.0);
   CHECK(report["inputs"].size() == 9);
   CHECK(report["grid"]["metres_per_pixel_at_centre"][0].get<double>() == Approx(0.0924).epsilon(0.01));
+  // Phase timings are reported in order (their values are not tested).
+  CHECK(report["timings_s"]["discovery_and_grid"].get<double>() <= report["timings_s"]["mosaic_written"].get<double>());
+  CHECK(report["timings_s"]["mosaic_written"].get<double>() <= report["seconds"].get<double>());
 }
 
 TEST_CASE("tiles without brightness changes stitch back to the original exactly", "[stitch]") {
