@@ -5,6 +5,8 @@ cvml_library(geo geo SOURCES
   src/gdal_support.cpp
   src/raster.cpp
   src/stitch.cpp
+  src/stitch_register.cpp
+  src/stitch_sources.cpp
   src/tile_warp.cpp
   src/utm.cpp
   src/web_mercator.cpp)
