@@ -194,6 +194,8 @@ void StitchOptions::check() const {
     throw Error("stitch", "--bbox must be xmin ymin xmax ymax with xmin < xmax and ymin < ymax");
   if (!resample.empty()) detail::resampleAlgorithm(resample);
   if (!(warp_error_px >= 0)) throw Error("stitch", "--warp-error must be >= 0 px");
+  for (const auto& [flag, file] : {std::pair<const char*, const fs::path*>{"--gcp", &gcp}, {"--index", &index}})
+    if (!file->empty() && !fs::is_regular_file(*file)) throw Error("stitch", std::string(flag) + " " + file->string() + ": no such file");
 }
 
 std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::string>* skipped) {

@@ -643,6 +643,19 @@ TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch
   CHECK(r.exit_code == 1);
   CHECK(r.err.find("differs from WGS 84 / Pseudo-Mercator") != std::string::npos);
   fs::remove("tiles/tile_z.tif");
+  // Bad options of the grid, the resampling and the control points: one line naming the problem.
+  for (const auto& [args, says] : std::vector<std::pair<std::string, std::string>>{
+           {"--dst-crs EPSG:99999", "CRS 'EPSG:99999' is not recognised"},
+           {"--resample bogus", "--resample bogus: unknown"},
+           {"--tr -1", "--tr must be positive"},
+           {"--gcp missing.csv", "missing.csv"},
+           {"--pattern 'x_{q}.png'", "unknown field {q}"}}) {
+    INFO(args);
+    r = runCommand(tool + " tiles -o o.tif " + args);
+    CHECK(r.exit_code == 1);
+    CHECK(lines(r.err) == 1);
+    CHECK(r.err.find(says) != std::string::npos);
+  }
   // Unwritable output: fails before any work.
   r = runCommand(tool + " tiles -o no/such/dir/o.tif");
   CHECK(r.exit_code == 1);
