@@ -206,7 +206,11 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
   if (o.alpha || bands == 4) co.SetNameValue("ALPHA", "YES");
   const double raw = static_cast<double>(width) * height * bands;
   co.SetNameValue("BIGTIFF", raw > 3.9e9 ? "YES" : "NO");
-  const bool own = o.own_deflate && o.compress == "DEFLATE" && o.creation_options.empty();
+  // The own DEFLATE path lays the file out through GDAL too, so options that only shape the
+  // container (BIGTIFF) keep it; any other option is GDAL's to apply.
+  const bool own = o.own_deflate && o.compress == "DEFLATE" &&
+                   std::all_of(o.creation_options.begin(), o.creation_options.end(),
+                               [](const std::string& kv) { return kv.rfind("BIGTIFF=", 0) == 0; });
   if (own) co.SetNameValue("SPARSE_OK", "TRUE");
   else if (o.threads > 1) co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
   for (const auto& kv : o.creation_options) {

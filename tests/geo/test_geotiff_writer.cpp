@@ -23,8 +23,10 @@ std::string bytesOf(const fs::path& p) {
 
 // Writes a w x h raster of `bands` bands (smooth gradients + noise, a mask with holes) in strips
 // of `strip` rows.
-void write(const fs::path& p, int w, int h, int bands, bool own, int threads, int strip, bool overviews = false) {
+void write(const fs::path& p, int w, int h, int bands, bool own, int threads, int strip, bool overviews = false,
+           std::vector<std::string> co = {}) {
   GeoTiffOptions o;
+  o.creation_options = std::move(co);
   o.mask = true;
   o.own_deflate = own;
   o.threads = threads;
@@ -75,6 +77,21 @@ TEST_CASE("own DEFLATE writer: same pixels and mask as GDAL's writer, bytes inde
     CHECK(info.err.empty());
     // Within a few % of GDAL's size (GDAL runs libdeflate one level higher).
     CHECK(fs::file_size("own1.tif") < 1.1 * fs::file_size("gdal.tif"));
+  }
+  // BigTIFF through the same raw-tile path.
+  write("gdal3.tif", 1300, 1100, 3, false, 1, 256);
+  write("big.tif", 1300, 1100, 3, true, 2, 256, false, {"BIGTIFF=YES"});
+  {
+    std::ifstream in("big.tif", std::ios::binary);
+    char head[4] = {};
+    in.read(head, 4);
+    CHECK(head[2] == 43);  // BigTIFF's version number
+    const RasterReader a("gdal3.tif", "t"), b("big.tif", "t");
+    std::vector<std::uint8_t> ra(1300 * 1100 * 3), ma(1300 * 1100), rb(ra.size()), mb(ma.size());
+    a.readWindow(0, 0, 1300, 1100, ra.data(), ma.data());
+    b.readWindow(0, 0, 1300, 1100, rb.data(), mb.data());
+    CHECK(test::bytesDiffer(ra, rb) == "");
+    CHECK(test::bytesDiffer(ma, mb) == "");
   }
   // Overviews after the raw writes.
   write("ovr.tif", 1300, 1100, 3, true, 2, 512, true);

@@ -28,7 +28,7 @@ struct GeoTiffOptions {
   // DEFLATE written by cvml itself (libdeflate at level 6 -- zlib level 6's ratio; through
   // libtiff, GDAL's default ZLEVEL=6 runs libdeflate at level 7: ~2.5 % smaller files for twice
   // the CPU), `threads` tiles at a time, raw tile writes into the GeoTIFF that GDAL laid out.
-  // Applies to COMPRESS=DEFLATE without creation_options; then rows must come in order, full
+  // Applies to COMPRESS=DEFLATE with no creation_options but BIGTIFF=; then rows must come in order, full
   // width (writeRows), and the file is byte-identical for any thread count.
   bool own_deflate = false;
   int deflate_level = 6;              // own_deflate: libdeflate level, 1..12
