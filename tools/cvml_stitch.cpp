@@ -58,7 +58,7 @@ int main(int argc, char** argv) {
   app.add_option("--deflate-level", o.tiff.deflate_level,
                  "DEFLATE effort 1..12 (libdeflate levels; 6 = zlib 6's ratio; GDAL's ZLEVEL=6 runs 7)")
       ->check(CLI::Range(1, 12))->capture_default_str();
-  app.add_option("--co", o.tiff.creation_options, "GDAL creation option KEY=VALUE (repeatable; DEFLATE is then GDAL's)");
+  app.add_option("--co", o.tiff.creation_options, "GDAL creation option KEY=VALUE (repeatable; any but BIGTIFF= hands DEFLATE back to GDAL)");
   app.add_flag("--overviews", o.overviews, "Build internal overviews");
   app.add_flag("--cog", o.cog, "Write a Cloud Optimized GeoTIFF");
   app.add_option("--max-memory", max_memory_mb, "Decoded-tile cache, MB")->capture_default_str();
