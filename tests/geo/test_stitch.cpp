@@ -90,6 +90,17 @@ double seamEnergy(const Image& im, int n, int overlap) {
   return e;
 }
 
+// cvml-synth's utm-en tiles as the seed named them: <E>_<N>.png, Web Mercator zoom 20, UTM 30U.
+StitchOptions utmEnTiles(const fs::path& input, const fs::path& output) {
+  StitchOptions o;
+  o.input = input;
+  o.output = output;
+  o.pattern = "utm-en";
+  o.src_crs = "EPSG:32630";
+  o.zoom = 20;
+  return o;
+}
+
 fs::path worldSubset() {
   // A 1500 x 1300 piece of the synthetic world as a GeoTIFF (EPSG:3857).
   const fs::path src = test::synthSmall() / "world/satellite.tif";
@@ -171,12 +182,7 @@ TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", 
   const auto synth = runCommand((test::toolsDir() / "cvml-synth").string() +
                                 " -o mis --parts tiles --schemes utm-en --misregister 3 --quiet --threads 2");
   REQUIRE(synth.exit_code == 0);
-  StitchOptions o;
-  o.input = "mis/tiles/utm-en";
-  o.output = "reg.tif";
-  o.pattern = "utm-en";
-  o.src_crs = "EPSG:32630";
-  o.zoom = 20;
+  StitchOptions o = utmEnTiles("mis/tiles/utm-en", "reg.tif");
   o.register_tiles = true;
   o.threads = 2;
   const auto rep = stitch(o);
@@ -247,12 +253,7 @@ TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", 
 }
 
 TEST_CASE("utm-en names: mosaic georeference agrees with PROJ's cs2cs within 1 cm", "[stitch]") {
-  StitchOptions o;
-  o.input = test::synthSmall() / "tiles/utm-en";
-  o.output = "utm.tif";
-  o.pattern = "utm-en";
-  o.src_crs = "EPSG:32630";
-  o.zoom = 20;
+  StitchOptions o = utmEnTiles(test::synthSmall() / "tiles/utm-en", "utm.tif");
   o.blend = "last";
   const auto rep = stitch(o);
   // The first tile (sorted names) is centred on its UTM name; our grid is on its pixel grid.
@@ -538,12 +539,7 @@ TEST_CASE("name templates (--pattern) with named fields give the presets' georef
   fs::create_directories("en");
   for (auto& e : fs::directory_iterator(root / "utm-en"))
     if (e.path().extension() == ".png") fs::copy_file(e.path(), "en/tile_" + e.path().stem().string() + "_v2.png");
-  StitchOptions p;
-  p.input = root / "utm-en";
-  p.output = "preset.tif";
-  p.pattern = "utm-en";
-  p.src_crs = "EPSG:32630";
-  p.zoom = 20;
+  StitchOptions p = utmEnTiles(root / "utm-en", "preset.tif");
   p.blend = "last";
   const auto rp = stitch(p);
   StitchOptions q = p;
