@@ -13,6 +13,7 @@
 #include <list>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <thread>
 #include <unordered_map>
 
@@ -158,7 +159,9 @@ struct Plan {
   double x0 = 0, y0 = 0, res_x = 0, res_y = 0;  // top-left corner; pixel sizes (> 0)
   int width = 0, height = 0;
   std::vector<char> direct;                     // tile already in crs at (res_x, res_y)
-  std::vector<detail::WarpSuggestion> suggestion;  // for tiles that are not direct
+  // gdalwarp's footprint and pixel size for each tile in another CRS (computed first: the grid
+  // needs them); placeTiles adds them for the other tiles it warps.
+  std::vector<std::optional<detail::WarpSuggestion>> suggestion;
   GDALResampleAlg alg = GRA_Bilinear;
   std::vector<Placement> placed;
   GeoTransform gt() const { return GeoTransform::northUp(x0, y0, res_x, res_y); }
@@ -202,7 +205,7 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
     plan.res_x = plan.res_y = 1e300;
     for (std::size_t i = 0; i < n; ++i) {
       if (any_same && !same[i]) continue;
-      const auto r = same[i] ? own(i) : std::array<double, 2>{plan.suggestion[i].resolution, plan.suggestion[i].resolution};
+      const auto r = same[i] ? own(i) : std::array<double, 2>{plan.suggestion[i]->resolution, plan.suggestion[i]->resolution};
       if (same[i] && same[0] && o.resample.empty()) {
         const auto r0 = own(0);
         if (!sameSize(r[0], r0[0]) || !sameSize(r[1], r0[1]))
@@ -228,10 +231,10 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
       maxy = std::max(maxy, tl.y);
       miny = std::min(miny, br.y);
     } else {
-      minx = std::min(minx, plan.suggestion[i].min_x);
-      maxx = std::max(maxx, plan.suggestion[i].max_x);
-      miny = std::min(miny, plan.suggestion[i].min_y);
-      maxy = std::max(maxy, plan.suggestion[i].max_y);
+      minx = std::min(minx, plan.suggestion[i]->min_x);
+      maxx = std::max(maxx, plan.suggestion[i]->max_x);
+      miny = std::min(miny, plan.suggestion[i]->min_y);
+      maxy = std::max(maxy, plan.suggestion[i]->max_y);
     }
   }
   if (o.bbox && o.tr) {  // exactly the asked-for grid, as gdalwarp -te -tr
@@ -291,9 +294,8 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
       }
     }
     p.kind = Placement::kWarp;
-    const auto s = plan.direct[i] || plan.suggestion[i].resolution == 0
-                       ? detail::suggestWarp(t.width, t.height, t.gt, *t.crs, *plan.crs)
-                       : plan.suggestion[i];
+    if (!plan.suggestion[i]) plan.suggestion[i] = detail::suggestWarp(t.width, t.height, t.gt, *t.crs, *plan.crs);
+    const detail::WarpSuggestion& s = *plan.suggestion[i];
     clip(p, (s.min_x - plan.x0) / plan.res_x - 2, (plan.y0 - s.max_y) / plan.res_y - 2, (s.max_x - plan.x0) / plan.res_x + 2,
          (plan.y0 - s.min_y) / plan.res_y + 2);
     // The kernel widens with down-sampling (output px larger than the tile's), as in GDAL's warper.
