@@ -38,6 +38,7 @@ find_package(Threads REQUIRED)
 find_package(TIFF 4 REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBDEFLATE REQUIRED IMPORTED_TARGET libdeflate)
+pkg_check_modules(TURBOJPEG REQUIRED IMPORTED_TARGET libturbojpeg)
 
 add_subdirectory(common)
 add_subdirectory(libgeo)

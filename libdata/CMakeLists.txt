@@ -3,8 +3,11 @@ cvml_library(data data SOURCES
   src/poses.cpp
   src/sampler.cpp
   src/robotcar.cpp
-  src/vigor.cpp)
-target_link_libraries(cvml_data PUBLIC cvml::geo PRIVATE ${GeographicLib_LIBRARIES} xxhash opencv_core opencv_imgproc opencv_imgcodecs)
+  src/vigor.cpp
+  src/image_io.cpp)
+target_link_libraries(cvml_data PUBLIC cvml::geo PRIVATE ${GeographicLib_LIBRARIES} xxhash opencv_core opencv_imgproc opencv_imgcodecs
+                      PkgConfig::TURBOJPEG)
 target_include_directories(cvml_data SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_include_directories(cvml_data PRIVATE ${GeographicLib_INCLUDE_DIRS})
 add_subdirectory(synth)
+add_subdirectory(loader)

@@ -146,15 +146,31 @@ void PatchSampler::prepare(int threads) const {
   const std::uint8_t* whole = map_.wholeRgbx(threads);
   const double k = static_cast<double>(options_.source_size) / options_.patch_size;
   if (!whole || k <= 1.5) return;
-  std::call_once(prefiltered_->once, [&] { prefilterWhole(whole, threads); });
+  std::call_once(prefiltered_->once, [&] {
+    prefiltered_->rgbx.create(map_.height(), map_.width(), CV_8UC4);
+    prefilterWhole(whole, prefiltered_->rgbx.data, threads);
+  });
 }
 
-void PatchSampler::prefilterWhole(const std::uint8_t* whole, int threads) const {
+bool PatchSampler::prefilterInto(std::uint8_t* rgbx, int threads) const {
+  const std::uint8_t* whole = map_.wholeRgbx(threads);
+  if (!whole || !prefilters()) return false;
+  prefilterWhole(whole, rgbx, threads);
+  return true;
+}
+
+void PatchSampler::adoptPrefiltered(const std::uint8_t* rgbx) const {
+  std::call_once(prefiltered_->once, [&] {
+    prefiltered_->rgbx = cv::Mat(map_.height(), map_.width(), CV_8UC4, const_cast<std::uint8_t*>(rgbx));
+  });
+}
+
+void PatchSampler::prefilterWhole(const std::uint8_t* whole, std::uint8_t* dst, int threads) const {
   const double k = static_cast<double>(options_.source_size) / options_.patch_size;
   const double sigma = 0.5 * std::sqrt(std::max(0.0, k * k - 1.0));
   const int W = map_.width(), H = map_.height();
   const cv::Mat full(H, W, CV_8UC4, const_cast<std::uint8_t*>(whole));
-  prefiltered_->rgbx.create(H, W, CV_8UC4);
+  cv::Mat result(H, W, CV_8UC4, dst);
   // Fixed bands of 256 rows, each blurred with real neighbour rows as padding (BORDER_ISOLATED,
   // so OpenCV sees exactly the padded band): the result does not depend on the thread count.
   const int pad = static_cast<int>(std::ceil(4 * sigma)) + 2, band_rows = 256;
@@ -167,7 +183,7 @@ void PatchSampler::prefilterWhole(const std::uint8_t* whole, int threads) const 
       cv::Mat out;
       cv::GaussianBlur(full.rowRange(p0, p1), out, cv::Size(0, 0), sigma, sigma,
                        cv::BORDER_REPLICATE | cv::BORDER_ISOLATED);
-      out.rowRange(r0 - p0, r1 - p0).copyTo(prefiltered_->rgbx.rowRange(r0, r1));
+      out.rowRange(r0 - p0, r1 - p0).copyTo(result.rowRange(r0, r1));
     }
   };
   std::vector<std::thread> pool;
@@ -201,7 +217,10 @@ std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const 
   const double sigma = 0.5 * std::sqrt(std::max(0.0, k * k - 1.0));
   const std::uint8_t* whole = inside ? map_.wholeRgbx() : nullptr;
   if (whole && prefilter) {
-    std::call_once(prefiltered_->once, [&] { prefilterWhole(whole, 1); });
+    std::call_once(prefiltered_->once, [&] {
+      prefiltered_->rgbx.create(map_.height(), map_.width(), CV_8UC4);
+      prefilterWhole(whole, prefiltered_->rgbx.data, 1);
+    });
     src = prefiltered_->rgbx;
     if (map_.wholeMask()) src_mask = cv::Mat(map_.height(), map_.width(), CV_8UC1, const_cast<std::uint8_t*>(map_.wholeMask()));
     wx0 = wy0 = 0;

@@ -344,6 +344,9 @@ struct RasterReader::Impl {
   std::once_flag whole_once;
   std::vector<std::uint8_t> whole_mask, whole_rgbx;
   bool whole_ok = false;
+  // An in-memory reader (RasterReader(InMemory)): the caller's pixels, no GDAL.
+  const std::uint8_t* ext_rgbx = nullptr;
+  const std::uint8_t* ext_mask = nullptr;
 
   ~Impl() {
     for (GDALDataset* ds : pool) GDALClose(ds);
@@ -492,28 +495,49 @@ void parallelBands(int rows, int threads, const std::function<void(int, int)>& f
 }
 }  // namespace
 
+void RasterReader::decodeWholeInto(std::uint8_t* rgbx, std::uint8_t* mask, int threads) const {
+  // Bands aligned to block rows, decoded in parallel, expanded to RGBX while cache-hot.
+  const int bh = impl_->block_h, nb = (impl_->height + bh - 1) / bh, w = impl_->width;
+  parallelBands(nb, threads, [&](int b0, int b1) {
+    std::vector<std::uint8_t> rgb(static_cast<std::size_t>(w) * bh * 3);
+    for (int b = b0; b < b1; ++b) {
+      const int y0 = b * bh, y1 = std::min(impl_->height, y0 + bh);
+      readWindow(0, y0, w, y1 - y0, rgb.data(), hasMask() ? mask + static_cast<std::size_t>(y0) * w : nullptr);
+      std::uint8_t* out = rgbx + static_cast<std::size_t>(y0) * w * 4;
+      const std::size_t m = static_cast<std::size_t>(w) * (y1 - y0);
+      for (std::size_t i = 0; i < m; ++i) {
+        const std::uint32_t v = rgb[3 * i] | (rgb[3 * i + 1] << 8) | (rgb[3 * i + 2] << 16);
+        std::memcpy(out + 4 * i, &v, 4);  // little-endian: R, G, B, 0 in memory
+      }
+    }
+  });
+}
+
+RasterReader::RasterReader(const InMemory& view) : impl_(std::make_unique<Impl>()) {
+  if (view.width < 1 || view.height < 1 || !view.rgbx)
+    throw Error("geo", view.path.string() + ": in-memory raster without pixels");
+  impl_->path = view.path;
+  impl_->component = "geo";
+  impl_->width = view.width;
+  impl_->height = view.height;
+  impl_->bands = 3;
+  impl_->gt = view.world_from_pixel;
+  impl_->crs = std::make_unique<Crs>(Crs::fromWkt(view.crs_wkt));
+  impl_->ext_rgbx = view.rgbx;
+  impl_->ext_mask = view.mask;
+  impl_->mask_band = view.mask != nullptr;
+  impl_->cache_bytes = 0;
+  std::call_once(impl_->whole_once, [] {});
+  impl_->whole_ok = true;
+}
+
 const std::uint8_t* RasterReader::wholeRgbx(int threads) const {
   std::call_once(impl_->whole_once, [this, threads] {
     const std::size_t n = static_cast<std::size_t>(impl_->width) * impl_->height;
     if (n * (hasMask() ? 5 : 4) > impl_->cache_bytes) return;
     impl_->whole_rgbx.resize(n * 4);
     if (hasMask()) impl_->whole_mask.resize(n);
-    // Bands aligned to block rows, decoded in parallel, expanded to RGBX while cache-hot.
-    const int bh = impl_->block_h, nb = (impl_->height + bh - 1) / bh, w = impl_->width;
-    parallelBands(nb, threads, [&](int b0, int b1) {
-      std::vector<std::uint8_t> rgb(static_cast<std::size_t>(w) * bh * 3);
-      for (int b = b0; b < b1; ++b) {
-        const int y0 = b * bh, y1 = std::min(impl_->height, y0 + bh);
-        readWindow(0, y0, w, y1 - y0, rgb.data(),
-                   hasMask() ? impl_->whole_mask.data() + static_cast<std::size_t>(y0) * w : nullptr);
-        std::uint8_t* out = impl_->whole_rgbx.data() + static_cast<std::size_t>(y0) * w * 4;
-        const std::size_t m = static_cast<std::size_t>(w) * (y1 - y0);
-        for (std::size_t i = 0; i < m; ++i) {
-          const std::uint32_t v = rgb[3 * i] | (rgb[3 * i + 1] << 8) | (rgb[3 * i + 2] << 16);
-          std::memcpy(out + 4 * i, &v, 4);  // little-endian: R, G, B, 0 in memory
-        }
-      }
-    });
+    decodeWholeInto(impl_->whole_rgbx.data(), impl_->whole_mask.data(), threads);
     // The blocks are no longer needed: free the cache.
     std::lock_guard<std::mutex> lock(impl_->cache_mutex);
     impl_->cache.clear();
@@ -521,10 +545,12 @@ const std::uint8_t* RasterReader::wholeRgbx(int threads) const {
     impl_->cached = 0;
     impl_->whole_ok = true;
   });
+  if (impl_->ext_rgbx) return impl_->ext_rgbx;
   return impl_->whole_ok ? impl_->whole_rgbx.data() : nullptr;
 }
 
 const std::uint8_t* RasterReader::wholeMask() const {
+  if (impl_->ext_rgbx) return impl_->ext_mask;
   return impl_->whole_ok && hasMask() ? impl_->whole_mask.data() : nullptr;
 }
 
@@ -534,6 +560,19 @@ void RasterReader::readWindow(int x0, int y0, int w, int h, std::uint8_t* rgb, s
   const int cx0 = std::max(0, x0), cy0 = std::max(0, y0);
   const int cx1 = std::min(impl_->width, x0 + w), cy1 = std::min(impl_->height, y0 + h);
   if (cx0 >= cx1 || cy0 >= cy1) return;
+  if (impl_->ext_rgbx) {
+    const auto n = static_cast<std::size_t>(cx1 - cx0);
+    for (int y = cy0; y < cy1; ++y) {
+      const std::size_t src = static_cast<std::size_t>(y) * impl_->width + cx0;  // first pixel in the raster
+      const std::size_t dst = static_cast<std::size_t>(y - y0) * w + (cx0 - x0);  // ... and in the window
+      for (std::size_t i = 0; i < n; ++i) std::memcpy(rgb + 3 * (dst + i), impl_->ext_rgbx + 4 * (src + i), 3);
+      if (mask) {
+        if (impl_->ext_mask) std::memcpy(mask + dst, impl_->ext_mask + src, n);
+        else std::memset(mask + dst, 255, n);
+      }
+    }
+    return;
+  }
   const int bw = impl_->block_w, bh = impl_->block_h;
   for (int by = cy0 / bh; by <= (cy1 - 1) / bh; ++by)
     for (int bx = cx0 / bw; bx <= (cx1 - 1) / bw; ++bx) {

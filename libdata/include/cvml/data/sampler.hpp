@@ -91,6 +91,14 @@ class PatchSampler {
   // one thread otherwise); call before starting workers.
   void prepare(int threads) const;
 
+  // The prefilter of prepare() written into caller-owned memory (width*height*4 bytes, the map's
+  // wholeRgbx() layout), e.g. shared with other processes; false (nothing written) when this
+  // sampler does not prefilter (shrink <= 1.5x) or the map is not in memory.
+  bool prefilterInto(std::uint8_t* rgbx, int threads) const;
+  // Uses such a prefiltered copy instead of computing one (it must outlive the sampler).
+  void adoptPrefiltered(const std::uint8_t* rgbx) const;
+  bool prefilters() const { return static_cast<double>(options_.source_size) / options_.patch_size > 1.5; }
+
   // Warps one patch into rgb (patch_size^2 * 3 bytes). Returns the number of patch pixels that
   // had no valid map data (outside the map or nodata; those are black). Thread-safe.
   std::size_t warp(const PatchGeometry& g, std::uint8_t* rgb) const;
@@ -105,7 +113,7 @@ class PatchSampler {
   // (it is linear and shift-invariant) instead of to every patch's window.
   struct Prefiltered;
   std::unique_ptr<Prefiltered> prefiltered_;
-  void prefilterWhole(const std::uint8_t* whole, int threads) const;
+  void prefilterWhole(const std::uint8_t* whole, std::uint8_t* out, int threads) const;
 };
 
 // 64-bit XXH3 of the patch pixels (RGB bytes, row-major) -- the manifest's checksum; `xxhsum -H3`

@@ -104,6 +104,24 @@ class RasterReader {
   const std::uint8_t* wholeRgbx(int threads = 1) const;
   const std::uint8_t* wholeMask() const;
 
+  // Decodes the whole raster into caller-owned memory in wholeRgbx()'s layout: rgbx gets
+  // width*height*4 bytes, mask (when hasMask(), else ignored) width*height bytes. For memory that
+  // other processes share (the loader's mosaic).
+  void decodeWholeInto(std::uint8_t* rgbx, std::uint8_t* mask, int threads = 1) const;
+
+  // A reader over a raster already decoded in memory (decodeWholeInto's layout), e.g. mapped
+  // read-only from another process: no file or GDAL handle is opened. The memory must outlive
+  // the reader; mask nullptr = every pixel valid.
+  struct InMemory {
+    std::filesystem::path path;  // for messages
+    int width = 0, height = 0;
+    GeoTransform world_from_pixel;
+    std::string crs_wkt;
+    const std::uint8_t* rgbx = nullptr;
+    const std::uint8_t* mask = nullptr;
+  };
+  explicit RasterReader(const InMemory& view);
+
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;

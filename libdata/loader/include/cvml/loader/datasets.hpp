@@ -1,0 +1,142 @@
+#pragma once
+// The two datasets of the paper (Xia et al., ECCV 2022, Sec. 4.1) as loader Datasets.
+//
+// Fields of one sample (names as the trainer reads them):
+//   ground     image; kUInt8 storage: [H, W, 3] RGB as decoded; kFloat32: [3, H, W] normalised
+//   satellite  image; same layout, [S, S]
+//   target     float32 [S, S]: the Gaussian around the camera pixel (sigma = 4 px at S = 512,
+//              scaled with S), normalised to sum 1 -- the paper's smoothed one-hot target
+//   cam        float32 [2]: the camera in satellite pixels (x right, y down, pixel-corner frame:
+//              (0,0) = top-left corner of the top-left pixel)
+//   heading    float32 [1]: degrees. RobotCar: the camera heading in the patch, clockwise from
+//              patch-up (0 = aligned, as cvml-sample's manifest). VIGOR: the compass bearing of the
+//              panorama's centre column after any circular shift (0 = north, clockwise)
+//   mpp        float32 [1]: metres per satellite pixel at the camera
+//   orientation int64 [1]: k of a k * 22.5 deg orientation-test sample, else -1
+//   index      int64 [1]: the dataset index of the sample
+//
+// Storage: uint8 moves 4x fewer bytes through shared memory and the trainer normalises on its side
+// (train/'s adapter, one fused op per batch); float32 does that in the workers (bench/loader
+// measures both; uint8 is the default, see README).
+
+#include <array>
+#include <filesystem>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "cvml/data/poses.hpp"
+#include "cvml/data/sampler.hpp"
+#include "cvml/data/vigor.hpp"
+#include "cvml/loader/dataset.hpp"
+
+namespace cvml::loader {
+
+enum class Storage { kUInt8, kFloat32 };
+enum class Normalization {
+  kImageNet,  // (x / 255 - mean) / std, RGB; mean (0.485, 0.456, 0.406), std (0.229, 0.224, 0.225)
+  kCaffeBgr   // channels in B, G, R order minus (103.939, 116.779, 123.68): VGG16's Caffe convention
+};
+Storage parseStorage(const std::string& s);              // "uint8" | "float32"
+Normalization parseNormalization(const std::string& s);  // "imagenet" | "caffe-bgr"
+
+struct ImageFormat {
+  Storage storage = Storage::kUInt8;
+  Normalization normalization = Normalization::kImageNet;  // applied to float32 storage here, to uint8 by the trainer
+};
+
+// Per-channel scale and offset of a normalisation: value = raw * scale[c] + offset[c], where c is
+// the OUTPUT channel and raw the RGB byte of channel order[c] (order = {0,1,2} or {2,1,0}).
+struct NormCoefficients {
+  std::array<int, 3> order;
+  std::array<float, 3> scale, offset;
+};
+NormCoefficients normCoefficients(Normalization n);
+
+// Writes an RGB interleaved image as the field's storage (uint8 HWC copy, or float32 CHW normalised).
+void storeImage(const std::uint8_t* rgb, int width, int height, const ImageFormat& fmt, void* out);
+std::vector<std::int64_t> imageShape(int width, int height, const ImageFormat& fmt);
+DType imageDType(const ImageFormat& fmt);
+
+// The Gaussian target on an S x S grid around (x, y) (pixel-corner frame), sum 1.
+void gaussianTarget(float* out, int size, double x, double y, double sigma_px);
+inline double defaultTargetSigma(int size) { return 4.0 * size / 512.0; }
+
+// ---------------------------------------------------------------- RobotCar
+
+struct RobotCarDatasetOptions {
+  std::filesystem::path root;       // an Oxford_split-style folder (lists, yaw .npy, <date>/ground/ images)
+  std::string split = "training";   // training | validation | test1 | test2 | test3
+  std::filesystem::path map;        // the satellite mosaic (GeoTIFF), read once into shared memory
+  // Patch geometry, as cvml-sample: mode kTrain gives a new random offset every epoch (epoch 0's
+  // equal cvml-sample --mode train --seed sampler.seed), kTest the fixed 50 %-overlap grid,
+  // kOrientations 16 samples per pose (k * 22.5 deg). source 800 px -> patch_size network pixels.
+  data::SamplerOptions sampler = [] {
+    data::SamplerOptions s;
+    s.patch_size = 512;
+    return s;
+  }();
+  int ground_width = 231, ground_height = 154;  // the seed's RobotCar input size
+  ImageFormat format;
+  double target_sigma_px = 0;  // 0 = defaultTargetSigma(patch_size)
+  void check() const;          // throws cvml::Error("loader", ...)
+};
+
+class RobotCarDataset : public Dataset {
+ public:
+  // Reads the list and yaw file (no GDAL here: see dataset.hpp).
+  explicit RobotCarDataset(const RobotCarDatasetOptions& options);
+  ~RobotCarDataset() override;
+  std::size_t size() const override;
+  std::vector<FieldSpec> fields() const override;
+  void prepare(SharedBlob& shared) override;
+  void attach(const std::uint8_t* shared, std::size_t bytes) override;
+  void sample(const SampleContext& ctx, const SampleOut& out) override;
+  const std::vector<data::Pose>& poses() const { return poses_; }
+
+ private:
+  RobotCarDatasetOptions o_;
+  std::vector<data::Pose> poses_;
+  struct Attached;
+  std::unique_ptr<Attached> a_;
+};
+
+// ---------------------------------------------------------------- VIGOR
+
+struct VigorDatasetOptions {
+  std::filesystem::path root;   // the VIGOR folder: <City>/panorama/, <City>/satellite/
+  std::filesystem::path split;  // a 13-field split file (VIGOR's, or cvml-split's train/val/test.txt)
+  // The city of every line: from <split stem>.samples.csv beside the file (cvml-split writes it)
+  // when present, else this one city for all lines.
+  std::string city;
+  bool corrected = true;        // corrected labels' per-city m/px (else VIGOR's original 0.114)
+  bool semi_positives = false;  // training: the positive or one of the 3 semi-positives at random
+  double orientation_noise_deg = 0;  // circular shift of the panorama by U(-x, x) degrees
+  bool orientations = false;    // the orientation test: 16 samples per line, shifted by k * 22.5 deg
+  int pano_width = 640, pano_height = 320;
+  int satellite_size = 512;     // the satellite image, resized from 640 px
+  ImageFormat format;
+  double target_sigma_px = 0;   // 0 = defaultTargetSigma(satellite_size)
+  void check() const;
+};
+
+class VigorDataset : public Dataset {
+ public:
+  explicit VigorDataset(const VigorDatasetOptions& options);
+  std::size_t size() const override;
+  std::vector<FieldSpec> fields() const override;
+  void sample(const SampleContext& ctx, const SampleOut& out) override;
+
+  struct Entry {
+    data::VigorLine line;
+    std::string city;
+    double mpp640 = 0;  // the city's m/px at 640 px
+  };
+  const std::vector<Entry>& entries() const { return entries_; }
+
+ private:
+  VigorDatasetOptions o_;
+  std::vector<Entry> entries_;
+};
+
+}  // namespace cvml::loader

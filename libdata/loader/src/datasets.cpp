@@ -1,0 +1,371 @@
+#include "cvml/loader/datasets.hpp"
+
+#include <opencv2/core.hpp>
+
+#include <cmath>
+#include <cstring>
+#include <unordered_map>
+
+#include "cvml/common/error.hpp"
+#include "cvml/common/text.hpp"
+#include "cvml/data/image_io.hpp"
+#include "cvml/data/robotcar.hpp"
+
+namespace fs = std::filesystem;
+
+namespace cvml::loader {
+
+// ---------------------------------------------------------------- images and targets
+
+Storage parseStorage(const std::string& s) {
+  if (s == "uint8") return Storage::kUInt8;
+  if (s == "float32") return Storage::kFloat32;
+  throw Error("loader", "unknown storage '" + s + "' (uint8 | float32)");
+}
+Normalization parseNormalization(const std::string& s) {
+  if (s == "imagenet") return Normalization::kImageNet;
+  if (s == "caffe-bgr") return Normalization::kCaffeBgr;
+  throw Error("loader", "unknown normalisation '" + s + "' (imagenet | caffe-bgr)");
+}
+
+NormCoefficients normCoefficients(Normalization n) {
+  NormCoefficients c{};
+  if (n == Normalization::kImageNet) {
+    constexpr float mean[3] = {0.485f, 0.456f, 0.406f}, stdev[3] = {0.229f, 0.224f, 0.225f};
+    for (int i = 0; i < 3; ++i) {
+      c.order[i] = i;
+      c.scale[i] = 1.0f / (255.0f * stdev[i]);
+      c.offset[i] = -mean[i] / stdev[i];
+    }
+  } else {
+    constexpr float mean_bgr[3] = {103.939f, 116.779f, 123.68f};
+    for (int i = 0; i < 3; ++i) {
+      c.order[i] = 2 - i;
+      c.scale[i] = 1.0f;
+      c.offset[i] = -mean_bgr[i];
+    }
+  }
+  return c;
+}
+
+std::vector<std::int64_t> imageShape(int width, int height, const ImageFormat& fmt) {
+  if (fmt.storage == Storage::kUInt8) return {height, width, 3};
+  return {3, height, width};
+}
+DType imageDType(const ImageFormat& fmt) { return fmt.storage == Storage::kUInt8 ? DType::kUInt8 : DType::kFloat32; }
+
+void storeImage(const std::uint8_t* rgb, int width, int height, const ImageFormat& fmt, void* out) {
+  const std::size_t n = static_cast<std::size_t>(width) * height;
+  if (fmt.storage == Storage::kUInt8) {
+    std::memcpy(out, rgb, n * 3);
+    return;
+  }
+  const NormCoefficients c = normCoefficients(fmt.normalization);
+  auto* f = static_cast<float*>(out);
+  for (int ch = 0; ch < 3; ++ch) {
+    float* plane = f + static_cast<std::size_t>(ch) * n;
+    const std::uint8_t* src = rgb + c.order[ch];
+    const float s = c.scale[ch], o = c.offset[ch];
+    for (std::size_t i = 0; i < n; ++i) plane[i] = static_cast<float>(src[3 * i]) * s + o;
+  }
+}
+
+void gaussianTarget(float* out, int size, double x, double y, double sigma_px) {
+  // Separable: exp(-d^2 / 2 sigma^2) = gx(col) * gy(row), each at the cell centres (j + 0.5).
+  std::vector<double> gx(static_cast<std::size_t>(size)), gy(static_cast<std::size_t>(size));
+  double sx = 0, sy = 0;
+  const double k = -0.5 / (sigma_px * sigma_px);
+  for (int j = 0; j < size; ++j) {
+    gx[j] = std::exp(k * (j + 0.5 - x) * (j + 0.5 - x));
+    gy[j] = std::exp(k * (j + 0.5 - y) * (j + 0.5 - y));
+    sx += gx[j];
+    sy += gy[j];
+  }
+  if (!(sx > 0) || !(sy > 0))
+    throw Error("loader", "the camera (" + formatDouble(x) + ", " + formatDouble(y) + ") lies too far outside the " +
+                              std::to_string(size) + " px target");
+  const double norm = 1.0 / (sx * sy);
+  for (int i = 0; i < size; ++i)
+    for (int j = 0; j < size; ++j) out[static_cast<std::size_t>(i) * size + j] = static_cast<float>(gy[i] * gx[j] * norm);
+}
+
+namespace {
+
+std::vector<FieldSpec> commonFields(int ground_w, int ground_h, int sat, const ImageFormat& fmt) {
+  return {{"ground", imageDType(fmt), imageShape(ground_w, ground_h, fmt)},
+          {"satellite", imageDType(fmt), imageShape(sat, sat, fmt)},
+          {"target", DType::kFloat32, {sat, sat}},
+          {"cam", DType::kFloat32, {2}},
+          {"heading", DType::kFloat32, {1}},
+          {"mpp", DType::kFloat32, {1}},
+          {"orientation", DType::kInt64, {1}},
+          {"index", DType::kInt64, {1}}};
+}
+enum Field { kGround, kSatellite, kTarget, kCam, kHeading, kMpp, kOrientation, kIndex };
+
+void storeScalars(const SampleOut& out, double cam_x, double cam_y, double heading, double mpp, std::int64_t orientation,
+                  std::int64_t index) {
+  out.as<float>(kCam)[0] = static_cast<float>(cam_x);
+  out.as<float>(kCam)[1] = static_cast<float>(cam_y);
+  out.as<float>(kHeading)[0] = static_cast<float>(heading);
+  out.as<float>(kMpp)[0] = static_cast<float>(mpp);
+  out.as<std::int64_t>(kOrientation)[0] = orientation;
+  out.as<std::int64_t>(kIndex)[0] = index;
+}
+
+void checkImageSize(int w, int h, const char* what) {
+  if (w < 8 || h < 8 || w > 8192 || h > 8192)
+    throw Error("loader", std::string(what) + " size must be within 8 .. 8192 px");
+}
+
+std::vector<std::uint8_t>& scratch(int which, std::size_t bytes) {
+  thread_local std::vector<std::uint8_t> buf[3];
+  buf[which].resize(bytes);
+  return buf[which];
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------- RobotCar
+
+void RobotCarDatasetOptions::check() const {
+  sampler.check();
+  checkImageSize(ground_width, ground_height, "the ground image");
+  if (root.empty()) throw Error("loader", "RobotCar: the split folder (root) is required");
+  if (map.empty()) throw Error("loader", "RobotCar: the satellite map is required");
+  if (target_sigma_px < 0) throw Error("loader", "target sigma must be >= 0 px");
+}
+
+namespace {
+// The shared blob of a RobotCar dataset: this header, the map's CRS as WKT, every pose in map
+// pixels, the decoded map (RGBX), its mask and its prefiltered copy. Offsets are from the start.
+struct RobotCarBlobHeader {
+  std::uint64_t magic = 0x63766D6C52434231ULL;  // "cvmlRCB1"
+  std::int32_t width = 0, height = 0;
+  double gt[6] = {};
+  std::uint64_t wkt_off = 0, wkt_bytes = 0, poses_off = 0, poses = 0, rgbx_off = 0, mask_off = 0, pref_off = 0;
+};
+std::size_t align64(std::size_t v) { return (v + 63) / 64 * 64; }
+}  // namespace
+
+struct RobotCarDataset::Attached {
+  std::unique_ptr<geo::RasterReader> map;
+  std::unique_ptr<data::PatchSampler> sampler;
+  const data::PatchSampler::MapPose* poses = nullptr;
+};
+
+RobotCarDataset::RobotCarDataset(const RobotCarDatasetOptions& options) : o_(options) {
+  o_.check();
+  poses_ = data::readRobotCarSplitPoses(o_.root, o_.split);
+  if (poses_.empty()) throw Error("loader", (o_.root / o_.split).string() + ": the split has no poses");
+  if (o_.target_sigma_px == 0) o_.target_sigma_px = defaultTargetSigma(o_.sampler.patch_size);
+}
+RobotCarDataset::~RobotCarDataset() = default;
+
+std::size_t RobotCarDataset::size() const {
+  return poses_.size() * (o_.sampler.mode == data::SampleMode::kOrientations ? 16 : 1);
+}
+
+std::vector<FieldSpec> RobotCarDataset::fields() const {
+  return commonFields(o_.ground_width, o_.ground_height, o_.sampler.patch_size, o_.format);
+}
+
+void RobotCarDataset::prepare(SharedBlob& shared) {
+  const geo::RasterReader map(o_.map, "loader", std::size_t{64} << 20);
+  const geo::Crs pose_crs = geo::Crs::fromEpsg(data::kRobotCarEpsg);
+  const data::PatchSampler probe(map, pose_crs, o_.sampler);
+  // Every pose in map pixels, checked once here (before any work) rather than in each worker.
+  std::vector<data::PatchSampler::MapPose> mp(poses_.size());
+  for (std::size_t i = 0; i < poses_.size(); ++i) {
+    const data::Pose& p = poses_[i];
+    mp[i] = probe.toMap(p);
+    if (!(mp[i].px.x >= 0 && mp[i].px.y >= 0 && mp[i].px.x < map.width() && mp[i].px.y < map.height()))
+      throw Error("loader", where(p.source, p.line) + ": pose (" + formatDouble(p.x) + ", " + formatDouble(p.y) +
+                                ") is outside the map " + o_.map.string());
+  }
+  const std::string wkt = map.crs().wkt();
+  RobotCarBlobHeader h;
+  h.width = map.width();
+  h.height = map.height();
+  const auto gt = map.geoTransform().toGdal();
+  std::copy(gt.begin(), gt.end(), h.gt);
+  const std::size_t px = static_cast<std::size_t>(h.width) * h.height;
+  h.wkt_off = align64(sizeof h);
+  h.wkt_bytes = wkt.size();
+  h.poses_off = align64(h.wkt_off + wkt.size());
+  h.poses = mp.size();
+  h.rgbx_off = align64(h.poses_off + mp.size() * sizeof mp[0]);
+  std::size_t end = h.rgbx_off + px * 4;
+  if (map.hasMask()) {
+    h.mask_off = align64(end);
+    end = h.mask_off + px;
+  }
+  if (probe.prefilters()) {
+    h.pref_off = align64(end);
+    end = h.pref_off + px * 4;
+  }
+  std::uint8_t* blob = shared.allocate(end);
+  std::memcpy(blob, &h, sizeof h);
+  std::memcpy(blob + h.wkt_off, wkt.data(), wkt.size());
+  std::memcpy(blob + h.poses_off, mp.data(), mp.size() * sizeof mp[0]);
+  const int threads = 2;
+  map.decodeWholeInto(blob + h.rgbx_off, h.mask_off ? blob + h.mask_off : nullptr, threads);
+  if (h.pref_off) {
+    geo::RasterReader::InMemory view{o_.map, h.width, h.height, map.geoTransform(), wkt, blob + h.rgbx_off,
+                                     h.mask_off ? blob + h.mask_off : nullptr};
+    const geo::RasterReader mem(view);
+    const data::PatchSampler s(mem, pose_crs, o_.sampler);
+    s.prefilterInto(blob + h.pref_off, threads);
+  }
+}
+
+void RobotCarDataset::attach(const std::uint8_t* shared, std::size_t bytes) {
+  RobotCarBlobHeader h;
+  if (!shared || bytes < sizeof h) throw Error("loader", "RobotCar: the shared map is missing");
+  std::memcpy(&h, shared, sizeof h);
+  if (h.magic != RobotCarBlobHeader{}.magic || h.poses != poses_.size())
+    throw Error("loader", "RobotCar: the shared map does not belong to this dataset");
+  a_ = std::make_unique<Attached>();
+  geo::RasterReader::InMemory view;
+  view.path = o_.map;
+  view.width = h.width;
+  view.height = h.height;
+  view.world_from_pixel = geo::GeoTransform::fromGdal({h.gt[0], h.gt[1], h.gt[2], h.gt[3], h.gt[4], h.gt[5]});
+  view.crs_wkt.assign(reinterpret_cast<const char*>(shared + h.wkt_off), h.wkt_bytes);
+  view.rgbx = shared + h.rgbx_off;
+  view.mask = h.mask_off ? shared + h.mask_off : nullptr;
+  a_->map = std::make_unique<geo::RasterReader>(view);
+  a_->sampler = std::make_unique<data::PatchSampler>(*a_->map, geo::Crs::fromEpsg(data::kRobotCarEpsg), o_.sampler);
+  if (h.pref_off) a_->sampler->adoptPrefiltered(shared + h.pref_off);
+  a_->poses = reinterpret_cast<const data::PatchSampler::MapPose*>(shared + h.poses_off);
+}
+
+void RobotCarDataset::sample(const SampleContext& ctx, const SampleOut& out) {
+  if (!a_) throw Error("loader", "RobotCar: sample() before attach()");
+  const bool orient = o_.sampler.mode == data::SampleMode::kOrientations;
+  const std::size_t pose = orient ? ctx.index / 16 : ctx.index;
+  const data::Pose& p = poses_[pose];
+  // Train-mode offsets are keyed by (sampler seed, epoch * poses + pose): epoch 0 is exactly
+  // cvml-sample --mode train with the same seed; each later epoch draws new offsets.
+  const std::size_t key = static_cast<std::size_t>(ctx.epoch) * poses_.size() + pose;
+  const auto geoms = a_->sampler->geometries(a_->poses[pose], key);
+  const data::PatchGeometry& g = geoms[orient ? ctx.index % 16 : 0];
+  const int S = o_.sampler.patch_size;
+  auto& sat = scratch(0, static_cast<std::size_t>(S) * S * 3);
+  const std::size_t invalid = a_->sampler->warp(g, sat.data());
+  if (invalid && o_.sampler.edge != data::EdgePolicy::kPad)
+    throw Error("loader", where(p.source, p.line) + ": the patch of pose (" + formatDouble(p.x) + ", " +
+                              formatDouble(p.y) + ") leaves the map or meets nodata (" + std::to_string(invalid) +
+                              " px; use edge pad)");
+  storeImage(sat.data(), S, S, o_.format, out.field[kSatellite]);
+  auto& ground = scratch(1, static_cast<std::size_t>(o_.ground_width) * o_.ground_height * 3);
+  data::decodeInto(o_.root / p.ground, ground.data(), o_.ground_width, o_.ground_height, "loader");
+  storeImage(ground.data(), o_.ground_width, o_.ground_height, o_.format, out.field[kGround]);
+  gaussianTarget(out.as<float>(kTarget), S, g.cam_patch.x, g.cam_patch.y, o_.target_sigma_px);
+  storeScalars(out, g.cam_patch.x, g.cam_patch.y, g.heading_deg, g.mpp, g.orientation, static_cast<std::int64_t>(ctx.index));
+}
+
+// ---------------------------------------------------------------- VIGOR
+
+void VigorDatasetOptions::check() const {
+  checkImageSize(pano_width, pano_height, "the panorama");
+  checkImageSize(satellite_size, satellite_size, "the satellite image");
+  if (root.empty() || split.empty()) throw Error("loader", "VIGOR: root and split are required");
+  if (!(orientation_noise_deg >= 0 && orientation_noise_deg <= 180))
+    throw Error("loader", "VIGOR: orientation noise must be within 0 .. 180 deg");
+  if (target_sigma_px < 0) throw Error("loader", "target sigma must be >= 0 px");
+}
+
+VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
+  o_.check();
+  if (o_.target_sigma_px == 0) o_.target_sigma_px = defaultTargetSigma(o_.satellite_size);
+  const auto lines = data::readVigorSplitFile(o_.split);
+  if (lines.empty()) throw Error("loader", o_.split.string() + ": the split file has no lines");
+  // Each line's city: cvml-split's samples.csv beside the split, else the one city given.
+  std::unordered_map<std::string, std::string> city_of;
+  const fs::path samples = o_.split.parent_path() / (o_.split.stem().string() + ".samples.csv");
+  if (fs::is_regular_file(samples)) {
+    const auto rows = readLines(samples, "loader");
+    const auto header = rows.empty() ? std::vector<std::string>{} : splitCsvLine(rows[0]);
+    std::size_t pano_col = header.size(), city_col = header.size();
+    for (std::size_t i = 0; i < header.size(); ++i) {
+      if (header[i] == "panorama") pano_col = i;
+      if (header[i] == "city") city_col = i;
+    }
+    if (pano_col == header.size() || city_col == header.size())
+      throw Error("loader", samples.string() + ":1: expected the columns panorama and city");
+    for (std::size_t r = 1; r < rows.size(); ++r) {
+      const auto f = splitCsvLine(rows[r]);
+      if (f.size() != header.size()) throw Error("loader", where(samples, r + 1) + ": expected " + std::to_string(header.size()) + " fields");
+      city_of.emplace(f[pano_col], f[city_col]);
+    }
+  } else if (o_.city.empty()) {
+    throw Error("loader", o_.split.string() + ": no " + samples.filename().string() +
+                              " beside it gives each line's city; name the city");
+  }
+  for (const auto& l : lines) {
+    Entry e;
+    e.line = l;
+    if (city_of.empty()) {
+      e.city = o_.city;
+    } else {
+      const auto it = city_of.find(l.panorama);
+      if (it == city_of.end())
+        throw Error("loader", where(o_.split, l.line) + ": panorama " + l.panorama + " is not in " + samples.string());
+      e.city = it->second;
+    }
+    const data::VigorCity* c = data::findVigorCity(e.city);
+    if (!c) throw Error("loader", where(o_.split, l.line) + ": unknown VIGOR city '" + e.city + "'");
+    e.mpp640 = o_.corrected ? c->metres_per_pixel : data::kVigorOriginalMetresPerPixel;
+    entries_.push_back(std::move(e));
+  }
+}
+
+std::size_t VigorDataset::size() const { return entries_.size() * (o_.orientations ? 16 : 1); }
+
+std::vector<FieldSpec> VigorDataset::fields() const {
+  return commonFields(o_.pano_width, o_.pano_height, o_.satellite_size, o_.format);
+}
+
+void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
+  const std::size_t line = o_.orientations ? ctx.index / 16 : ctx.index;
+  const int k = o_.orientations ? static_cast<int>(ctx.index % 16) : -1;
+  const Entry& e = entries_[line];
+  Pcg32 rng = ctx.rng();
+  const int pair = o_.semi_positives ? static_cast<int>(rng.uniformInt(4)) : 0;
+  double angle = 0;  // circular shift of the panorama, degrees (content moves right for > 0)
+  if (k >= 0) angle = k * 22.5;
+  else if (o_.orientation_noise_deg > 0) angle = rng.uniform(-o_.orientation_noise_deg, o_.orientation_noise_deg);
+  const int W = o_.pano_width, H = o_.pano_height, S = o_.satellite_size;
+  const int shift = static_cast<int>(std::lround(angle / 360.0 * W));
+  const fs::path city_dir = o_.root / e.city;
+  auto& pano = scratch(0, static_cast<std::size_t>(W) * H * 3);
+  data::decodeInto(city_dir / "panorama" / e.line.panorama, pano.data(), W, H, "loader");
+  if (shift % W != 0) {
+    // shifted[c] = pano[(c - shift) mod W]: the centre column then shows compass bearing -angle.
+    auto& shifted = scratch(2, pano.size());
+    const int s = ((shift % W) + W) % W;
+    const std::size_t row = static_cast<std::size_t>(W) * 3;
+    for (int r = 0; r < H; ++r) {
+      const std::uint8_t* src = pano.data() + r * row;
+      std::uint8_t* dst = shifted.data() + r * row;
+      std::memcpy(dst + static_cast<std::size_t>(s) * 3, src, static_cast<std::size_t>(W - s) * 3);
+      std::memcpy(dst, src + static_cast<std::size_t>(W - s) * 3, static_cast<std::size_t>(s) * 3);
+    }
+    storeImage(shifted.data(), W, H, o_.format, out.field[kGround]);
+  } else {
+    storeImage(pano.data(), W, H, o_.format, out.field[kGround]);
+  }
+  const data::VigorPair& p = e.line.pairs[static_cast<std::size_t>(pair)];
+  auto& sat = scratch(1, static_cast<std::size_t>(S) * S * 3);
+  data::decodeInto(city_dir / "satellite" / p.satellite, sat.data(), S, S, "loader");
+  storeImage(sat.data(), S, S, o_.format, out.field[kSatellite]);
+  const double scale = static_cast<double>(S) / data::kVigorSatelliteSizePx;
+  const geo::Vec2 cam = data::panoPixelInSatellite(p);
+  gaussianTarget(out.as<float>(kTarget), S, cam.x * scale, cam.y * scale, o_.target_sigma_px);
+  const double shown = shift * 360.0 / W;  // the shift actually applied (whole columns)
+  const double heading = std::fmod(360.0 - std::fmod(shown, 360.0), 360.0);
+  storeScalars(out, cam.x * scale, cam.y * scale, heading, e.mpp640 / scale, k, static_cast<std::int64_t>(ctx.index));
+}
+
+}  // namespace cvml::loader
