@@ -1,0 +1,134 @@
+// The paper's network and the CVR baseline: parameter count, shapes of every variant, the losses
+// against finite differences and hand-made targets.
+#include "torch_catch.hpp"
+
+#include <cmath>
+#include <functional>
+
+#include "cvml/common/error.hpp"
+#include "cvml/loader/datasets.hpp"
+#include "cvml/train/losses.hpp"
+#include "cvml/train/model.hpp"
+
+using namespace cvml;
+using namespace cvml::train;
+
+namespace {
+ModelOptions small(int L, int N, Fusion f) {
+  ModelOptions o;
+  o.satellite_size = L;
+  o.cells = N;
+  o.ground_height = 64;
+  o.ground_width = 128;
+  o.fusion = f;
+  o.width = 1.0 / 16;
+  o.decoder_floor = 4;
+  return o;
+}
+}  // namespace
+
+TEST_CASE("model: 79,696,881 parameters at L = 512, N = 8, ground 320 x 640 (the paper's configuration)") {
+  torch::manual_seed(0);
+  CrossViewNet net(ModelOptions{});
+  CHECK(parameterCount(*net) == 79696881);
+  CHECK(net->stages.size() == 6);
+  // The documented widths: first stage 4097 -> 1024 -> 512 -> 512, last 16 (+64) -> 16 -> 1.
+  CHECK(net->stages[0].up->options.in_channels() == 4097);
+  CHECK(net->stages[0].up->options.out_channels() == 1024);
+  CHECK(net->stages[1].conv1->options.in_channels() == 256 + 512);
+  CHECK(net->stages[5].conv1->options.in_channels() == 16 + 64);
+  CHECK(net->stages[5].conv2->options.out_channels() == 1);
+  CHECK(net->safa_ground->w1.sizes().vec() == std::vector<std::int64_t>{8, 100, 200});
+  CHECK(net->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 8, 16});
+}
+
+TEST_CASE("model: output shapes for every N and fusion variant") {
+  torch::manual_seed(1);
+  const auto ground = torch::randn({2, 3, 64, 128});
+  for (int N : {1, 2, 4, 8, 16})
+    for (Fusion f : {Fusion::kSM, Fusion::kM, Fusion::kSG, Fusion::kSMG}) {
+      INFO("N = " << N << ", fusion " << fusionName(f));
+      CrossViewNet net(small(256, N, f));
+      net->eval();
+      torch::NoGradGuard ng;
+      const auto out = net->forward(ground, torch::randn({2, 3, 256, 256}));
+      CHECK(out.logits.sizes().vec() == std::vector<std::int64_t>{2, 256, 256});
+      CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, N, N});
+      CHECK(out.matching.abs().max().item<float>() <= 1.0f + 1e-5f);  // cosine similarities
+      CHECK(static_cast<int>(net->stages.size()) == static_cast<int>(std::log2(256 / N)));
+    }
+  CvrNet cvr(small(256, 8, Fusion::kSM));
+  cvr->eval();
+  torch::NoGradGuard ng;
+  CHECK(cvr->forward(ground, torch::randn({2, 3, 256, 256})).sizes().vec() == std::vector<std::int64_t>{2, 2});
+  CHECK_THROWS_WITH(CrossViewNet(small(256, 3, Fusion::kSM)), Catch::StartsWith("train: cells (N) must be"));
+  CrossViewNet net(small(256, 8, Fusion::kSM));
+  CHECK_THROWS_WITH(net->forward(ground, torch::randn({2, 3, 128, 128})), Catch::StartsWith("train: input sizes differ"));
+}
+
+namespace {
+// Central finite differences of a scalar function against autograd, at a few coordinates.
+void checkGradient(const std::function<torch::Tensor(const torch::Tensor&)>& f, torch::Tensor x) {
+  x = x.to(torch::kDouble).detach().requires_grad_(true);
+  const torch::Tensor g = torch::autograd::grad({f(x)}, {x})[0];
+  const double h = 1e-6;
+  const auto flat = x.detach().flatten();
+  for (std::int64_t i = 0; i < flat.numel(); i += std::max<std::int64_t>(1, flat.numel() / 23)) {
+    torch::Tensor xp = flat.clone(), xm = flat.clone();
+    xp[i] += h;
+    xm[i] -= h;
+    const double fd = (f(xp.view(x.sizes())).item<double>() - f(xm.view(x.sizes())).item<double>()) / (2 * h);
+    INFO("element " << i);
+    CHECK(g.flatten()[i].item<double>() == Approx(fd).margin(1e-7).epsilon(1e-5));
+  }
+}
+
+torch::Tensor gaussianTargets(int B, int L, double sigma) {
+  torch::Tensor t = torch::empty({B, L, L}, torch::kFloat);
+  for (int b = 0; b < B; ++b)
+    cvml::loader::gaussianTarget(t[b].data_ptr<float>(), L, 3.3 + 5 * b, 9.7 - 2 * b, sigma);
+  return t.to(torch::kDouble);
+}
+}  // namespace
+
+TEST_CASE("losses: gradients of L_out and L_sim match finite differences") {
+  torch::manual_seed(3);
+  const torch::Tensor target = gaussianTargets(2, 16, 1.5);
+  checkGradient([&](const torch::Tensor& x) { return heatmapLoss(x, target); }, torch::randn({2, 16, 16}));
+  checkGradient([&](const torch::Tensor& x) { return infoNceLoss(x, target); }, torch::rand({2, 4, 4}) * 2 - 1);
+  const torch::Tensor cam = torch::tensor({{3.0, 12.0}, {8.0, 8.0}}, torch::kDouble);
+  checkGradient([&](const torch::Tensor& x) { return cvrLoss(x, cam, 16); }, torch::randn({2, 2}));
+}
+
+TEST_CASE("losses: closed-form values and the infoNCE weights of hand-made targets") {
+  // A uniform prediction costs log(L^2) whatever the target; equal scores cost log(N^2).
+  const torch::Tensor target = gaussianTargets(3, 16, 2.0);
+  CHECK(heatmapLoss(torch::zeros({3, 16, 16}, torch::kDouble), target).item<double>() == Approx(std::log(256.0)));
+  CHECK(infoNceLoss(torch::full({3, 4, 4}, 0.3, torch::kDouble), target).item<double>() == Approx(std::log(16.0)));
+  // A perfect one-hot prediction of a one-hot target costs 0.
+  torch::Tensor onehot = torch::zeros({1, 8, 8}, torch::kDouble);
+  onehot[0][2][5] = 1;
+  CHECK(heatmapLoss(onehot * 1000, onehot).item<double>() == Approx(0).margin(1e-9));
+
+  // Weights: the target max-pooled to N x N, cells under 1e-2 dropped, renormalised.
+  torch::Tensor t = torch::zeros({2, 8, 8}, torch::kDouble);
+  t[0][1][1] = 0.5;    // cell (0, 0)
+  t[0][0][1] = 0.3;    // same cell: the max (0.5) counts
+  t[0][6][7] = 0.195;  // cell (1, 1)
+  t[0][5][2] = 0.005;  // cell (1, 0): under the floor, dropped
+  t[1][4][4] = 1.0;    // a delta in cell (1, 1)
+  const torch::Tensor w = infoNceWeights(t, 2);
+  CHECK(w[0][0][0].item<double>() == Approx(0.5 / 0.695));
+  CHECK(w[0][1][1].item<double>() == Approx(0.195 / 0.695));
+  CHECK(w[0][1][0].item<double>() == 0.0);
+  CHECK(w[0][0][1].item<double>() == 0.0);
+  CHECK(w[1][1][1].item<double>() == 1.0);
+  CHECK(w[1].sum().item<double>() == Approx(1.0));
+  // With the weights one-hot on cell c, L_sim = -log softmax(M / tau)_c.
+  torch::Tensor m = torch::zeros({1, 2, 2}, torch::kDouble);
+  m[0][1][1] = 0.5;
+  const double expect = -std::log(std::exp(5.0) / (3 + std::exp(5.0)));
+  CHECK(infoNceLoss(m, t.slice(0, 1, 2)).item<double>() == Approx(expect));
+  // CVR's target: the offset from the centre over half the patch.
+  CHECK(torch::allclose(cvrTarget(torch::tensor({{256.0, 0.0}}), 512), torch::tensor({{0.0, -1.0}})));
+}

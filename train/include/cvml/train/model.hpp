@@ -1,0 +1,141 @@
+#pragma once
+// The networks of Xia, Booij, Manfredi, Kooij, "Visual Cross-View Metric Localization with Dense
+// Uncertainty Estimates" (ECCV 2022): the paper's model (Sec. 3.2) and the CVR regression baseline
+// (Sec. 3.1, after VIGOR's CVR), in LibTorch.
+//
+// Tensors: images NCHW float32, normalised (see loader/datasets.hpp); ground [B, 3, Hg, Wg],
+// satellite [B, 3, L, L]. Outputs in the satellite's pixel frame (x right, y down, cell (i, j) =
+// row i, column j, centre at (j + 0.5, i + 0.5)).
+//
+// CrossViewNet, at the defaults (L = 512, N = 8, ground 320 x 640: 79,696,881 parameters):
+//   encoders  two VGG16 conv stacks conv1_1 .. conv5_3 (3x3, ReLU; 2x2 max pools between blocks;
+//             not shared); dropout (keep 0.8) on the conv4 and conv5 block outputs in training;
+//   ground    conv5_3 -> 2x2 max pool -> SAFA (8 heads) -> 8 * 512 = 4096-d, L2-normalised;
+//   satellite conv5_3 (L/16 per side) cut into N x N cells; ONE SAFA (8 heads) shared by all cells
+//             -> N x N x 4096, each L2-normalised;
+//   matching  M[i, j] = cosine similarity of the ground descriptor and cell (i, j): N x N;
+//   fusion    S+M (default): cell descriptors and M, 4097 channels at N x N; M: M alone; S+G: cell
+//             descriptors and the ground descriptor; S+M+G: all three;
+//   decoder   log2(L / N) stages, each a 3x3 stride-2 transposed conv (padding 1, output padding 1:
+//             exactly doubling) and two 3x3 convs; a stage whose output is L/16, L/8, L/4, L/2, L
+//             per side first concatenates the satellite's conv5_3, conv4_3, conv3_3, conv2_2,
+//             conv1_2. Widths by output scale: L/32 and coarser 1024 -> 512 -> 512, L/16 256, L/8 128,
+//             L/4 64, L/2 32, L 16 -> 16 -> 1. ReLU after every conv but the last.
+//   output    logits [B, L, L]; the heat map is their softmax over all L * L cells.
+// SAFA (spatial-aware feature aggregation, Shi et al. 2019): per head k, an attention map over
+// the h * w positions from the features' channel MEAN through FC (hw -> hw/2) and FC (hw/2 -> hw),
+// no activation between; the head's descriptor is the attention-weighted sum of the features;
+// heads are concatenated head-major ([head0's C values, head1's C, ...]).
+//
+// Parameter names (state dicts): vgg_ground / vgg_sat "convK_J.weight|bias" (K block, J layer),
+// safa_ground / safa_sat "w1" [heads, hw/2, hw], "b1" [heads, hw/2], "w2" [heads, hw, hw/2],
+// "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine).
+
+#include <torch/torch.h>
+
+#include <string>
+#include <vector>
+
+namespace cvml::train {
+
+enum class Fusion { kSM, kM, kSG, kSMG };
+Fusion parseFusion(const std::string& s);  // "S+M" | "M" | "S+G" | "S+M+G"
+std::string fusionName(Fusion f);
+
+struct ModelOptions {
+  int satellite_size = 512;  // L: satellite input and heat-map side, px (a multiple of 16 * ... see check)
+  int cells = 8;             // N: satellite descriptors per side; 1, 2, 4, 8 or 16 (must divide L / 16)
+  int ground_height = 320;   // ground input, px (multiples of 32)
+  int ground_width = 640;
+  Fusion fusion = Fusion::kSM;
+  double width = 1.0;        // multiplier of every VGG and decoder width (CPU runs: e.g. 0.125)
+  int decoder_floor = 16;    // minimum decoder width after the multiplier (the output conv stays 1)
+  int heads = 8;             // SAFA heads
+  double keep_prob = 0.8;    // dropout keep probability on the conv4 / conv5 block outputs (training)
+  void check() const;        // throws cvml::Error("train", ...) naming the violated constraint
+};
+
+// VGG16's convolutional part up to conv5_3 (+ ReLU), returning every block's last feature map.
+struct Vgg16Features {
+  torch::Tensor conv1_2, conv2_2, conv3_3, conv4_3, conv5_3;
+};
+class Vgg16Impl : public torch::nn::Module {
+ public:
+  Vgg16Impl(double width, double keep_prob);
+  Vgg16Features forward(const torch::Tensor& x);
+  // Block widths after the multiplier: {64, 128, 256, 512, 512} * width.
+  const std::vector<int>& widths() const { return widths_; }
+  // The torchvision "features.N" index of each conv, in order conv1_1 .. conv5_3.
+  static const std::vector<int>& torchvisionIndices();
+  std::vector<torch::nn::Conv2d> convs;  // conv1_1 .. conv5_3
+
+ private:
+  std::vector<int> widths_;
+  double keep_prob_;
+};
+TORCH_MODULE(Vgg16);
+
+class SafaImpl : public torch::nn::Module {
+ public:
+  enum class Pool { kMean, kMax };  // channel statistic the attention is computed from
+  SafaImpl(int positions, int heads, Pool pool);
+  // x [B, C, h, w] with h * w == positions -> [B, heads * C] (not normalised).
+  torch::Tensor forward(const torch::Tensor& x);
+  torch::Tensor w1, b1, w2, b2;
+
+ private:
+  int positions_, heads_;
+  Pool pool_;
+};
+TORCH_MODULE(Safa);
+
+struct NetOutput {
+  torch::Tensor logits;    // [B, L, L]
+  torch::Tensor matching;  // [B, N, N] cosine similarities
+};
+
+class CrossViewNetImpl : public torch::nn::Module {
+ public:
+  explicit CrossViewNetImpl(const ModelOptions& options);
+  NetOutput forward(const torch::Tensor& ground, const torch::Tensor& satellite);
+  const ModelOptions& options() const { return o_; }
+  // He (Kaiming normal, fan-in, ReLU gain) for every conv and transposed conv, zero biases; SAFA
+  // weights N(0, 0.005), biases 0.1 (VIGOR's SAFA initialisation). Deterministic given the
+  // torch::manual_seed set before construction.
+  void initialise();
+
+  Vgg16 vgg_ground{nullptr}, vgg_sat{nullptr};
+  Safa safa_ground{nullptr}, safa_sat{nullptr};
+  struct Stage {
+    torch::nn::ConvTranspose2d up{nullptr};
+    torch::nn::Conv2d conv1{nullptr}, conv2{nullptr};
+    int skip = -1;  // 0 = conv1_2 ... 4 = conv5_3, -1 = none
+  };
+  std::vector<Stage> stages;
+
+ private:
+  ModelOptions o_;
+};
+TORCH_MODULE(CrossViewNet);
+
+// CVR (VIGOR's regression baseline as the paper compares against it): the same two VGG16 stacks,
+// conv5_3 -> 2x2 max pool -> SAFA (8 heads, attention from the channel MAX) per branch, the two
+// 4096-d descriptors concatenated -> FC 512 + ReLU -> FC 2: the camera's offset from the patch
+// centre divided by half the patch size (x right, y down). Trained with MSE.
+class CvrNetImpl : public torch::nn::Module {
+ public:
+  explicit CvrNetImpl(const ModelOptions& options);
+  torch::Tensor forward(const torch::Tensor& ground, const torch::Tensor& satellite);  // [B, 2]
+  void initialise();
+  Vgg16 vgg_ground{nullptr}, vgg_sat{nullptr};
+  Safa safa_ground{nullptr}, safa_sat{nullptr};
+  torch::nn::Linear fc1{nullptr}, fc2{nullptr};
+
+ private:
+  ModelOptions o_;
+};
+TORCH_MODULE(CvrNet);
+
+std::int64_t parameterCount(const torch::nn::Module& m);
+
+}  // namespace cvml::train

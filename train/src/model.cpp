@@ -1,0 +1,246 @@
+#include "cvml/train/model.hpp"
+
+#include <cmath>
+
+#include "cvml/common/error.hpp"
+
+namespace F = torch::nn::functional;
+
+namespace cvml::train {
+
+Fusion parseFusion(const std::string& s) {
+  if (s == "S+M") return Fusion::kSM;
+  if (s == "M") return Fusion::kM;
+  if (s == "S+G") return Fusion::kSG;
+  if (s == "S+M+G") return Fusion::kSMG;
+  throw Error("train", "unknown fusion '" + s + "' (S+M | M | S+G | S+M+G)");
+}
+std::string fusionName(Fusion f) {
+  switch (f) {
+    case Fusion::kSM: return "S+M";
+    case Fusion::kM: return "M";
+    case Fusion::kSG: return "S+G";
+    case Fusion::kSMG: return "S+M+G";
+  }
+  return "?";
+}
+
+namespace {
+bool powerOfTwo(int v) { return v > 0 && (v & (v - 1)) == 0; }
+int scaled(int w, double m) { return std::max(1, static_cast<int>(std::lround(w * m))); }
+}  // namespace
+
+void ModelOptions::check() const {
+  if (satellite_size < 32 || satellite_size % 32 != 0 || satellite_size > 4096)
+    throw Error("train", "satellite_size must be a multiple of 32 within 32 .. 4096 px");
+  if (!(cells == 1 || cells == 2 || cells == 4 || cells == 8 || cells == 16))
+    throw Error("train", "cells (N) must be 1, 2, 4, 8 or 16");
+  if ((satellite_size / 16) % cells != 0 || !powerOfTwo(satellite_size / cells))
+    throw Error("train", "cells (N) must divide satellite_size / 16 and satellite_size / N must be a power of two");
+  if (ground_height < 64 || ground_width < 64 || ground_height % 32 != 0 || ground_width % 32 != 0)
+    throw Error("train", "the ground image size must be a multiple of 32 px, at least 64");
+  if (!(width > 0 && width <= 4)) throw Error("train", "width must be within (0, 4]");
+  if (decoder_floor < 1) throw Error("train", "decoder_floor must be >= 1");
+  if (heads < 1 || heads > 64) throw Error("train", "heads must be within 1 .. 64");
+  if (!(keep_prob > 0 && keep_prob <= 1)) throw Error("train", "keep_prob must be within (0, 1]");
+}
+
+// ---------------------------------------------------------------- VGG16
+
+const std::vector<int>& Vgg16Impl::torchvisionIndices() {
+  static const std::vector<int> kIdx = {0, 2, 5, 7, 10, 12, 14, 17, 19, 21, 24, 26, 28};
+  return kIdx;
+}
+
+Vgg16Impl::Vgg16Impl(double width, double keep_prob) : keep_prob_(keep_prob) {
+  for (int w : {64, 128, 256, 512, 512}) widths_.push_back(scaled(w, width));
+  const int per_block[5] = {2, 2, 3, 3, 3};
+  int in = 3;
+  for (int b = 0; b < 5; ++b)
+    for (int j = 0; j < per_block[b]; ++j) {
+      auto conv = register_module("conv" + std::to_string(b + 1) + "_" + std::to_string(j + 1),
+                                  torch::nn::Conv2d(torch::nn::Conv2dOptions(in, widths_[b], 3).padding(1)));
+      convs.push_back(conv);
+      in = widths_[b];
+    }
+}
+
+Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
+  Vgg16Features f;
+  torch::Tensor x = input;
+  const int per_block[5] = {2, 2, 3, 3, 3};
+  std::size_t c = 0;
+  torch::Tensor* out[5] = {&f.conv1_2, &f.conv2_2, &f.conv3_3, &f.conv4_3, &f.conv5_3};
+  for (int b = 0; b < 5; ++b) {
+    if (b > 0) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
+    for (int j = 0; j < per_block[b]; ++j) x = torch::relu(convs[c++]->forward(x));
+    if (b >= 3 && keep_prob_ < 1) x = torch::dropout(x, 1 - keep_prob_, is_training());
+    *out[b] = x;
+  }
+  return f;
+}
+
+// ---------------------------------------------------------------- SAFA
+
+SafaImpl::SafaImpl(int positions, int heads, Pool pool) : positions_(positions), heads_(heads), pool_(pool) {
+  const int hidden = std::max(1, positions / 2);
+  w1 = register_parameter("w1", torch::empty({heads, hidden, positions}));
+  b1 = register_parameter("b1", torch::empty({heads, hidden}));
+  w2 = register_parameter("w2", torch::empty({heads, positions, hidden}));
+  b2 = register_parameter("b2", torch::empty({heads, positions}));
+  torch::NoGradGuard no_grad;
+  w1.normal_(0, 0.005);
+  w2.normal_(0, 0.005);
+  b1.fill_(0.1);
+  b2.fill_(0.1);
+}
+
+torch::Tensor SafaImpl::forward(const torch::Tensor& x) {
+  const auto B = x.size(0), C = x.size(1);
+  const torch::Tensor flat = x.flatten(2);  // [B, C, hw]
+  if (flat.size(2) != positions_)
+    throw Error("train", "SAFA built for " + std::to_string(positions_) + " positions got " +
+                             std::to_string(flat.size(2)));
+  const torch::Tensor stat = pool_ == Pool::kMean ? flat.mean(1) : std::get<0>(flat.max(1));  // [B, hw]
+  const torch::Tensor a1 = torch::einsum("bp,kqp->bkq", {stat, w1}) + b1;                      // [B, H, hw/2]
+  const torch::Tensor a2 = torch::einsum("bkq,kpq->bkp", {a1, w2}) + b2;                       // [B, H, hw]
+  return torch::einsum("bcp,bkp->bkc", {flat, a2}).reshape({B, heads_ * C});
+}
+
+// ---------------------------------------------------------------- the paper's network
+
+CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
+  o_.check();
+  vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob));
+  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob));
+  const auto& w = vgg_sat->widths();
+  const int C5 = w[4], D = o_.heads * C5;
+  safa_ground = register_module(
+      "safa_ground", Safa((o_.ground_height / 32) * (o_.ground_width / 32), o_.heads, SafaImpl::Pool::kMean));
+  const int cell = o_.satellite_size / 16 / o_.cells;
+  safa_sat = register_module("safa_sat", Safa(cell * cell, o_.heads, SafaImpl::Pool::kMean));
+  int in = 0;
+  switch (o_.fusion) {
+    case Fusion::kSM: in = D + 1; break;
+    case Fusion::kM: in = 1; break;
+    case Fusion::kSG: in = 2 * D; break;
+    case Fusion::kSMG: in = 2 * D + 1; break;
+  }
+  const int n_stages = static_cast<int>(std::lround(std::log2(o_.satellite_size / o_.cells)));
+  const auto dec = [&](int v) { return std::max(o_.decoder_floor, scaled(v, o_.width)); };
+  for (int s = 0; s < n_stages; ++s) {
+    const int level = n_stages - 1 - s;  // the stage's output is L / 2^level per side
+    int a, b, c;
+    if (level >= 5) a = dec(1024), b = c = dec(512);
+    else a = b = c = dec(16 << level);
+    Stage st;
+    st.skip = level <= 4 ? level : -1;
+    const int skip_ch = st.skip >= 0 ? w[static_cast<std::size_t>(st.skip)] : 0;
+    if (level == 0) c = 1;
+    const std::string name = "stage" + std::to_string(s);
+    st.up = register_module(name + "_up", torch::nn::ConvTranspose2d(torch::nn::ConvTranspose2dOptions(in, a, 3)
+                                                                          .stride(2)
+                                                                          .padding(1)
+                                                                          .output_padding(1)));
+    st.conv1 = register_module(name + "_conv1", torch::nn::Conv2d(torch::nn::Conv2dOptions(a + skip_ch, b, 3).padding(1)));
+    st.conv2 = register_module(name + "_conv2", torch::nn::Conv2d(torch::nn::Conv2dOptions(b, c, 3).padding(1)));
+    stages.push_back(st);
+    in = c;
+  }
+  initialise();
+}
+
+void CrossViewNetImpl::initialise() {
+  torch::NoGradGuard no_grad;
+  for (auto& m : modules(false)) {
+    if (auto* conv = m->as<torch::nn::Conv2dImpl>()) {
+      torch::nn::init::kaiming_normal_(conv->weight, 0, torch::kFanIn, torch::kReLU);
+      conv->bias.zero_();
+    } else if (auto* up = m->as<torch::nn::ConvTranspose2dImpl>()) {
+      torch::nn::init::kaiming_normal_(up->weight, 0, torch::kFanIn, torch::kReLU);
+      up->bias.zero_();
+    } else if (auto* safa = m->as<SafaImpl>()) {
+      safa->w1.normal_(0, 0.005);
+      safa->w2.normal_(0, 0.005);
+      safa->b1.fill_(0.1);
+      safa->b2.fill_(0.1);
+    }
+  }
+}
+
+NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
+  const auto B = satellite.size(0);
+  if (ground.size(2) != o_.ground_height || ground.size(3) != o_.ground_width || satellite.size(2) != o_.satellite_size ||
+      satellite.size(3) != o_.satellite_size)
+    throw Error("train", "input sizes differ from the model's (ground " + std::to_string(o_.ground_height) + " x " +
+                             std::to_string(o_.ground_width) + ", satellite " + std::to_string(o_.satellite_size) + ")");
+  const Vgg16Features g = vgg_ground->forward(ground);
+  const Vgg16Features s = vgg_sat->forward(satellite);
+  const torch::Tensor gd = F::normalize(safa_ground->forward(F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2))),
+                                        F::NormalizeFuncOptions().dim(1));  // [B, D]
+  const auto C = s.conv5_3.size(1), N = static_cast<std::int64_t>(o_.cells), cell = s.conv5_3.size(2) / N;
+  const torch::Tensor cells =
+      s.conv5_3.view({B, C, N, cell, N, cell}).permute({0, 2, 4, 1, 3, 5}).reshape({B * N * N, C, cell, cell});
+  const torch::Tensor sd =
+      F::normalize(safa_sat->forward(cells), F::NormalizeFuncOptions().dim(1)).view({B, N, N, -1});  // [B, N, N, D]
+  NetOutput out;
+  out.matching = torch::einsum("bd,bijd->bij", {gd, sd});
+  std::vector<torch::Tensor> parts;
+  if (o_.fusion != Fusion::kM) parts.push_back(sd.permute({0, 3, 1, 2}));
+  if (o_.fusion != Fusion::kSG) parts.push_back(out.matching.unsqueeze(1));
+  if (o_.fusion == Fusion::kSG || o_.fusion == Fusion::kSMG)
+    parts.push_back(gd.view({B, -1, 1, 1}).expand({B, gd.size(1), N, N}));
+  torch::Tensor x = torch::cat(parts, 1);
+  const torch::Tensor* skips[5] = {&s.conv1_2, &s.conv2_2, &s.conv3_3, &s.conv4_3, &s.conv5_3};
+  for (std::size_t i = 0; i < stages.size(); ++i) {
+    Stage& st = stages[i];
+    x = torch::relu(st.up->forward(x));
+    if (st.skip >= 0) x = torch::cat({x, *skips[st.skip]}, 1);
+    x = st.conv2->forward(torch::relu(st.conv1->forward(x)));
+    if (i + 1 < stages.size()) x = torch::relu(x);
+  }
+  out.logits = x.squeeze(1);
+  return out;
+}
+
+// ---------------------------------------------------------------- CVR
+
+CvrNetImpl::CvrNetImpl(const ModelOptions& options) : o_(options) {
+  o_.check();
+  vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob));
+  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob));
+  const int D = o_.heads * vgg_sat->widths()[4];
+  safa_ground = register_module(
+      "safa_ground", Safa((o_.ground_height / 32) * (o_.ground_width / 32), o_.heads, SafaImpl::Pool::kMax));
+  safa_sat = register_module("safa_sat", Safa((o_.satellite_size / 32) * (o_.satellite_size / 32), o_.heads,
+                                              SafaImpl::Pool::kMax));
+  fc1 = register_module("fc1", torch::nn::Linear(2 * D, std::max(o_.decoder_floor, scaled(512, o_.width))));
+  fc2 = register_module("fc2", torch::nn::Linear(std::max(o_.decoder_floor, scaled(512, o_.width)), 2));
+  initialise();
+}
+
+void CvrNetImpl::initialise() {
+  torch::NoGradGuard no_grad;
+  for (auto& m : modules(false))
+    if (auto* conv = m->as<torch::nn::Conv2dImpl>()) {
+      torch::nn::init::kaiming_normal_(conv->weight, 0, torch::kFanIn, torch::kReLU);
+      conv->bias.zero_();
+    }
+}
+
+torch::Tensor CvrNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
+  const auto pool = F::MaxPool2dFuncOptions(2);
+  const torch::Tensor g = F::normalize(safa_ground->forward(F::max_pool2d(vgg_ground->forward(ground).conv5_3, pool)),
+                                       F::NormalizeFuncOptions().dim(1));
+  const torch::Tensor s = F::normalize(safa_sat->forward(F::max_pool2d(vgg_sat->forward(satellite).conv5_3, pool)),
+                                       F::NormalizeFuncOptions().dim(1));
+  return fc2->forward(torch::relu(fc1->forward(torch::cat({g, s}, 1))));
+}
+
+std::int64_t parameterCount(const torch::nn::Module& m) {
+  std::int64_t n = 0;
+  for (const auto& p : m.parameters()) n += p.numel();
+  return n;
+}
+
+}  // namespace cvml::train
