@@ -45,6 +45,11 @@ void Progress::add(std::uint64_t n) {
   if (mode_ != ProgressMode::kOff) maybeDraw(false);
 }
 
+void Progress::setDetail(std::string detail) {
+  std::lock_guard<std::mutex> lock(draw_mutex_);
+  detail_ = std::move(detail);
+}
+
 void Progress::finish() {
   if (mode_ == ProgressMode::kOff) return;
   maybeDraw(true);
@@ -97,7 +102,8 @@ void Progress::maybeDraw(bool final_draw) {
   if (finished_) return;
   const double elapsed_s = elapsed_ns * 1e-9;
   const bool bar = mode_ == ProgressMode::kBar;
-  const std::string line = formatLine(label_, done(), total_, elapsed_s, bar);
+  const std::string line =
+      formatLine(label_, done(), total_, elapsed_s, bar) + (detail_.empty() ? "" : " | " + detail_);
   if (bar) {
     std::fprintf(stderr, "\r%s\033[K%s", line.c_str(), final_draw ? "\n" : "");
     drew_bar_ = true;

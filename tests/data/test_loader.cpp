@@ -98,6 +98,7 @@ RobotCarDatasetOptions robotcarOptions(data::SampleMode mode) {
   o.sampler.seed = 5;
   o.ground_width = 96;
   o.ground_height = 64;
+  o.format.storage = Storage::kUInt8;  // the patch bytes compare with cvml-sample's PNGs
   return o;
 }
 

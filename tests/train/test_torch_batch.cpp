@@ -38,7 +38,7 @@ TEST_CASE("torch adapter: batch tensors are views of the shared slots and hold t
   o.batch_size = 4;
   o.prefetch = 1;
   o.extra_slots = 1;  // two slots
-  Loader l(std::make_shared<ImageDataset>(ImageFormat{}), o);
+  Loader l(std::make_shared<ImageDataset>(ImageFormat{Storage::kUInt8, Normalization::kImageNet}), o);
   std::vector<train::TorchBatch> held;
   for (int i = 0; i < 2; ++i) {
     auto b = l.next();

@@ -116,14 +116,20 @@ std::size_t availableMemory() {
   return avail;
 }
 
-int threadCount() {
-  int n = 0;
+// The names of this process's threads (comm), to say who runs besides the main thread.
+std::vector<std::string> threadNames() {
+  std::vector<std::string> out;
   if (DIR* d = opendir("/proc/self/task")) {
-    while (dirent* e = readdir(d))
-      if (e->d_name[0] != '.') ++n;
+    while (dirent* e = readdir(d)) {
+      if (e->d_name[0] == '.') continue;
+      std::ifstream comm(std::string("/proc/self/task/") + e->d_name + "/comm");
+      std::string name;
+      std::getline(comm, name);
+      out.push_back(name);
+    }
     closedir(d);
   }
-  return n;
+  return out;
 }
 
 // An anonymous shared mapping backed by a memfd: inherited across fork, never named in /dev/shm.
@@ -275,17 +281,27 @@ struct Loader::Impl {
   // Stream state.
   bool started = false;
   Position pos;
-  std::uint64_t next_dispatch = 0;
-  std::vector<std::int64_t> order;
+  // Batches are numbered globally, g = epoch * batches + batch, so that dispatch runs on into the
+  // next epoch while the caller finishes this one (no pipeline drain at every epoch boundary).
+  std::uint64_t next_dispatch = 0;  // global number of the next batch to hand to a worker
+  std::map<std::uint64_t, std::vector<std::int64_t>> orders;  // epoch -> its sample order (at most 2 kept)
   struct Ready {
-    int slot;
+    int slot = -1;
     std::vector<std::int64_t> used;
+    std::uint32_t skipped = 0;  // counted in stats when the batch is returned, not when it arrives
   };
-  std::map<std::uint64_t, Ready> ready;
-  std::map<std::uint64_t, std::pair<int, int>> in_flight;  // batch -> (slot, worker)
+  std::map<std::uint64_t, Ready> ready;                    // global batch -> its slot
+  std::map<std::uint64_t, std::pair<int, int>> in_flight;  // global batch -> (slot, worker)
+  std::uint64_t global(std::uint64_t epoch, std::uint64_t batch) const { return epoch * batches + batch; }
   LoaderStats stats;
 
-  std::vector<std::int64_t> indicesOf(std::uint64_t b) const {
+  std::vector<std::int64_t> indicesOf(std::uint64_t epoch, std::uint64_t b) {
+    auto it = orders.find(epoch);
+    if (it == orders.end()) {
+      while (orders.size() >= 2) orders.erase(orders.begin());
+      it = orders.emplace(epoch, epochOrder(n, o, epoch)).first;
+    }
+    const std::vector<std::int64_t>& order = it->second;
     const std::size_t bs = static_cast<std::size_t>(o.batch_size), first = b * bs;
     const std::size_t last = std::min(order.size(), first + bs);
     return {order.begin() + static_cast<std::ptrdiff_t>(first), order.begin() + static_cast<std::ptrdiff_t>(last)};
@@ -386,11 +402,15 @@ struct Loader::Impl {
 
   void startWorkers() {
     parent_pid = getpid();
-    const int threads = threadCount();
-    if (threads > 1)
-      log::warn("loader: forking {} workers while this process runs {} threads; construct the loader before "
-                "starting thread pools (LibTorch, GDAL) so that none is inherited half-copied",
-                o.workers, threads);
+    // OpenBLAS starts its pool when it is loaded (fork-safe: it re-initialises through its own
+    // pthread_atfork handlers), so a thread or two here is normal; more hint at a started LibTorch
+    // or GDAL pool, whose state each worker would inherit half-copied.
+    const auto threads = threadNames();
+    if (threads.size() > 1) {
+      std::string names;
+      for (const auto& t : threads) names += (names.empty() ? "" : ", ") + t;
+      log::debug("loader: forking {} workers while this process runs {} threads ({})", o.workers, threads.size(), names);
+    }
     std::vector<int> parent_fds;  // every fd a later child must close
     for (int w = 0; w < o.workers; ++w) {
       // One stream socket pair per worker: the parent's end is closed in every later child, so the
@@ -455,10 +475,10 @@ struct Loader::Impl {
     const std::string how = got == pid ? describeExit(status) : "closed its socket";
     const std::int64_t sample = pool->current(wi)->load();
     std::string what;
-    for (const auto& [b, sw] : in_flight)
+    for (const auto& [g, sw] : in_flight)
       if (sw.second == wi) {
-        what = " while loading sample " + std::to_string(sample) + " (batch " + std::to_string(b) + " of epoch " +
-               std::to_string(pos.epoch) + ")";
+        what = " while loading sample " + std::to_string(sample) + " (batch " + std::to_string(g % batches) +
+               " of epoch " + std::to_string(g / batches) + ")";
         break;
       }
     if (got == pid) w.pid = -1;
@@ -496,29 +516,30 @@ struct Loader::Impl {
         throw Error("loader", "worker " + std::to_string(wi) + ": " + payload.substr(payload.rfind("loader: ", 0) == 0 ? 8 : 0));
       if (r.type != kResOk) throw Error("loader", "worker " + std::to_string(wi) + " sent an unexpected message");
       --w.in_flight;
-      in_flight.erase(r.batch);
-      stats.skipped += r.skipped;
+      in_flight.erase(global(r.epoch, r.batch));
       Ready rd;
       rd.slot = static_cast<int>(r.slot);
+      rd.skipped = r.skipped;
       rd.used.resize(r.payload / sizeof(std::int64_t));
       std::memcpy(rd.used.data(), payload.data(), r.payload);
-      ready.emplace(r.batch, std::move(rd));
+      ready.emplace(global(r.epoch, r.batch), std::move(rd));
     }
   }
 
   void dispatch() {
-    while (next_dispatch < batches) {
+    for (;;) {
       const int wi = static_cast<int>(next_dispatch % workers.size());
       Worker& w = workers[static_cast<std::size_t>(wi)];
       if (w.in_flight >= o.prefetch) return;
       const int slot = pool->acquire();
       if (slot < 0) return;
-      const auto idx = indicesOf(next_dispatch);
+      const std::uint64_t epoch = next_dispatch / batches, b = next_dispatch % batches;
+      const auto idx = indicesOf(epoch, b);
       Cmd c;
       c.type = kCmdRun;
       c.slot = static_cast<std::uint32_t>(slot);
-      c.epoch = pos.epoch;
-      c.batch = next_dispatch;
+      c.epoch = epoch;
+      c.batch = b;
       c.count = static_cast<std::uint32_t>(idx.size());
       if (!writeAll(w.cmd_fd, &c, sizeof c) || !writeAll(w.cmd_fd, idx.data(), idx.size() * sizeof(std::int64_t)))
         workerDied(wi);
@@ -626,10 +647,16 @@ std::vector<int> Loader::workerPids() const {
 
 void Loader::start(Position from) {
   Impl& m = *impl_;
-  if (!m.workers.empty()) m.drain();
-  m.pos = from;
-  m.order = epochOrder(m.n, m.o, from.epoch);
-  m.next_dispatch = from.batch;
+  const std::uint64_t g = m.global(from.epoch, std::min<std::uint64_t>(from.batch, m.batches));
+  // Continuing where the stream stands (typically {epoch + 1, 0} after an epoch's end) keeps the
+  // batches already dispatched; anything else discards them.
+  const bool continuation = m.started && g == m.global(m.pos.epoch, m.pos.batch);
+  if (!m.workers.empty() && !continuation) {
+    m.drain();
+    m.next_dispatch = g;
+  }
+  if (!m.started) m.next_dispatch = g;
+  m.pos = {from.epoch, std::min<std::uint64_t>(from.batch, m.batches)};
   m.started = true;
 }
 
@@ -647,26 +674,28 @@ std::optional<Batch> Loader::next() {
                                 " batch slots are held by the caller; release earlier batches or raise extra_slots");
     std::uint32_t skipped = 0;
     try {
-      rd.used = m.fill(0, slot, m.pos.epoch, m.indicesOf(b), skipped);
+      rd.used = m.fill(0, slot, m.pos.epoch, m.indicesOf(m.pos.epoch, b), skipped);
     } catch (...) {
       m.pool->release(slot);
       throw;
     }
     rd.slot = slot;
-    m.stats.skipped += skipped;
+    rd.skipped = skipped;
   } else {
+    const std::uint64_t g = m.global(m.pos.epoch, b);
     m.dispatch();
-    while (!m.ready.count(b)) {
-      if (!m.in_flight.count(b) && m.next_dispatch <= b && m.in_flight.empty())
+    while (!m.ready.count(g)) {
+      if (!m.in_flight.count(g) && m.next_dispatch <= g && m.in_flight.empty())
         throw Error("loader", "all " + std::to_string(m.pool->slots) +
                                   " batch slots are held by the caller; release earlier batches or raise extra_slots");
       m.receive();
       m.dispatch();
     }
-    rd = std::move(m.ready.at(b));
-    m.ready.erase(b);
+    rd = std::move(m.ready.at(g));
+    m.ready.erase(g);
   }
   m.stats.wait_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  m.stats.skipped += rd.skipped;
   ++m.stats.batches;
   ++m.pos.batch;
   Batch out = m.makeBatch(b, std::move(rd));

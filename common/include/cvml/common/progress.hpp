@@ -38,6 +38,8 @@ class Progress {
   ~Progress();
 
   void add(std::uint64_t n = 1);
+  // Text appended to every report after " | " (e.g. "loss 3.21, stall 1.0 %"). Thread-safe.
+  void setDetail(std::string detail);
   std::uint64_t done() const { return done_.load(std::memory_order_relaxed); }
   // Draws the final state once (also done by the destructor).
   void finish();
@@ -58,6 +60,7 @@ class Progress {
   std::atomic<std::int64_t> next_draw_ns_{0};
   std::mutex draw_mutex_;
   bool finished_ = false;
+  std::string detail_;  // guarded by draw_mutex_
   bool drew_bar_ = false;
 };
 

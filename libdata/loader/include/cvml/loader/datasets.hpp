@@ -15,9 +15,11 @@
 //   orientation int64 [1]: k of a k * 22.5 deg orientation-test sample, else -1
 //   index      int64 [1]: the dataset index of the sample
 //
-// Storage: uint8 moves 4x fewer bytes through shared memory and the trainer normalises on its side
-// (train/'s adapter, one fused op per batch); float32 does that in the workers (bench/loader
-// measures both; uint8 is the default, see README).
+// Storage: float32 (the default) normalises in the workers, so the trainer gets tensors it feeds
+// to the network as they are (0.1 ms per batch on its side); uint8 moves 4x fewer bytes through
+// shared memory but leaves the normalisation to the trainer (train::normaliseImages), which
+// bench/loader measured at 22-84 ms per batch of 8 on 2 cores, on the trainer's critical path, for
+// at most 6 % more worker throughput. See README for the figures.
 
 #include <array>
 #include <filesystem>
@@ -41,7 +43,7 @@ Storage parseStorage(const std::string& s);              // "uint8" | "float32"
 Normalization parseNormalization(const std::string& s);  // "imagenet" | "caffe-bgr"
 
 struct ImageFormat {
-  Storage storage = Storage::kUInt8;
+  Storage storage = Storage::kFloat32;
   Normalization normalization = Normalization::kImageNet;  // applied to float32 storage here, to uint8 by the trainer
 };
 

@@ -1,0 +1,223 @@
+// cvml-train end to end on a cvml-synth VIGOR tree: the loss falls, a killed run resumes bit for
+// bit, bad input is one line before any training; weights in (torchvision VGG16) and out (checked
+// against an independent PyTorch implementation of the network).
+#include "torch_catch.hpp"
+
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <fstream>
+#include <iterator>
+#include <thread>
+
+#include "cvml/common/error.hpp"
+#include "cvml/common/text.hpp"
+#include "cvml/train/config.hpp"
+#include "cvml/train/model.hpp"
+#include "cvml/train/weights.hpp"
+#include "test_support.hpp"
+
+namespace fs = std::filesystem;
+using namespace cvml;
+using namespace cvml::train;
+
+namespace {
+
+std::string quote(const fs::path& p) { return "'" + p.string() + "'"; }
+
+// A CPU-sized run on the synthetic New York panoramas (24 lines, all used for training; the 12
+// same-area test lines for validation).
+void writeConfig(const fs::path& path, int epochs, const std::string& extra = "") {
+  const fs::path v = test::synthSmall() / "vigor";
+  std::ofstream(path) << "[data]\n"
+                      << "dataset = \"vigor\"\nroot = \"" << v.string() << "\"\n"
+                      << "train = \"" << (v / "splits/NewYork/pano_label_balanced__corrected.txt").string() << "\"\n"
+                      << "val = \"" << (v / "splits/NewYork/same_area_balanced_test__corrected.txt").string() << "\"\n"
+                      << "city = \"NewYork\"\nground_width = 128\nground_height = 64\nworkers = 1\n"
+                      << "[model]\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
+                      << "[train]\nepochs = " << epochs << "\nbatch_size = 4\nlr = 1e-4\nseed = 7\nthreads = 1\n"
+                      << extra;
+}
+
+std::string trainCmd(const std::string& args) {
+  return (test::toolsDir() / "cvml-train").string() + " --quiet " + args;
+}
+
+c10::Dict<std::string, at::Tensor> readWeights(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  c10::Dict<std::string, at::Tensor> out;
+  for (const auto& kv : torch::pickle_load(bytes).toGenericDict()) out.insert(kv.key().toStringRef(), kv.value().toTensor());
+  return out;
+}
+
+std::vector<double> column(const fs::path& csv, const std::string& name) {
+  const auto lines = readLines(csv, "test");
+  const auto header = splitCsvLine(lines.at(0));
+  const auto col = static_cast<std::size_t>(std::find(header.begin(), header.end(), name) - header.begin());
+  std::vector<double> out;
+  for (std::size_t i = 1; i < lines.size(); ++i) out.push_back(std::stod(splitCsvLine(lines[i]).at(col)));
+  return out;
+}
+
+}  // namespace
+
+TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, with metrics and weights") {
+  writeConfig("run.toml", 6);
+  const auto r = test::runCommand(trainCmd("--config run.toml -o run"));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  for (const char* f : {"config.toml", "log.txt", "metrics_steps.csv", "metrics_epochs.csv", "checkpoint.pt",
+                        "best_weights.pt", "last_weights.pt"})
+    CHECK(fs::is_regular_file(fs::path("run") / f));
+  const auto loss = column("run/metrics_steps.csv", "loss");
+  REQUIRE(loss.size() == 36);  // 6 epochs x 24 / 4
+  const double first = (loss[0] + loss[1] + loss[2] + loss[3] + loss[4] + loss[5]) / 6;
+  const double last = (loss[30] + loss[31] + loss[32] + loss[33] + loss[34] + loss[35]) / 6;
+  CHECK(last < 0.9 * first);
+  const auto val = column("run/metrics_epochs.csv", "val_mean_m");
+  CHECK(val.size() == 6);
+  for (double v : val) CHECK(std::isfinite(v));
+  // The resolved config reads back as the same configuration.
+  const TrainConfig a = TrainConfig::load("run.toml", {}), b = TrainConfig::load("run/config.toml", {});
+  CHECK(a.toToml() == b.toToml());
+}
+
+TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to an uninterrupted one") {
+  writeConfig("run.toml", 2, "checkpoint_every = 2\n");
+  REQUIRE(test::runCommand(trainCmd("--config run.toml -o full")).exit_code == 0);
+
+  const pid_t pid = fork();
+  REQUIRE(pid >= 0);
+  if (pid == 0) {
+    execl("/bin/sh", "sh", "-c", ("exec " + trainCmd("--config run.toml -o killed") + " 2>/dev/null").c_str(), nullptr);
+    _exit(127);
+  }
+  // Kill once step 3 is done (a checkpoint exists at step 2; steps 3.. are lost and redone).
+  bool killed = false;
+  for (int i = 0; i < 6000 && !killed; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    if (fs::is_regular_file("killed/metrics_steps.csv") && readLines("killed/metrics_steps.csv", "t").size() >= 4 &&
+        fs::is_regular_file("killed/checkpoint.pt")) {
+      kill(pid, SIGKILL);
+      killed = true;
+    }
+  }
+  int status = 0;
+  waitpid(pid, &status, 0);
+  REQUIRE(killed);
+  REQUIRE(WIFSIGNALED(status));
+  CHECK_FALSE(fs::exists("killed/last_weights.pt"));
+  const auto r = test::runCommand(trainCmd("-o killed --resume"));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const auto a = readWeights("full/last_weights.pt"), b = readWeights("killed/last_weights.pt");
+  REQUIRE(a.size() == b.size());
+  for (const auto& kv : a) {
+    INFO(kv.key());
+    CHECK(torch::equal(kv.value(), b.at(kv.key())));
+  }
+  CHECK(column("full/metrics_steps.csv", "loss") == column("killed/metrics_steps.csv", "loss"));
+  CHECK(column("full/metrics_epochs.csv", "train_loss") == column("killed/metrics_epochs.csv", "train_loss"));
+}
+
+TEST_CASE("cvml-train: bad input is one clear line before any training") {
+  writeConfig("run.toml", 1);
+  struct Case {
+    std::string args, message;
+  };
+  std::ofstream("junk.pt") << "not a state dict";
+  std::ofstream("typo.toml") << "[train]\nlearning_rate = 1e-4\n";
+  fs::create_directories("taken");
+  std::ofstream("taken/x") << "x";
+  const std::vector<Case> cases = {
+      {"--config typo.toml -o r1", "cvml-train: train: typo.toml: train.learning_rate is not a known key"},
+      {"--config run.toml --set data.train=missing.txt -o r2", "cvml-train: train: split file "},
+      {"--config run.toml --set model.weights=junk.pt -o r3", "cvml-train: train: "},
+      {"--config run.toml --set train.lr=-1 -o r4", "cvml-train: train: train.lr must be > 0"},
+      {"--config run.toml --set train.epochs=\"two\" -o r5", "cvml-train: train: run.toml: train.epochs must be an integer"},
+      {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
+      {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
+      {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},
+  };
+  for (const auto& c : cases) {
+    INFO(c.args);
+    const auto r = test::runCommand(trainCmd(c.args));
+    CHECK(r.exit_code == 1);
+    CHECK_THAT(r.err, Catch::StartsWith(c.message));
+    CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+  }
+  // A weights file of the wrong shape names the key and both shapes.
+  CHECK(test::runCommand("/usr/bin/python3 -c \"import torch; torch.save({'features.0.weight': torch.zeros(64, 3, 3, 3), "
+                         "'features.0.bias': torch.zeros(64)}, 'wide.pt')\"")
+            .exit_code == 0);
+  const auto r = test::runCommand(trainCmd("--config run.toml --set model.weights=wide.pt -o r6"));
+  CHECK(r.exit_code == 1);
+  CHECK_THAT(r.err, Catch::Contains("features.0.weight has shape [64, 3, 3, 3], the model expects [4, 3, 3, 3]"));
+  CHECK_FALSE(fs::exists("r6/checkpoint.pt"));
+}
+
+TEST_CASE("weights: a torchvision VGG16 state dict fills both encoders") {
+  // torchvision's key layout (features.N for the convs, classifier.* ignored), random values.
+  REQUIRE(test::runCommand("/usr/bin/python3 -c \"import torch\nidx=[0,2,5,7,10,12,14,17,19,21,24,26,28]\n"
+                           "w=[64,64,128,128,256,256,256,512,512,512,512,512,512]\nsd={}\nc=3\ntorch.manual_seed(0)\n"
+                           "for i,o in zip(idx,w):\n  sd[f'features.{i}.weight']=torch.randn(o,c,3,3); "
+                           "sd[f'features.{i}.bias']=torch.randn(o); c=o\n"
+                           "sd['classifier.0.weight']=torch.randn(4,4)\ntorch.save(sd,'vgg16.pth')\"")
+              .exit_code == 0);
+  Vgg16 g(1.0, 0.8), s(1.0, 0.8);
+  loadImageNetVgg16("vgg16.pth", g, s);
+  const auto dict = readWeights("vgg16.pth");
+  const auto& idx = Vgg16Impl::torchvisionIndices();
+  for (std::size_t i = 0; i < idx.size(); ++i) {
+    const at::Tensor w = dict.at("features." + std::to_string(idx[i]) + ".weight");
+    CHECK(torch::equal(g->convs[i]->weight, w));
+    CHECK(torch::equal(s->convs[i]->weight, w));
+    CHECK(torch::equal(g->convs[i]->bias, dict.at("features." + std::to_string(idx[i]) + ".bias")));
+  }
+  Vgg16 narrow(0.5, 0.8), narrow2(0.5, 0.8);
+  CHECK_THROWS_WITH(loadImageNetVgg16("vgg16.pth", narrow, narrow2),
+                    Catch::Contains("features.0.weight has shape [64, 3, 3, 3], the model expects [32, 3, 3, 3]"));
+}
+
+TEST_CASE("model: an independent PyTorch implementation gives the same heat maps from cvml's exported weights") {
+  for (Fusion f : {Fusion::kSM, Fusion::kSMG}) {
+    ModelOptions o;
+    o.satellite_size = 128;
+    o.cells = 4;
+    o.ground_height = 64;
+    o.ground_width = 128;
+    o.width = 0.125;
+    o.fusion = f;
+    torch::manual_seed(11);
+    CrossViewNet net(o);
+    net->eval();
+    // Non-trivial SAFA and decoder weights: perturb every parameter a little.
+    {
+      torch::NoGradGuard ng;
+      for (auto& p : net->parameters()) p.add_(torch::randn_like(p) * 0.01);
+    }
+    saveStateDict(*net, "w.pt");
+    const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+    c10::Dict<std::string, at::Tensor> in;
+    in.insert("ground", ground);
+    in.insert("satellite", sat);
+    const auto bytes = torch::pickle_save(c10::IValue(in));
+    std::ofstream("in.pt", std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+    torch::NoGradGuard ng;
+    const NetOutput out = net->forward(ground, sat);
+    const torch::Tensor heat = torch::softmax(out.logits.flatten(1), 1).view(out.logits.sizes());
+    const auto r = test::runCommand("/usr/bin/python3 " + quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" /
+                                                                "reference_net.py") +
+                                    " w.pt in.pt out.pt 128 4 8 " + fusionName(f));
+    INFO(r.err);
+    REQUIRE(r.exit_code == 0);
+    const auto ref = readWeights("out.pt");
+    INFO("fusion " << fusionName(f));
+    CHECK((ref.at("heatmap") - heat).abs().max().item<float>() < 1e-4f);
+    CHECK((ref.at("matching") - out.matching).abs().max().item<float>() < 1e-5f);
+    CHECK(heat.max().item<float>() > 2.0f / (128 * 128));  // not a flat map: the comparison means something
+  }
+}

@@ -1,0 +1,66 @@
+#pragma once
+// cvml-train's run configuration: a TOML file (toml++) plus `--set section.key=value` overrides.
+// Every key has a default; an unknown key is an error naming it and the file. Relative paths are
+// taken from the current directory and written back absolute in the run folder's config.toml.
+//
+//   [data]                                   [model]
+//   dataset = "vigor"      # vigor|robotcar  arch = "cvml"           # cvml (the paper's) | cvr
+//   root = "VIGOR"         # VIGOR / Oxford  satellite_size = 512    # L, px
+//   train = "splits/same_area/train.txt"     cells = 8               # N
+//   val = "splits/same_area/val.txt"         fusion = "S+M"          # S+M | M | S+G | S+M+G
+//          # robotcar: split names            width = 1.0             # width multiplier
+//   city = ""              # vigor, see loader  decoder_floor = 16
+//   map = ""               # robotcar mosaic    heads = 8
+//   semi_positives = false                   keep_prob = 0.8
+//   orientation_noise_deg = 0.0              weights = ""            # torchvision vgg16 .pth
+//   ground_width = 640     ground_height = 320
+//   storage = "float32"    normalization = "imagenet"    workers = 2    prefetch = 2
+//   [train]
+//   epochs = 10   batch_size = 8   lr = 1e-5   beta = 1e4   temperature = 0.1   seed = 42
+//   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   early_stop = 0 (epochs
+//   without improvement of the validation mean error; 0 = off)   checkpoint_every = 0 (steps; 0 =
+//   at each epoch's end only)   threads = 0 (0 = all cores)   device = "cpu" (cpu | cuda)
+
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+namespace cvml::train {
+
+struct TrainConfig {
+  struct Data {
+    std::string dataset = "vigor";
+    std::string root, train, val, city, map;
+    bool semi_positives = false;
+    double orientation_noise_deg = 0;
+    int ground_width = 640, ground_height = 320;
+    std::string storage = "float32", normalization = "imagenet";
+    int workers = 2, prefetch = 2;
+  } data;
+  struct Model {
+    std::string arch = "cvml";
+    int satellite_size = 512, cells = 8;
+    std::string fusion = "S+M";
+    double width = 1.0;
+    int decoder_floor = 16, heads = 8;
+    double keep_prob = 0.8;
+    std::string weights;
+  } model;
+  struct Optim {
+    int epochs = 10, batch_size = 8;
+    double lr = 1e-5, beta = 1e4, temperature = 0.1;
+    std::uint64_t seed = 42;
+    int steps_per_epoch = 0, val_batches = 0, early_stop = 0, checkpoint_every = 0, threads = 0;
+    std::string device = "cpu";
+  } train;
+
+  // Reads `path` (empty: defaults only), applies the overrides ("section.key=value", the value in
+  // TOML syntax or a bare string), checks every value. Throws cvml::Error("train", ...).
+  static TrainConfig load(const std::filesystem::path& path, const std::vector<std::string>& overrides);
+  // The resolved configuration as TOML (what the run folder's config.toml holds).
+  std::string toToml() const;
+  void check() const;
+};
+
+}  // namespace cvml::train

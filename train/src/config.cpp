@@ -1,0 +1,221 @@
+#include "cvml/train/config.hpp"
+
+#include <toml++/toml.h>
+
+#include <set>
+#include <sstream>
+
+#include "cvml/common/error.hpp"
+
+namespace fs = std::filesystem;
+
+namespace cvml::train {
+
+namespace {
+
+// Reads known keys out of the table, type-checked, and remembers which keys it knew.
+class Binder {
+ public:
+  Binder(const toml::table& t, std::string source) : t_(t), source_(std::move(source)) {}
+
+  template <typename T>
+  void bind(const std::string& section, const std::string& key, T& out) {
+    known_.insert(section + "." + key);
+    const toml::node* node = t_.at_path(section + "." + key).node();
+    if (!node) return;
+    if constexpr (std::is_same_v<T, bool>) {
+      if (auto v = node->value_exact<bool>()) return void(out = *v);
+    } else if constexpr (std::is_same_v<T, std::string>) {
+      if (auto v = node->value_exact<std::string>()) return void(out = *v);
+    } else if constexpr (std::is_floating_point_v<T>) {
+      if (auto v = node->value<double>(); v && (node->is_floating_point() || node->is_integer())) return void(out = *v);
+    } else {
+      if (auto v = node->value_exact<std::int64_t>()) {
+        if (*v < 0 && std::is_unsigned_v<T>) fail(section + "." + key, "must not be negative");
+        return void(out = static_cast<T>(*v));
+      }
+    }
+    fail(section + "." + key, std::string("must be ") +
+                                  (std::is_same_v<T, bool>          ? "true or false"
+                                   : std::is_same_v<T, std::string> ? "a string"
+                                   : std::is_floating_point_v<T>    ? "a number"
+                                                                    : "an integer"));
+  }
+
+  // Every key of the table must have been bound.
+  void rejectUnknown() const {
+    for (auto&& [section, node] : t_) {
+      const std::string s(section.str());
+      if (!node.is_table()) fail(s, "is not a section ([data], [model] or [train])");
+      for (auto&& [key, value] : *node.as_table()) {
+        (void)value;
+        const std::string full = s + "." + std::string(key.str());
+        if (!known_.count(full)) fail(full, "is not a known key");
+      }
+    }
+  }
+
+  [[noreturn]] void fail(const std::string& key, const std::string& why) const {
+    throw Error("train", source_ + ": " + key + " " + why);
+  }
+
+ private:
+  const toml::table& t_;
+  std::string source_;
+  std::set<std::string> known_;
+};
+
+void applyOverride(toml::table& t, const std::string& kv) {
+  const auto eq = kv.find('=');
+  const auto dot = kv.find('.');
+  if (eq == std::string::npos || dot == std::string::npos || dot > eq)
+    throw Error("train", "--set " + kv + ": expected section.key=value");
+  const std::string section = kv.substr(0, dot), key = kv.substr(dot + 1, eq - dot - 1), text = kv.substr(eq + 1);
+  if (section.empty() || key.empty()) throw Error("train", "--set " + kv + ": expected section.key=value");
+  if (!t.contains(section)) t.insert(section, toml::table{});
+  toml::table* sec = t[section].as_table();
+  if (!sec) throw Error("train", "--set " + kv + ": " + section + " is not a section");
+  // The value in TOML syntax (numbers, true/false, "quoted"), else a bare string.
+  try {
+    toml::table parsed = toml::parse("v = " + text);
+    sec->insert_or_assign(key, std::move(*parsed.get("v")));
+  } catch (const toml::parse_error&) {
+    sec->insert_or_assign(key, text);
+  }
+}
+
+std::string absolute(const std::string& p) {
+  return p.empty() ? p : fs::absolute(p).lexically_normal().string();
+}
+
+}  // namespace
+
+TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::string>& overrides) {
+  toml::table t;
+  if (!path.empty()) {
+    if (!fs::is_regular_file(path)) throw Error("train", path.string() + ": config file not found");
+    try {
+      t = toml::parse_file(path.string());
+    } catch (const toml::parse_error& e) {
+      throw Error("train", path.string() + ":" + std::to_string(e.source().begin.line) + ": " +
+                               std::string(e.description()));
+    }
+  }
+  for (const auto& kv : overrides) applyOverride(t, kv);
+  TrainConfig c;
+  Binder b(t, path.empty() ? std::string("configuration") : path.string());
+  b.bind("data", "dataset", c.data.dataset);
+  b.bind("data", "root", c.data.root);
+  b.bind("data", "train", c.data.train);
+  b.bind("data", "val", c.data.val);
+  b.bind("data", "city", c.data.city);
+  b.bind("data", "map", c.data.map);
+  b.bind("data", "semi_positives", c.data.semi_positives);
+  b.bind("data", "orientation_noise_deg", c.data.orientation_noise_deg);
+  b.bind("data", "ground_width", c.data.ground_width);
+  b.bind("data", "ground_height", c.data.ground_height);
+  b.bind("data", "storage", c.data.storage);
+  b.bind("data", "normalization", c.data.normalization);
+  b.bind("data", "workers", c.data.workers);
+  b.bind("data", "prefetch", c.data.prefetch);
+  b.bind("model", "arch", c.model.arch);
+  b.bind("model", "satellite_size", c.model.satellite_size);
+  b.bind("model", "cells", c.model.cells);
+  b.bind("model", "fusion", c.model.fusion);
+  b.bind("model", "width", c.model.width);
+  b.bind("model", "decoder_floor", c.model.decoder_floor);
+  b.bind("model", "heads", c.model.heads);
+  b.bind("model", "keep_prob", c.model.keep_prob);
+  b.bind("model", "weights", c.model.weights);
+  b.bind("train", "epochs", c.train.epochs);
+  b.bind("train", "batch_size", c.train.batch_size);
+  b.bind("train", "lr", c.train.lr);
+  b.bind("train", "beta", c.train.beta);
+  b.bind("train", "temperature", c.train.temperature);
+  b.bind("train", "seed", c.train.seed);
+  b.bind("train", "steps_per_epoch", c.train.steps_per_epoch);
+  b.bind("train", "val_batches", c.train.val_batches);
+  b.bind("train", "early_stop", c.train.early_stop);
+  b.bind("train", "checkpoint_every", c.train.checkpoint_every);
+  b.bind("train", "threads", c.train.threads);
+  b.bind("train", "device", c.train.device);
+  b.rejectUnknown();
+  c.data.root = absolute(c.data.root);
+  c.data.map = absolute(c.data.map);
+  c.model.weights = absolute(c.model.weights);
+  if (c.data.dataset == "vigor") {
+    c.data.train = absolute(c.data.train);
+    c.data.val = absolute(c.data.val);
+  }
+  c.check();
+  return c;
+}
+
+void TrainConfig::check() const {
+  const auto bad = [](const std::string& what) { throw Error("train", what); };
+  if (data.dataset != "vigor" && data.dataset != "robotcar") bad("data.dataset must be vigor or robotcar");
+  if (data.root.empty()) bad("data.root is required (the VIGOR or Oxford_split folder)");
+  if (data.train.empty()) bad("data.train is required");
+  if (data.dataset == "robotcar" && data.map.empty()) bad("data.map is required for robotcar (the satellite mosaic)");
+  if (data.dataset == "vigor") {
+    for (const std::string* p : {&data.train, &data.val})
+      if (!p->empty() && !fs::is_regular_file(*p)) bad("split file " + *p + " not found");
+  }
+  if (!data.root.empty() && !fs::is_directory(data.root)) bad("data.root " + data.root + " is not a folder");
+  if (!model.weights.empty() && !fs::is_regular_file(model.weights)) bad("model.weights " + model.weights + " not found");
+  if (data.workers < 0 || data.workers > 64) bad("data.workers must be within 0 .. 64");
+  if (model.arch != "cvml" && model.arch != "cvr") bad("model.arch must be cvml or cvr");
+  if (train.epochs < 1) bad("train.epochs must be >= 1");
+  if (train.batch_size < 1) bad("train.batch_size must be >= 1");
+  if (!(train.lr > 0)) bad("train.lr must be > 0");
+  if (!(train.beta >= 0)) bad("train.beta must be >= 0");
+  if (!(train.temperature > 0)) bad("train.temperature must be > 0");
+  if (train.steps_per_epoch < 0 || train.val_batches < 0 || train.early_stop < 0 || train.checkpoint_every < 0 ||
+      train.threads < 0)
+    bad("train.steps_per_epoch, val_batches, early_stop, checkpoint_every and threads must be >= 0");
+  if (train.device != "cpu" && train.device != "cuda") bad("train.device must be cpu or cuda");
+}
+
+std::string TrainConfig::toToml() const {
+  toml::table t{
+      {"data", toml::table{{"dataset", data.dataset},
+                           {"root", data.root},
+                           {"train", data.train},
+                           {"val", data.val},
+                           {"city", data.city},
+                           {"map", data.map},
+                           {"semi_positives", data.semi_positives},
+                           {"orientation_noise_deg", data.orientation_noise_deg},
+                           {"ground_width", data.ground_width},
+                           {"ground_height", data.ground_height},
+                           {"storage", data.storage},
+                           {"normalization", data.normalization},
+                           {"workers", data.workers},
+                           {"prefetch", data.prefetch}}},
+      {"model", toml::table{{"arch", model.arch},
+                            {"satellite_size", model.satellite_size},
+                            {"cells", model.cells},
+                            {"fusion", model.fusion},
+                            {"width", model.width},
+                            {"decoder_floor", model.decoder_floor},
+                            {"heads", model.heads},
+                            {"keep_prob", model.keep_prob},
+                            {"weights", model.weights}}},
+      {"train", toml::table{{"epochs", train.epochs},
+                            {"batch_size", train.batch_size},
+                            {"lr", train.lr},
+                            {"beta", train.beta},
+                            {"temperature", train.temperature},
+                            {"seed", static_cast<std::int64_t>(train.seed)},
+                            {"steps_per_epoch", train.steps_per_epoch},
+                            {"val_batches", train.val_batches},
+                            {"early_stop", train.early_stop},
+                            {"checkpoint_every", train.checkpoint_every},
+                            {"threads", train.threads},
+                            {"device", train.device}}}};
+  std::ostringstream out;
+  out << t << "\n";
+  return out.str();
+}
+
+}  // namespace cvml::train

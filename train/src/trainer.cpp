@@ -1,0 +1,426 @@
+#include "cvml/train/trainer.hpp"
+
+#include <ATen/CPUGeneratorImpl.h>
+#include <torch/torch.h>
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <csignal>
+#include <fstream>
+#include <limits>
+
+#include "cvml/common/atomic_output.hpp"
+#include "cvml/common/error.hpp"
+#include "cvml/common/log.hpp"
+#include "cvml/common/progress.hpp"
+#include "cvml/common/text.hpp"
+#include "cvml/loader/datasets.hpp"
+#include "cvml/loader/loader.hpp"
+#include "cvml/train/losses.hpp"
+#include "cvml/train/metrics.hpp"
+#include "cvml/train/model.hpp"
+#include "cvml/train/torch_batch.hpp"
+#include "cvml/train/weights.hpp"
+
+namespace fs = std::filesystem;
+
+namespace cvml::train {
+
+namespace {
+
+std::atomic<int> g_stop_signal{0};
+extern "C" void onStopSignal(int sig) { g_stop_signal.store(sig); }
+
+using Clock = std::chrono::steady_clock;
+double since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+ModelOptions modelOptions(const TrainConfig& c) {
+  ModelOptions m;
+  m.satellite_size = c.model.satellite_size;
+  m.cells = c.model.cells;
+  m.ground_height = c.data.ground_height;
+  m.ground_width = c.data.ground_width;
+  m.fusion = parseFusion(c.model.fusion);
+  m.width = c.model.width;
+  m.decoder_floor = c.model.decoder_floor;
+  m.heads = c.model.heads;
+  m.keep_prob = c.model.keep_prob;
+  m.check();
+  return m;
+}
+
+// The dataset of one part (training or validation) as the config describes it.
+std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, bool training) {
+  const std::string& split = training ? c.data.train : c.data.val;
+  loader::ImageFormat fmt{loader::parseStorage(c.data.storage), loader::parseNormalization(c.data.normalization)};
+  if (c.data.dataset == "vigor") {
+    loader::VigorDatasetOptions o;
+    o.root = c.data.root;
+    o.split = split;
+    o.city = c.data.city;
+    o.semi_positives = training && c.data.semi_positives;
+    o.orientation_noise_deg = training ? c.data.orientation_noise_deg : 0;
+    o.pano_width = c.data.ground_width;
+    o.pano_height = c.data.ground_height;
+    o.satellite_size = c.model.satellite_size;
+    o.format = fmt;
+    return std::make_shared<loader::VigorDataset>(o);
+  }
+  loader::RobotCarDatasetOptions o;
+  o.root = c.data.root;
+  o.split = split;
+  o.map = c.data.map;
+  o.sampler.mode = training ? data::SampleMode::kTrain : data::SampleMode::kTest;
+  o.sampler.patch_size = c.model.satellite_size;
+  o.sampler.seed = c.train.seed;
+  o.ground_width = c.data.ground_width;
+  o.ground_height = c.data.ground_height;
+  o.format = fmt;
+  return std::make_shared<loader::RobotCarDataset>(o);
+}
+
+struct Checkpoint {
+  std::int64_t epoch = 0, batch = 0, step = 0, best_epoch = -1, bad_epochs = 0;
+  double best = std::numeric_limits<double>::infinity();
+  double loss_sum = 0;      // this epoch's losses so far (its mean goes to metrics_epochs.csv)
+  std::int64_t loss_n = 0;
+};
+
+at::Generator cpuGenerator() { return at::detail::getDefaultCPUGenerator(); }
+
+void saveCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim::Optimizer& opt, const Checkpoint& c) {
+  torch::serialize::OutputArchive archive, m, o;
+  model.save(m);
+  opt.save(o);
+  archive.write("model", m);
+  archive.write("optim", o);
+  archive.write("meta", torch::tensor({c.epoch, c.batch, c.step, c.best_epoch, c.bad_epochs, c.loss_n}, torch::kLong));
+  archive.write("best", torch::tensor({c.best, c.loss_sum}, torch::kDouble));
+  {
+    at::Generator g = cpuGenerator();
+    std::lock_guard<std::mutex> lock(g.mutex());
+    archive.write("rng", g.get_state());
+  }
+  AtomicOutput out(path, true, "train");
+  archive.save_to(out.tempPath().string());
+  out.commit();
+}
+
+Checkpoint loadCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim::Optimizer& opt) {
+  torch::serialize::InputArchive archive, m, o;
+  try {
+    archive.load_from(path.string());
+    archive.read("model", m);
+    archive.read("optim", o);
+  } catch (const std::exception& e) {
+    std::string what = e.what();
+    throw Error("train", path.string() + ": not a cvml-train checkpoint (" + what.substr(0, what.find('\n')) + ")");
+  }
+  try {
+    model.load(m);
+  } catch (const std::exception& e) {
+    std::string what = e.what();
+    throw Error("train", path.string() + ": the checkpoint's model differs from the configured one (" +
+                             what.substr(0, what.find('\n')) + ")");
+  }
+  opt.load(o);
+  torch::Tensor meta, best, rng;
+  archive.read("meta", meta);
+  archive.read("best", best);
+  archive.read("rng", rng);
+  {
+    at::Generator g = cpuGenerator();
+    std::lock_guard<std::mutex> lock(g.mutex());
+    g.set_state(rng);
+  }
+  Checkpoint c;
+  c.epoch = meta[0].item<std::int64_t>();
+  c.batch = meta[1].item<std::int64_t>();
+  c.step = meta[2].item<std::int64_t>();
+  c.best_epoch = meta[3].item<std::int64_t>();
+  c.bad_epochs = meta[4].item<std::int64_t>();
+  c.loss_n = meta[5].item<std::int64_t>();
+  c.best = best[0].item<double>();
+  c.loss_sum = best[1].item<double>();
+  return c;
+}
+
+// Keeps the CSV's header and the rows whose first `key_col` value is <= limit (resume).
+void truncateCsv(const fs::path& path, int key_col, std::int64_t limit) {
+  if (!fs::is_regular_file(path)) return;
+  const auto lines = readLines(path, "train");
+  std::string out;
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    if (i > 0) {
+      const auto f = split(lines[i], ',');
+      std::int64_t v = 0;
+      if (f.size() <= static_cast<std::size_t>(key_col) || !tryParseInt(f[key_col], v) || v > limit) continue;
+    }
+    out += lines[i] + "\n";
+  }
+  writeFileAtomic(path, out, true, "train");
+}
+
+class Log {
+ public:
+  explicit Log(const fs::path& path) : out_(path, std::ios::app) {}
+  template <typename... A>
+  void info(spdlog::format_string_t<A...> fmt, A&&... args) {
+    const std::string s = fmt::format(fmt, std::forward<A>(args)...);
+    log::info("{}", s);
+    out_ << s << "\n";
+    out_.flush();
+  }
+
+ private:
+  std::ofstream out_;
+};
+
+struct Validation {
+  double mean_m = std::nan(""), median_m = std::nan(""), mean_prob = std::nan(""), cvr_sigma_px = std::nan("");
+};
+
+}  // namespace
+
+TrainResult runTraining(const TrainOptions& opt) {
+  const TrainConfig& c = opt.config;
+  c.check();
+  const fs::path& dir = opt.run_dir;
+  const fs::path ckpt_path = dir / "checkpoint.pt";
+  if (opt.resume) {
+    if (!fs::is_regular_file(ckpt_path))
+      throw Error("train", dir.string() + ": no checkpoint.pt to resume from");
+  } else if (fs::exists(dir)) {
+    if (!opt.overwrite) throw Error("train", dir.string() + " exists (use --overwrite to replace it or --resume to continue)");
+    if (!fs::is_regular_file(dir / "config.toml"))
+      throw Error("train", dir.string() + " exists and is not a cvml-train run folder; refusing to replace it");
+    fs::remove_all(dir);
+  }
+  const bool cuda = c.train.device == "cuda";
+  if (cuda && !torch::cuda::is_available()) throw Error("train", "train.device = cuda, but this LibTorch has no usable CUDA");
+
+  // Data first: the loaders fork their workers before LibTorch starts any thread.
+  const bool cvr = c.model.arch == "cvr";
+  loader::LoaderOptions lo;
+  lo.workers = c.data.workers;
+  lo.prefetch = c.data.prefetch;
+  lo.batch_size = c.train.batch_size;
+  lo.seed = c.train.seed;
+  loader::Loader train_loader(makeDataset(c, true), lo);
+  std::unique_ptr<loader::Loader> val_loader;
+  if (!c.data.val.empty()) {
+    loader::LoaderOptions vo = lo;
+    vo.shuffle = false;
+    vo.drop_last = false;
+    val_loader = std::make_unique<loader::Loader>(makeDataset(c, false), vo);
+  }
+
+  if (!opt.resume) fs::create_directories(dir);
+  writeFileAtomic(dir / "config.toml", c.toToml(), true, "train");
+  Log out(dir / "log.txt");
+  if (c.train.threads > 0) at::set_num_threads(c.train.threads);
+  torch::manual_seed(c.train.seed);
+  const torch::Device device = cuda ? torch::kCUDA : torch::kCPU;
+  const ModelOptions mo = modelOptions(c);
+  std::shared_ptr<torch::nn::Module> model;
+  CrossViewNet net{nullptr};
+  CvrNet cvr_net{nullptr};
+  if (cvr) {
+    cvr_net = CvrNet(mo);
+    model = cvr_net.ptr();
+  } else {
+    net = CrossViewNet(mo);
+    model = net.ptr();
+  }
+  if (!c.model.weights.empty()) {
+    if (cvr) loadImageNetVgg16(c.model.weights, cvr_net->vgg_ground, cvr_net->vgg_sat);
+    else loadImageNetVgg16(c.model.weights, net->vgg_ground, net->vgg_sat);
+  }
+  model->to(device);
+  torch::optim::Adam adam(model->parameters(), torch::optim::AdamOptions(c.train.lr));
+  Checkpoint state;
+  if (opt.resume) {
+    state = loadCheckpoint(ckpt_path, *model, adam);
+    truncateCsv(dir / "metrics_steps.csv", 1, state.step);
+    truncateCsv(dir / "metrics_epochs.csv", 0, state.epoch - 1);
+    out.info("train: resuming {} at epoch {}, batch {} (step {})", dir.string(), state.epoch, state.batch, state.step);
+  }
+  // Headers whenever a file is new or empty (a run killed before its first flush left none).
+  const auto openCsv = [&](const fs::path& p, const char* header) {
+    const bool fresh = !fs::exists(p) || fs::file_size(p) == 0;
+    std::ofstream f(p, std::ios::app);
+    if (fresh) f << header << "\n" << std::flush;
+    return f;
+  };
+  std::ofstream steps_csv = openCsv(dir / "metrics_steps.csv", "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall");
+  std::ofstream epochs_csv = openCsv(dir / "metrics_epochs.csv",
+                                     "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds");
+  out.info("train: {} ({} parameters), {} training samples in {} batches of {}{}", cvr ? "CVR" : "the paper's network",
+           parameterCount(*model), train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size),
+           train_loader.batchesPerEpoch(), lo.batch_size, val_loader ? "" : ", no validation split");
+
+  const auto prev_int = std::signal(SIGINT, onStopSignal);
+  const auto prev_term = std::signal(SIGTERM, onStopSignal);
+  struct Restore {
+    decltype(prev_int) i, t;
+    ~Restore() {
+      std::signal(SIGINT, i);
+      std::signal(SIGTERM, t);
+    }
+  } restore{prev_int, prev_term};
+  g_stop_signal = 0;
+
+  const auto norm = loader::parseNormalization(c.data.normalization);
+  const std::int64_t L = c.model.satellite_size;
+  TrainResult result;
+  double wait_total = 0, time_total = 0, last_loss = std::nan("");
+  const std::size_t per_epoch = c.train.steps_per_epoch > 0
+                                    ? std::min<std::size_t>(train_loader.batchesPerEpoch(), c.train.steps_per_epoch)
+                                    : train_loader.batchesPerEpoch();
+  for (std::int64_t epoch = state.epoch; epoch < c.train.epochs; ++epoch) {
+    const auto t_epoch = Clock::now();
+    train_loader.start({static_cast<std::uint64_t>(epoch), static_cast<std::uint64_t>(state.batch)});
+    model->train();
+    Progress progress("train epoch " + std::to_string(epoch), per_epoch);
+    progress.add(static_cast<std::uint64_t>(state.batch));
+    if (state.batch == 0) state.loss_sum = 0, state.loss_n = 0;
+    for (std::size_t b = static_cast<std::size_t>(state.batch); b < per_epoch; ++b) {
+      const auto t0 = Clock::now();
+      auto batch = train_loader.next();
+      if (!batch) break;
+      const double wait = since(t0);
+      const TorchBatch tb = toTorch(*batch);
+      const torch::Tensor ground = normaliseImages(tb["ground"], norm).to(device);
+      const torch::Tensor sat = normaliseImages(tb["satellite"], norm).to(device);
+      torch::Tensor loss, l_out, l_sim;
+      if (cvr) {
+        loss = l_out = cvrLoss(cvr_net->forward(ground, sat), tb["cam"].to(device).to(torch::kFloat), L);
+        l_sim = torch::zeros({});
+      } else {
+        const torch::Tensor target = tb["target"].to(device);
+        const NetOutput o = net->forward(ground, sat);
+        l_out = heatmapLoss(o.logits, target);
+        l_sim = infoNceLoss(o.matching, target, c.train.temperature);
+        loss = l_out + c.train.beta * l_sim;
+      }
+      adam.zero_grad();
+      loss.backward();
+      adam.step();
+      const double secs = since(t0);
+      wait_total += wait;
+      time_total += secs;
+      ++state.step;
+      last_loss = loss.item<double>();
+      if (!std::isfinite(last_loss))
+        throw Error("train", "the loss became " + formatDouble(last_loss) + " at step " + std::to_string(state.step) +
+                                 " (lower train.lr?)");
+      state.loss_sum += last_loss;
+      ++state.loss_n;
+      steps_csv << epoch << "," << state.step << "," << b << "," << formatDouble(last_loss) << ","
+                << formatDouble(l_out.item<double>()) << "," << formatDouble(l_sim.item<double>()) << ","
+                << formatDouble(batch->size / secs) << "," << formatDouble(wait / secs) << "\n";
+      char detail[128];
+      std::snprintf(detail, sizeof detail, "loss %.4g, %.1f samples/s, stall %.1f %%", last_loss, batch->size / secs,
+                    100 * wait_total / time_total);
+      progress.setDetail(detail);
+      progress.add();
+      state.batch = static_cast<std::int64_t>(b) + 1;
+      const bool stop = g_stop_signal.load() != 0;
+      if ((c.train.checkpoint_every > 0 && state.step % c.train.checkpoint_every == 0) || stop) {
+        steps_csv.flush();
+        state.epoch = epoch;
+        saveCheckpoint(ckpt_path, *model, adam, state);
+      }
+      if (stop) {
+        progress.finish();
+        throw Error("train", std::string("interrupted by ") + (g_stop_signal == SIGINT ? "SIGINT" : "SIGTERM") +
+                                 " at step " + std::to_string(state.step) + "; continue with --resume");
+      }
+    }
+    progress.finish();
+
+    // Validation: mean / median metres, probability at the ground truth (CVR: its RMS error too).
+    Validation v;
+    if (val_loader) {
+      model->eval();
+      torch::NoGradGuard ng;
+      val_loader->start({0, 0});
+      std::vector<double> errors, probs;
+      double sq = 0;
+      std::size_t nb = 0;
+      while (auto batch = val_loader->next()) {
+        if (c.train.val_batches > 0 && nb++ >= static_cast<std::size_t>(c.train.val_batches)) break;
+        const TorchBatch tb = toTorch(*batch);
+        const torch::Tensor ground = normaliseImages(tb["ground"], norm).to(device);
+        const torch::Tensor sat = normaliseImages(tb["satellite"], norm).to(device);
+        const torch::Tensor cam = tb["cam"].to(torch::kDouble);
+        const torch::Tensor mpp = tb["mpp"].to(torch::kDouble).flatten();
+        if (cvr) {
+          const torch::Tensor pred = (cvr_net->forward(ground, sat).to(torch::kCPU).to(torch::kDouble) + 1) * (L / 2.0);
+          const torch::Tensor d = (pred - cam).pow(2).sum(1);
+          sq += d.sum().item<double>();
+          const torch::Tensor e = d.sqrt() * mpp;
+          for (std::int64_t i = 0; i < e.size(0); ++i) errors.push_back(e[i].item<double>());
+        } else {
+          const torch::Tensor logits = net->forward(ground, sat).logits.to(torch::kCPU);
+          const torch::Tensor maps = torch::softmax(logits.flatten(1).to(torch::kDouble), 1).view(logits.sizes());
+          const LocalizationMetrics m = localizationMetrics(maps, cam, mpp);
+          errors.insert(errors.end(), m.error_m.begin(), m.error_m.end());
+          probs.insert(probs.end(), m.prob_at_gt.begin(), m.prob_at_gt.end());
+        }
+      }
+      if (!errors.empty()) {
+        double s = 0;
+        for (double e : errors) s += e;
+        v.mean_m = s / errors.size();
+        std::vector<double> sorted = errors;
+        std::sort(sorted.begin(), sorted.end());
+        const std::size_t n = sorted.size();
+        v.median_m = n % 2 ? sorted[n / 2] : 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]);
+        if (!probs.empty()) {
+          double p = 0;
+          for (double x : probs) p += x;
+          v.mean_prob = p / probs.size();
+        }
+        if (cvr) v.cvr_sigma_px = std::sqrt(sq / errors.size() / 2);  // per-axis RMS: an isotropic Gaussian's sigma
+      }
+    }
+    const double train_loss = state.loss_n ? state.loss_sum / state.loss_n : std::nan("");
+    epochs_csv << epoch << "," << state.step << "," << formatDouble(train_loss) << "," << formatDouble(v.mean_m) << ","
+               << formatDouble(v.median_m) << "," << formatDouble(v.mean_prob) << "," << formatDouble(v.cvr_sigma_px)
+               << "," << formatDouble(since(t_epoch)) << "\n";
+    epochs_csv.flush();
+    out.info("train: epoch {}: train loss {:.5g}; validation mean {:.3f} m, median {:.3f} m, prob@GT {:.3g}", epoch,
+             train_loss, v.mean_m, v.median_m, v.mean_prob);
+    if (std::isfinite(v.mean_m) && v.mean_m < state.best) {
+      state.best = v.mean_m;
+      state.best_epoch = epoch;
+      state.bad_epochs = 0;
+      saveStateDict(*model, dir / "best_weights.pt");
+    } else {
+      ++state.bad_epochs;
+    }
+    state.epoch = epoch + 1;
+    state.batch = 0;
+    steps_csv.flush();
+    saveCheckpoint(ckpt_path, *model, adam, state);
+    if (c.train.early_stop > 0 && state.bad_epochs >= c.train.early_stop) {
+      out.info("train: early stop after {} epochs without a better validation error", state.bad_epochs);
+      break;
+    }
+  }
+  saveStateDict(*model, dir / "last_weights.pt");
+  if (state.best_epoch < 0 && !fs::exists(dir / "best_weights.pt")) saveStateDict(*model, dir / "best_weights.pt");
+  result.epochs = static_cast<int>(state.epoch);
+  result.steps = state.step;
+  result.best_epoch = static_cast<int>(state.best_epoch);
+  result.best_val_mean_m = std::isfinite(state.best) ? state.best : std::nan("");
+  result.last_train_loss = last_loss;
+  result.stall_fraction = time_total > 0 ? wait_total / time_total : 0;
+  out.info("train: done, {} steps; best validation mean error {:.3f} m (epoch {}); data stall {:.1f} %", result.steps,
+           result.best_val_mean_m, result.best_epoch, 100 * result.stall_fraction);
+  return result;
+}
+
+}  // namespace cvml::train
