@@ -17,8 +17,21 @@ option(CVML_WERROR "Treat compiler warnings as errors" OFF)
 option(CVML_SANITIZE "Build non-torch targets with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
 option(CVML_BUILD_TRAIN "Build train/ (needs LibTorch)" ON)
 option(CVML_BUILD_TESTS "Build the tests" ON)
+option(CVML_TORCH_ONLY "Build only common/, the network, losses and weights (train core) and bench/train against LibTorch: no GDAL, OpenCV or OpenImageIO (e.g. a GPU machine with PyTorch's bundled LibTorch)" OFF)
 
 include(CvmlTargets)
+
+if(CVML_TORCH_ONLY)
+  find_package(nlohmann_json 3 REQUIRED)
+  find_package(spdlog REQUIRED)
+  find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+  find_package(Threads REQUIRED)
+  find_package(Torch REQUIRED)
+  add_subdirectory(common)
+  add_subdirectory(train)
+  add_subdirectory(bench)
+  return()
+endif()
 
 if(CVML_SANITIZE AND CVML_BUILD_TRAIN)
   # Debian's LibTorch is not built with ASan; train/ is left out of sanitizer builds.

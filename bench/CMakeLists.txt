@@ -1,4 +1,13 @@
 # Benchmarks: executables printing machine-readable figures; never run as tests.
+if(CVML_BUILD_TRAIN OR CVML_TORCH_ONLY)
+  # The network's training step and inference time on synthetic inputs; see bench/train.sh.
+  add_executable(cvml-bench-train train_bench.cpp)
+  target_link_libraries(cvml-bench-train PRIVATE cvml::train_core)
+  cvml_configure_target(cvml-bench-train TORCH)
+endif()
+if(CVML_TORCH_ONLY)
+  return()
+endif()
 add_executable(cvml-bench-synth synth_render.cpp)
 target_link_libraries(cvml-bench-synth PRIVATE cvml::synth)
 cvml_configure_target(cvml-bench-synth)

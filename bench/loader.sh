@@ -41,6 +41,14 @@ for ds in robotcar vigor; do
     results+=("$(/usr/bin/python3 bench/loader/peer.py $ds "$r" "$src" "$work/patches.csv" $w "$batches")")
     echo "${results[-1]}"
   done
+  # The machine's own ceiling for 2x: two independent single-worker loaders at the same time.
+  $bin/cvml-bench-loader $ds "$r" "$src" 1 float32 "$batches" > "$work/concurrent-a.json" &
+  $bin/cvml-bench-loader $ds "$r" "$src" 1 float32 "$batches" > "$work/concurrent-b.json"
+  wait
+  for x in a b; do
+    results+=("$(sed "s/\"side\": \"cvml\"/\"side\": \"concurrent-$x\"/" "$work/concurrent-$x.json")")
+    echo "${results[-1]}"
+  done
 done
 /usr/bin/python3 - "${results[@]}" <<'PY'
 import json, sys
@@ -57,6 +65,10 @@ for ds in ("robotcar", "vigor"):
         out[f"ratio_vs_peer_W2_{st}"] = round(c2 / p2, 2)
         out[f"ratio_vs_peer_W1_{st}"] = round(c1 / rate(ds, "pytorch", 1), 2)
         out[f"scaling_of_ideal_{st}"] = round(c2 / (2 * c1), 2)
+    # Two independent 1-worker loaders at once: what 2 cores give this workload at all.
+    both = rate(ds, "concurrent-a", 1) + rate(ds, "concurrent-b", 1)
+    out["machine_ceiling_of_ideal"] = round(both / (2 * rate(ds, "cvml", 1, "float32")), 2)
+    out["W2_float32_of_machine_ceiling"] = round(rate(ds, "cvml", 2, "float32") / both, 2)
     out["goal"] = ">= 1.5x the peer at W = 2, >= 0.90 of ideal scaling"
     print(json.dumps(out))
 PY

@@ -221,3 +221,19 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
     CHECK(heat.max().item<float>() > 2.0f / (128 * 128));  // not a flat map: the comparison means something
   }
 }
+
+TEST_CASE("cvml-train: the CVR baseline trains and reports the sigma of its validation errors") {
+  writeConfig("run.toml", 2);
+  const auto r = test::runCommand(trainCmd("--config run.toml --set model.arch=cvr -o cvr"));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const auto sigma = column("cvr/metrics_epochs.csv", "cvr_sigma_px");
+  const auto mean = column("cvr/metrics_epochs.csv", "val_mean_m");
+  REQUIRE(sigma.size() == 2);
+  // sigma is the per-axis RMS in pixels; the mean error in metres is at most sqrt(2) sigma * m/px.
+  const double mpp = 0.113248 * 640 / 128;
+  for (std::size_t i = 0; i < sigma.size(); ++i) {
+    CHECK(sigma[i] > 0);
+    CHECK(mean[i] <= std::sqrt(2.0) * sigma[i] * mpp + 1e-9);
+  }
+}

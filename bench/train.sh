@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# bench/train: the training step (forward + backward + Adam) of cvml's network vs a PyTorch eager
+# peer of the same model (bench/train/peer.py: same weights, inputs, loss, batch and threads), in
+# one run; then the data-stall fraction of cvml-train fed by the real shared-memory loader on a
+# cvml-synth VIGOR tree with the real panorama size (2048 x 1024 JPEG).
+# Goal (issue cvml-train): <= 1.0x the peer's step time; stall < 2 %.
+#   bash bench/train.sh [WORKDIR] [STEPS]      (after bash setup.sh)
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+work=${1:-out/bench-train}
+steps=${2:-8}
+bin=build/bin
+mkdir -p "$work"
+results=()
+# L N width floor batch: the CPU-sized configuration of README (and bench/learn), and a wider one.
+for cfg in "128 4 0.125 16 8" "256 8 0.25 16 4"; do
+  set -- $cfg
+  c=$($bin/cvml-bench-train "$1" "$2" "$3" "$4" "$5" 2 "$steps" 64 128 cpu "$work/w.pt")
+  p=$(/usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128)
+  echo "$c"; echo "$p"
+  results+=("$c" "$p")
+done
+/usr/bin/python3 - "${results[@]}" <<'PY'
+import json, sys
+rows = [json.loads(a) for a in sys.argv[1:]]
+for c, p in zip(rows[0::2], rows[1::2]):
+    print(json.dumps({"L": c["L"], "N": c["N"], "width": c["width"], "batch": c["batch"],
+                      "step_time_vs_peer": round(c["step_s"] / p["step_s"], 3), "goal": "<= 1.0"}))
+PY
+# Data stall: cvml-train on the VIGOR tree of bench/loader (made here if missing).
+tree=out/bench-loader/synth
+[ -f "$tree/manifest.json" ] || $bin/cvml-synth -o "$tree" --parts world,robotcar,vigor --size small \
+  --ground-size 1280 960 --panorama-width 2048 --quiet --threads 2
+cat > "$work/run.toml" <<TOML
+[data]
+dataset = "vigor"
+root = "$tree/vigor"
+train = "$tree/vigor/splits/NewYork/pano_label_balanced__corrected.txt"
+city = "NewYork"
+ground_width = 128
+ground_height = 64
+workers = 2
+[model]
+satellite_size = 128
+cells = 4
+width = 0.125
+[train]
+epochs = 10
+batch_size = 8
+lr = 1e-4
+threads = 2
+TOML
+rm -rf "$work/run"
+$bin/cvml-train --config "$work/run.toml" -o "$work/run" --progress off 2>&1 | grep "data stall" || true
+/usr/bin/python3 - "$work/run/metrics_steps.csv" <<'PY'
+import csv, sys
+rows = list(csv.DictReader(open(sys.argv[1])))
+steady = rows[1:]  # the first step includes the workers' start-up
+secs = [8 / float(r["samples_per_s"]) for r in steady]
+stall = sum(float(r["stall"]) * s for r, s in zip(steady, secs)) / sum(secs)
+print({"steps": len(rows), "stall_fraction_after_first_step": round(stall, 4), "goal": "< 0.02"})
+PY
