@@ -13,19 +13,32 @@ bin=build/bin
 mkdir -p "$work"
 results=()
 # L N width floor batch: the CPU-sized configuration of README (and bench/learn), and a wider one.
+# Three alternating rounds per configuration (this VM's timings vary by ~20 % run to run); the
+# ratio of the medians, with the best and worst round's ratio beside it.
 for cfg in "128 4 0.125 16 8" "256 8 0.25 16 4"; do
   set -- $cfg
-  c=$($bin/cvml-bench-train "$1" "$2" "$3" "$4" "$5" 2 "$steps" 64 128 cpu "$work/w.pt")
-  p=$(/usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128)
-  echo "$c"; echo "$p"
-  results+=("$c" "$p")
+  for round in 1 2 3; do
+    c=$($bin/cvml-bench-train "$1" "$2" "$3" "$4" "$5" 2 "$steps" 64 128 cpu "$work/w.pt")
+    p=$(/usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128)
+    echo "$c"; echo "$p"
+    results+=("$c" "$p")
+  done
 done
 /usr/bin/python3 - "${results[@]}" <<'PY'
-import json, sys
+import json, statistics, sys
 rows = [json.loads(a) for a in sys.argv[1:]]
-for c, p in zip(rows[0::2], rows[1::2]):
-    print(json.dumps({"L": c["L"], "N": c["N"], "width": c["width"], "batch": c["batch"],
-                      "step_time_vs_peer": round(c["step_s"] / p["step_s"], 3), "goal": "<= 1.0"}))
+for k in range(0, len(rows), 6):
+    cs, ps = rows[k:k + 6:2], rows[k + 1:k + 6:2]
+    ratios = [c["step_s"] / p["step_s"] for c, p in zip(cs, ps)]
+    print(json.dumps({"L": cs[0]["L"], "N": cs[0]["N"], "width": cs[0]["width"], "batch": cs[0]["batch"],
+                      "cvml_step_s": statistics.median(c["step_s"] for c in cs),
+                      "peer_step_s": statistics.median(p["step_s"] for p in ps),
+                      "step_time_vs_peer_median": round(statistics.median(c["step_s"] for c in cs) /
+                                                        statistics.median(p["step_s"] for p in ps), 3),
+                      "round_ratio_best": round(min(ratios), 3), "round_ratio_worst": round(max(ratios), 3),
+                      "forward_vs_peer": round(statistics.median(c["forward_s"] for c in cs) /
+                                               statistics.median(p["forward_s"] for p in ps), 3),
+                      "goal": "<= 1.0"}))
 PY
 # Data stall: cvml-train on the VIGOR tree of bench/loader (made here if missing).
 tree=out/bench-loader/synth

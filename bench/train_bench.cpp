@@ -51,19 +51,28 @@ int main(int argc, char** argv) try {
   const auto sync = [&] {
     if (cuda) torch::cuda::synchronize();
   };
-  double loss_value = 0, step_s = 0;
+  double loss_value = 0, step_s = 0, fwd_s = 0, bwd_s = 0;
+  const auto secs = [](Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); };
   for (int s = -2; s < steps; ++s) {  // two warm-up steps
     sync();
     const auto t0 = Clock::now();
     net->train();
     const NetOutput out = net->forward(ground, sat);
     const torch::Tensor loss = heatmapLoss(out.logits, target) + kDefaultBeta * infoNceLoss(out.matching, target);
+    sync();
+    const auto t1 = Clock::now();
     adam.zero_grad();
     loss.backward();
+    sync();
+    const auto t2 = Clock::now();
     adam.step();
     loss_value = loss.item<double>();
     sync();
-    if (s >= 0) step_s += std::chrono::duration<double>(Clock::now() - t0).count();
+    if (s >= 0) {
+      step_s += secs(t0, Clock::now());
+      fwd_s += secs(t0, t1);
+      bwd_s += secs(t1, t2);
+    }
   }
   // Inference: one pair, eval mode.
   net->eval();
@@ -80,8 +89,8 @@ int main(int argc, char** argv) try {
   }
   std::printf(
       "{\"side\": \"cvml\", \"L\": %d, \"N\": %d, \"width\": %g, \"batch\": %d, \"threads\": %d, \"parameters\": %lld, "
-      "\"step_s\": %.4f, \"infer_pair_s\": %.4f, \"last_loss\": %.4f, \"device\": \"%s\"}\n",
-      L, o.cells, o.width, batch, threads, static_cast<long long>(parameterCount(*net)), step_s / steps,
+      "\"step_s\": %.4f, \"forward_s\": %.4f, \"backward_s\": %.4f, \"infer_pair_s\": %.4f, \"last_loss\": %.4f, \"device\": \"%s\"}\n",
+      L, o.cells, o.width, batch, threads, static_cast<long long>(parameterCount(*net)), step_s / steps, fwd_s / steps, bwd_s / steps,
       infer_s / reps, loss_value, cuda ? "cuda" : "cpu");
   return 0;
 } catch (const std::exception& e) {

@@ -32,7 +32,7 @@ function(cvml_test_executable folder)
     endforeach()
   endforeach()
   catch_discover_tests(${target} TEST_PREFIX "${folder}/"
-                       PROPERTIES TIMEOUT 600)
+                       PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77)
 endfunction()
 
 add_subdirectory(common)

@@ -75,17 +75,21 @@ weights = F.max_pool2d(target.unsqueeze(1), L // N).squeeze(1)
 weights = weights * (weights >= 1e-2)
 weights = weights / weights.flatten(1).sum(1).view(B, 1, 1)
 opt = torch.optim.Adam(P.parameters(), lr=1e-4)
-total = 0.0
+total = fwd = bwd = 0.0
 for s in range(-2, STEPS):
     t0 = time.perf_counter()
     logits, m = forward(ground, sat, True)
     l_out = -(target.flatten(1) * torch.log_softmax(logits.flatten(1), 1)).sum(1).mean()
     l_sim = -(weights.flatten(1) * torch.log_softmax(m.flatten(1) / 0.1, 1)).sum(1).mean()
     loss = l_out + 1e4 * l_sim
+    t1 = time.perf_counter()
     opt.zero_grad()
     loss.backward()
+    t2 = time.perf_counter()
     opt.step()
     if s >= 0:
         total += time.perf_counter() - t0
-print(json.dumps({"side": "pytorch", "L": L, "N": N, "batch": B, "threads": T, "step_s": round(total / STEPS, 4),
+        fwd += t1 - t0
+        bwd += t2 - t1
+print(json.dumps({"side": "pytorch", "L": L, "N": N, "batch": B, "threads": T, "step_s": round(total / STEPS, 4), "forward_s": round(fwd / STEPS, 4), "backward_s": round(bwd / STEPS, 4),
                   "last_loss": round(loss.item(), 4)}))

@@ -510,3 +510,37 @@ TEST_CASE("loader: VIGOR batches agree with cvml-sample's manifest, and orientat
       for (int ch = 0; ch < 3; ++ch)
         REQUIRE(buf[0][(row * 256 + (c + 48) % 256) * 3 + ch] == k0[(row * 256 + c) * 3 + ch]);
 }
+
+TEST_CASE("loader: a corrupt panorama JPEG in a VIGOR split is an error naming the file, from a worker") {
+  // A private copy of the synthetic New York folder with one panorama cut in half.
+  const fs::path src = test::synthSmall() / "vigor";
+  fs::create_directories("vigor/NewYork");
+  fs::create_directory_symlink(src / "NewYork" / "satellite", "vigor/NewYork/satellite");
+  fs::copy(src / "NewYork" / "panorama", "vigor/NewYork/panorama");
+  const fs::path split = src / "splits" / "NewYork" / "same_area_balanced_test__corrected.txt";
+  const auto lines = data::readVigorSplitFile(split);
+  const fs::path victim = fs::path("vigor/NewYork/panorama") / lines.at(5).panorama;
+  const std::string bytes = readFile(victim, "test");
+  std::ofstream(victim, std::ios::binary | std::ios::trunc).write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
+  VigorDatasetOptions o;
+  o.root = "vigor";
+  o.split = split;
+  o.city = "NewYork";
+  o.satellite_size = 128;
+  o.pano_width = 256;
+  o.pano_height = 128;
+  LoaderOptions lo;
+  lo.workers = 2;
+  lo.batch_size = 4;
+  std::string message;
+  try {
+    Loader l(std::make_shared<VigorDataset>(o), lo);
+    while (l.next()) {
+    }
+  } catch (const Error& e) {
+    message = e.what();
+  }
+  CHECK_THAT(message, Catch::StartsWith("loader: worker "));
+  CHECK_THAT(message, Catch::Contains("sample 5 "));
+  CHECK_THAT(message, Catch::Contains(victim.string() + ": cannot decode (corrupt JPEG data"));
+}

@@ -28,7 +28,7 @@ TEST_CASE("reads the real RobotCar list, lookup and yaw excerpt", "[robotcar]") 
 }
 
 TEST_CASE("real full lists have the published counts", "[robotcar]") {
-  if (!cvml::test::haveSharedData()) return;
+  cvml::test::requireSharedData();
   const auto dir = cvml::test::sharedDataDir() / "oxford_split";
   CHECK(readRobotCarList(dir / "training.txt").size() == 17067);
   CHECK(readRobotCarList(dir / "validation.txt").size() == 1698);

@@ -257,7 +257,8 @@ TEST_CASE("real RobotCar poses: inside the seed's map, travel points up, converg
       const geo::Vec2 dg = s.geometries(mg, i).at(0).patch_from_map.applyLinear(mq.px - mp.px);
       err_no_conv.push_back(std::abs(std::atan2(dg.x, -dg.y)) * 180 / kPi);
     }
-    REQUIRE(err.size() > 200);
+    // The full test1_j (../shared) has ~1600 usable steps, the committed 300-line excerpt ~50.
+    REQUIRE(err.size() > (test::haveSharedData() ? 200u : 40u));
     std::sort(err.begin(), err.end());
     std::sort(err_no_conv.begin(), err_no_conv.end());
     const double med = err[err.size() / 2], med_no = err_no_conv[err_no_conv.size() / 2];

@@ -30,9 +30,9 @@ TEST_CASE("train_test_split matches the committed sklearn fixtures", "[numpy]") 
 }
 
 TEST_CASE("train_test_split matches live python3-sklearn for other sizes and seeds", "[numpy]") {
-  if (!std::filesystem::exists("/usr/bin/python3")) return;
+  if (!std::filesystem::exists("/usr/bin/python3")) cvml::test::skip("/usr/bin/python3 is absent");
   const auto probe = cvml::test::runCommand("/usr/bin/python3 -c 'import sklearn'");
-  if (probe.exit_code != 0) return;  // the committed fixtures above still hold
+  if (probe.exit_code != 0) cvml::test::skip("python3-sklearn is not installed (the committed fixtures still hold)");
   for (auto [n, seed] : std::vector<std::pair<std::size_t, std::uint32_t>>{{52609, 42}, {51520, 42}, {999, 7}, {2, 0}}) {
     INFO("n = " << n << " seed = " << seed);
     const auto r = cvml::test::runCommand(

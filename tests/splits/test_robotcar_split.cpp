@@ -26,7 +26,7 @@ std::vector<std::string> dates(const fs::path& traversals) {
 }  // namespace
 
 TEST_CASE("real lists: the published counts and >= 5 m spacing in time order", "[robotcar_split][real]") {
-  if (!cvml::test::haveSharedData()) return;
+  cvml::test::requireSharedData();
   const auto s = robotCarListStats(cvml::test::sharedDataDir() / "oxford_split");
   CHECK(s["training.txt"]["lines"] == 17067);
   CHECK(s["validation.txt"]["lines"] == 1698);

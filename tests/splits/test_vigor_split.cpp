@@ -88,7 +88,7 @@ TEST_CASE("compat seed reproduces sklearn's membership on the excerpt", "[vigor_
 }
 
 TEST_CASE("real New York: tuning 11108/2777, seed membership identical to sklearn", "[vigor_split][real]") {
-  if (!cvml::test::haveSharedData()) return;
+  cvml::test::requireSharedData();
   VigorSplitOptions o;
   o.root = cvml::test::sharedDataDir() / "vigor_splits";
   o.output = "ny";
@@ -108,7 +108,7 @@ TEST_CASE("real New York: tuning 11108/2777, seed membership identical to sklear
 }
 
 TEST_CASE("real three cities: geometry checks pass, counts follow the rule", "[vigor_split][real]") {
-  if (!cvml::test::haveSharedData()) return;
+  cvml::test::requireSharedData();
   VigorSplitOptions o;
   o.root = cvml::test::sharedDataDir() / "vigor_splits";
   o.output = "three";

@@ -7,6 +7,7 @@
 
 #include <atomic>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <sstream>
 
@@ -73,6 +74,29 @@ std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<st
   if (n == 0) return "";
   return std::to_string(n) + " of " + std::to_string(a.size()) + " bytes differ, the first at " + std::to_string(first) +
          " (" + std::to_string(a[first]) + " vs " + std::to_string(b[first]) + ")";
+}
+
+[[noreturn]] void skip(const std::string& reason) {
+  const char* ci = std::getenv("CI");
+  if (ci && std::string(ci) == "true") {
+    std::fprintf(stderr, "FAILED (CI=true, where every input must exist): %s\n", reason.c_str());
+    std::fflush(nullptr);
+    std::_Exit(1);
+  }
+  std::fprintf(stderr, "SKIPPED: %s\n", reason.c_str());
+  std::fflush(nullptr);
+  // The test's own temporary folder (the current directory) goes, as after a finished test.
+  std::error_code ec;
+  const std::filesystem::path here = std::filesystem::current_path(ec);
+  if (!ec && here.filename().string().rfind("cvml-test-", 0) == 0) {
+    std::filesystem::current_path(here.parent_path(), ec);
+    std::filesystem::remove_all(here, ec);
+  }
+  std::_Exit(77);
+}
+
+void requireSharedData() {
+  if (!haveSharedData()) skip(sharedDataDir().string() + " (the seed's real files) is absent");
 }
 
 }  // namespace cvml::test

@@ -3,6 +3,7 @@
 // current directory; see test_main.cpp), so relative paths are private to the test.
 
 #include <cstdint>
+#include <cstdlib>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -11,9 +12,21 @@ namespace cvml::test {
 
 // tests/data in the source tree (committed fixtures).
 inline std::filesystem::path dataDir() { return CVML_TEST_DATA_DIR; }
-// ../shared/data beside the checkout (real seed files); may be absent for users.
-inline std::filesystem::path sharedDataDir() { return CVML_SHARED_DATA_DIR; }
+// ../shared/data beside the checkout (real seed files; the environment variable
+// CVML_SHARED_DATA_DIR points elsewhere); may be absent for users.
+inline std::filesystem::path sharedDataDir() {
+  const char* env = std::getenv("CVML_SHARED_DATA_DIR");
+  return env && *env ? std::filesystem::path(env) : std::filesystem::path(CVML_SHARED_DATA_DIR);
+}
 inline bool haveSharedData() { return std::filesystem::is_directory(sharedDataDir()); }
+
+// Ends the current test case as SKIPPED (the process exits with 77, ctest's SKIP_RETURN_CODE for
+// every cvml test, so ctest lists it under "not run" with the reason printed) -- except under
+// CI=true, where every input must be present and a missing one FAILS the test. Use it instead of
+// returning early, which would pass with nothing checked.
+[[noreturn]] void skip(const std::string& reason);
+// skip() unless ../shared/data is present.
+void requireSharedData();
 // The build's tools folder (cvml-* executables).
 inline std::filesystem::path toolsDir() { return CVML_TOOLS_DIR; }
 

@@ -528,9 +528,14 @@ struct Loader::Impl {
 
   void dispatch() {
     for (;;) {
-      const int wi = static_cast<int>(next_dispatch % workers.size());
+      // The least busy worker takes the next batch (a worker that runs ahead is not held back by
+      // a slower one; which worker computes a batch never changes its bytes).
+      int wi = -1;
+      for (std::size_t i = 0; i < workers.size(); ++i)
+        if (workers[i].in_flight < o.prefetch && (wi < 0 || workers[i].in_flight < workers[static_cast<std::size_t>(wi)].in_flight))
+          wi = static_cast<int>(i);
+      if (wi < 0) return;
       Worker& w = workers[static_cast<std::size_t>(wi)];
-      if (w.in_flight >= o.prefetch) return;
       const int slot = pool->acquire();
       if (slot < 0) return;
       const std::uint64_t epoch = next_dispatch / batches, b = next_dispatch % batches;
@@ -601,6 +606,8 @@ Loader::Loader(std::shared_ptr<Dataset> dataset, const LoaderOptions& options) :
 
   try {
     if (m.o.workers > 0) m.startWorkers();
+    // Processes forked later (another loader's workers, a popen) need not inherit these slots.
+    madvise(p.mem.map, p.mem.bytes, MADV_DONTFORK);
     BlobImpl blob(m.blob);
     m.dataset->prepare(blob);
     const std::size_t blob_bytes = m.blob.bytes;

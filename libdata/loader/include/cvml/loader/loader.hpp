@@ -16,10 +16,14 @@
 // permutation's elements r, r + world_size, ... of its first floor(n / world_size) * world_size
 // (every rank the same count). Each sample's randomness comes from (seed, epoch, index) only
 // (SampleContext), so the batch stream is byte-identical whatever the number of workers.
-// Batch b goes to worker b mod workers; each worker has up to `prefetch` batches in flight.
+// Each batch goes to the least busy worker; each worker has up to `prefetch` batches in flight,
+// and dispatch runs on into the next epoch, so the pipeline does not drain at epoch ends.
 //
 // Zero copy. A Batch's fields point into its slot; the slot is reused only when the last copy of
 // the Batch (and of anything holding its lease, e.g. torch tensors) is gone.
+//
+// Errors. A failed sample (without skip_bad), a dead or silent worker: next() throws cvml::Error
+// naming the worker, the sample and the cause; the loader is then unusable (destroy it).
 
 #include <cstddef>
 #include <cstdint>
