@@ -3,8 +3,9 @@
 //
 // Processes. The Loader forks `workers` processes in its constructor -- before the dataset's
 // prepare(), so no GDAL/PROJ handle or thread pool of the parent is ever inherited (construct the
-// loader before the trainer starts LibTorch's threads; a warning is logged when the parent already
-// runs several threads). Each worker dies with the parent (PR_SET_PDEATHSIG) and ignores
+// loader before the trainer starts LibTorch's threads; --verbose logs the threads that exist at
+// the fork: OpenBLAS's own pool, started when it is loaded, is fork-safe). Each worker dies with
+// the parent (PR_SET_PDEATHSIG) and ignores
 // SIGINT/SIGTERM (the parent decides when to stop). Batches are written into fixed slots of one
 // anonymous shared mapping (memfd_create: no name in /dev/shm, so nothing can outlive the
 // processes); commands and results travel over one pipe pair per worker, so a dead worker is seen
