@@ -9,6 +9,7 @@
 #include <sys/resource.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -72,6 +73,7 @@ int main(int argc, char** argv) try {
   LoaderOptions lo;
   lo.workers = workers;
   lo.batch_size = 8;
+  if (const char* p = std::getenv("CVML_BENCH_PREFETCH")) lo.prefetch = std::atoi(p);  // experiments
   const auto t_start = std::chrono::steady_clock::now();
   Loader l(ds, lo);
   const auto pids = l.workerPids();

@@ -6,6 +6,7 @@
 //   cvml-bench-train L N WIDTH FLOOR BATCH THREADS STEPS GROUND_H GROUND_W DEVICE [WEIGHTS_OUT]
 // Prints one JSON line; WEIGHTS_OUT gets the initial state dict (for bench/train/peer.py).
 #include <chrono>
+#include <cstdlib>
 #include <cstdio>
 #include <iostream>
 #include <string>
@@ -32,6 +33,8 @@ int main(int argc, char** argv) try {
   o.ground_height = std::stoi(argv[8]);
   o.ground_width = std::stoi(argv[9]);
   const bool cuda = std::string(argv[10]) == "cuda";
+  const bool tuned = !std::getenv("CVML_NO_CPU_TUNING");
+  const std::string tuning = tuned ? tuneCpuRuntime() : "defaults";
   if (threads > 0) at::set_num_threads(threads);
   torch::manual_seed(0);
   CrossViewNet net(o);
@@ -89,9 +92,10 @@ int main(int argc, char** argv) try {
   }
   std::printf(
       "{\"side\": \"cvml\", \"L\": %d, \"N\": %d, \"width\": %g, \"batch\": %d, \"threads\": %d, \"parameters\": %lld, "
-      "\"step_s\": %.4f, \"forward_s\": %.4f, \"backward_s\": %.4f, \"infer_pair_s\": %.4f, \"last_loss\": %.4f, \"device\": \"%s\"}\n",
+      "\"step_s\": %.4f, \"forward_s\": %.4f, \"backward_s\": %.4f, \"infer_pair_s\": %.4f, \"last_loss\": %.4f, \"device\": \"%s\", "
+      "\"cpu_runtime\": \"%s\"}\n",
       L, o.cells, o.width, batch, threads, static_cast<long long>(parameterCount(*net)), step_s / steps, fwd_s / steps, bwd_s / steps,
-      infer_s / reps, loss_value, cuda ? "cuda" : "cpu");
+      infer_s / reps, loss_value, cuda ? "cuda" : "cpu", tuning.c_str());
   return 0;
 } catch (const std::exception& e) {
   std::cerr << "cvml-bench-train: " << e.what() << "\n";

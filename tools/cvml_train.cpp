@@ -4,6 +4,7 @@
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/tools/cli.hpp"
+#include "cvml/train/model.hpp"
 #include "cvml/train/trainer.hpp"
 
 namespace fs = std::filesystem;
@@ -39,6 +40,7 @@ int main(int argc, char** argv) {
     if (config.empty() && !resume) throw Error("train", "--config is required (unless --resume)");
     if (!device.empty()) sets.push_back("train.device=\"" + device + "\"");
     if (threads >= 0) sets.push_back("train.threads=" + std::to_string(threads));
+    log::debug("cvml-train: {}", train::tuneCpuRuntime());
     train::TrainOptions o;
     o.config = train::TrainConfig::load(config.empty() ? output / "config.toml" : config, sets);
     o.run_dir = output;

@@ -1,5 +1,8 @@
 #include "cvml/train/model.hpp"
 
+#include <dlfcn.h>
+#include <malloc.h>
+
 #include <cmath>
 
 #include "cvml/common/error.hpp"
@@ -241,6 +244,23 @@ std::int64_t parameterCount(const torch::nn::Module& m) {
   std::int64_t n = 0;
   for (const auto& p : m.parameters()) n += p.numel();
   return n;
+}
+
+}  // namespace cvml::train
+
+namespace cvml::train {
+
+std::string tuneCpuRuntime() {
+  std::string out;
+  const bool m = mallopt(M_MMAP_THRESHOLD, 32 << 20) == 1 && mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1 &&
+                 mallopt(M_TOP_PAD, 64 << 20) == 1;
+  out += m ? "malloc keeps freed memory" : "malloc settings refused";
+  using SetThreads = void (*)(int);
+  if (const auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) {
+    set(1);
+    out += ", OpenBLAS single-threaded";
+  }
+  return out;
 }
 
 }  // namespace cvml::train

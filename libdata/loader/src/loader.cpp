@@ -2,6 +2,7 @@
 
 #include <dirent.h>
 #include <fcntl.h>
+#include <malloc.h>
 #include <poll.h>
 #include <signal.h>
 #include <sys/mman.h>
@@ -350,6 +351,11 @@ struct Loader::Impl {
     if (getppid() != parent_pid) _exit(1);  // the parent died before prctl took effect
     signal(SIGINT, SIG_IGN);
     signal(SIGTERM, SIG_IGN);
+    // This process is ours: keep freed memory (decoded images, file buffers) for the next sample
+    // instead of mmap'ing, page-faulting and zeroing it anew every time (glibc's defaults).
+    mallopt(M_MMAP_THRESHOLD, 32 << 20);
+    mallopt(M_TRIM_THRESHOLD, 1 << 30);
+    mallopt(M_TOP_PAD, 16 << 20);
     const auto send = [&](Res r, const void* payload) {
       if (!writeAll(res_fd, &r, sizeof r) || (r.payload && !writeAll(res_fd, payload, r.payload))) _exit(1);
     };

@@ -139,3 +139,18 @@ TORCH_MODULE(CvrNet);
 std::int64_t parameterCount(const torch::nn::Module& m);
 
 }  // namespace cvml::train
+
+namespace cvml::train {
+
+// Process-wide CPU settings for training and benchmarking, called by cvml-train's and
+// cvml-bench-train's main (a library should not change them behind a caller's back):
+// - glibc malloc keeps freed memory (M_MMAP_THRESHOLD 32 MiB, its maximum; M_TRIM_THRESHOLD and
+//   M_TOP_PAD large): otherwise every step's activations are mmap'ed, page-faulted and zeroed
+//   anew and the heap is trimmed after each step (bench/train measured 1.7-1.9x faster steps at
+//   L = 128 on this project's VM);
+// - OpenBLAS's own thread pool is set to one thread when present: LibTorch already runs its
+//   threads through OpenMP, and OpenBLAS's spinning pool competes with them for the same cores.
+// Returns a one-line description of what was set.
+std::string tuneCpuRuntime();
+
+}  // namespace cvml::train
