@@ -237,3 +237,16 @@ TEST_CASE("cvml-train: the CVR baseline trains and reports the sigma of its vali
     CHECK(mean[i] <= std::sqrt(2.0) * sigma[i] * mpp + 1e-9);
   }
 }
+
+TEST_CASE("cvml-train: early stop ends the run once validation stops improving") {
+  // lr 1e-30: Adam's steps (~lr) vanish below float precision, so the validation error of
+  // epoch 1 equals epoch 0's -- not better -- and early_stop = 1 ends the run there.
+  writeConfig("run.toml", 5, "early_stop = 1\n");
+  const auto r = test::runCommand(trainCmd("--config run.toml --set train.lr=1e-30 -o es"));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const auto val = column("es/metrics_epochs.csv", "val_mean_m");
+  REQUIRE(val.size() == 2);
+  CHECK(val[0] == val[1]);
+  CHECK_THAT(readFile("es/log.txt", "test"), Catch::Contains("early stop after 1 epochs"));
+}
