@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <thread>
 #include <unordered_map>
 
 #include "cvml/common/error.hpp"
@@ -208,7 +209,8 @@ void RobotCarDataset::prepare(SharedBlob& shared) {
   std::memcpy(blob, &h, sizeof h);
   std::memcpy(blob + h.wkt_off, wkt.data(), wkt.size());
   std::memcpy(blob + h.poses_off, mp.data(), mp.size() * sizeof mp[0]);
-  const int threads = 2;
+  // The workers are waiting for this: use every core.
+  const int threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   map.decodeWholeInto(blob + h.rgbx_off, h.mask_off ? blob + h.mask_off : nullptr, threads);
   if (h.pref_off) {
     geo::RasterReader::InMemory view{o_.map, h.width, h.height, map.geoTransform(), wkt, blob + h.rgbx_off,
