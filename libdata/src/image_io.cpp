@@ -6,7 +6,6 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include <memory>
 #include <vector>
 
 #include "cvml/common/error.hpp"

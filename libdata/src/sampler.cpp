@@ -144,8 +144,10 @@ std::vector<PatchGeometry> PatchSampler::geometries(const MapPose& mp, std::size
 
 void PatchSampler::prepare(int threads) const {
   const std::uint8_t* whole = map_.wholeRgbx(threads);
-  const double k = static_cast<double>(options_.source_size) / options_.patch_size;
-  if (!whole || k <= 1.5) return;
+  if (whole && prefilters()) ensurePrefiltered(whole, threads);
+}
+
+void PatchSampler::ensurePrefiltered(const std::uint8_t* whole, int threads) const {
   std::call_once(prefiltered_->once, [&] {
     prefiltered_->rgbx.create(map_.height(), map_.width(), CV_8UC4);
     prefilterWhole(whole, prefiltered_->rgbx.data, threads);
@@ -217,10 +219,7 @@ std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const 
   const double sigma = 0.5 * std::sqrt(std::max(0.0, k * k - 1.0));
   const std::uint8_t* whole = inside ? map_.wholeRgbx() : nullptr;
   if (whole && prefilter) {
-    std::call_once(prefiltered_->once, [&] {
-      prefiltered_->rgbx.create(map_.height(), map_.width(), CV_8UC4);
-      prefilterWhole(whole, prefiltered_->rgbx.data, 1);
-    });
+    ensurePrefiltered(whole, 1);
     src = prefiltered_->rgbx;
     if (map_.wholeMask()) src_mask = cv::Mat(map_.height(), map_.width(), CV_8UC1, const_cast<std::uint8_t*>(map_.wholeMask()));
     wx0 = wy0 = 0;

@@ -114,6 +114,7 @@ class PatchSampler {
   struct Prefiltered;
   std::unique_ptr<Prefiltered> prefiltered_;
   void prefilterWhole(const std::uint8_t* whole, std::uint8_t* out, int threads) const;
+  void ensurePrefiltered(const std::uint8_t* whole, int threads) const;  // once, into prefiltered_
 };
 
 // 64-bit XXH3 of the patch pixels (RGB bytes, row-major) -- the manifest's checksum; `xxhsum -H3`
