@@ -10,7 +10,8 @@ int main(int argc, char** argv) {
       "Examples:\n"
       "  cvml-synth -o synth/                      # small (the demo and the tests), seed 1\n"
       "  cvml-synth -o synth/ --seed 7 --misregister 3 --parts tiles --schemes utm-en\n"
-      "  cvml-synth -o oxford/ --size oxford --parts world,tiles,robotcar --threads 8\n",
+      "  cvml-synth -o oxford/ --size oxford --parts world,tiles,robotcar --threads 8\n"
+      "  cvml-synth -o learn/ --parts vigor --vigor-cities NewYork --vigor-panoramas 5000 --panorama-width 256\n",
       "cvml-synth"};
   cvml::tools::CommonOptions common;
   common.seed = 1;
@@ -37,6 +38,10 @@ int main(int argc, char** argv) {
   app.add_option("--satellite-time", o.satellite_time, "Appearance preset of satellite renders (sun, colour balance)")
       ->capture_default_str();
   app.add_option("--vigor-cities", o.vigor_cities, "VIGOR cities to synthesise")->delimiter(',');
+  app.add_option("--vigor-panoramas", o.vigor_panoramas,
+                 "Panoramas per VIGOR city (default 24 small, 150 otherwise); the city's area grows to hold them "
+                 "at the default density unless --vigor-area is given");
+  app.add_option("--vigor-area", o.vigor_area_m, "Side of each VIGOR city's square area, m (default 200 small, 400 otherwise)");
   std::vector<int> ground_size;
   app.add_option("--ground-size", ground_size, "RobotCar ground images W H, px (default 384 288 small, 512 384 otherwise)")
       ->expected(2);

@@ -11,6 +11,10 @@ if(NOT CVML_TORCH_ONLY)
     src/metrics.cpp
     src/torch_batch.cpp
     src/config.cpp
+    src/data.cpp
+    src/eval_stats.cpp
+    src/evaluation.cpp
+    src/figures.cpp
     src/trainer.cpp)
   target_link_libraries(cvml_train PUBLIC cvml::train_core cvml::data cvml::loader
                         PRIVATE tomlplusplus::tomlplusplus ${CMAKE_DL_LIBS})

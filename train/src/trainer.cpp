@@ -17,6 +17,7 @@
 #include "cvml/common/text.hpp"
 #include "cvml/loader/datasets.hpp"
 #include "cvml/loader/loader.hpp"
+#include "cvml/train/data.hpp"
 #include "cvml/train/losses.hpp"
 #include "cvml/train/metrics.hpp"
 #include "cvml/train/model.hpp"
@@ -34,51 +35,6 @@ extern "C" void onStopSignal(int sig) { g_stop_signal.store(sig); }
 
 using Clock = std::chrono::steady_clock;
 double since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
-
-ModelOptions modelOptions(const TrainConfig& c) {
-  ModelOptions m;
-  m.satellite_size = c.model.satellite_size;
-  m.cells = c.model.cells;
-  m.ground_height = c.data.ground_height;
-  m.ground_width = c.data.ground_width;
-  m.fusion = parseFusion(c.model.fusion);
-  m.width = c.model.width;
-  m.decoder_floor = c.model.decoder_floor;
-  m.heads = c.model.heads;
-  m.keep_prob = c.model.keep_prob;
-  m.check();
-  return m;
-}
-
-// The dataset of one part (training or validation) as the config describes it.
-std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, bool training) {
-  const std::string& split = training ? c.data.train : c.data.val;
-  loader::ImageFormat fmt{loader::parseStorage(c.data.storage), loader::parseNormalization(c.data.normalization)};
-  if (c.data.dataset == "vigor") {
-    loader::VigorDatasetOptions o;
-    o.root = c.data.root;
-    o.split = split;
-    o.city = c.data.city;
-    o.semi_positives = training && c.data.semi_positives;
-    o.orientation_noise_deg = training ? c.data.orientation_noise_deg : 0;
-    o.pano_width = c.data.ground_width;
-    o.pano_height = c.data.ground_height;
-    o.satellite_size = c.model.satellite_size;
-    o.format = fmt;
-    return std::make_shared<loader::VigorDataset>(o);
-  }
-  loader::RobotCarDatasetOptions o;
-  o.root = c.data.root;
-  o.split = split;
-  o.map = c.data.map;
-  o.sampler.mode = training ? data::SampleMode::kTrain : data::SampleMode::kTest;
-  o.sampler.patch_size = c.model.satellite_size;
-  o.sampler.seed = c.train.seed;
-  o.ground_width = c.data.ground_width;
-  o.ground_height = c.data.ground_height;
-  o.format = fmt;
-  return std::make_shared<loader::RobotCarDataset>(o);
-}
 
 struct Checkpoint {
   std::int64_t epoch = 0, batch = 0, step = 0, best_epoch = -1, bad_epochs = 0;
@@ -207,13 +163,13 @@ TrainResult runTraining(const TrainOptions& opt) {
   lo.prefetch = c.data.prefetch;
   lo.batch_size = c.train.batch_size;
   lo.seed = c.train.seed;
-  loader::Loader train_loader(makeDataset(c, true), lo);
+  loader::Loader train_loader(makeDataset(c, {c.data.train, true}), lo);
   std::unique_ptr<loader::Loader> val_loader;
   if (!c.data.val.empty()) {
     loader::LoaderOptions vo = lo;
     vo.shuffle = false;
     vo.drop_last = false;
-    val_loader = std::make_unique<loader::Loader>(makeDataset(c, false), vo);
+    val_loader = std::make_unique<loader::Loader>(makeDataset(c, {c.data.val, false}), vo);
   }
 
   if (!opt.resume) fs::create_directories(dir);

@@ -276,6 +276,8 @@ void VigorDatasetOptions::check() const {
   if (!(orientation_noise_deg >= 0 && orientation_noise_deg <= 180))
     throw Error("loader", "VIGOR: orientation noise must be within 0 .. 180 deg");
   if (target_sigma_px < 0) throw Error("loader", "target sigma must be >= 0 px");
+  if (all_pairs && semi_positives)
+    throw Error("loader", "VIGOR: all_pairs (every pair in turn) and semi_positives (one at random) exclude each other");
 }
 
 VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
@@ -323,18 +325,29 @@ VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
   }
 }
 
-std::size_t VigorDataset::size() const { return entries_.size() * (o_.orientations ? 16 : 1); }
+std::size_t VigorDataset::size() const {
+  return entries_.size() * (o_.all_pairs ? 4 : 1) * (o_.orientations ? 16 : 1);
+}
+
+VigorDataset::Where VigorDataset::locate(std::size_t index) const {
+  const std::size_t per_pair = o_.orientations ? 16 : 1, pairs = o_.all_pairs ? 4 : 1;
+  Where w;
+  w.line = index / (per_pair * pairs);
+  w.pair = static_cast<int>((index / per_pair) % pairs);
+  w.k = o_.orientations ? static_cast<int>(index % 16) : -1;
+  return w;
+}
 
 std::vector<FieldSpec> VigorDataset::fields() const {
   return commonFields(o_.pano_width, o_.pano_height, o_.satellite_size, o_.format);
 }
 
 void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
-  const std::size_t line = o_.orientations ? ctx.index / 16 : ctx.index;
-  const int k = o_.orientations ? static_cast<int>(ctx.index % 16) : -1;
-  const Entry& e = entries_[line];
+  const Where w = locate(ctx.index);
+  const int k = w.k;
+  const Entry& e = entries_[w.line];
   Pcg32 rng = ctx.rng();
-  const int pair = o_.semi_positives ? static_cast<int>(rng.uniformInt(4)) : 0;
+  const int pair = o_.all_pairs ? w.pair : o_.semi_positives ? static_cast<int>(rng.uniformInt(4)) : 0;
   double angle = 0;  // circular shift of the panorama, degrees (content moves right for > 0)
   if (k >= 0) angle = k * 22.5;
   else if (o_.orientation_noise_deg > 0) angle = rng.uniform(-o_.orientation_noise_deg, o_.orientation_noise_deg);

@@ -53,6 +53,20 @@ Pcg32 SampleContext::rng() const {
   return Pcg32::forKey(SplitMix64::mix(seed ^ SplitMix64::mix(epoch + 0x51ED)), index);
 }
 
+SubsetDataset::SubsetDataset(std::shared_ptr<Dataset> base, std::vector<std::size_t> indices)
+    : base_(std::move(base)), indices_(std::move(indices)) {
+  if (!base_) throw Error("loader", "subset of no dataset");
+  const std::size_t n = base_->size();
+  for (std::size_t i : indices_)
+    if (i >= n) throw Error("loader", "subset index " + std::to_string(i) + " is outside the dataset's " + std::to_string(n) + " samples");
+}
+
+void SubsetDataset::sample(const SampleContext& ctx, const SampleOut& out) {
+  SampleContext c = ctx;
+  c.index = indices_.at(ctx.index);
+  base_->sample(c, out);
+}
+
 std::size_t Batch::fieldIndex(const std::string& name) const {
   for (std::size_t i = 0; i < fields->size(); ++i)
     if ((*fields)[i].name == name) return i;

@@ -159,6 +159,14 @@ class Writer {
     if (o.pinhole_height > 0) preset_.pin_h = o.pinhole_height;
     if (o.hfov_deg > 0) preset_.hfov_deg = o.hfov_deg;
     if (o.panorama_width > 0) preset_.pano_w = o.panorama_width;
+    if (o.vigor_panoramas > 0) preset_.panos_per_city = o.vigor_panoramas;
+    if (o.vigor_area_m > 0) {
+      preset_.vigor_area_m = o.vigor_area_m;
+    } else if (o.vigor_panoramas > 0) {
+      // The default density of the medium/oxford presets (150 on 400 x 400 m, about 1 per 1070 m^2,
+      // most of it on roads and pavements), kept when more panoramas are asked for.
+      preset_.vigor_area_m = std::max(preset_.vigor_area_m, std::sqrt(o.vigor_panoramas * 400.0 * 400.0 / 150.0));
+    }
   }
 
   SynthSummary run() {
@@ -677,8 +685,9 @@ class Writer {
     const Vec2 ghi = sats.back().centre - Vec2{0.55 * stride_wpx, 0.55 * stride_wpx};
     static const char kAlphabet[] =
         "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-";
-    for (int tries = 0; static_cast<int>(panos.size()) < preset_.panos_per_city && tries < 100000;
-         ++tries) {
+    const int max_tries = std::max(100000, 1000 * preset_.panos_per_city);
+    int tries = 0;
+    for (; static_cast<int>(panos.size()) < preset_.panos_per_city && tries < max_tries; ++tries) {
       const Vec2 p{rng.uniform(glo.x, ghi.x), rng.uniform(glo.y, ghi.y)};
       const TopSample s = world.topAt(p);
       if (s.material != Material::kRoad && s.material != Material::kPavement &&
@@ -711,6 +720,10 @@ class Writer {
       }
       if (ok) panos.push_back(pano);
     }
+    if (o_.vigor_panoramas > 0 && static_cast<int>(panos.size()) < o_.vigor_panoramas)
+      throw Error("synth", city + ": only " + std::to_string(panos.size()) + " of " +
+                               std::to_string(o_.vigor_panoramas) + " panoramas fit a " +
+                               fixed(preset_.vigor_area_m, 0) + " m area (raise --vigor-area)");
     const fs::path base = fs::path("vigor") / city;
     mkdirs(base / "panorama");
     mkdirs(base / "satellite");
@@ -849,6 +862,10 @@ void SynthOptions::check() const {
   if (!(hfov_deg == 0 || (hfov_deg > 1 && hfov_deg < 170))) throw Error("synth", "--hfov must be in (1, 170) deg");
   if (panorama_width < 0 || panorama_width % 2 || panorama_width > 16384)
     throw Error("synth", "--panorama-width must be even and at most 16384 px");
+  if (vigor_panoramas < 0 || vigor_panoramas > 1000000)
+    throw Error("synth", "--vigor-panoramas must be in [1, 1000000]");
+  if (!(vigor_area_m == 0 || (vigor_area_m >= 150 && vigor_area_m <= 20000)))
+    throw Error("synth", "--vigor-area must be in [150, 20000] m");
 }
 
 SynthSummary writeSynthDataset(const SynthOptions& options) {
@@ -882,6 +899,8 @@ SynthSummary writeSynthDataset(const SynthOptions& options) {
                    {"pinhole", {options.pinhole_width, options.pinhole_height, options.hfov_deg}},
                    {"panorama_width", options.panorama_width},
                    {"vigor_cities", options.vigor_cities},
+                   {"vigor_panoramas", options.vigor_panoramas},
+                   {"vigor_area_m", options.vigor_area_m},
                    {"counts",
                     {{"tiles", summary.tiles},
                      {"robotcar_images", summary.robotcar_images},

@@ -14,6 +14,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -73,6 +74,23 @@ class Dataset {
   // Fills one sample. Throws cvml::Error naming the file on bad input (the loader forwards it,
   // or with skip_bad substitutes another sample and counts it).
   virtual void sample(const SampleContext& ctx, const SampleOut& out) = 0;
+};
+
+// A view of some samples of another dataset, in the order given (e.g. cvml-eval re-running its
+// best, median and worst cases). Sample i of the subset is sample indices[i] of the base, with the
+// base's own index in its context, so it is byte-identical to what the base gives at that index.
+class SubsetDataset : public Dataset {
+ public:
+  SubsetDataset(std::shared_ptr<Dataset> base, std::vector<std::size_t> indices);  // throws for an index out of range
+  std::size_t size() const override { return indices_.size(); }
+  std::vector<FieldSpec> fields() const override { return base_->fields(); }
+  void prepare(SharedBlob& shared) override { base_->prepare(shared); }
+  void attach(const std::uint8_t* shared, std::size_t bytes) override { base_->attach(shared, bytes); }
+  void sample(const SampleContext& ctx, const SampleOut& out) override;
+
+ private:
+  std::shared_ptr<Dataset> base_;
+  std::vector<std::size_t> indices_;
 };
 
 }  // namespace cvml::loader

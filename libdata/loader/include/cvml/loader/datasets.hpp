@@ -115,6 +115,10 @@ struct VigorDatasetOptions {
   bool semi_positives = false;  // training: the positive or one of the 3 semi-positives at random
   double orientation_noise_deg = 0;  // circular shift of the panorama by U(-x, x) degrees
   bool orientations = false;    // the orientation test: 16 samples per line, shifted by k * 22.5 deg
+  // Evaluation on positives + semi-positives: 4 samples per line (its positive, then its three
+  // semi-positives in the file's order) instead of the positive alone. Sample index =
+  // (line * 4 + pair) * (orientations ? 16 : 1) + k.
+  bool all_pairs = false;
   int pano_width = 640, pano_height = 320;
   int satellite_size = 512;     // the satellite image, resized from 640 px
   ImageFormat format;
@@ -135,6 +139,12 @@ class VigorDataset : public Dataset {
     double mpp640 = 0;  // the city's m/px at 640 px
   };
   const std::vector<Entry>& entries() const { return entries_; }
+  // The line and pair (0 = positive) of a sample index, and its orientation k (-1 when none).
+  struct Where {
+    std::size_t line;
+    int pair, k;
+  };
+  Where locate(std::size_t index) const;
 
  private:
   VigorDatasetOptions o_;

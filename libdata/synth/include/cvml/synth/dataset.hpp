@@ -52,6 +52,9 @@ struct SynthOptions {
   double hfov_deg = 0.0;      // their horizontal field of view, deg (0 = default, 80)
   int panorama_width = 0;     // VIGOR panoramas, px; height = width / 2 (0 = default)
   std::vector<std::string> vigor_cities = {"NewYork", "Seattle", "SanFrancisco", "Chicago"};
+  int vigor_panoramas = 0;    // panoramas per VIGOR city (0 = the size's default: 24 small, 150 otherwise)
+  double vigor_area_m = 0.0;  // side of each VIGOR city's square world, m (0 = the size's default:
+                              // 200 small, 400 otherwise; grows by itself to hold vigor_panoramas)
   int threads = 1;
   void check() const;  // throws cvml::Error("synth", ...)
 };

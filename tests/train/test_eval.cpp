@@ -1,0 +1,368 @@
+// cvml-eval: the statistics on hand-made values with known answers, and the tool end to end on a
+// tiny synthetic run (report files, figures, numbers that agree, bad input).
+#include "torch_catch.hpp"
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/core.hpp>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <regex>
+
+#include "cvml/common/error.hpp"
+#include "cvml/common/text.hpp"
+#include "cvml/data/vigor.hpp"
+#include "cvml/loader/datasets.hpp"
+#include "cvml/train/eval_stats.hpp"
+#include "cvml/train/metrics.hpp"
+#include "test_support.hpp"
+
+namespace fs = std::filesystem;
+using namespace cvml;
+using namespace cvml::train;
+
+TEST_CASE("eval: summary statistics", "[eval]") {
+  const Summary s = summarize({4, 1, 3, 2});
+  CHECK(s.n == 4);
+  CHECK(s.mean == Approx(2.5));
+  CHECK(s.median == Approx(2.5));
+  CHECK(s.std == Approx(std::sqrt(1.25)));
+  CHECK(summarize({5, 1, 9}).median == 5);
+  CHECK(std::isnan(summarize({}).mean));
+}
+
+TEST_CASE("eval: the confidence ranking keeps the most confident samples", "[eval]") {
+  // Confidence 10..1 with errors 1..10: the top x % are the x/10 smallest errors.
+  std::vector<double> err, conf;
+  for (int i = 0; i < 10; ++i) {
+    err.push_back(i + 1);
+    conf.push_back(10 - i);
+  }
+  const auto curve = rankingCurve(err, conf, {100, 50, 30, 10, 25});
+  CHECK(curve[0].errors.n == 10);
+  CHECK(curve[0].errors.median == Approx(5.5));
+  CHECK(curve[1].errors.n == 5);
+  CHECK(curve[1].errors.mean == Approx(3.0));
+  CHECK(curve[2].errors.n == 3);
+  CHECK(curve[2].errors.median == Approx(2.0));
+  CHECK(curve[3].errors.n == 1);
+  CHECK(curve[3].errors.mean == Approx(1.0));
+  CHECK(curve[4].errors.n == 3);  // ceil(2.5)
+  // A reversed confidence keeps the worst instead.
+  std::vector<double> rev(conf.rbegin(), conf.rend());
+  CHECK(rankingCurve(err, rev, {10})[0].errors.mean == Approx(10.0));
+  CHECK_THROWS_AS(rankingCurve(err, conf, {0}), Error);
+  CHECK_THROWS_AS(rankingCurve(err, {1, 2}, {50}), Error);
+}
+
+TEST_CASE("eval: the Gaussian's cell probability against a numeric integral", "[eval]") {
+  const int L = 16;
+  const double mx = 6.3, my = 9.8, sigma = 2.5;
+  // Midpoint rule on a fine grid over the whole map.
+  const int sub = 40;
+  std::vector<double> cell(L * L, 0.0);
+  double total = 0;
+  for (int i = 0; i < L * sub; ++i)
+    for (int j = 0; j < L * sub; ++j) {
+      const double x = (j + 0.5) / sub, y = (i + 0.5) / sub;
+      const double v = std::exp(-((x - mx) * (x - mx) + (y - my) * (y - my)) / (2 * sigma * sigma));
+      cell[(i / sub) * L + j / sub] += v;
+      total += v;
+    }
+  double sum = 0;
+  for (int r = 0; r < L; ++r)
+    for (int c = 0; c < L; ++c) {
+      const double p = gaussianCellProbability(mx, my, sigma, c + 0.5, r + 0.5, L);
+      CHECK(p == Approx(cell[r * L + c] / total).margin(2e-6));
+      sum += p;
+    }
+  CHECK(sum == Approx(1.0));
+  // Any point of a cell gives that cell; a tiny sigma puts everything in the mean's cell.
+  CHECK(gaussianCellProbability(mx, my, sigma, 6.01, 9.99, L) == gaussianCellProbability(mx, my, sigma, 6.99, 9.0, L));
+  CHECK(gaussianCellProbability(6.5, 9.5, 1e-3, 6.2, 9.7, L) == Approx(1.0));
+  CHECK(gaussianCellProbability(6.5, 9.5, 1e-3, 7.2, 9.7, L) == Approx(0.0).margin(1e-12));
+  // Outside the map: no cell, probability 0.
+  CHECK(gaussianCellProbability(mx, my, sigma, -0.5, 3, L) == 0.0);
+  CHECK(gaussianCellProbability(mx, my, sigma, 3, L, L) == 0.0);
+  CHECK_THROWS_AS(gaussianCellProbability(mx, my, 0, 3, 3, L), Error);
+}
+
+TEST_CASE("eval: the isotropic sigma, orientation errors, histogram", "[eval]") {
+  CHECK(isotropicSigma({3, -3}, {4, 0}) == Approx(std::sqrt((25.0 + 9.0) / 4)));
+  CHECK(classAngleError(0, 0) == 0);
+  CHECK(classAngleError(1, 0) == Approx(22.5));
+  CHECK(classAngleError(15, 0) == Approx(22.5));
+  CHECK(classAngleError(8, 0) == Approx(180));
+  CHECK(classAngleError(3, 13) == Approx(6 * 22.5));
+  const auto h = histogram({0, 0.5, 1, 2.9, 3, -1, 7}, 0, 3, 3);
+  CHECK(h == std::vector<std::size_t>{3, 1, 3});
+}
+
+TEST_CASE("eval: the one-sided sign test against the binomial", "[eval]") {
+  // 10 pairs, 8 wins: P(S >= 8) = (C(10,8) + C(10,9) + C(10,10)) / 1024 = 56 / 1024; one tie dropped.
+  std::vector<double> a = {1, 1, 1, 1, 1, 1, 1, 1, 3, 3, 2}, b = {2, 2, 2, 2, 2, 2, 2, 2, 2, 2, 2};
+  const SignTest t = signTest(a, b);
+  CHECK(t.n == 10);
+  CHECK(t.wins == 8);
+  CHECK(t.p_value == Approx(56.0 / 1024));
+  CHECK(signTest(b, b).p_value == 1.0);
+  // 2000 pairs, 1100 wins: far in the tail (normal approximation z = 4.47, p ~ 4e-6).
+  std::vector<double> x(2000, 1.0), y(2000, 1.0);
+  for (int i = 0; i < 2000; ++i) y[i] = i < 1100 ? 2.0 : 0.0;
+  const double p = signTest(x, y).p_value;
+  CHECK(p < 1e-5);
+  CHECK(p > 1e-7);
+}
+
+TEST_CASE("eval: heat-map metrics on a Gaussian map of known sigma and a two-mode map", "[eval]") {
+  // The discretised Gaussian (sigma 3 px around (20.5, 11.5)) as a 32 x 32 heat map: its mode is
+  // the mean's cell and its probability at any cell is gaussianCellProbability's.
+  const int L = 32;
+  at::Tensor g = at::zeros({1, L, L}, at::kDouble);
+  for (int r = 0; r < L; ++r)
+    for (int c = 0; c < L; ++c) g[0][r][c] = gaussianCellProbability(20.5, 11.5, 3.0, c + 0.5, r + 0.5, L);
+  const at::Tensor truth = at::tensor({23.2, 15.9}, at::kDouble).reshape({1, 2});
+  const LocalizationMetrics m = localizationMetrics(g, truth, at::tensor({0.5}, at::kDouble));
+  CHECK(m.error_m[0] == Approx(std::hypot(23.2 - 20.5, 15.9 - 11.5) * 0.5));
+  CHECK(m.prob_at_gt[0] == Approx(gaussianCellProbability(20.5, 11.5, 3.0, 23.2, 15.9, L)));
+  // Two modes, 0.6 at (row 3, col 4) and 0.4 at (row 28, col 30): the higher one is the prediction
+  // even for a truth beside the lower.
+  at::Tensor two = at::zeros({1, L, L}, at::kDouble);
+  two[0][3][4] = 0.6;
+  two[0][28][30] = 0.4;
+  const LocalizationMetrics t = localizationMetrics(two, at::tensor({30.5, 28.5}, at::kDouble).reshape({1, 2}),
+                                                    at::tensor({1.0}, at::kDouble));
+  CHECK(t.error_m[0] == Approx(std::hypot(26.0, 25.0)));
+  CHECK(t.prob_at_gt[0] == Approx(0.4));
+}
+
+TEST_CASE("eval: per-city metres per pixel at the network's resolution", "[eval]") {
+  // A one-line split per city: the loader's mpp = the city's corrected m/px at 640 px * 640 / S,
+  // so one pixel of error at S = 128 is 5 pixels at 640.
+  const fs::path v = test::synthSmall() / "vigor";
+  const auto lines = data::readVigorSplitFile(v / "splits/NewYork/same_area_balanced_test__corrected.txt");
+  for (const char* city : {"NewYork", "Seattle", "SanFrancisco", "Chicago"}) {
+    loader::VigorDatasetOptions o;
+    o.root = v;
+    o.split = v / "splits" / city / "same_area_balanced_test__corrected.txt";
+    o.city = city;
+    o.satellite_size = 128;
+    o.pano_width = 128;
+    o.pano_height = 64;
+    o.format.storage = loader::Storage::kUInt8;
+    loader::VigorDataset d(o);
+    const auto fields = d.fields();
+    std::vector<std::vector<std::uint8_t>> buf;
+    loader::SampleOut out;
+    for (const auto& f : fields) {
+      buf.emplace_back(f.bytes());
+      out.field.push_back(buf.back().data());
+    }
+    loader::SampleContext ctx;
+    d.sample(ctx, out);
+    std::size_t mpp_field = 0;
+    while (fields[mpp_field].name != "mpp") ++mpp_field;
+    const float mpp = *reinterpret_cast<const float*>(buf[mpp_field].data());
+    CHECK(mpp == Approx(data::findVigorCity(city)->metres_per_pixel * 5.0).epsilon(1e-6));
+  }
+  (void)lines;
+}
+
+// ---------------------------------------------------------------- the tool
+
+namespace {
+
+// A CPU-sized run on the synthetic New York panoramas (as test_trainer's) on a private copy of the
+// VIGOR folder (so one image can be damaged later).
+void writeConfig(const fs::path& path, const fs::path& root, const std::string& arch) {
+  const fs::path v = test::synthSmall() / "vigor";
+  std::ofstream(path) << "[data]\n"
+                      << "dataset = \"vigor\"\nroot = \"" << fs::absolute(root).string() << "\"\n"
+                      << "train = \"" << (v / "splits/NewYork/pano_label_balanced__corrected.txt").string() << "\"\n"
+                      << "val = \"" << (v / "splits/NewYork/same_area_balanced_test__corrected.txt").string() << "\"\n"
+                      << "city = \"NewYork\"\nground_width = 128\nground_height = 64\nworkers = 1\n"
+                      << "[model]\narch = \"" << arch << "\"\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
+                      << "[train]\nepochs = 2\nbatch_size = 4\nlr = 1e-4\nseed = 7\nthreads = 1\n";
+}
+
+std::string tool(const std::string& name, const std::string& args) {
+  return (test::toolsDir() / name).string() + " --quiet " + args;
+}
+
+std::vector<std::vector<std::string>> readCsv(const fs::path& p) {
+  std::vector<std::vector<std::string>> rows;
+  for (const auto& l : readLines(p, "test")) rows.push_back(splitCsvLine(l));
+  return rows;
+}
+
+// The row of a markdown table whose first cell is `first`, after the heading containing `heading`.
+std::vector<std::string> mdRow(const std::string& md, const std::string& heading, const std::string& first) {
+  const auto at = md.find(heading);
+  REQUIRE(at != std::string::npos);
+  const auto row = md.find("\n| " + first + " |", at);
+  REQUIRE(row != std::string::npos);
+  const std::string line = md.substr(row + 1, md.find('\n', row + 1) - row - 1);
+  std::vector<std::string> cells;
+  for (auto c : split(line, '|')) cells.emplace_back(trim(c));
+  return std::vector<std::string>(cells.begin() + 2, cells.end() - 1);  // after the first cell
+}
+
+struct Runs {
+  Runs() {
+    const fs::path src = test::synthSmall() / "vigor";
+    fs::create_directories("vigor/NewYork");
+    fs::create_directory_symlink(src / "NewYork" / "satellite", "vigor/NewYork/satellite");
+    fs::copy(src / "NewYork" / "panorama", "vigor/NewYork/panorama");
+    writeConfig("ours.toml", "vigor", "cvml");
+    writeConfig("cvr.toml", "vigor", "cvr");
+    auto r = test::runCommand(tool("cvml-train", "--config ours.toml -o ours"));
+    REQUIRE(r.exit_code == 0);
+    r = test::runCommand(tool("cvml-train", "--config cvr.toml -o cvr"));
+    REQUIRE(r.exit_code == 0);
+  }
+  const fs::path test_split =
+      test::synthSmall() / "vigor" / "splits/NewYork/same_area_balanced_test__corrected.txt";
+};
+
+}  // namespace
+
+TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agree", "[eval][tool]") {
+  const Runs runs;
+  const auto r = test::runCommand(tool("cvml-eval", "ours --cvr cvr --split '" + runs.test_split.string() +
+                                                        "' --semi-positives --orientation --heading-noise 10 "
+                                                        "--workers 1 --threads 1 -o report"));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  for (const char* f : {"report.md", "metrics.csv", "per_sample.csv"}) CHECK(fs::is_regular_file(fs::path("report") / f));
+
+  // metrics.csv: split,subset,method,metric,value.
+  std::map<std::string, std::string> metric;
+  const auto rows = readCsv("report/metrics.csv");
+  REQUIRE(rows.at(0) == std::vector<std::string>{"split", "subset", "method", "metric", "value"});
+  std::string split;
+  for (std::size_t i = 1; i < rows.size(); ++i) {
+    split = rows[i][0];
+    metric[rows[i][0] + "|" + rows[i][1] + "|" + rows[i][2] + "|" + rows[i][3]] = rows[i][4];
+  }
+  const auto m = [&](const std::string& subset, const std::string& method, const std::string& name) {
+    const auto it = metric.find(split + "|" + subset + "|" + method + "|" + name);
+    REQUIRE(it != metric.end());
+    return it->second;
+  };
+  const auto lines = data::readVigorSplitFile(runs.test_split);
+  CHECK(m("positives", "ours", "samples") == std::to_string(lines.size()));
+  CHECK(m("all", "ours", "samples") == std::to_string(4 * lines.size()));
+  CHECK(m("orientation", "ours", "samples") == std::to_string(lines.size()));
+  CHECK(m("positives", "uniform", "prob_gt") == "6.10352e-05");  // 1 / 128^2
+
+  // report.md's tables hold exactly those strings.
+  const std::string md = readFile("report/report.md", "test");
+  for (const auto& [title, method] : std::vector<std::pair<std::string, std::string>>{
+           {"ours", "ours"}, {"CVR", "cvr"}, {"centre-only", "centre"}}) {
+    const auto cells = mdRow(md, "### Positives", title);
+    REQUIRE(cells.size() == 4);
+    CHECK(cells[0] == m("positives", method, "mean_m"));
+    CHECK(cells[1] == m("positives", method, "median_m"));
+    CHECK(cells[2] == m("positives", method, "mean_prob_gt"));
+    CHECK(cells[3] == m("positives", method, "median_prob_gt"));
+    const auto all = mdRow(md, "### Positives + semi-positives", title);
+    CHECK(all[1] == m("all", method, "median_m"));
+  }
+  CHECK(mdRow(md, "### Confidence ranking", "10")[1] == m("positives", "ours", "top10_median_m"));
+  CHECK(mdRow(md, "### Heading noise", "±10")[0] == m("noise10", "ours", "median_m"));
+  CHECK(mdRow(md, "### Orientation", std::to_string(lines.size()))[0] == m("orientation", "ours", "accuracy"));
+
+  // per_sample.csv: one row per positive, and its mean error is the table's.
+  const auto ps = readCsv("report/per_sample.csv");
+  REQUIRE(ps.size() == lines.size() + 1);
+  const auto col = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "ours_error_m") - ps[0].begin());
+  const auto ccol = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "centre_error_m") - ps[0].begin());
+  const auto tx = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "true_x") - ps[0].begin());
+  const auto mpp = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "mpp") - ps[0].begin());
+  double sum = 0;
+  for (std::size_t i = 1; i < ps.size(); ++i) {
+    sum += std::stod(ps[i][col]);
+    // centre-only's error is the truth's distance from (64, 64), in metres.
+    const double dx = std::stod(ps[i][tx]) - 64, dy = std::stod(ps[i][tx + 1]) - 64;
+    CHECK(std::stod(ps[i][ccol]) == Approx(std::hypot(dx, dy) * std::stod(ps[i][mpp])).epsilon(1e-5));
+  }
+  CHECK(sum / lines.size() == Approx(std::stod(m("positives", "ours", "mean_m"))).epsilon(1e-5));
+
+  // Figures: valid PNGs of the expected size with more than a blank page in them.
+  const std::map<std::string, cv::Size> expected = {
+      {"errors_", {1200, 480}}, {"ranking_", {720, 480}}, {"orientation_", {720, 480}},
+      {"noise_", {720, 480}}, {"heatmap_", {1500, 640}}};
+  std::map<std::string, int> seen;
+  for (const auto& e : fs::directory_iterator("report/figures")) {
+    if (e.path().extension() != ".png") continue;
+    const std::string name = e.path().filename().string();
+    const auto kind = std::find_if(expected.begin(), expected.end(), [&](const auto& k) { return startsWith(name, k.first); });
+    REQUIRE(kind != expected.end());
+    ++seen[kind->first];
+    const cv::Mat img = cv::imread(e.path().string(), cv::IMREAD_COLOR);
+    REQUIRE(!img.empty());
+    CHECK(img.size() == kind->second);
+    cv::Scalar mean, stddev;
+    cv::meanStdDev(img, mean, stddev);
+    CHECK(stddev[0] > 10);  // lines, text and images on a white page
+    CHECK(md.find("figures/" + name) != std::string::npos);
+  }
+  CHECK(seen["errors_"] == 1);
+  CHECK(seen["ranking_"] == 1);
+  CHECK(seen["orientation_"] == 1);
+  CHECK(seen["noise_"] == 1);
+  CHECK(seen["heatmap_"] == 3);  // best, median, worst
+  // The heat-map figure's right half is coloured (the inferno palette under the patch), not grey.
+  for (const auto& e : fs::directory_iterator("report/figures")) {
+    if (!startsWith(e.path().filename().string(), "heatmap_")) continue;
+    const cv::Mat img = cv::imread(e.path().string(), cv::IMREAD_COLOR);
+    const cv::Mat right = img(cv::Rect(img.cols / 2 + 100, 100, 400, 400));
+    std::vector<cv::Mat> ch;
+    cv::split(right, ch);
+    cv::Mat d;
+    cv::absdiff(ch[2], ch[0], d);
+    CHECK(cv::mean(d)[0] > 3);
+  }
+}
+
+TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool]") {
+  const Runs runs;
+  const std::string split = "'" + runs.test_split.string() + "'";
+  // A run folder that never finished an epoch: config.toml only.
+  fs::create_directories("fresh");
+  fs::copy_file("ours/config.toml", "fresh/config.toml");
+  struct Case {
+    std::string args, message;
+  };
+  const std::vector<Case> cases = {
+      {"fresh --split " + split + " -o r1", "cvml-eval: eval: fresh: no best_weights.pt (the run has not finished an epoch"},
+      {"nowhere --split " + split + " -o r2", "cvml-eval: eval: nowhere: no such run folder"},
+      {"ours --split test1 -o r3", "cvml-eval: eval: test1: not a split of this run's dataset (vigor): "},
+      {"ours --split " + split + " --cvr ours -o r4", "cvml-eval: eval: ours: --cvr needs a CVR run"},
+      {"ours --split " + split + " --geotiff -o r5", "cvml-eval: eval: --geotiff needs samples cut from a georeferenced mosaic"},
+  };
+  for (const auto& c : cases) {
+    const auto r = test::runCommand(tool("cvml-eval", c.args));
+    INFO(c.args);
+    CHECK(r.exit_code == 1);
+    CHECK_THAT(r.err, Catch::StartsWith(c.message));
+    CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+  }
+  for (const char* d : {"r1", "r2", "r3", "r4", "r5"}) CHECK_FALSE(fs::exists(d));
+  // An unreadable panorama, found in the middle of the evaluation: the error names it, and no
+  // report (not even a partial one) is left.
+  const auto lines = data::readVigorSplitFile(runs.test_split);
+  const fs::path victim = fs::path("vigor/NewYork/panorama") / lines.at(3).panorama;
+  const std::string bytes = readFile(victim, "test");
+  std::ofstream(victim, std::ios::binary | std::ios::trunc).write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 3));
+  const auto r = test::runCommand(tool("cvml-eval", "ours --split " + split + " --workers 1 -o r6"));
+  CHECK(r.exit_code == 1);
+  CHECK_THAT(r.err, Catch::Contains(victim.filename().string() + ": cannot decode"));
+  CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+  CHECK_FALSE(fs::exists("r6"));
+  std::size_t hidden = 0;
+  for (const auto& e : fs::directory_iterator(".")) hidden += startsWith(e.path().filename().string(), ".r6");
+  CHECK(hidden == 0);
+}

@@ -1,0 +1,58 @@
+#include "cvml/train/data.hpp"
+
+#include "cvml/common/error.hpp"
+#include "cvml/loader/datasets.hpp"
+
+namespace cvml::train {
+
+ModelOptions modelOptions(const TrainConfig& c) {
+  ModelOptions m;
+  m.satellite_size = c.model.satellite_size;
+  m.cells = c.model.cells;
+  m.ground_height = c.data.ground_height;
+  m.ground_width = c.data.ground_width;
+  m.fusion = parseFusion(c.model.fusion);
+  m.width = c.model.width;
+  m.decoder_floor = c.model.decoder_floor;
+  m.heads = c.model.heads;
+  m.keep_prob = c.model.keep_prob;
+  m.check();
+  return m;
+}
+
+std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const DatasetRequest& r) {
+  loader::ImageFormat fmt{r.uint8 ? loader::Storage::kUInt8 : loader::parseStorage(c.data.storage),
+                          loader::parseNormalization(c.data.normalization)};
+  if (c.data.dataset == "vigor") {
+    loader::VigorDatasetOptions o;
+    o.root = c.data.root;
+    o.split = r.split;
+    o.city = c.data.city;
+    o.semi_positives = r.training && c.data.semi_positives;
+    o.all_pairs = !r.training && r.all_pairs;
+    o.orientations = r.orientations;
+    o.orientation_noise_deg = r.training ? c.data.orientation_noise_deg : r.heading_noise_deg;
+    o.pano_width = c.data.ground_width;
+    o.pano_height = c.data.ground_height;
+    o.satellite_size = c.model.satellite_size;
+    o.format = fmt;
+    return std::make_shared<loader::VigorDataset>(o);
+  }
+  if (r.all_pairs) throw Error("eval", "positives + semi-positives exist for VIGOR only (this run is RobotCar)");
+  if (r.heading_noise_deg > 0) throw Error("eval", "heading noise is a VIGOR test (this run is RobotCar)");
+  loader::RobotCarDatasetOptions o;
+  o.root = c.data.root;
+  o.split = r.split;
+  o.map = c.data.map;
+  o.sampler.mode = r.orientations ? data::SampleMode::kOrientations
+                   : r.training   ? data::SampleMode::kTrain
+                                  : data::SampleMode::kTest;
+  o.sampler.patch_size = c.model.satellite_size;
+  o.sampler.seed = c.train.seed;
+  o.ground_width = c.data.ground_width;
+  o.ground_height = c.data.ground_height;
+  o.format = fmt;
+  return std::make_shared<loader::RobotCarDataset>(o);
+}
+
+}  // namespace cvml::train
