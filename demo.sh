@@ -1,35 +1,168 @@
 #!/usr/bin/env bash
-# The main job on built-in data (no download): a synthetic city with known truth, then the cvml
-# tools on it, writing into out/demo/. Run `bash setup.sh` first (README's first command does).
+# The main job on built-in data (no download): a synthetic city with known truth, then every cvml
+# tool on it, from raw satellite tiles to a trained and evaluated model, in out/demo/. Run
+# `bash setup.sh` first (README's first command does).
+#
+#   bash demo.sh                 # reuses every stage whose inputs are unchanged
+#   bash demo.sh --fresh         # recomputes every stage
+#   bash demo.sh --size tiny     # the smallest pipeline (what the tests run)
+#   bash demo.sh --out DIR       # somewhere else than out/demo
+#
+# Stages and reuse: each stage's output has a key in OUT/.stages/<stage>.key -- the sha256 of its
+# command line and of its inputs' contents (the manifests cvml-synth and cvml-split write, which
+# hold the sha256 of every file, or the input files themselves). A stage whose key matches is
+# reused. A killed run resumes from the last complete stage; training resumes from its last
+# checkpoint (cvml-train --resume).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")"
-bin=build/bin
+
+fresh=0
+size=small
 out=out/demo
+while (($#)); do
+  case "$1" in
+    --fresh) fresh=1 ;;
+    --size) size="$2"; shift ;;
+    --out) out="$2"; shift ;;
+    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "demo: unknown option $1 (see --help)" >&2; exit 2 ;;
+  esac
+  shift
+done
+bin="${CVML_BIN:-build/bin}"  # the tools (a test may point elsewhere)
 threads=$(nproc)
-mkdir -p "$out"
+for t in cvml-synth cvml-stitch cvml-sample cvml-split cvml-train cvml-eval; do
+  [ -x "$bin/$t" ] || { echo "demo: $bin/$t is missing: run 'bash setup.sh' first" >&2; exit 1; }
+done
 
-echo "== cvml-synth: a small synthetic Oxford: world, tiles, a RobotCar tree, a VIGOR tree"
-$bin/cvml-synth -o "$out/synth" --size small --seed 1 --misregister 2 --threads "$threads" --overwrite
+# Sizes. small: the README's demo (about 9 minutes on 2 cores); tiny: the pipeline's smallest run.
+case "$size" in
+  small) panos=2400 area=700 epochs=6 val_batches=0 ckpt=50 eval_max=400 minutes=9 ;;
+  tiny)  panos=160  area=300 epochs=2 val_batches=2 ckpt=4 eval_max=32 minutes=2 ;;
+  *) echo "demo: --size must be small or tiny" >&2; exit 2 ;;
+esac
+mkdir -p "$out/.stages"
+echo "demo: $size pipeline into $out/ -- about $((minutes * 2 / (threads < 2 ? 1 : (threads > 4 ? 4 : threads)))) minutes on $threads cores" \
+     "(stages whose inputs are unchanged are reused; --fresh recomputes)"
+t_start=$SECONDS
 
-echo "== cvml-stitch: the seed-style utm-en tiles (misregistered by 2 px) into one registered mosaic"
-$bin/cvml-stitch "$out/synth/tiles/utm-en" --pattern utm-en --src-crs EPSG:32630 --zoom 20 --register \
+# The content key of an input: a folder by its manifest.json (cvml-synth, cvml-split) or by every
+# file in it; a file by itself.
+hash_input() {
+  local p="$1"
+  if [ -d "$p" ]; then
+    if [ -f "$p/manifest.json" ]; then sha256sum "$p/manifest.json"
+    else (cd "$p" && find . -type f ! -name '*.key' -print0 | LC_ALL=C sort -z | xargs -0 -r sha256sum)
+    fi
+  elif [ -e "$p" ]; then sha256sum "$p"
+  else echo "missing $p"
+  fi | sed 's/ .*//'
+}
+
+# stage NAME OUTPUT [INPUT...] -- COMMAND...: runs COMMAND unless OUTPUT exists with the same key.
+stage() {
+  local name="$1" output="$2"; shift 2
+  local inputs=()
+  while [ "$1" != "--" ]; do inputs+=("$1"); shift; done
+  shift
+  local key
+  key=$({ printf '%q ' "$@"; echo; for i in "${inputs[@]}"; do hash_input "$i"; done; } | sha256sum | cut -d' ' -f1)
+  local keyfile="$out/.stages/$name.key"
+  if ((!fresh)) && [ -e "$output" ] && [ -f "$keyfile" ] && [ "$(cat "$keyfile")" = "$key" ]; then
+    echo "== $name: reused ($output; inputs unchanged)"
+    return 0
+  fi
+  echo "== $name"
+  echo "   re-run alone: $(printf '%q ' "$@")"
+  rm -f "$keyfile"
+  local t0=$SECONDS
+  "$@"
+  echo "$key" > "$keyfile"
+  echo "   $name: $((SECONDS - t0)) s"
+}
+
+# train NAME RUN CONFIG [INPUT...] -- [--set ...]: cvml-train, resumed from its checkpoint when a
+# previous demo with the same key was interrupted.
+train_stage() {
+  local name="$1" run="$2" config="$3"; shift 3
+  local inputs=()
+  while [ "$1" != "--" ]; do inputs+=("$1"); shift; done
+  shift
+  local cmd=("$bin/cvml-train" --config "$config" "$@" --threads "$threads" -o "$run")
+  local key
+  key=$({ printf '%q ' "${cmd[@]}"; echo; hash_input "$config"; for i in "${inputs[@]}"; do hash_input "$i"; done; } | sha256sum | cut -d' ' -f1)
+  local keyfile="$out/.stages/$name.key" started="$out/.stages/$name.started"
+  if ((!fresh)) && [ -f "$run/last_weights.pt" ] && [ -f "$keyfile" ] && [ "$(cat "$keyfile")" = "$key" ]; then
+    echo "== $name: reused ($run; inputs unchanged)"
+    return 0
+  fi
+  echo "== $name"
+  local t0=$SECONDS
+  if ((!fresh)) && [ -f "$run/checkpoint.pt" ] && [ -f "$started" ] && [ "$(cat "$started")" = "$key" ]; then
+    echo "   resuming the interrupted run from its checkpoint"
+    echo "   re-run alone: $(printf '%q ' "$bin/cvml-train" -o "$run" --resume)"
+    "$bin/cvml-train" -o "$run" --resume --threads "$threads"
+  else
+    echo "   re-run alone: $(printf '%q ' "${cmd[@]}") --overwrite"
+    rm -f "$keyfile"
+    echo "$key" > "$started"
+    [ -e "$run" ] && rm -rf "$run"
+    "${cmd[@]}"
+  fi
+  echo "$key" > "$keyfile"
+  rm -f "$started"
+  echo "   $name: $((SECONDS - t0)) s"
+}
+
+synth="$out/synth"
+stage synth "$synth" -- \
+  "$bin/cvml-synth" -o "$synth" --size small --seed 1 --misregister 2 --threads "$threads" --overwrite \
+  --vigor-cities NewYork --vigor-panoramas "$panos" --vigor-area "$area" --panorama-width 256 --point-sampling
+
+stage stitch "$out/oxford.tif" "$synth" -- \
+  "$bin/cvml-stitch" "$synth/tiles/utm-en" --pattern utm-en --src-crs EPSG:32630 --zoom 20 --register \
   -o "$out/oxford.tif" --threads "$threads" --overwrite
 
-echo "== cvml-sample: heading-aligned 800 -> 512 px patches at every RobotCar pose"
-$bin/cvml-sample --split robotcar --root "$out/synth/robotcar" --map "$out/synth/world/satellite.tif" \
+stage sample "$out/patches" "$synth" -- \
+  "$bin/cvml-sample" --split robotcar --root "$synth/robotcar" --map "$synth/world/satellite.tif" \
   --resize 512 -o "$out/patches" --threads "$threads" --overwrite
 
-echo "== cvml-split: VIGOR same-area, cross-area and tuning splits of the synthetic tree"
-$bin/cvml-split vigor --root "$out/synth/vigor" --check-images --samples all -o "$out/vigor_splits" --overwrite
-$bin/cvml-split verify "$out/vigor_splits/manifest.json"
+stage split-vigor "$out/vigor_splits" "$synth" -- \
+  "$bin/cvml-split" vigor --root "$synth/vigor" --cities NewYork --check-images -o "$out/vigor_splits" --overwrite
 
-echo "== cvml-split: RobotCar lists from the synthetic traversals"
-dates=($(ls "$out/synth/robotcar/traversals" | sed 's/\.csv$//' | sort))
-$bin/cvml-split robotcar --traversals "$out/synth/robotcar/traversals" \
+dates=($(ls "$synth/robotcar/traversals" | sed 's/\.csv$//' | sort))
+stage split-robotcar "$out/robotcar_lists" "$synth" -- \
+  "$bin/cvml-split" robotcar --traversals "$synth/robotcar/traversals" \
   --role "${dates[0]}=training" --role "${dates[1]}=training" --role "${dates[2]}=validation" \
   --role "${dates[3]}=test" --role "${dates[4]}=test" --role "${dates[5]}=test" -o "$out/robotcar_lists" --overwrite
 
-echo "== cvml-split: the seed-compatible split of the real VIGOR excerpt shipped in tests/data"
-$bin/cvml-split vigor --root tests/data/vigor --cities NewYork,Seattle,Chicago --compat seed \
+stage split-excerpt "$out/vigor_excerpt_splits" tests/data/vigor -- \
+  "$bin/cvml-split" vigor --root tests/data/vigor --cities NewYork,Seattle,Chicago --compat seed \
   -o "$out/vigor_excerpt_splits" --overwrite
-echo "demo: outputs in $out/"
+
+splits="$out/vigor_splits/same_area"
+data_sets=(--set "data.root=\"$synth/vigor\"" --set "data.train=\"$splits/train.txt\""
+           --set "data.val=\"$splits/val.txt\"" --set "train.epochs=$epochs" --set "train.val_batches=$val_batches" --set "train.checkpoint_every=$ckpt")
+train_stage train "$out/run" train/configs/demo_vigor.toml "$out/vigor_splits" -- "${data_sets[@]}"
+train_stage train-cvr "$out/run_cvr" train/configs/demo_vigor.toml "$out/vigor_splits" -- "${data_sets[@]}" \
+  --set 'model.arch="cvr"'
+
+stage eval "$out/report" "$out/run/last_weights.pt" "$out/run_cvr/last_weights.pt" "$out/vigor_splits" -- \
+  "$bin/cvml-eval" "$out/run" --cvr "$out/run_cvr" --split "$splits/test.txt" --max-samples "$eval_max" \
+  --orientation --threads "$threads" -o "$out/report" --overwrite
+
+echo
+echo "demo: done in $((SECONDS - t_start)) s; the report is $out/report/report.md"
+# The summary table, from the report's metrics.csv (the numbers report.md shows).
+awk -F, -v want="same_area/test" '
+  $1 == want && $2 == "positives" { v[$3 "|" $4] = $5 }
+  END {
+    printf "\n%-12s %10s %10s %14s\n", "method", "median m", "mean m", "mean prob@GT"
+    n = split("ours cvr centre", m, " ")
+    split("ours CVR centre-only", title, " ")
+    for (i = 1; i <= n; ++i)
+      printf "%-12s %10s %10s %14s\n", title[i], v[m[i] "|median_m"], v[m[i] "|mean_m"], v[m[i] "|mean_prob_gt"]
+    printf "%-12s %10s %10s %14s\n", "uniform", "", "", v["uniform|prob_gt"]
+    printf "\nours is closer than centre-only on %s of %s test samples (one-sided sign test p = %s)\n",
+           v["ours|wins_vs_centre"], v["ours|pairs_vs_centre"], v["ours|sign_test_p"]
+  }' "$out/report/metrics.csv"

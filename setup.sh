@@ -13,7 +13,9 @@ packages=(
   # libraries (ARCHITECTURE.md: the stack)
   libgdal-dev libgeographiclib-dev libopencv-dev libopenimageio-dev openimageio-tools
   libtorch-dev libopenblas0-pthread libcli11-dev nlohmann-json3-dev libspdlog-dev libfmt-dev
-  libssl-dev libxxhash-dev libtiff-dev libdeflate-dev libturbojpeg0-dev libtomlplusplus-dev libtomlplusplus-dev
+  libssl-dev libxxhash-dev libtiff-dev libdeflate-dev libturbojpeg0-dev libtomlplusplus-dev
+  # cvml-eval's figures (gnuplot's pngcairo terminal and a font for it)
+  gnuplot-nox fonts-dejavu-core
   # tests: Catch2, and independent reference implementations to check against
   catch2 gdal-bin proj-bin geographiclib-tools python3-numpy python3-sklearn python3-gdal
   python3-opencv

@@ -182,6 +182,33 @@ struct GeoTiffWriter::Impl {
   }
 };
 
+void writeFloatGeoTiff(const std::filesystem::path& path, int width, int height, const float* values,
+                       const GeoTransform& world_from_pixel, const Crs& crs, const std::string& description,
+                       bool overwrite, const std::string& component) {
+  initGdal();
+  if (width <= 0 || height <= 0) throw Error(component, "output " + path.string() + ": bad raster size");
+  GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
+  if (!drv) throw Error(component, "GDAL has no GTiff driver");
+  AtomicOutput out(path, overwrite, component);
+  CPLStringList co;
+  co.SetNameValue("COMPRESS", "DEFLATE");
+  co.SetNameValue("PREDICTOR", "3");
+  clearGdalError();
+  GDALDataset* ds = drv->Create(out.tempPath().c_str(), width, height, 1, GDT_Float32, co.List());
+  if (!ds) throwGdalError(component, "output " + path.string() + ": cannot create GeoTIFF");
+  auto gt = world_from_pixel.toGdal();
+  ds->SetGeoTransform(gt.data());
+  ds->SetSpatialRef(&crs.ogr());
+  GDALRasterBand* band = ds->GetRasterBand(1);
+  band->SetDescription(description.c_str());
+  const CPLErr err = band->RasterIO(GF_Write, 0, 0, width, height, const_cast<float*>(values), width, height,
+                                    GDT_Float32, 0, 0);
+  GDALClose(ds);
+  if (err != CE_None || CPLGetLastErrorType() == CE_Failure)
+    throwGdalError(component, "output " + path.string() + ": write failed");
+  out.commit();
+}
+
 GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int height, int bands,
                              const GeoTransform& world_from_pixel, const Crs& crs,
                              const GeoTiffOptions& o, bool overwrite, const std::string& component)

@@ -1,2 +1,5 @@
-cvml_test_executable(tools SOURCES test_cvml_split.cpp test_cvml_sample.cpp LIBS cvml::data)
-add_dependencies(cvml_tests_tools cvml-split cvml-sample cvml-synth)
+cvml_test_executable(tools SOURCES test_cvml_split.cpp test_cvml_sample.cpp test_demo.cpp LIBS cvml::data)
+add_dependencies(cvml_tests_tools cvml-split cvml-sample cvml-synth cvml-stitch)
+if(CVML_BUILD_TRAIN)
+  add_dependencies(cvml_tests_tools cvml-train cvml-eval)
+endif()

@@ -2,6 +2,7 @@
 // tiny synthetic run (report files, figures, numbers that agree, bad input).
 #include "torch_catch.hpp"
 
+#include <gdal_priv.h>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/core.hpp>
 
@@ -13,7 +14,9 @@
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
+#include "cvml/data/poses.hpp"
 #include "cvml/data/vigor.hpp"
+#include "cvml/geo/crs.hpp"
 #include "cvml/loader/datasets.hpp"
 #include "cvml/train/eval_stats.hpp"
 #include "cvml/train/metrics.hpp"
@@ -365,4 +368,66 @@ TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool
   std::size_t hidden = 0;
   for (const auto& e : fs::directory_iterator(".")) hidden += startsWith(e.path().filename().string(), ".r6");
   CHECK(hidden == 0);
+}
+
+TEST_CASE("eval: a RobotCar run over several traversals, with heat maps as GeoTIFFs on the patches' georeference",
+          "[eval][tool]") {
+  const fs::path s = test::synthSmall();
+  std::ofstream("rc.toml") << "[data]\ndataset = \"robotcar\"\nroot = \"" << (s / "robotcar").string() << "\"\n"
+                           << "train = \"training\"\nval = \"validation\"\nmap = \"" << (s / "world/satellite.tif").string()
+                           << "\"\nground_width = 96\nground_height = 64\nworkers = 1\n"
+                           << "[model]\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
+                           << "[train]\nepochs = 1\nsteps_per_epoch = 4\nval_batches = 1\nbatch_size = 4\nlr = 1e-4\nthreads = 1\n";
+  REQUIRE(test::runCommand(tool("cvml-train", "--config rc.toml -o rc")).exit_code == 0);
+  const auto r = test::runCommand(tool("cvml-eval", "rc --split test1 --split test2 --max-samples 12 --geotiff "
+                                                    "--orientation --workers 1 --threads 1 -o rcr"));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const std::string md = readFile("rcr/report.md", "test");
+  // Per-traversal tables and their mean +- std (the paper's Table 2 layout).
+  CHECK_THAT(md, Catch::Contains("## test1") && Catch::Contains("## test2") && Catch::Contains("## Across the 2 splits"));
+  std::map<std::string, double> v;
+  for (const auto& row : readCsv("rcr/metrics.csv"))
+    if (row.size() == 5 && row[1] == "positives") v[row[0] + "|" + row[2] + "|" + row[3]] = std::atof(row[4].c_str());
+  CHECK(v.at("splits|ours|median_m_mean") == Approx((v.at("test1|ours|median_m") + v.at("test2|ours|median_m")) / 2).epsilon(1e-5));
+  CHECK(v.at("splits|ours|median_m_std") == Approx(std::fabs(v.at("test1|ours|median_m") - v.at("test2|ours|median_m")) / 2).epsilon(1e-4));
+  // The GeoTIFFs: the true camera pixel of each case, through the file's geotransform, is the
+  // pose's UTM position projected into the mosaic's CRS (PROJ, independently of the sampler).
+  std::map<std::string, data::Pose> poses;
+  for (const char* split : {"test1", "test2"})
+    for (const auto& p : data::readRobotCarSplitPoses(s / "robotcar", split)) poses[p.ground] = p;
+  std::map<std::string, std::pair<double, double>> truth;  // name -> true pixel (first case of that name)
+  for (const auto& row : readCsv("rcr/per_sample.csv"))
+    if (row.size() > 4 && row[0] != "split") truth.emplace(row[0] + "|" + row[2], std::make_pair(std::stod(row[3]), std::stod(row[4])));
+  int checked = 0;
+  GDALAllRegister();
+  for (const auto& e : fs::directory_iterator("rcr/geotiff")) {
+    GDALDataset* ds = static_cast<GDALDataset*>(GDALOpen(e.path().c_str(), GA_ReadOnly));
+    REQUIRE(ds);
+    CHECK(ds->GetRasterXSize() == 128);
+    CHECK(ds->GetRasterBand(1)->GetRasterDataType() == GDT_Float32);
+    std::vector<float> p(128 * 128);
+    REQUIRE(ds->GetRasterBand(1)->RasterIO(GF_Read, 0, 0, 128, 128, p.data(), 128, 128, GDT_Float32, 0, 0) == CE_None);
+    double sum = 0;
+    for (float x : p) sum += x;
+    CHECK(sum == Approx(1.0).epsilon(1e-4));
+    double gt[6];
+    REQUIRE(ds->GetGeoTransform(gt) == CE_None);
+    const geo::Crs crs = geo::Crs::fromWkt(ds->GetProjectionRef());
+    GDALClose(ds);
+    // Which case is this? The report lists it; match on the split in its name and try the cases.
+    const std::string split = e.path().filename().string().find("test1") != std::string::npos ? "test1" : "test2";
+    const geo::CrsTransform utm_to_map(geo::Crs::fromEpsg(32630), crs);
+    bool matched = false;
+    for (const auto& [key, px] : truth) {
+      if (key.rfind(split + "|", 0) != 0) continue;
+      const data::Pose& pose = poses.at(key.substr(split.size() + 1));
+      const geo::Vec2 w = utm_to_map.apply({pose.x, pose.y});
+      const double wx = gt[0] + gt[1] * px.first + gt[2] * px.second, wy = gt[3] + gt[4] * px.first + gt[5] * px.second;
+      if (std::hypot(wx - w.x, wy - w.y) < 0.05) matched = true;  // 5 cm (0.5 px at the mosaic's 0.09 m)
+    }
+    CHECK(matched);
+    ++checked;
+  }
+  CHECK(checked == 6);  // best, median, worst of 2 splits
 }

@@ -17,6 +17,7 @@
 #include "cvml/common/log.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
+#include "cvml/geo/raster.hpp"
 #include "cvml/loader/datasets.hpp"
 #include "cvml/loader/loader.hpp"
 #include "cvml/train/data.hpp"
@@ -404,8 +405,9 @@ std::string slug(std::string s) {
 // ------------------------------------------------------------------ heat-map figures
 
 void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, const std::vector<Sample>& samples,
-                  const std::vector<double>& errors, const fs::path& fig_dir, const std::string& split_slug,
-                  std::vector<std::string>& figure_list) {
+                  const std::vector<double>& errors, const fs::path& fig_dir, const fs::path& geotiff_dir,
+                  const std::string& split_slug, std::vector<std::string>& figure_list,
+                  std::vector<std::string>& geotiff_list) {
   if (samples.empty() || o.figure_cases == 0) return;
   std::vector<std::size_t> order(samples.size());
   for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
@@ -421,7 +423,10 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
   req.uint8 = true;
   std::vector<std::size_t> idx;
   for (const auto& p : picks) idx.push_back(static_cast<std::size_t>(samples[p.second].index));
-  auto subset = std::make_shared<loader::SubsetDataset>(makeDataset(c, req), idx);
+  const auto base = makeDataset(c, req);
+  const auto* robotcar = dynamic_cast<const loader::RobotCarDataset*>(base.get());
+  if (o.geotiff && !robotcar) throw Error("eval", "--geotiff needs samples cut from a georeferenced mosaic (RobotCar runs)");
+  auto subset = std::make_shared<loader::SubsetDataset>(base, idx);
   EvalOptions one = o;
   one.workers = 0;
   loader::Loader ld(subset, loaderOptions(one, c, 1));
@@ -449,6 +454,19 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
       hc.log10_prob.assign(lp.data_ptr<float>(), lp.data_ptr<float>() + lp.numel());
       hc.ours_x = s.ox;
       hc.ours_y = s.oy;
+      if (o.geotiff) {
+        // The heat map on the patch's georeference: world <- map pixels <- patch pixels (the heat
+        // map's cells are the patch's pixels).
+        const data::PatchGeometry g = robotcar->geometry(static_cast<std::size_t>(s.index), 0);
+        const geo::Affine2 world_from_patch = robotcar->map().geoTransform().world_from_pixel() * g.patch_from_map.inverse();
+        const torch::Tensor prob = torch::softmax(lg.flatten(1).to(torch::kDouble), 1).to(torch::kFloat).contiguous();
+        const std::string tif = "heatmap_" + split_slug + "_" + p.first + "_" + std::to_string(count[p.first] + 1) + ".tif";
+        fs::create_directories(geotiff_dir);
+        geo::writeFloatGeoTiff(geotiff_dir / tif, L, L, prob.data_ptr<float>(), geo::GeoTransform(world_from_patch),
+                               robotcar->map().crs(), "probability of the camera position (cvml-eval heat map)", false,
+                               "eval");
+        geotiff_list.push_back(tif);
+      }
     }
     if (nets.cvr) {
       hc.cvr_x = std::clamp(s.cx, 0.0, static_cast<double>(L));
@@ -460,8 +478,10 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
                   std::hypot(L / 2.0 - s.tx, L / 2.0 - s.ty) * s.mpp, s.prob);
     hc.title = title;
     const std::string file = "heatmap_" + split_slug + "_" + p.first + "_" + std::to_string(++count[p.first]) + ".png";
-    figures::heatmapFigure(fig_dir / file, hc);
-    figure_list.push_back(file);
+    if (o.figures) {
+      figures::heatmapFigure(fig_dir / file, hc);
+      figure_list.push_back(file);
+    }
   }
 }
 
@@ -509,7 +529,7 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   std::vector<std::string> figure_list;
   std::string per_sample = "split,index,name,true_x,true_y,mpp,ours_x,ours_y,ours_error_m,ours_prob_gt,ours_peak,"
                            "cvr_x,cvr_y,cvr_error_m,cvr_prob_gt,centre_error_m,centre_prob_gt\n";
-  std::vector<std::string> labels;
+  std::vector<std::string> labels, geotiffs;
   std::map<std::string, std::vector<std::string>> split_figures;
   std::vector<double> pooled_main, pooled_centre;
   const std::string main_method = nets.ours ? "ours" : "cvr";
@@ -554,8 +574,9 @@ EvalSummary runEvaluation(const EvalOptions& o) {
                                kRankPercents, means, medians, summarize(ms.front().error_m).median);
         figs.push_back("ranking_" + sl + ".png");
       }
-      heatmapCases(nets, o, split, s, ms.front().error_m, fig_dir, sl, figs);
     }
+    if (o.figures || o.geotiff)
+      heatmapCases(nets, o, split, s, ms.front().error_m, fig_dir, out.tempPath() / "geotiff", sl, figs, geotiffs);
     if (o.semi_positives) {
       DatasetRequest r{split, false};
       r.all_pairs = true;
@@ -701,6 +722,11 @@ EvalSummary runEvaluation(const EvalOptions& o) {
               table.get("splits", "positives", m, metric + "_std") + " |";
       md += "\n";
     }
+    md += "\n";
+  }
+  if (!geotiffs.empty()) {
+    md += "## Heat maps as GeoTIFFs\n\nOn each patch's georeference in the mosaic's CRS (float32 probabilities; open them in QGIS over the mosaic):\n\n";
+    for (const auto& g : geotiffs) md += "- [geotiff/" + g + "](geotiff/" + g + ")\n";
     md += "\n";
   }
   writeFileAtomic(out.tempPath() / "report.md", md, false, "eval");

@@ -242,16 +242,27 @@ void RobotCarDataset::attach(const std::uint8_t* shared, std::size_t bytes) {
   a_->poses = reinterpret_cast<const data::PatchSampler::MapPose*>(shared + h.poses_off);
 }
 
+data::PatchGeometry RobotCarDataset::geometry(std::size_t index, std::uint64_t epoch) const {
+  if (!a_) throw Error("loader", "RobotCar: geometry() before attach()");
+  if (index >= size()) throw Error("loader", "RobotCar: sample " + std::to_string(index) + " is outside the dataset");
+  const bool orient = o_.sampler.mode == data::SampleMode::kOrientations;
+  const std::size_t pose = orient ? index / 16 : index;
+  const std::size_t key = static_cast<std::size_t>(epoch) * poses_.size() + pose;
+  return a_->sampler->geometries(a_->poses[pose], key)[orient ? index % 16 : 0];
+}
+
+const geo::RasterReader& RobotCarDataset::map() const {
+  if (!a_) throw Error("loader", "RobotCar: map() before attach()");
+  return *a_->map;
+}
+
 void RobotCarDataset::sample(const SampleContext& ctx, const SampleOut& out) {
   if (!a_) throw Error("loader", "RobotCar: sample() before attach()");
   const bool orient = o_.sampler.mode == data::SampleMode::kOrientations;
-  const std::size_t pose = orient ? ctx.index / 16 : ctx.index;
-  const data::Pose& p = poses_[pose];
+  const data::Pose& p = poses_[orient ? ctx.index / 16 : ctx.index];
   // Train-mode offsets are keyed by (sampler seed, epoch * poses + pose): epoch 0 is exactly
   // cvml-sample --mode train with the same seed; each later epoch draws new offsets.
-  const std::size_t key = static_cast<std::size_t>(ctx.epoch) * poses_.size() + pose;
-  const auto geoms = a_->sampler->geometries(a_->poses[pose], key);
-  const data::PatchGeometry& g = geoms[orient ? ctx.index % 16 : 0];
+  const data::PatchGeometry g = geometry(ctx.index, ctx.epoch);
   const int S = o_.sampler.patch_size;
   auto& sat = scratch(0, static_cast<std::size_t>(S) * S * 3);
   const std::size_t invalid = a_->sampler->warp(g, sat.data());

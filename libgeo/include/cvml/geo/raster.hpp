@@ -34,6 +34,13 @@ struct GeoTiffOptions {
   int deflate_level = 6;              // own_deflate: libdeflate level, 1..12
 };
 
+// One band of float32 values (row-major, width * height) as a DEFLATE GeoTIFF on `world_from_pixel`
+// (any affine, rotated ones included) in `crs`, written atomically; `description` names the band.
+// For rasters that are not imagery: cvml-eval's heat maps.
+void writeFloatGeoTiff(const std::filesystem::path& path, int width, int height, const float* values,
+                       const GeoTransform& world_from_pixel, const Crs& crs, const std::string& description,
+                       bool overwrite, const std::string& component);
+
 class GeoTiffWriter {
  public:
   // bands: 1, 3 or 4. BigTIFF is chosen when the uncompressed size could exceed 4 GB.

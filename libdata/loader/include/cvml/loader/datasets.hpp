@@ -95,6 +95,10 @@ class RobotCarDataset : public Dataset {
   void attach(const std::uint8_t* shared, std::size_t bytes) override;
   void sample(const SampleContext& ctx, const SampleOut& out) override;
   const std::vector<data::Pose>& poses() const { return poses_; }
+  // The patch geometry of a sample (epoch as in SampleContext) and the mosaic it is cut from; both
+  // need this process to be attached (a loader with workers = 0, or inside a worker).
+  data::PatchGeometry geometry(std::size_t index, std::uint64_t epoch) const;
+  const geo::RasterReader& map() const;
 
  private:
   RobotCarDatasetOptions o_;
