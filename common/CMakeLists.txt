@@ -6,6 +6,7 @@ cvml_library(common common SOURCES
   src/log.cpp
   src/progress.cpp
   src/prng.cpp
+  src/temporaries.cpp
   src/text.cpp)
 target_link_libraries(cvml_common PUBLIC spdlog::spdlog nlohmann_json::nlohmann_json
                                   PRIVATE OpenSSL::Crypto)

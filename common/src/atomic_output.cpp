@@ -9,6 +9,7 @@
 #include <system_error>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/temporaries.hpp"
 
 namespace fs = std::filesystem;
 
@@ -38,6 +39,9 @@ void checkOutputPath(const fs::path& target, bool overwrite, std::string_view co
   if (fs::exists(status)) {
     if (fs::is_directory(status))
       throw Error(component, "output " + target.string() + ": is a folder");
+    if (!fs::is_regular_file(status))
+      throw Error(component, "output " + target.string() +
+                                 ": is not a regular file (a device, FIFO or socket); refusing to replace it");
     if (!overwrite)
       throw Error(component,
                   "output " + target.string() + ": already exists (use --overwrite to replace it)");
@@ -45,7 +49,7 @@ void checkOutputPath(const fs::path& target, bool overwrite, std::string_view co
   const fs::path parent = parentOf(target);
   if (!fs::is_directory(parent, ec))
     throw Error(component, "output " + target.string() + ": folder " + parent.string() +
-                               " does not exist");
+                               (fs::exists(parent, ec) ? " is not a folder" : " does not exist"));
   if (::access(parent.c_str(), W_OK | X_OK) != 0)
     throw Error(component, "output " + target.string() + ": folder " + parent.string() +
                                " is not writable");
@@ -54,20 +58,24 @@ void checkOutputPath(const fs::path& target, bool overwrite, std::string_view co
 AtomicOutput::AtomicOutput(fs::path target, bool overwrite, std::string component)
     : target_(std::move(target)), component_(std::move(component)), overwrite_(overwrite) {
   checkOutputPath(target_, overwrite_, component_);
+  temporaries::removeStale(target_);
   static std::atomic<unsigned> counter{0};
-  const std::string name = "." + target_.filename().string() + ".cvml-tmp-" +
-                           std::to_string(::getpid()) + "-" + std::to_string(counter++) +
-                           target_.extension().string();
+  const std::string name = "." + target_.filename().string() + ".cvml-tmp-" + temporaries::processTag() + "-" +
+                           std::to_string(counter++) + target_.extension().string();
   temp_ = parentOf(target_) / name;
+  registration_ = temporaries::registerPath(temp_, false);
 }
 
 AtomicOutput::~AtomicOutput() {
   if (!committed_) abandon();
+  temporaries::unregister(registration_);
 }
 
 void AtomicOutput::abandon() noexcept {
   std::error_code ec;
   fs::remove(temp_, ec);
+  temporaries::unregister(registration_);
+  registration_ = -1;
 }
 
 void AtomicOutput::commit() {
@@ -84,6 +92,8 @@ void AtomicOutput::commit() {
     throw Error(component_, "output " + target_.string() + ": cannot rename temporary: " +
                                 errnoText());
   committed_ = true;
+  temporaries::unregister(registration_);
+  registration_ = -1;
   fsyncPath(parentOf(target_), true);
 }
 

@@ -103,7 +103,7 @@ void RobotCarSplitOptions::check() const {
 
 json runRobotCarSplit(const RobotCarSplitOptions& o) {
   o.check();
-  AtomicDirectory out_dir(o.output, o.overwrite, "split");
+  AtomicDirectory out_dir(o.output, o.overwrite, "split", "manifest.json");
   const fs::path tmp = out_dir.tempPath();
   struct ListOut {
     std::string list, lookup;

@@ -261,7 +261,7 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
   o.check();
   const fs::path absolute_root = fs::absolute(o.root).lexically_normal();
 
-  AtomicDirectory out_dir(o.output, o.overwrite, "split");  // fails early on a bad -o
+  AtomicDirectory out_dir(o.output, o.overwrite, "split", "manifest.json");  // fails early on a bad -o
 
   json inputs = json::array(), outputs = json::array(), geometry = json::object();
   std::vector<std::string> warnings;

@@ -9,7 +9,11 @@
 #include <fstream>
 #include <thread>
 
+#include <sys/stat.h>
+
+#include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
+#include "cvml/common/temporaries.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 
@@ -95,4 +99,110 @@ TEST_CASE("a writer killed mid-way leaves no partial file at the target name", "
   CHECK(saw_temp);
   CHECK(WIFSIGNALED(status));
   CHECK_FALSE(fs::exists("big.dat"));
+}
+
+namespace {
+// A child that writes into an atomic file and an atomic folder forever; the parent kills it.
+pid_t startWriter() {
+  const pid_t child = ::fork();
+  if (child == 0) {
+    cvml::temporaries::installSignalCleanup();
+    try {
+      cvml::AtomicDirectory d("tree", false, "test");
+      fs::create_directories(d.tempPath() / "a" / "b");
+      for (int i = 0; i < 50; ++i) std::ofstream(d.tempPath() / "a" / "b" / std::to_string(i)) << i;
+      std::ofstream(d.tempPath() / "top.txt") << "x";
+      cvml::AtomicFile f("big.dat", false, "test");
+      const std::string chunk(1 << 16, 'x');
+      for (;;) f.write(chunk);
+    } catch (...) {
+    }
+    ::_exit(0);
+  }
+  return child;
+}
+
+std::vector<std::string> temporariesHere() {
+  std::vector<std::string> out;
+  for (auto& e : fs::directory_iterator("."))
+    if (e.path().filename().string().find(".cvml-") != std::string::npos) out.push_back(e.path().filename().string());
+  return out;
+}
+
+bool waitForTemporaries() {
+  for (int i = 0; i < 500; ++i) {
+    for (auto& e : fs::directory_iterator("."))
+      if (e.path().filename().string().find("big.dat.cvml-tmp") != std::string::npos && fs::file_size(e.path()) > (1 << 20))
+        return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return false;
+}
+}  // namespace
+
+TEST_CASE("SIGINT and SIGTERM remove the temporaries of unfinished outputs", "[atomic]") {
+  for (int sig : {SIGINT, SIGTERM}) {
+    const pid_t child = startWriter();
+    REQUIRE(child > 0);
+    REQUIRE(waitForTemporaries());
+    CHECK(temporariesHere().size() == 2);  // the folder and the file
+    ::kill(child, sig);
+    int status = 0;
+    ::waitpid(child, &status, 0);
+    CHECK(WIFSIGNALED(status));
+    CHECK(WTERMSIG(status) == sig);  // it still dies by the signal
+    INFO("signal " << sig);
+    CHECK(temporariesHere().empty());
+    CHECK_FALSE(fs::exists("big.dat"));
+    CHECK_FALSE(fs::exists("tree"));
+  }
+}
+
+TEST_CASE("after a SIGKILL the next output to the same name removes the stale temporaries", "[atomic]") {
+  const pid_t child = startWriter();
+  REQUIRE(child > 0);
+  REQUIRE(waitForTemporaries());
+  ::kill(child, SIGKILL);
+  int status = 0;
+  ::waitpid(child, &status, 0);
+  REQUIRE(temporariesHere().size() == 2);  // SIGKILL cannot be caught
+  // A temporary of a LIVE process (this one, and a made-up one of pid 1 with its real start time)
+  // is kept; one of pid 1 with another start time is the stale leftover of a reused pid.
+  std::ofstream(".big.dat.cvml-tmp-" + cvml::temporaries::processTag() + "-99.dat") << "mine";
+  CHECK(cvml::temporaries::ownerAlive(cvml::temporaries::processTag()));
+  CHECK_FALSE(cvml::temporaries::ownerAlive("1-1"));
+  CHECK_FALSE(cvml::temporaries::ownerAlive("999999999"));
+  std::ofstream(".big.dat.cvml-tmp-1-1-0.dat") << "reused pid";
+  {
+    cvml::AtomicFile f("big.dat", false, "test");
+    f.write("done");
+    f.commit();
+  }
+  cvml::AtomicDirectory d("tree", false, "test");
+  d.commit();
+  const auto left = temporariesHere();
+  REQUIRE(left.size() == 1);
+  CHECK(left[0] == ".big.dat.cvml-tmp-" + cvml::temporaries::processTag() + "-99.dat");
+  CHECK(cvml::readFile("big.dat", "test") == "done");
+}
+
+TEST_CASE("--overwrite replaces only a regular file, and a marked folder only when it holds its marker", "[atomic]") {
+  REQUIRE(::mkfifo("fifo", 0644) == 0);
+  CHECK_THROWS_WITH(cvml::checkOutputPath("fifo", true, "stitch"),
+                    "stitch: output fifo: is not a regular file (a device, FIFO or socket); refusing to replace it");
+  CHECK_THROWS_WITH(cvml::checkOutputPath("/dev/null", true, "stitch"),
+                    "stitch: output /dev/null: is not a regular file (a device, FIFO or socket); refusing to replace it");
+  std::ofstream("plain") << "x";
+  CHECK_THROWS_WITH(cvml::checkOutputPath("plain/out.tif", true, "stitch"),
+                    "stitch: output plain/out.tif: folder plain is not a folder");
+  fs::create_directories("photos");
+  std::ofstream("photos/holiday.jpg") << "precious";
+  CHECK_THROWS_WITH(cvml::AtomicDirectory("photos", true, "split", "manifest.json"),
+                    "split: output photos: exists and holds no manifest.json, so it is not an output of this tool; "
+                    "refusing to replace it");
+  CHECK(fs::exists("photos/holiday.jpg"));
+  std::ofstream("photos/manifest.json") << "{}";
+  cvml::AtomicDirectory ok("photos", true, "split", "manifest.json");
+  ok.commit();
+  CHECK_FALSE(fs::exists("photos/holiday.jpg"));
 }

@@ -250,3 +250,20 @@ TEST_CASE("cvml-train: early stop ends the run once validation stops improving")
   CHECK(val[0] == val[1]);
   CHECK_THAT(readFile("es/log.txt", "test"), Catch::Contains("early stop after 1 epochs"));
 }
+
+TEST_CASE("cvml-train: a time limit ends the run early with validated weights") {
+  // 50 epochs of 6 steps would take minutes; a 1 s budget ends the first epoch after a step or
+  // two, which is still validated and saved.
+  writeConfig("run.toml", 50, "time_limit_s = 1\n");
+  const auto r = test::runCommand(trainCmd("--config run.toml -o tl"));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const auto val = column("tl/metrics_epochs.csv", "val_mean_m");
+  CHECK(val.size() == 1);
+  const auto steps = column("tl/metrics_epochs.csv", "steps");
+  CHECK(steps.at(0) >= 1);
+  CHECK(steps.at(0) < 6);
+  CHECK(fs::is_regular_file("tl/best_weights.pt"));
+  CHECK(fs::is_regular_file("tl/last_weights.pt"));
+  CHECK_THAT(readFile("tl/log.txt", "test"), Catch::Contains("the time limit of 1 s is reached"));
+}

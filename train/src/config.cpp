@@ -1,5 +1,6 @@
 #include "cvml/train/config.hpp"
 
+#include <cmath>
 #include <toml++/toml.h>
 
 #include <set>
@@ -137,6 +138,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "val_batches", c.train.val_batches);
   b.bind("train", "early_stop", c.train.early_stop);
   b.bind("train", "checkpoint_every", c.train.checkpoint_every);
+  b.bind("train", "time_limit_s", c.train.time_limit_s);
   b.bind("train", "threads", c.train.threads);
   b.bind("train", "device", c.train.device);
   b.rejectUnknown();
@@ -174,6 +176,7 @@ void TrainConfig::check() const {
       train.threads < 0)
     bad("train.steps_per_epoch, val_batches, early_stop, checkpoint_every and threads must be >= 0");
   if (train.device != "cpu" && train.device != "cuda") bad("train.device must be cpu or cuda");
+  if (!(train.time_limit_s >= 0) || !std::isfinite(train.time_limit_s)) bad("train.time_limit_s must be >= 0");
 }
 
 std::string TrainConfig::toToml() const {
@@ -211,6 +214,7 @@ std::string TrainConfig::toToml() const {
                             {"val_batches", train.val_batches},
                             {"early_stop", train.early_stop},
                             {"checkpoint_every", train.checkpoint_every},
+                            {"time_limit_s", train.time_limit_s},
                             {"threads", train.threads},
                             {"device", train.device}}}};
   std::ostringstream out;

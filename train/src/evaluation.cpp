@@ -522,7 +522,7 @@ EvalSummary runEvaluation(const EvalOptions& o) {
     }
   }
 
-  AtomicDirectory out(o.output, o.overwrite, "eval");
+  AtomicDirectory out(o.output, o.overwrite, "eval", "report.md");
   const fs::path fig_dir = out.tempPath() / "figures";
   fs::create_directories(fig_dir);
   Table table;

@@ -234,7 +234,9 @@ TrainResult runTraining(const TrainOptions& opt) {
   const std::size_t per_epoch = c.train.steps_per_epoch > 0
                                     ? std::min<std::size_t>(train_loader.batchesPerEpoch(), c.train.steps_per_epoch)
                                     : train_loader.batchesPerEpoch();
-  for (std::int64_t epoch = state.epoch; epoch < c.train.epochs; ++epoch) {
+  const auto t_session = Clock::now();
+  bool out_of_time = false;
+  for (std::int64_t epoch = state.epoch; epoch < c.train.epochs && !out_of_time; ++epoch) {
     const auto t_epoch = Clock::now();
     train_loader.start({static_cast<std::uint64_t>(epoch), static_cast<std::uint64_t>(state.batch)});
     model->train();
@@ -292,6 +294,10 @@ TrainResult runTraining(const TrainOptions& opt) {
         progress.finish();
         throw Error("train", std::string("interrupted by ") + (g_stop_signal == SIGINT ? "SIGINT" : "SIGTERM") +
                                  " at step " + std::to_string(state.step) + "; continue with --resume");
+      }
+      if (c.train.time_limit_s > 0 && since(t_session) >= c.train.time_limit_s) {
+        out_of_time = true;
+        break;
       }
     }
     progress.finish();
@@ -361,6 +367,9 @@ TrainResult runTraining(const TrainOptions& opt) {
     state.batch = 0;
     steps_csv.flush();
     saveCheckpoint(ckpt_path, *model, adam, state);
+    if (out_of_time)
+      out.info("train: the time limit of {} s is reached after {} steps (epoch {} ended early)", c.train.time_limit_s,
+               state.step, epoch);
     if (c.train.early_stop > 0 && state.bad_epochs >= c.train.early_stop) {
       out.info("train: early stop after {} epochs without a better validation error", state.bad_epochs);
       break;

@@ -870,7 +870,7 @@ void SynthOptions::check() const {
 
 SynthSummary writeSynthDataset(const SynthOptions& options) {
   options.check();
-  AtomicDirectory out(options.output, options.overwrite, "synth");
+  AtomicDirectory out(options.output, options.overwrite, "synth", "manifest.json");
   Writer writer(options, out.tempPath());
   SynthSummary summary = writer.run();
   // Manifest: options and the sha256 of every file (sorted paths).

@@ -1,5 +1,7 @@
 #include "cvml/tools/cli.hpp"
 
+#include "cvml/common/temporaries.hpp"
+
 #include <cstdio>
 #include <exception>
 #include <thread>
@@ -52,6 +54,8 @@ int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& o,
   else if (o.progress == "bar") mode = ProgressMode::kBar;
   else if (o.progress == "lines") mode = ProgressMode::kLines;
   setDefaultProgressMode(mode);
+  // Ctrl-C / kill: the temporaries of unfinished outputs go with the process.
+  temporaries::installSignalCleanup();
   try {
     body();
     return 0;

@@ -4,8 +4,9 @@
 // The data is written to a temporary file beside the target (same folder, so the final rename is
 // atomic on POSIX file systems), flushed and fsync'ed, then renamed over the target, and the
 // folder is fsync'ed. If anything fails before commit() -- an exception, an early return -- the
-// destructor removes the temporary file. A process killed mid-way can leave a hidden temporary
-// (".<name>.cvml-tmp-<pid>-<n><ext>"), never a partial file under the target's name.
+// destructor removes the temporary file, and so does SIGINT/SIGTERM (temporaries.hpp). A process
+// killed with SIGKILL can leave a hidden temporary (".<name>.cvml-tmp-<pid>-<start>-<n><ext>"),
+// never a partial file under the target's name; the next output to that name removes it.
 
 #include <cstddef>
 #include <cstdio>
@@ -16,7 +17,8 @@
 namespace cvml {
 
 // Fails (cvml::Error from `component`) unless `target` may be written: it must not exist unless
-// `overwrite`, must not be a folder, and its parent folder must exist and be writable. Call this
+// `overwrite`, must be a regular file if it exists (never a folder, device, FIFO or socket), and
+// its parent folder must exist and be writable. Call this
 // before doing any long work so a bad -o fails at once.
 void checkOutputPath(const std::filesystem::path& target, bool overwrite,
                      std::string_view component);
@@ -46,6 +48,7 @@ class AtomicOutput {
   std::string component_;
   bool overwrite_;
   bool committed_ = false;
+  int registration_ = -1;  // temporaries::registerPath
 };
 
 // A binary file written through stdio, atomically.

@@ -20,6 +20,9 @@
 //   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   early_stop = 0 (epochs
 //   without improvement of the validation mean error; 0 = off)   checkpoint_every = 0 (steps; 0 =
 //   at each epoch's end only)   threads = 0 (0 = all cores)   device = "cpu" (cpu | cuda)
+//   time_limit_s = 0 (training seconds of this session, 0 = none: when reached, the epoch ends
+//   early -- validation, weights, a checkpoint at the next epoch -- and training stops; what the
+//   learning benchmark uses to give the network and CVR the same budget)
 
 #include <cstdint>
 #include <filesystem>
@@ -52,6 +55,7 @@ struct TrainConfig {
     double lr = 1e-5, beta = 1e4, temperature = 0.1;
     std::uint64_t seed = 42;
     int steps_per_epoch = 0, val_batches = 0, early_stop = 0, checkpoint_every = 0, threads = 0;
+    double time_limit_s = 0;
     std::string device = "cpu";
   } train;
 
