@@ -1,5 +1,6 @@
 // cvml-stitch: the tiles and their georeference (embedded, world file, --index, --pattern).
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <map>
 #include <optional>
@@ -7,6 +8,7 @@
 #include <set>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/log.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/geo/crs.hpp"
 #include "cvml/geo/gdal_support.hpp"
@@ -198,6 +200,44 @@ void StitchOptions::check() const {
     if (!file->empty() && !fs::is_regular_file(*file)) throw Error("stitch", std::string(flag) + " " + file->string() + ": no such file");
 }
 
+// The world file GDAL would read beside an image (".pgw" / ".pngw" / ".wld", any case), or "".
+fs::path worldFileOf(const fs::path& image) {
+  std::string ext = image.extension().string();
+  if (ext.size() < 2) return {};
+  ext = ext.substr(1);
+  const std::string short_ext = std::string(1, ext.front()) + ext.back() + "w";
+  for (const std::string& e : {short_ext, ext + "w", std::string("wld")})
+    for (const bool upper : {false, true}) {
+      std::string x = e;
+      if (upper)
+        for (char& ch : x) ch = static_cast<char>(std::toupper(static_cast<unsigned char>(ch)));
+      fs::path p = image;
+      p.replace_extension("." + x);
+      if (fs::is_regular_file(p)) return p;
+    }
+  return {};
+}
+
+// A world file read strictly (GDAL reads a word as 0 and goes on): six lines, each one finite
+// number (A, D, B, E, C, F), pixel sizes A and E not zero. Throws naming file:line.
+void checkWorldFile(const fs::path& wf) {
+  const auto lines = readLines(wf, "stitch");
+  std::vector<double> v;
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    const auto t = trim(lines[i]);
+    if (t.empty()) continue;
+    double x = 0;
+    if (!tryParseDouble(t, x))
+      throw Error("stitch", where(wf, i + 1) + ": '" + std::string(t) + "' is not a number (a world file has six)");
+    if (!std::isfinite(x)) throw Error("stitch", where(wf, i + 1) + ": '" + std::string(t) + "' is not a finite number");
+    v.push_back(x);
+  }
+  if (v.size() != 6)
+    throw Error("stitch", wf.string() + ": " + std::to_string(v.size()) + " values; a world file has six (A D B E C F)");
+  if (v[0] == 0 || v[3] == 0)
+    throw Error("stitch", wf.string() + ": a pixel size (line 1 or 4) is zero");
+}
+
 std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::string>* skipped) {
   initGdal();
   std::vector<fs::path> files;
@@ -230,10 +270,27 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
     clearGdalError();
     f.ds = static_cast<GDALDataset*>(GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
     if (!f.ds) {
-      const std::string msg = "tile " + t.name + ": cannot read (" + lastGdalError() + ")";
+      const std::string why = lastGdalError();
+      std::error_code ec;
+      const auto bytes = fs::file_size(path, ec);
+      const std::string msg = "tile " + t.name + ": cannot read" +
+                              (!why.empty() ? " (" + why + ")"
+                               : !ec && bytes == 0 ? ": the file is empty (0 bytes)"
+                                                   : ": not a raster GDAL can read");
       if (!o.skip_bad) throw Error("stitch", msg);
       skipped->push_back(msg);
+      log::warn("stitch: {} (skipped)", msg);
       continue;
+    }
+    if (const fs::path wf = worldFileOf(path); !wf.empty()) {
+      try {
+        checkWorldFile(wf);
+      } catch (const Error& e) {
+        if (!o.skip_bad) throw;
+        skipped->push_back(e.what());
+        log::warn("{} (skipped)", e.what());
+        continue;
+      }
     }
     const int w = f.ds->GetRasterXSize(), h = f.ds->GetRasterYSize();
     std::array<double, 6> g{};

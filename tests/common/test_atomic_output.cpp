@@ -186,7 +186,7 @@ TEST_CASE("after a SIGKILL the next output to the same name removes the stale te
   CHECK(cvml::readFile("big.dat", "test") == "done");
 }
 
-TEST_CASE("--overwrite replaces only a regular file, and a marked folder only when it holds its marker", "[atomic]") {
+TEST_CASE("overwrite replaces only a regular file, and a marked folder only when it holds its marker", "[atomic]") {
   REQUIRE(::mkfifo("fifo", 0644) == 0);
   CHECK_THROWS_WITH(cvml::checkOutputPath("fifo", true, "stitch"),
                     "stitch: output fifo: is not a regular file (a device, FIFO or socket); refusing to replace it");

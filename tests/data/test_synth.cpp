@@ -288,3 +288,39 @@ TEST_CASE("the RobotCar tree parses like the real lists, yaw follows the directi
   std::sort(err.begin(), err.end());
   CHECK(err[err.size() / 2] <= 2.0);
 }
+
+TEST_CASE("cvml-synth --vigor-panoramas and --vigor-area: a learning-sized city with the same rules", "[synth]") {
+  const std::string tool = (test::toolsDir() / "cvml-synth").string();
+  const auto r = test::runCommand(tool + " -o learn --parts vigor --vigor-cities Seattle --vigor-panoramas 300 "
+                                         "--vigor-area 300 --panorama-width 64 --point-sampling --threads 2 --quiet");
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const data::VigorCity& city = *data::findVigorCity("Seattle");
+  const auto lines = data::readVigorSplitFile("learn/vigor/splits/Seattle/pano_label_balanced.txt");
+  CHECK(lines.size() == 300);
+  const auto sats = data::readVigorSatelliteList("learn/vigor/splits/Seattle/satellite_list.txt");
+  // 300 m square, images every 36.48 m (the grid of 640 px at 0.114 m/px): at most 8 x 8 images.
+  CHECK(sats.size() <= 64);
+  CHECK(lines.size() > 4 * sats.size());  // several panoramas per satellite image
+  std::set<std::string> names;
+  const double limit = data::vigorPositiveLimitPx(city.metres_per_pixel);
+  for (const auto& l : lines) {
+    names.insert(l.panorama);
+    CHECK(std::max(std::abs(l.pairs[0].r), std::abs(l.pairs[0].c)) <= limit);
+    const auto pano = data::parseVigorPanoName(l.panorama);
+    REQUIRE(pano);
+    for (const auto& p : l.pairs) {
+      const auto implied = data::offsetFromNames(pano->position, *data::parseVigorSatelliteName(p.satellite),
+                                                 city.metres_per_pixel);
+      CHECK(std::hypot(implied.r - p.r, implied.c - p.c) <= 1.0);
+    }
+  }
+  CHECK(names.size() == 300);
+  CHECK(readLines("learn/vigor/splits/Seattle/same_area_balanced_train.txt", "test").size() == 150);
+  const cv::Mat img = cv::imread(("learn/vigor/Seattle/panorama/" + lines[0].panorama));
+  CHECK(img.cols == 64);
+  // Areas outside the supported range are refused.
+  const auto bad = test::runCommand(tool + " -o x --parts vigor --vigor-area 100 --quiet");
+  CHECK(bad.exit_code == 1);
+  CHECK_THAT(bad.err, Catch::Contains("--vigor-area must be in [150, 20000] m"));
+}

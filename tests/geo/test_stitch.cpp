@@ -770,3 +770,56 @@ TEST_CASE("static-map names and the truth index give the same mosaic, and a COG 
   CHECK(info.out.find("Overviews:") != std::string::npos);
   CHECK_FALSE(fs::exists("cog.tif.cvml-gtiff.tif"));
 }
+
+TEST_CASE("cvml-stitch reads world files strictly and says what is wrong with a tile", "[stitch]") {
+  const std::string tool = (test::toolsDir() / "cvml-stitch").string();
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tif", 2, 40, [](int) { return 0; });
+  // The same tiles as PNG + world file (+ .prj), as the seed's downloads are.
+  fs::create_directories("png");
+  for (const char* t : {"tile_0_0", "tile_0_1", "tile_1_0", "tile_1_1"})
+    REQUIRE(runCommand(std::string("gdal_translate -q -of PNG -co WORLDFILE=YES tif/") + t + ".tif png/" + t + ".png")
+                .exit_code == 0);
+  for (const auto& e : fs::directory_iterator("png"))
+    if (e.path().extension() == ".xml") fs::remove(e.path());
+  auto r = runCommand(tool + " png -o good.tif --src-crs EPSG:3857 --quiet");
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  const std::string wld = readFile("png/tile_1_1.wld", "t");
+  const auto lines = readLines("png/tile_1_1.wld", "t");
+  REQUIRE(lines.size() == 6);
+  struct Case {
+    std::string content, message;
+  };
+  const std::vector<Case> cases = {
+      {lines[0] + "\n" + lines[1] + "\nseventy\n" + lines[3] + "\n" + lines[4] + "\n" + lines[5] + "\n",
+       "png/tile_1_1.wld:3: 'seventy' is not a number (a world file has six)"},
+      {lines[0] + "\n" + lines[1] + "\n" + lines[2] + "\n", "png/tile_1_1.wld: 3 values; a world file has six (A D B E C F)"},
+      {"nan\n" + lines[1] + "\n" + lines[2] + "\n" + lines[3] + "\n" + lines[4] + "\n" + lines[5] + "\n",
+       "png/tile_1_1.wld:1: 'nan' is not a number"},
+      {"0\n" + lines[1] + "\n" + lines[2] + "\n" + lines[3] + "\n" + lines[4] + "\n" + lines[5] + "\n",
+       "png/tile_1_1.wld: a pixel size (line 1 or 4) is zero"},
+  };
+  for (const auto& c : cases) {
+    std::ofstream("png/tile_1_1.wld", std::ios::trunc) << c.content;
+    r = runCommand(tool + " png -o bad.tif --src-crs EPSG:3857");
+    INFO(c.content);
+    CHECK(r.exit_code == 1);
+    CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+    CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: " + c.message));
+    CHECK_FALSE(fs::exists("bad.tif"));
+  }
+  // --skip-bad goes on without that tile and says so on stderr.
+  r = runCommand(tool + " png -o skipped.tif --src-crs EPSG:3857 --skip-bad");
+  CHECK(r.exit_code == 0);
+  CHECK_THAT(r.err, Catch::Contains("png/tile_1_1.wld: a pixel size (line 1 or 4) is zero (skipped)"));
+  std::ofstream("png/tile_1_1.wld", std::ios::trunc) << wld;
+  // An empty tile file.
+  std::ofstream("png/tile_2_2.png");
+  r = runCommand(tool + " png -o bad.tif --src-crs EPSG:3857");
+  CHECK(r.exit_code == 1);
+  CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: tile tile_2_2.png: cannot read: the file is empty (0 bytes)"));
+  r = runCommand(tool + " png -o skipped2.tif --src-crs EPSG:3857 --skip-bad");
+  CHECK(r.exit_code == 0);
+  CHECK_THAT(r.err, Catch::Contains("tile tile_2_2.png: cannot read: the file is empty (0 bytes) (skipped)"));
+}

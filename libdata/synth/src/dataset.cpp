@@ -718,6 +718,11 @@ class Writer {
         pano.pairs[k] = data::offsetFromNames(pano.ll, st.ll, mpp);
         pano.pairs[k].satellite = st.name;
       }
+      // The split files hold whole pixels: a positive whose rounded offset leaves the central
+      // quarter (by < 0.5 px, at a grid-cell border) is not a positive; draw another panorama.
+      const double limit = data::vigorPositiveLimitPx(mpp);
+      if (ok && std::max(std::fabs(std::round(pano.pairs[0].r)), std::fabs(std::round(pano.pairs[0].c))) > limit)
+        ok = false;
       if (ok) panos.push_back(pano);
     }
     if (o_.vigor_panoramas > 0 && static_cast<int>(panos.size()) < o_.vigor_panoramas)
