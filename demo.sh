@@ -35,10 +35,10 @@ for t in cvml-synth cvml-stitch cvml-sample cvml-split cvml-train cvml-eval; do
   [ -x "$bin/$t" ] || { echo "demo: $bin/$t is missing: run 'bash setup.sh' first" >&2; exit 1; }
 done
 
-# Sizes. small: the README's demo (about 9 minutes on 2 cores); tiny: the pipeline's smallest run.
+# Sizes. small: the README's demo (about 6 minutes on 2 cores); tiny: the pipeline's smallest run.
 case "$size" in
-  small) panos=2400 area=700 epochs=6 val_batches=0 ckpt=50 eval_max=400 minutes=9 ;;
-  tiny)  panos=160  area=300 epochs=2 val_batches=2 ckpt=4 eval_max=32 minutes=2 ;;
+  small) epochs=60 cvr_epochs=30 ckpt=100 val_batches=0 eval_max=0 orient_max=0 minutes=6 ;;
+  tiny)  epochs=2  cvr_epochs=1  ckpt=4   val_batches=2 eval_max=16 orient_max=4 minutes=2 ;;
   *) echo "demo: --size must be small or tiny" >&2; exit 2 ;;
 esac
 mkdir -p "$out/.stages"
@@ -116,8 +116,7 @@ train_stage() {
 
 synth="$out/synth"
 stage synth "$synth" -- \
-  "$bin/cvml-synth" -o "$synth" --size small --seed 1 --misregister 2 --threads "$threads" --overwrite \
-  --vigor-cities NewYork --vigor-panoramas "$panos" --vigor-area "$area" --panorama-width 256 --point-sampling
+  "$bin/cvml-synth" -o "$synth" --size small --seed 1 --misregister 2 --threads "$threads" --overwrite
 
 stage stitch "$out/oxford.tif" "$synth" -- \
   "$bin/cvml-stitch" "$synth/tiles/utm-en" --pattern utm-en --src-crs EPSG:32630 --zoom 20 --register \
@@ -128,7 +127,8 @@ stage sample "$out/patches" "$synth" -- \
   --resize 512 -o "$out/patches" --threads "$threads" --overwrite
 
 stage split-vigor "$out/vigor_splits" "$synth" -- \
-  "$bin/cvml-split" vigor --root "$synth/vigor" --cities NewYork --check-images -o "$out/vigor_splits" --overwrite
+  "$bin/cvml-split" vigor --root "$synth/vigor" --check-images --samples all -o "$out/vigor_splits" --overwrite
+"$bin/cvml-split" verify "$out/vigor_splits/manifest.json"
 
 dates=($(ls "$synth/robotcar/traversals" | sed 's/\.csv$//' | sort))
 stage split-robotcar "$out/robotcar_lists" "$synth" -- \
@@ -140,29 +140,34 @@ stage split-excerpt "$out/vigor_excerpt_splits" tests/data/vigor -- \
   "$bin/cvml-split" vigor --root tests/data/vigor --cities NewYork,Seattle,Chicago --compat seed \
   -o "$out/vigor_excerpt_splits" --overwrite
 
-splits="$out/vigor_splits/same_area"
-data_sets=(--set "data.root=\"$synth/vigor\"" --set "data.train=\"$splits/train.txt\""
-           --set "data.val=\"$splits/val.txt\"" --set "train.epochs=$epochs" --set "train.val_batches=$val_batches" --set "train.checkpoint_every=$ckpt")
-train_stage train "$out/run" train/configs/demo_vigor.toml "$out/vigor_splits" -- "${data_sets[@]}"
-train_stage train-cvr "$out/run_cvr" train/configs/demo_vigor.toml "$out/vigor_splits" -- "${data_sets[@]}" \
-  --set 'model.arch="cvr"'
+# Training: the paper's network and the CVR baseline on the RobotCar traversals, patches cut
+# online from the stitched mosaic.
+data_sets=(--set "data.root=\"$synth/robotcar\"" --set "data.map=\"$out/oxford.tif\"" --set "train.val_batches=$val_batches"
+           --set "train.checkpoint_every=$ckpt")
+train_stage train "$out/run" train/configs/demo_robotcar.toml "$out/oxford.tif" "$synth" -- "${data_sets[@]}" \
+  --set "train.epochs=$epochs"
+train_stage train-cvr "$out/run_cvr" train/configs/demo_robotcar.toml "$out/oxford.tif" "$synth" -- "${data_sets[@]}" \
+  --set 'model.arch="cvr"' --set "train.epochs=$cvr_epochs"
 
-stage eval "$out/report" "$out/run/last_weights.pt" "$out/run_cvr/last_weights.pt" "$out/vigor_splits" -- \
-  "$bin/cvml-eval" "$out/run" --cvr "$out/run_cvr" --split "$splits/test.txt" --max-samples "$eval_max" \
-  --orientation --threads "$threads" -o "$out/report" --overwrite
+stage eval "$out/report" "$out/run/last_weights.pt" "$out/run_cvr/last_weights.pt" -- \
+  "$bin/cvml-eval" "$out/run" --cvr "$out/run_cvr" --split test1 --split test2 --split test3 --max-samples "$eval_max" \
+  --orientation --orientation-samples "$orient_max" --geotiff --threads "$threads" -o "$out/report" --overwrite
 
 echo
 echo "demo: done in $((SECONDS - t_start)) s; the report is $out/report/report.md"
-# The summary table, from the report's metrics.csv (the numbers report.md shows).
-awk -F, -v want="same_area/test" '
-  $1 == want && $2 == "positives" { v[$3 "|" $4] = $5 }
+# The summary table, from the report's metrics.csv (the numbers report.md shows): the mean over the
+# three test traversals, and the sign test on the first.
+awk -F, '
+  $1 == "splits" && $2 == "positives" { v[$3 "|" $4] = $5 }
+  $1 == "test1" && $2 == "positives" { t[$3 "|" $4] = $5 }
   END {
-    printf "\n%-12s %10s %10s %14s\n", "method", "median m", "mean m", "mean prob@GT"
+    printf "\nmean over the test traversals (the report has each, with std)\n"
+    printf "%-12s %10s %10s %14s\n", "method", "median m", "mean m", "mean prob@GT"
     n = split("ours cvr centre", m, " ")
     split("ours CVR centre-only", title, " ")
     for (i = 1; i <= n; ++i)
-      printf "%-12s %10s %10s %14s\n", title[i], v[m[i] "|median_m"], v[m[i] "|mean_m"], v[m[i] "|mean_prob_gt"]
-    printf "%-12s %10s %10s %14s\n", "uniform", "", "", v["uniform|prob_gt"]
-    printf "\nours is closer than centre-only on %s of %s test samples (one-sided sign test p = %s)\n",
-           v["ours|wins_vs_centre"], v["ours|pairs_vs_centre"], v["ours|sign_test_p"]
+      printf "%-12s %10s %10s %14s\n", title[i], v[m[i] "|median_m_mean"], v[m[i] "|mean_m_mean"], v[m[i] "|mean_prob_gt_mean"]
+    printf "%-12s %10s %10s %14s\n", "uniform", "", "", t["uniform|prob_gt"]
+    printf "\ntest1: ours is closer than centre-only on %s of %s samples (one-sided sign test p = %s)\n",
+           t["ours|wins_vs_centre"], t["ours|pairs_vs_centre"], t["ours|sign_test_p"]
   }' "$out/report/metrics.csv"

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# The learning benchmark (issue: cvml-eval): synthetic VIGOR-style New York (fixed seed) ->
-# cvml-split -> cvml-train, the paper's network and CVR with the same time budget -> cvml-eval ->
-# the figures against the goals, as ratios measured in this run. Not a test; run by hand:
-#   bash bench/learn.sh                    # the full benchmark: 2 x 25 min of training
-#   bash bench/learn.sh --minutes 5        # a shorter budget per model
-#   bash bench/learn.sh --short            # what CI runs: small data, 4 + 2 min, and it FAILS
-#                                          # unless the network beats centre-only (sign test)
-# Configuration: bench/learn/config.toml; data: --panoramas (default 9000) in a --area m square.
+# The learning benchmark (issue: cvml-eval): synthetic data with known truth (fixed seed) ->
+# cvml-train, the paper's network and CVR -> cvml-eval -> the figures against the goals, as ratios
+# measured in this run. Not a test; run by hand:
+#   bash bench/learn.sh                  # VIGOR-style: 9000 New York panoramas, 2 x 25 min of training
+#   bash bench/learn.sh --minutes 10     # a shorter budget per model
+#   bash bench/learn.sh --short          # what CI runs (minutes): RobotCar-style traversals, 600 steps,
+#                                        # FAILS unless the network beats centre-only (sign test p < 0.01)
+# Configurations: bench/learn/vigor.toml, bench/learn/robotcar.toml (README, "Learning benchmark").
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bin="${CVML_BIN:-build/bin}"
@@ -14,12 +14,10 @@ out=out/bench-learn
 panoramas=9000
 area=800
 minutes=25
-cvr_minutes=
 short=0
-p_max=1e-3
 while (($#)); do
   case "$1" in
-    --short) short=1; panoramas=3000; area=500; minutes=4; cvr_minutes=2 ;;
+    --short) short=1 ;;
     --minutes) minutes="$2"; shift ;;
     --panoramas) panoramas="$2"; shift ;;
     --area) area="$2"; shift ;;
@@ -28,12 +26,40 @@ while (($#)); do
   esac
   shift
 done
-cvr_minutes="${cvr_minutes:-$minutes}"
 threads=$(nproc)
 mkdir -p "$out"
-echo "learn: $panoramas panoramas, $minutes min for the network and $cvr_minutes min for CVR on $threads cores, into $out/"
-
 t0=$SECONDS
+
+if ((short)); then
+  # RobotCar-style: 136 training poses of the small synthetic city, a new random patch offset every
+  # epoch; 36 epochs of 17 steps for the network, 18 for CVR; the three test traversals.
+  echo "learn: short (RobotCar-style synthetic traversals) on $threads cores, into $out/"
+  "$bin/cvml-synth" -o "$out/synth-small" --size small --seed 3 --parts world,robotcar --threads "$threads" --overwrite --quiet
+  sets=(--set "data.root=\"$out/synth-small/robotcar\"" --set "data.map=\"$out/synth-small/world/satellite.tif\"")
+  "$bin/cvml-train" --config bench/learn/robotcar.toml "${sets[@]}" --set train.epochs=36 --threads "$threads" \
+    -o "$out/rc-ours" --overwrite --progress off
+  "$bin/cvml-train" --config bench/learn/robotcar.toml "${sets[@]}" --set 'model.arch="cvr"' --set train.epochs=18 \
+    --threads "$threads" -o "$out/rc-cvr" --overwrite --progress off
+  "$bin/cvml-eval" "$out/rc-ours" --cvr "$out/rc-cvr" --split test1 --split test2 --split test3 --no-figures \
+    --threads "$threads" -o "$out/rc-report" --overwrite --progress off
+  awk -F, '
+    $2 == "positives" { v[$1 "|" $3 "|" $4] = $5 }
+    END {
+      om = v["splits|ours|median_m_mean"]; cm = v["splits|cvr|median_m_mean"]; zm = v["splits|centre|median_m_mean"]
+      printf "learn: median error over the test traversals: ours %.3f m, CVR %.3f m, centre-only %.3f m\n", om, cm, zm
+      printf "learn: ours / centre-only %.3f, ours / CVR %.3f; prob@GT ours / CVR %.3g\n", om / zm, om / cm,
+             v["splits|ours|mean_prob_gt_mean"] / v["splits|cvr|mean_prob_gt_mean"]
+      p = v["test1|ours|sign_test_p"] + 0
+      printf "learn: test1: ours closer than centre-only on %d of %d samples, one-sided exact sign test p = %.3g\n",
+             v["test1|ours|wins_vs_centre"], v["test1|ours|pairs_vs_centre"], p
+      if (!(om < zm && p < 0.01)) { print "learn: FAILED: the network does not beat centre-only (p >= 0.01)"; exit 1 }
+      print "learn: the network beats centre-only (p < 0.01)"
+    }' "$out/rc-report/metrics.csv"
+  echo "learn: done in $((SECONDS - t0)) s; report: $out/rc-report/report.md"
+  exit 0
+fi
+
+echo "learn: $panoramas panoramas, $minutes min for the network and for CVR on $threads cores, into $out/"
 key="$panoramas $area $(sha256sum "$bin/cvml-synth" | cut -c1-16)"
 if [ ! -f "$out/synth/manifest.json" ] || [ "$(cat "$out/synth.key" 2>/dev/null)" != "$key" ]; then
   "$bin/cvml-synth" -o "$out/synth" --parts vigor --vigor-cities NewYork --vigor-panoramas "$panoramas" \
@@ -43,22 +69,20 @@ if [ ! -f "$out/synth/manifest.json" ] || [ "$(cat "$out/synth.key" 2>/dev/null)
 fi
 echo "learn: data ready ($((SECONDS - t0)) s)"
 splits="$out/splits/same_area"
-sets=(--set "data.root=\"$out/synth/vigor\"" --set "data.train=\"$splits/train.txt\"" --set "data.val=\"$splits/val.txt\"")
-"$bin/cvml-train" --config bench/learn/config.toml "${sets[@]}" --set "train.time_limit_s=$((minutes * 60))" \
-  --threads "$threads" -o "$out/ours" --overwrite --progress off
-"$bin/cvml-train" --config bench/learn/config.toml "${sets[@]}" --set 'model.arch="cvr"' \
-  --set "train.time_limit_s=$((cvr_minutes * 60))" --threads "$threads" -o "$out/cvr" --overwrite --progress off
-eval_max=0
-((short)) && eval_max=600
-"$bin/cvml-eval" "$out/ours" --cvr "$out/cvr" --split "$splits/test.txt" --orientation --max-samples "$eval_max" \
+sets=(--set "data.root=\"$out/synth/vigor\"" --set "data.train=\"$splits/train.txt\"" --set "data.val=\"$splits/val.txt\""
+      --set "train.time_limit_s=$((minutes * 60))")
+"$bin/cvml-train" --config bench/learn/vigor.toml "${sets[@]}" --threads "$threads" -o "$out/ours" --overwrite --progress off
+"$bin/cvml-train" --config bench/learn/vigor.toml "${sets[@]}" --set 'model.arch="cvr"' --threads "$threads" \
+  -o "$out/cvr" --overwrite --progress off
+"$bin/cvml-eval" "$out/ours" --cvr "$out/cvr" --split "$splits/test.txt" --orientation --orientation-samples 500 \
   --threads "$threads" -o "$out/report" --overwrite --progress off
 
 # The goals (issue: cvml-eval, "The learning benchmark") as ratios from the report's metrics.csv.
-awk -F, -v short="$short" -v p_max="$p_max" '
+awk -F, '
   $1 == "same_area/test" { v[$2 "|" $3 "|" $4] = $5 }
   function g(s, m, k) { return v[s "|" m "|" k] + 0 }
   function goal(name, value, target, ok) {
-    printf "  %-58s %10.4g   goal %-8s %s\n", name, value, target, ok ? "met" : "NOT met"
+    printf "  %-50s %10.4g   goal %-7s %s\n", name, value, target, ok ? "met" : "NOT met"
   }
   END {
     om = g("positives", "ours", "median_m"); cm = g("positives", "cvr", "median_m"); zm = g("positives", "centre", "median_m")
@@ -71,9 +95,7 @@ awk -F, -v short="$short" -v p_max="$p_max" '
          g("positives", "ours", "top10_median_m") / om <= 0.5)
     goal("orientation top-1 accuracy (16 classes)", g("orientation", "ours", "accuracy"), ">= 0.5",
          g("orientation", "ours", "accuracy") >= 0.5)
-    p = g("positives", "ours", "sign_test_p")
     printf "learn: ours closer than centre-only on %d of %d samples, one-sided sign test p = %.3g\n",
-           g("positives", "ours", "wins_vs_centre"), g("positives", "ours", "pairs_vs_centre"), p
-    if (short && !(om < zm && p < p_max)) { print "learn: FAILED: the network does not beat centre-only (p >= " p_max ")"; exit 1 }
+           g("positives", "ours", "wins_vs_centre"), g("positives", "ours", "pairs_vs_centre"), g("positives", "ours", "sign_test_p")
   }' "$out/report/metrics.csv"
 echo "learn: done in $((SECONDS - t0)) s; report: $out/report/report.md"

@@ -42,6 +42,8 @@ int main(int argc, char** argv) {
   app.add_flag("--no-figures", no_figures, "Tables and CSVs only (no gnuplot)");
   app.add_flag("--geotiff", o.geotiff, "RobotCar: the figure cases' heat maps as GeoTIFFs on the mosaic's georeference");
   app.add_option("--max-samples", o.max_samples, "Evaluate the first n samples of each split (0 = all)")->capture_default_str();
+  app.add_option("--orientation-samples", o.orientation_samples,
+                 "The orientation test's panoramas / poses (16 passes each; 0 = as --max-samples)")->capture_default_str();
   app.add_option("--batch-size", o.batch_size, "Samples per forward pass")->capture_default_str();
   app.add_option("--workers", o.workers, "Loader worker processes (0 = in this process)")->capture_default_str();
   app.add_option("--device", o.device, "cpu or cuda")->check(CLI::IsMember({"cpu", "cuda"}))->capture_default_str();

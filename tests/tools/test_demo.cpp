@@ -26,11 +26,12 @@ std::string demo(const fs::path& out, const std::string& extra = "") {
          fs::absolute(out).string() + "' " + extra;
 }
 
+// split|method|metric -> value of the "positives" rows.
 std::map<std::string, std::string> positives(const fs::path& metrics_csv) {
   std::map<std::string, std::string> v;
   for (const auto& l : readLines(metrics_csv, "test")) {
     const auto f = splitCsvLine(l);
-    if (f.size() == 5 && f[1] == "positives") v[f[2] + "|" + f[3]] = f[4];
+    if (f.size() == 5 && f[1] == "positives") v[f[0] + "|" + f[2] + "|" + f[3]] = f[4];
   }
   return v;
 }
@@ -46,14 +47,20 @@ TEST_CASE("demo: the tiny pipeline runs end to end, reuses its stages and resume
   REQUIRE(r.exit_code == 0);
   for (const char* p : {"synth/manifest.json", "oxford.tif", "patches/test1/manifest.csv", "vigor_splits/manifest.json",
                         "robotcar_lists", "run/last_weights.pt", "run_cvr/last_weights.pt", "report/report.md",
-                        "report/metrics.csv", "report/per_sample.csv"})
+                        "report/metrics.csv", "report/per_sample.csv", "report/figures/errors_test1.png"})
     CHECK(fs::exists(out / p));
-  // The printed summary is metrics.csv's.
+  // The printed summary is metrics.csv's: the means over the three test traversals.
   const auto v = positives(out / "report/metrics.csv");
-  CHECK_THAT(r.out, Catch::Contains("ours") && Catch::Contains(v.at("ours|median_m")) && Catch::Contains(v.at("ours|mean_m")));
-  CHECK_THAT(r.out, Catch::Contains(v.at("centre|median_m")) && Catch::Contains(v.at("cvr|median_m")));
+  for (const char* m : {"ours", "cvr", "centre"}) {
+    CHECK_THAT(r.out, Catch::Contains(v.at(std::string("splits|") + m + "|median_m_mean")));
+    CHECK_THAT(r.out, Catch::Contains(v.at(std::string("splits|") + m + "|mean_m_mean")));
+  }
+  CHECK_THAT(r.out, Catch::Contains("ours is closer than centre-only on " + v.at("test1|ours|wins_vs_centre") + " of "));
   CHECK_THAT(r.out, Catch::Contains("re-run alone: "));
-  CHECK(v.at("ours|samples") == "32");
+  for (const char* split : {"test1", "test2", "test3"}) CHECK(v.at(std::string(split) + "|ours|samples") == "16");
+  std::size_t geotiffs = 0;
+  for (const auto& e : fs::directory_iterator(out / "report/geotiff")) geotiffs += e.path().extension() == ".tif";
+  CHECK(geotiffs == 9);  // best, median, worst of 3 traversals
 
   // Unchanged inputs: every stage is reused.
   r = test::runCommand(demo(out));
@@ -98,9 +105,12 @@ TEST_CASE("demo: the tiny pipeline runs end to end, reuses its stages and resume
   CHECK_THAT(r.out, Catch::Contains("== synth: reused") && Catch::Contains("== split-vigor: reused"));
   CHECK_THAT(r.out, Catch::Contains("resuming the interrupted run from its checkpoint"));
   CHECK_THAT(r.out, Catch::Contains("== train-cvr: reused"));
-  // The resumed run has every step once: 2 epochs of 8 batches.
+  // The resumed run has every step once, as many as the uninterrupted one had.
+  const auto epochs = readLines(out / "run/metrics_epochs.csv", "test");
+  REQUIRE(epochs.size() == 3);  // header + 2 epochs
+  const std::string total = splitCsvLine(epochs.back()).at(1);
   const auto steps = readLines(out / "run/metrics_steps.csv", "test");
-  REQUIRE(steps.size() == 17);
+  CHECK(std::to_string(steps.size() - 1) == total);
   for (std::size_t i = 1; i < steps.size(); ++i) CHECK(splitCsvLine(steps[i]).at(1) == std::to_string(i));
   CHECK(fs::exists(out / "report/report.md"));
   CHECK_FALSE(fs::exists(out / ".stages/train.started"));

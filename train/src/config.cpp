@@ -117,6 +117,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("data", "ground_height", c.data.ground_height);
   b.bind("data", "storage", c.data.storage);
   b.bind("data", "normalization", c.data.normalization);
+  b.bind("data", "edge", c.data.edge);
   b.bind("data", "workers", c.data.workers);
   b.bind("data", "prefetch", c.data.prefetch);
   b.bind("model", "arch", c.model.arch);
@@ -166,6 +167,7 @@ void TrainConfig::check() const {
   if (!data.root.empty() && !fs::is_directory(data.root)) bad("data.root " + data.root + " is not a folder");
   if (!model.weights.empty() && !fs::is_regular_file(model.weights)) bad("model.weights " + model.weights + " not found");
   if (data.workers < 0 || data.workers > 64) bad("data.workers must be within 0 .. 64");
+  if (data.edge != "error" && data.edge != "pad") bad("data.edge must be error or pad");
   if (model.arch != "cvml" && model.arch != "cvr") bad("model.arch must be cvml or cvr");
   if (train.epochs < 1) bad("train.epochs must be >= 1");
   if (train.batch_size < 1) bad("train.batch_size must be >= 1");
@@ -193,6 +195,7 @@ std::string TrainConfig::toToml() const {
                            {"ground_height", data.ground_height},
                            {"storage", data.storage},
                            {"normalization", data.normalization},
+                           {"edge", data.edge},
                            {"workers", data.workers},
                            {"prefetch", data.prefetch}}},
       {"model", toml::table{{"arch", model.arch},

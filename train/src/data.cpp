@@ -49,6 +49,7 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
                                   : data::SampleMode::kTest;
   o.sampler.patch_size = c.model.satellite_size;
   o.sampler.seed = c.train.seed;
+  o.sampler.edge = c.data.edge == "pad" ? data::EdgePolicy::kPad : data::EdgePolicy::kError;
   o.ground_width = c.data.ground_width;
   o.ground_height = c.data.ground_height;
   o.format = fmt;

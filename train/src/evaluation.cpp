@@ -252,7 +252,8 @@ Orientation orientationTest(RunModel& ours, const EvalOptions& o, const std::str
   DatasetRequest req;
   req.split = split;
   req.orientations = true;
-  auto dataset = firstN(makeDataset(c, req), o.max_samples ? o.max_samples * 16 : 0);
+  const std::size_t lines = o.orientation_samples ? o.orientation_samples : o.max_samples;
+  auto dataset = firstN(makeDataset(c, req), lines * 16);
   loader::Loader ld(dataset, loaderOptions(o, c, 16));
   const auto norm = loader::parseNormalization(c.data.normalization);
   Orientation out;

@@ -240,7 +240,7 @@ void heatmapFigure(const fs::path& png, const HeatmapCase& c) {
   points += "EOD\n";
   plots += ", $points using 1:($3==0?$2:NaN) with points pt 6 ps 3 lw 3 lc rgb '#00ff00' title 'true position'";
   if (c.ours_x >= 0) plots += ", $points using 1:($3==1?$2:NaN) with points pt 2 ps 3 lw 3 lc rgb '#00ffff' title 'ours (argmax)'";
-  if (c.cvr_x >= 0) plots += ", $points using 1:($3==2?$2:NaN) with points pt 8 ps 3 lw 3 lc rgb '#ffffff' title 'CVR'";
+  if (c.cvr_x >= 0) plots += ", $points using 1:($3==2?$2:NaN) with points pt 8 ps 3 lw 3 lc rgb '#ff8c00' title 'CVR'";
   script = points + script + "plot " + plots + "\nunset multiplot\n";
   draw(png, script);
 }

@@ -47,6 +47,7 @@ struct EvalOptions {
   bool figures = true;                  // the PNG figures (gnuplot); off: tables and CSVs only
   bool geotiff = false;                 // RobotCar: the figure cases' heat maps as GeoTIFFs
   std::size_t max_samples = 0;          // per split and subset, the first n samples (0 = all)
+  std::size_t orientation_samples = 0;  // the orientation test's lines / poses (0 = as max_samples)
   int batch_size = 8, workers = 2;
   int threads = 0;                      // LibTorch threads (0 = all cores)
   std::string device = "cpu";
