@@ -21,7 +21,8 @@
 //   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   early_stop = 0 (epochs
 //   without improvement of the validation mean error; 0 = off)   checkpoint_every = 0 (steps; 0 =
 //   at each epoch's end only)   threads = 0 (0 = all cores)   device = "cpu" (cpu | cuda)
-//   time_limit_s = 0 (training seconds of this session, 0 = none: when reached, the epoch ends
+//   time_limit_s = 0 (wall seconds since this session's first step, validation included; 0 =
+//   none: when reached, the epoch ends
 //   early -- validation, weights, a checkpoint at the next epoch -- and training stops; what the
 //   learning benchmark uses to give the network and CVR the same budget)
 
