@@ -82,7 +82,15 @@ std::vector<Pose> readCsvPoses(const std::filesystem::path& csv, YawConvention c
     Pose p;
     p.x = parseDouble(trim(f[col["x"]]), "poses", at + ": x");
     p.y = parseDouble(trim(f[col["y"]]), "poses", at + ": y");
-    p.heading_deg = compassDegrees(parseDouble(trim(f[col["heading"]]), "poses", at + ": heading"), convention, radians);
+    // Strict ranges: a heading beyond one turn either way, or a non-finite coordinate, is a wrong
+    // column or unit, not a pose (1e308 would otherwise wrap to some angle).
+    const double h = parseDouble(trim(f[col["heading"]]), "poses", at + ": heading");
+    const double limit = radians ? 2 * kPi : 360.0;
+    if (!(std::fabs(h) <= limit))
+      throw Error("poses", at + ": heading " + std::string(trim(f[col["heading"]])) + " is outside " +
+                               (radians ? "-2 pi .. 2 pi rad" : "-360 .. 360 deg"));
+    if (!std::isfinite(p.x) || !std::isfinite(p.y)) throw Error("poses", at + ": x and y must be finite");
+    p.heading_deg = compassDegrees(h, convention, radians);
     p.ground = col.count("ground") ? std::string(trim(f[col["ground"]])) : std::to_string(out.size());
     if (col.count("ground") && !isSafeRelativePath(p.ground))
       throw Error("poses", at + ": ground '" + p.ground + "' must be a relative path without '..'");

@@ -8,6 +8,7 @@
 
 #include "cvml/common/error.hpp"
 #include "cvml/data/npy.hpp"
+#include "cvml/data/poses.hpp"
 #include "cvml/data/robotcar.hpp"
 #include "cvml/geo/web_mercator.hpp"
 #include "test_support.hpp"
@@ -89,4 +90,21 @@ TEST_CASE("bad list lines are errors with file and line", "[robotcar]") {
   }
   CHECK_THROWS_WITH(readRobotCarList("bad3.txt"),
                     "robotcar: bad3.txt:1: northing: expected a finite number, got 'nan'");
+}
+
+TEST_CASE("CSV poses: numbers are whole tokens within the quantity's range", "[robotcar]") {
+  using cvml::data::readCsvPoses;
+  using cvml::data::YawConvention;
+  std::ofstream("ok.csv") << "x,y,heading\n620000.5,5735000.25,-90\n";
+  const auto p = readCsvPoses("ok.csv", YawConvention::kCompass, false);
+  REQUIRE(p.size() == 1);
+  CHECK(p[0].heading_deg == Approx(270.0));
+  std::ofstream("big.csv") << "x,y,heading\n620000,5735000,10\n620000,5735000,1e308\n";
+  CHECK_THROWS_WITH(readCsvPoses("big.csv", YawConvention::kCompass, false),
+                    "poses: big.csv:3: heading 1e308 is outside -360 .. 360 deg");
+  std::ofstream("rad.csv") << "x,y,heading\n620000,5735000,7\n";
+  CHECK_THROWS_WITH(readCsvPoses("rad.csv", YawConvention::kRobotCar, true),
+                    "poses: rad.csv:2: heading 7 is outside -2 pi .. 2 pi rad");
+  std::ofstream("word.csv") << "x,y,heading\n620000,5735000,north\n";
+  CHECK_THROWS_WITH(readCsvPoses("word.csv", YawConvention::kCompass, false), Catch::StartsWith("poses: word.csv:2: heading"));
 }
