@@ -3,18 +3,14 @@
 #include <torch/torch.h>
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <ctime>
-#include <fstream>
 #include <limits>
 #include <map>
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
-#include "cvml/common/log.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/geo/raster.hpp"
