@@ -252,18 +252,18 @@ TEST_CASE("cvml-train: early stop ends the run once validation stops improving")
 }
 
 TEST_CASE("cvml-train: a time limit ends the run early with validated weights") {
-  // 50 epochs of 6 steps would take minutes; a 1 s budget ends the first epoch after a step or
-  // two, which is still validated and saved.
-  writeConfig("run.toml", 50, "time_limit_s = 1\n");
+  // The limit is checked after every step. A budget of 1 microsecond is spent by the first step
+  // on any machine, so the run ends after exactly one step of the first of 50 epochs -- a bound
+  // that does not depend on how fast the machine is -- and that epoch is still validated and saved.
+  writeConfig("run.toml", 50, "time_limit_s = 1e-6\n");
   const auto r = test::runCommand(trainCmd("--config run.toml -o tl"));
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
   const auto val = column("tl/metrics_epochs.csv", "val_mean_m");
   CHECK(val.size() == 1);
   const auto steps = column("tl/metrics_epochs.csv", "steps");
-  CHECK(steps.at(0) >= 1);
-  CHECK(steps.at(0) < 6);
+  CHECK(steps.at(0) == 1);
   CHECK(fs::is_regular_file("tl/best_weights.pt"));
   CHECK(fs::is_regular_file("tl/last_weights.pt"));
-  CHECK_THAT(readFile("tl/log.txt", "test"), Catch::Contains("the time limit of 1 s is reached"));
+  CHECK_THAT(readFile("tl/log.txt", "test"), Catch::Contains("the time limit of 1e-06 s is reached after 1 steps"));
 }
