@@ -7,6 +7,7 @@
 #   bash demo.sh --fresh         # recomputes every stage
 #   bash demo.sh --size tiny     # the smallest pipeline (what the tests run)
 #   bash demo.sh --out DIR       # somewhere else than out/demo
+#   bash demo.sh --check         # exit 1 unless the model beats centre-only (what CI runs)
 #
 # Stages and reuse: each stage's output has a key in OUT/.stages/<stage>.key -- the sha256 of its
 # command line and of its inputs' contents (the manifests cvml-synth and cvml-split write, which
@@ -17,14 +18,16 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")"
 
 fresh=0
+check=0
 size=small
 out=out/demo
 while (($#)); do
   case "$1" in
     --fresh) fresh=1 ;;
+    --check) check=1 ;;
     --size) size="$2"; shift ;;
     --out) out="$2"; shift ;;
-    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "demo: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -171,3 +174,22 @@ awk -F, '
     printf "\ntest1: ours is closer than centre-only on %s of %s samples (one-sided sign test p = %s)\n",
            t["ours|wins_vs_centre"], t["ours|pairs_vs_centre"], t["ours|sign_test_p"]
   }' "$out/report/metrics.csv"
+
+# The verdict, always printed; with --check it is the exit status. The trained model must beat
+# centre-only: a lower median error averaged over the test traversals, and on test1 a one-sided
+# sign test against centre-only with p < 0.01. The numbers printed above must be report.md's.
+verdict=$(awk -F, '
+  $1 == "splits" && $2 == "positives" { v[$3 "|" $4] = $5 }
+  $1 == "test1" && $2 == "positives" { t[$3 "|" $4] = $5 }
+  END {
+    ok = (v["ours|median_m_mean"] + 0 < v["centre|median_m_mean"] + 0) && (t["ours|sign_test_p"] + 0 < 0.01)
+    printf "%s ours %s m vs centre-only %s m (median, mean over the test traversals); test1 sign test p = %s\n",
+           ok ? "ok" : "FAILED", v["ours|median_m_mean"], v["centre|median_m_mean"], t["ours|sign_test_p"]
+  }' "$out/report/metrics.csv")
+for value in $(awk -F, '$1 == "test1" && $2 == "positives" && ($4 == "median_m" || $4 == "mean_m") { print $5 }' \
+                 "$out/report/metrics.csv"); do
+  grep -qF -- "$value" "$out/report/report.md" || verdict="FAILED report.md lacks metrics.csv's value $value"
+done
+echo
+echo "demo: ${verdict}"
+if ((check)) && [[ "$verdict" != ok* ]]; then exit 1; fi
