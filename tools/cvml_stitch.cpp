@@ -61,7 +61,9 @@ int main(int argc, char** argv) {
   app.add_option("--co", o.tiff.creation_options, "GDAL creation option KEY=VALUE (repeatable; any but BIGTIFF= hands DEFLATE back to GDAL)");
   app.add_flag("--overviews", o.overviews, "Build internal overviews");
   app.add_flag("--cog", o.cog, "Write a Cloud Optimized GeoTIFF");
-  app.add_option("--max-memory", max_memory_mb, "Decoded-tile cache, MB")->capture_default_str();
+  app.add_option("--max-memory", max_memory_mb, "Decoded-tile cache, MB; a tile that decodes to more is refused")
+      ->capture_default_str();
+  app.add_option("--max-pixels", o.max_pixels, "Largest output grid accepted, px (width x height)")->capture_default_str();
   app.add_option("--gcp", o.gcp, "Control points CSV (col,row,x,y[,tile][,name]): an affine fit georeferences the mosaic");
   app.add_option("--gcp-crs", o.gcp_crs, "CRS of the control points' x,y (default: the tiles')");
   app.add_flag("--skip-bad", o.skip_bad, "Skip unreadable tiles (listed in the report) instead of failing");
@@ -70,6 +72,7 @@ int main(int argc, char** argv) {
     o.tiff.compress = compress;
     if (!tr.empty()) o.tr = std::array<double, 2>{tr[0], tr.size() > 1 ? tr[1] : tr[0]};
     if (!bbox.empty()) o.bbox = std::array<double, 4>{bbox[0], bbox[1], bbox[2], bbox[3]};
+    if (!(max_memory_mb >= 1 && max_memory_mb <= 1e9)) throw Error("stitch", "--max-memory must be in [1, 1e9] MB");
     o.max_memory = static_cast<std::size_t>(max_memory_mb * 1024 * 1024);
     o.threads = static_cast<int>(common.threadCount());
     o.overwrite = common.overwrite;

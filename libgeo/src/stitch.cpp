@@ -167,6 +167,12 @@ struct Plan {
   GeoTransform gt() const { return GeoTransform::northUp(x0, y0, res_x, res_y); }
 };
 
+std::string gigapixels(double px) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.3g", px / 1e9);
+  return b;
+}
+
 Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   Plan plan;
   if (!o.dst_crs.empty()) {
@@ -264,6 +270,9 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   const double w = std::ceil((maxx - plan.x0) / plan.res_x - 1e-6), h = std::ceil((plan.y0 - miny) / plan.res_y - 1e-6);
   if (!(w >= 1 && h >= 1) || w > 4e9 || h > 4e9 || w > std::numeric_limits<int>::max() || h > std::numeric_limits<int>::max())
     throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px is not possible (check --tr and --bbox)");
+  if (w * h > o.max_pixels)
+    throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px (" + gigapixels(w * h) + " gigapixels) is more than --max-pixels " + formatDouble(o.max_pixels) +
+                              ": check the tiles' georeference, --dst-crs and --tr, or raise --max-pixels");
   plan.width = static_cast<int>(w);
   plan.height = static_cast<int>(h);
   return plan;

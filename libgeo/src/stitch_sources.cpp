@@ -178,6 +178,13 @@ class NamePattern {
   std::regex re_;
 };
 
+// "13733 MB": --max-memory's unit (2^20 bytes).
+std::string megabytes(double bytes) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.0f MB", bytes / (1024.0 * 1024.0));
+  return b;
+}
+
 }  // namespace
 
 void StitchOptions::check() const {
@@ -190,6 +197,8 @@ void StitchOptions::check() const {
   if (scale != 1 && scale != 2) throw Error("stitch", "--scale must be 1 or 2");
   if (!(prior_px > 0)) throw Error("stitch", "--prior must be positive");
   if (threads < 1) throw Error("stitch", "threads must be >= 1");
+  if (!(max_pixels >= 1)) throw Error("stitch", "--max-pixels must be >= 1");
+  if (max_memory < (std::size_t{1} << 20)) throw Error("stitch", "--max-memory must be at least 1 MB");
   if (tr && !((*tr)[0] > 0 && (*tr)[1] > 0 && std::isfinite((*tr)[0]) && std::isfinite((*tr)[1])))
     throw Error("stitch", "--tr must be positive pixel sizes");
   if (bbox && !((*bbox)[0] < (*bbox)[2] && (*bbox)[1] < (*bbox)[3]))
@@ -293,6 +302,20 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       }
     }
     const int w = f.ds->GetRasterXSize(), h = f.ds->GetRasterYSize();
+    // A tile must fit the decoded-tile cache: refuse it from its header, before any decoding.
+    bool alpha = false;
+    for (int b = 1; b <= f.ds->GetRasterCount(); ++b)
+      alpha = alpha || f.ds->GetRasterBand(b)->GetColorInterpretation() == GCI_AlphaBand;
+    const double decoded = static_cast<double>(w) * h * (alpha ? 4 : 3);
+    if (decoded > static_cast<double>(o.max_memory)) {
+      const std::string msg = "tile " + t.name + ": " + std::to_string(w) + " x " + std::to_string(h) + " px decode to " +
+                              megabytes(decoded) + ", more than --max-memory " + megabytes(double(o.max_memory)) +
+                              " (a corrupt header or a decompression bomb; or raise --max-memory)";
+      if (!o.skip_bad) throw Error("stitch", msg);
+      skipped->push_back(msg);
+      log::warn("stitch: {} (skipped)", msg);
+      continue;
+    }
     std::array<double, 6> g{};
     std::unique_ptr<Crs> crs;
     const bool has_gt = f.ds->GetGeoTransform(g.data()) == CE_None &&

@@ -823,3 +823,133 @@ TEST_CASE("cvml-stitch reads world files strictly and says what is wrong with a 
   CHECK(r.exit_code == 0);
   CHECK_THAT(r.err, Catch::Contains("tile tile_2_2.png: cannot read: the file is empty (0 bytes) (skipped)"));
 }
+
+#include <fcntl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+namespace {
+
+// A PNG whose header claims width x height RGB pixels, followed by a few bytes of image data and
+// the end chunk: a decompression bomb's header in a file of a hundred bytes (GDAL opens it from
+// its header; decoding it would need width * height * 3 bytes).
+void writePngBomb(const fs::path& p, std::uint32_t width, std::uint32_t height) {
+  const auto crc32 = [](const std::string& s) {
+    std::uint32_t c = 0xFFFFFFFFu;
+    for (unsigned char b : s) {
+      c ^= b;
+      for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+    }
+    return c ^ 0xFFFFFFFFu;
+  };
+  const auto be32 = [](std::uint32_t v) {
+    return std::string{char(v >> 24), char(v >> 16), char(v >> 8), char(v)};
+  };
+  std::string png = "\x89PNG\r\n\x1a\n";
+  const auto chunk = [&](const std::string& type, const std::string& data) {
+    png += be32(static_cast<std::uint32_t>(data.size())) + type + data + be32(crc32(type + data));
+  };
+  chunk("IHDR", be32(width) + be32(height) + std::string{8, 2, 0, 0, 0});  // 8-bit RGB
+  chunk("IDAT", std::string("\x78\x9c\x63\x00\x00\x00\x01\x00\x01", 9));  // a zlib stream of one 0 byte
+  chunk("IEND", "");
+  std::ofstream(p, std::ios::binary) << png;
+}
+
+struct Measured {
+  int exit_code = -1;
+  std::string err;
+  double peak_mb = 0;  // the child's own peak RSS (wait4), MB
+};
+
+// Runs a tool directly (no shell), stderr captured, and measures that one process's peak RSS.
+Measured runMeasured(const std::vector<std::string>& argv) {
+  const fs::path err_file = "measured.stderr";
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    const int fd = ::open(err_file.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    ::dup2(fd, 2);
+    std::vector<char*> args;
+    for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+    args.push_back(nullptr);
+    ::execv(args[0], args.data());
+    ::_exit(127);
+  }
+  int status = 0;
+  rusage ru{};
+  ::wait4(pid, &status, 0, &ru);
+  Measured m;
+  m.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+  m.err = readFile(err_file, "test");
+  m.peak_mb = ru.ru_maxrss / 1024.0;
+  return m;
+}
+
+}  // namespace
+
+TEST_CASE("cvml-stitch refuses a decompression bomb and a continent-wide grid from headers, in little memory",
+          "[stitch][limits]") {
+  const std::string tool = (test::toolsDir() / "cvml-stitch").string();
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tif", 2, 40, [](int) { return 0; });
+  fs::create_directories("png");
+  for (const char* t : {"tile_0_0", "tile_0_1", "tile_1_0", "tile_1_1"})
+    REQUIRE(runCommand(std::string("gdal_translate -q -of PNG -co WORLDFILE=YES tif/") + t + ".tif png/" + t + ".png")
+                .exit_code == 0);
+  for (const auto& e : fs::directory_iterator("png"))
+    if (e.path().extension() == ".xml") fs::remove(e.path());
+  auto good = runMeasured({tool, "png", "-o", "good.tif", "--src-crs", "EPSG:3857", "--quiet"});
+  INFO(good.err);
+  REQUIRE(good.exit_code == 0);
+  const auto good_report = nlohmann::json::parse(readFile("good.tif.json", "t"));
+
+  // The bomb: a 5th tile, 60000 x 60000 px by its header (10 GB decoded), beside the others.
+  writePngBomb("png/bomb.png", 60000, 60000);
+  fs::copy_file("png/tile_0_0.wld", "png/bomb.wld");
+  REQUIRE(fs::file_size("png/bomb.png") < 200);
+  auto r = runMeasured({tool, "png", "-o", "bomb.tif", "--src-crs", "EPSG:3857"});
+  INFO(r.err);
+  CHECK(r.exit_code == 1);
+  CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+  CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: tile bomb.png: 60000 x 60000 px decode to 10300 MB, more than "
+                                      "--max-memory 256 MB"));
+  CHECK(r.peak_mb < 100);
+  CHECK_FALSE(fs::exists("bomb.tif"));
+  // --skip-bad leaves it out of the grid: the mosaic of the four good tiles.
+  r = runMeasured({tool, "png", "-o", "skipped.tif", "--src-crs", "EPSG:3857", "--skip-bad"});
+  CHECK(r.exit_code == 0);
+  CHECK_THAT(r.err, Catch::Contains("tile bomb.png: 60000 x 60000 px decode to 10300 MB") &&
+                        Catch::Contains("(skipped)"));
+  const auto skipped_report = nlohmann::json::parse(readFile("skipped.tif.json", "t"));
+  CHECK(skipped_report["grid"]["width"] == good_report["grid"]["width"]);
+  CHECK(skipped_report["grid"]["height"] == good_report["grid"]["height"]);
+  fs::remove("png/bomb.png");
+  fs::remove("png/bomb.wld");
+
+  // A tile georeferenced a continent away (its world file moved by 2e5 px east and south): the
+  // union of the tiles is a grid of ~4e10 px, refused before anything is allocated.
+  const auto lines = readLines("png/tile_1_1.wld", "t");
+  REQUIRE(lines.size() == 6);
+  const double px = std::stod(lines[0]), py = std::stod(lines[3]);
+  std::ofstream("png/tile_1_1.wld", std::ios::trunc)
+      << lines[0] << "\n" << lines[1] << "\n" << lines[2] << "\n" << lines[3] << "\n"
+      << formatDouble(std::stod(lines[4]) + 2e5 * px) << "\n" << formatDouble(std::stod(lines[5]) + 2e5 * py) << "\n";
+  r = runMeasured({tool, "png", "-o", "far.tif", "--src-crs", "EPSG:3857"});
+  CHECK(r.exit_code == 1);
+  CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+  CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: output grid of ") &&
+                        Catch::Contains("is more than --max-pixels 4000000000: check the tiles' georeference"));
+  CHECK(r.peak_mb < 100);
+  CHECK_FALSE(fs::exists("far.tif"));
+  // The limit is the option's: the four good tiles (a grid of W x H px) pass at W * H and are
+  // refused one pixel below it.
+  {
+    std::ofstream f("png/tile_1_1.wld", std::ios::trunc);
+    for (std::size_t i = 0; i < lines.size(); ++i) f << lines[i] << "\n";
+  }
+  const double area = good_report["grid"]["width"].get<double>() * good_report["grid"]["height"].get<double>();
+  r = runMeasured({tool, "png", "-o", "exact.tif", "--src-crs", "EPSG:3857", "--max-pixels", formatDouble(area), "--quiet"});
+  CHECK(r.exit_code == 0);
+  r = runMeasured({tool, "png", "-o", "below.tif", "--src-crs", "EPSG:3857", "--max-pixels", formatDouble(area - 1)});
+  CHECK(r.exit_code == 1);
+  CHECK_THAT(r.err, Catch::Contains("is more than --max-pixels " + formatDouble(area - 1)));
+}

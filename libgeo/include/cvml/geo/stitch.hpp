@@ -47,6 +47,13 @@
 // distance to each tile's edge, so seams vanish). Uncovered pixels: 0 in the internal mask band.
 // Streaming: strips of output rows; tiles are decoded once into a cache bounded by max_memory and
 // dropped when the strips have passed them; GDAL's own block cache is capped at 64 MB.
+// Size limits, checked from headers before anything is decoded or allocated: a tile whose decoded
+// pixels (3 bytes/px, +1 with an alpha band) exceed max_memory is refused (it could never fit the
+// cache: a decompression bomb -- a small PNG whose header claims 60000 x 60000 -- or a tile that
+// needs a larger --max-memory); --skip-bad leaves it out of the grid. An output grid of more than
+// max_pixels px (default 4e9: 4 gigapixels, ~16 GB of RGB + mask) is refused (typically tiles
+// that are not where they are thought to be, or a --dst-crs far from their own). Peak memory:
+// max_memory + one decoded tile per thread + the strips in flight (<= ~128 MB) + GDAL's 64 MB.
 
 #include <cstdint>
 #include <filesystem>
@@ -84,7 +91,8 @@ struct StitchOptions {
   GeoTiffOptions tiff;
   bool overviews = false;
   bool cog = false;
-  std::size_t max_memory = std::size_t{256} << 20;  // decoded-tile cache, bytes
+  std::size_t max_memory = std::size_t{256} << 20;  // decoded-tile cache, bytes (also a tile's limit)
+  double max_pixels = 4e9;       // output grid limit, px (width x height)
   int threads = 1;
   bool skip_bad = false;
   std::filesystem::path gcp;     // control points CSV (see above)
