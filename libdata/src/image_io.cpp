@@ -27,8 +27,23 @@ bool isJpeg(const std::string& bytes) {
          static_cast<unsigned char>(bytes[1]) == 0xD8 && static_cast<unsigned char>(bytes[2]) == 0xFF;
 }
 
+bool isPng(const std::string& bytes) { return bytes.size() >= 24 && bytes.compare(0, 8, "\x89PNG\r\n\x1a\n") == 0; }
+
+std::uint32_t be32(const std::string& b, std::size_t at) {
+  return (std::uint32_t(static_cast<unsigned char>(b[at])) << 24) | (std::uint32_t(static_cast<unsigned char>(b[at + 1])) << 16) |
+         (std::uint32_t(static_cast<unsigned char>(b[at + 2])) << 8) | std::uint32_t(static_cast<unsigned char>(b[at + 3]));
+}
+
 [[noreturn]] void fail(const std::string& component, const std::filesystem::path& path, const std::string& why) {
   throw Error(component, path.string() + ": cannot decode (" + why + ")");
+}
+
+// Refuses a header that claims more than kMaxDecodePixels.
+void checkSize(const std::filesystem::path& path, double w, double h, const std::string& component) {
+  if (w * h > kMaxDecodePixels)
+    throw Error(component, path.string() + ": the header claims " + formatDouble(w) + " x " + formatDouble(h) +
+                               " px, more than the " + formatDouble(kMaxDecodePixels) +
+                               " px an image may have here (a corrupt header or a decompression bomb)");
 }
 
 void decodeJpeg(const std::string& bytes, const std::filesystem::path& path, std::uint8_t* rgb, int width, int height,
@@ -40,6 +55,7 @@ void decodeJpeg(const std::string& bytes, const std::filesystem::path& path, std
   int w = 0, h = 0, subsamp = 0, colorspace = 0;
   if (tjDecompressHeader3(tj.h, buf, size, &w, &h, &subsamp, &colorspace) != 0)
     fail(component, path, std::string("JPEG header: ") + tjGetErrorStr2(tj.h));
+  checkSize(path, w, h, component);
   // The smallest DCT scaling whose output still covers the requested size (area resize after it).
   int n = 0;
   const tjscalingfactor* factors = tjGetScalingFactors(&n);
@@ -75,6 +91,7 @@ void decodeInto(const std::filesystem::path& path, std::uint8_t* rgb, int width,
   const std::string bytes = readFile(path, component);
   if (bytes.empty()) fail(component, path, "empty file");
   if (isJpeg(bytes)) return decodeJpeg(bytes, path, rgb, width, height, component);
+  if (isPng(bytes) && bytes.compare(12, 4, "IHDR") == 0) checkSize(path, be32(bytes, 16), be32(bytes, 20), component);
   const cv::Mat raw(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data()));
   const cv::Mat bgr = cv::imdecode(raw, cv::IMREAD_COLOR);
   if (bgr.empty()) fail(component, path, "not a readable image");

@@ -385,6 +385,27 @@ TEST_CASE("loader: decodeInto matches OpenCV and rejects a truncated JPEG with i
   std::ofstream("empty.png").close();
   CHECK_THROWS_WITH(data::decodeInto("empty.png", rgb.data(), 200, 120, "loader"),
                     Catch::Equals("loader: empty.png: cannot decode (empty file)"));
+
+  // Decompression bombs: the same files with headers that claim 60000 x 60000 px are refused from
+  // the header, before a 10 GB buffer is allocated.
+  const auto claim = [](std::string b, std::size_t at_h, std::size_t at_w, int n) {
+    for (int k = 0; k < n; ++k) {
+      b[at_h + k] = static_cast<char>((60000 >> (8 * (n - 1 - k))) & 0xFF);
+      b[at_w + k] = static_cast<char>((60000 >> (8 * (n - 1 - k))) & 0xFF);
+    }
+    return b;
+  };
+  const std::string png = readFile("a.png", "test");
+  REQUIRE(png.compare(12, 4, "IHDR") == 0);
+  std::ofstream("bomb.png", std::ios::binary) << claim(png, 20, 16, 4);  // IHDR: width, height (big-endian)
+  const std::size_t sof = bytes.find("\xFF\xC0");
+  REQUIRE(sof != std::string::npos);
+  std::ofstream("bomb.jpg", std::ios::binary) << claim(bytes, sof + 5, sof + 7, 2);  // SOF0: length, precision, height, width
+  for (const char* name : {"bomb.png", "bomb.jpg"})
+    CHECK_THROWS_WITH(data::decodeInto(name, rgb.data(), 200, 120, "loader"),
+                      Catch::Equals(std::string("loader: ") + name + ": the header claims 60000 x 60000 px, more than the " +
+                                    formatDouble(data::kMaxDecodePixels) +
+                                    " px an image may have here (a corrupt header or a decompression bomb)"));
 }
 
 TEST_CASE("loader: RobotCar batches agree with cvml-sample (train and test modes) for any worker count") {
