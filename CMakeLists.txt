@@ -41,6 +41,7 @@ endif()
 
 find_package(GDAL 3.6 REQUIRED)
 find_package(GeographicLib REQUIRED)
+find_package(EXPAT REQUIRED)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(OpenImageIO REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)

@@ -11,7 +11,7 @@ packages=(
   # toolchain
   cmake ninja-build g++ pkg-config
   # libraries (ARCHITECTURE.md: the stack)
-  libgdal-dev libgeographiclib-dev libopencv-dev libopenimageio-dev openimageio-tools
+  libgdal-dev libgeographiclib-dev libexpat1-dev libopencv-dev libopenimageio-dev openimageio-tools
   libtorch-dev libopenblas0-pthread libcli11-dev nlohmann-json3-dev libspdlog-dev libfmt-dev
   libssl-dev libxxhash-dev libtiff-dev libdeflate-dev libturbojpeg0-dev libtomlplusplus-dev
   # cvml-eval's figures (gnuplot's pngcairo terminal and a font for it)

@@ -1,11 +1,17 @@
 #include "cvml/data/poses.hpp"
 
 #include <GeographicLib/Geodesic.hpp>
+#include <expat.h>
 
 #include <cmath>
+#include <limits>
 #include <map>
+#include <memory>
+#include <string_view>
+#include <type_traits>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/log.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
 #include "cvml/data/robotcar.hpp"
@@ -101,56 +107,135 @@ std::vector<Pose> readCsvPoses(const std::filesystem::path& csv, YawConvention c
   return out;
 }
 
+namespace {
+
+// GPX track points as the XML says them: the track and segment they belong to, and their line.
+struct GpxPoint {
+  double lat = 0, lon = 0;
+  std::size_t index = 0;    // 1-based, over the whole file
+  std::size_t line = 0;     // the line of its <trkpt> tag
+  std::size_t segment = 0;  // one number per <trkseg> (a <trk> without one is its own segment)
+};
+
+struct GpxParse {
+  const std::filesystem::path* path = nullptr;
+  XML_Parser parser = nullptr;
+  std::vector<GpxPoint> points;
+  std::size_t segment = 0;
+  bool in_track = false;
+  std::string error;  // first error, "file:line: ..."
+
+  void fail(const std::string& why) {
+    if (error.empty()) error = where(*path, XML_GetCurrentLineNumber(parser)) + ": " + why;
+    XML_StopParser(parser, XML_FALSE);
+  }
+};
+
+// "gpx:trkpt" or "trkpt" -> "trkpt" (GPX files use a default namespace or a prefix).
+std::string_view localName(const XML_Char* name) {
+  std::string_view n(name);
+  const std::size_t colon = n.rfind(':');
+  return colon == std::string_view::npos ? n : n.substr(colon + 1);
+}
+
+void XMLCALL gpxStart(void* user, const XML_Char* name, const XML_Char** attrs) {
+  auto& st = *static_cast<GpxParse*>(user);
+  const std::string_view tag = localName(name);
+  if (tag == "trk") {
+    st.in_track = true;
+    ++st.segment;
+  } else if (tag == "trkseg") {
+    ++st.segment;
+  } else if (tag == "trkpt") {
+    GpxPoint p;
+    p.index = st.points.size() + 1;
+    p.line = XML_GetCurrentLineNumber(st.parser);
+    p.segment = st.segment;
+    bool has_lat = false, has_lon = false;
+    for (const XML_Char** a = attrs; *a; a += 2) {
+      const std::string_view key = localName(a[0]);
+      if (key != "lat" && key != "lon") continue;
+      double v = 0;
+      if (!tryParseDouble(trim(a[1]), v) || !std::isfinite(v))
+        return st.fail("track point " + std::to_string(p.index) + ": " + std::string(key) + "=\"" + a[1] + "\" is not a number");
+      (key == "lat" ? p.lat : p.lon) = v;
+      (key == "lat" ? has_lat : has_lon) = true;
+    }
+    if (!has_lat || !has_lon)
+      return st.fail("track point " + std::to_string(p.index) + " has no " + (has_lat ? "lon" : "lat"));
+    if (std::abs(p.lat) > 90 || std::abs(p.lon) > 180)
+      return st.fail("track point " + std::to_string(p.index) + " (lat " + formatDouble(p.lat) + ", lon " +
+                     formatDouble(p.lon) + ") is not a WGS84 position");
+    st.points.push_back(p);
+  }
+}
+
+void XMLCALL gpxEnd(void* user, const XML_Char* name) {
+  auto& st = *static_cast<GpxParse*>(user);
+  const std::string_view tag = localName(name);
+  if (tag == "trk") st.in_track = false;
+  if (tag == "trk" || tag == "trkseg") ++st.segment;  // points after it (malformed) start another
+}
+
+}  // namespace
+
 std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step_m) {
   const std::string text = readFile(gpx, "poses");
-  struct Pt {
-    double lat, lon;
-    std::size_t index;
-  };
-  std::vector<Pt> pts;
-  const auto attr = [&](std::string_view tag, const char* name, std::size_t index) {
-    const std::string key = std::string(name) + "=";
-    const std::size_t at = tag.find(key);
-    if (at == std::string_view::npos)
-      throw Error("poses", gpx.string() + ": track point " + std::to_string(index) + " has no " + name);
-    const char quote = tag[at + key.size()];
-    const std::size_t end = tag.find(quote, at + key.size() + 1);
-    return parseDouble(tag.substr(at + key.size() + 1, end - at - key.size() - 1), "poses",
-                       gpx.string() + ": track point " + std::to_string(index) + " " + name);
-  };
-  for (std::size_t pos = text.find("<trkpt"); pos != std::string::npos; pos = text.find("<trkpt", pos + 6)) {
-    const std::size_t end = text.find('>', pos);
-    if (end == std::string::npos) throw Error("poses", gpx.string() + ": truncated <trkpt>");
-    const std::string_view tag(text.data() + pos, end - pos);
-    const std::size_t index = pts.size() + 1;
-    pts.push_back({attr(tag, "lat", index), attr(tag, "lon", index), index});
-    if (std::abs(pts.back().lat) > 90 || std::abs(pts.back().lon) > 180)
-      throw Error("poses", gpx.string() + ": track point " + std::to_string(index) + " is not a WGS84 position");
+  GpxParse st;
+  st.path = &gpx;
+  std::unique_ptr<std::remove_pointer_t<XML_Parser>, void (*)(XML_Parser)> parser(XML_ParserCreate(nullptr), XML_ParserFree);
+  if (!parser) throw Error("poses", gpx.string() + ": cannot start the XML parser (out of memory)");
+  st.parser = parser.get();
+  XML_SetUserData(st.parser, &st);
+  XML_SetElementHandler(st.parser, gpxStart, gpxEnd);
+  if (text.size() > static_cast<std::size_t>(std::numeric_limits<int>::max()))
+    throw Error("poses", gpx.string() + ": larger than 2 GB");
+  if (XML_Parse(st.parser, text.data(), static_cast<int>(text.size()), XML_TRUE) != XML_STATUS_OK) {
+    if (!st.error.empty()) throw Error("poses", st.error);
+    throw Error("poses", where(gpx, XML_GetCurrentLineNumber(st.parser)) + ": not valid XML (" +
+                             XML_ErrorString(XML_GetErrorCode(st.parser)) + ")");
   }
-  if (pts.size() < 2) throw Error("poses", gpx.string() + ": fewer than 2 track points (<trkpt>)");
+  if (st.points.size() < 2) throw Error("poses", gpx.string() + ": fewer than 2 track points (<trkpt>)");
+
+  // Per segment: drop points within min_step_m of the previous kept one, then the heading of each
+  // point is the bearing to the next kept point of the same segment (the last one: the bearing of
+  // arrival from the one before). Headings never cross a segment or track boundary.
   const GeographicLib::Geodesic& g = GeographicLib::Geodesic::WGS84();
-  std::vector<Pt> kept = {pts[0]};
-  for (std::size_t i = 1; i < pts.size(); ++i) {
-    double s12 = 0;
-    g.Inverse(kept.back().lat, kept.back().lon, pts[i].lat, pts[i].lon, s12);
-    if (s12 >= min_step_m) kept.push_back(pts[i]);
-  }
-  if (kept.size() < 2) throw Error("poses", gpx.string() + ": the track never moves " + formatDouble(min_step_m) + " m");
   std::vector<Pose> out;
-  for (std::size_t i = 0; i < kept.size(); ++i) {
-    const Pt& a = kept[i + 1 < kept.size() ? i : i - 1];
-    const Pt& b = kept[i + 1 < kept.size() ? i + 1 : i];
-    double s12 = 0, azi1 = 0, azi2 = 0;
-    g.Inverse(a.lat, a.lon, b.lat, b.lon, s12, azi1, azi2);
-    Pose p;
-    p.x = kept[i].lon;
-    p.y = kept[i].lat;
-    p.heading_deg = wrap360(i + 1 < kept.size() ? azi1 : azi2);
-    p.ground = "trkpt" + std::to_string(kept[i].index);
-    p.source = gpx.string();
-    p.line = kept[i].index;
-    out.push_back(std::move(p));
+  std::size_t dropped_segments = 0;
+  for (std::size_t first = 0; first < st.points.size();) {
+    std::size_t last = first;
+    while (last < st.points.size() && st.points[last].segment == st.points[first].segment) ++last;
+    std::vector<GpxPoint> kept = {st.points[first]};
+    for (std::size_t i = first + 1; i < last; ++i) {
+      double s12 = 0;
+      g.Inverse(kept.back().lat, kept.back().lon, st.points[i].lat, st.points[i].lon, s12);
+      if (s12 >= min_step_m) kept.push_back(st.points[i]);
+    }
+    first = last;
+    if (kept.size() < 2) {
+      ++dropped_segments;
+      log::warn("poses: {}: the track segment there never moves {} m: no heading, its points are left out",
+                where(gpx, kept.front().line), formatDouble(min_step_m));
+      continue;
+    }
+    for (std::size_t i = 0; i < kept.size(); ++i) {
+      const bool has_next = i + 1 < kept.size();
+      const GpxPoint& a = kept[has_next ? i : i - 1];
+      const GpxPoint& b = kept[has_next ? i + 1 : i];
+      double s12 = 0, azi1 = 0, azi2 = 0;
+      g.Inverse(a.lat, a.lon, b.lat, b.lon, s12, azi1, azi2);
+      Pose p;
+      p.x = kept[i].lon;
+      p.y = kept[i].lat;
+      p.heading_deg = wrap360(has_next ? azi1 : azi2);
+      p.ground = "trkpt" + std::to_string(kept[i].index);
+      p.source = gpx.string();
+      p.line = kept[i].line;
+      out.push_back(std::move(p));
+    }
   }
+  if (out.empty()) throw Error("poses", gpx.string() + ": no track segment moves " + formatDouble(min_step_m) + " m");
   return out;
 }
 

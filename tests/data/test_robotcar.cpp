@@ -108,3 +108,75 @@ TEST_CASE("CSV poses: numbers are whole tokens within the quantity's range", "[r
   std::ofstream("word.csv") << "x,y,heading\n620000,5735000,north\n";
   CHECK_THROWS_WITH(readCsvPoses("word.csv", YawConvention::kCompass, false), Catch::StartsWith("poses: word.csv:2: heading"));
 }
+
+#include <GeographicLib/Geodesic.hpp>
+
+TEST_CASE("GPX poses: headings stay within a track segment, errors name the line", "[poses][gpx]") {
+  // A real GPSBabel track with two <trk> (rgdal's test_trk2.gpx, tests/data/gpx): 19 points on
+  // one, 8 on the other, 47 km apart. The last point of the first track heads as it arrived
+  // (~273 deg), not towards the first point of the second track (234.6 deg).
+  // Point 25 lies 0.62 m from point 24: within the default 1 m step, it is dropped.
+  CHECK(readGpxPoses(cvml::test::dataDir() / "gpx/test_trk2.gpx", 0.0).size() == 27);
+  const auto pts = readGpxPoses(cvml::test::dataDir() / "gpx/test_trk2.gpx");
+  REQUIRE(pts.size() == 26);
+  CHECK(pts[23].ground == "trkpt24");
+  CHECK(pts[24].ground == "trkpt26");
+  const auto& g = GeographicLib::Geodesic::WGS84();
+  double s12 = 0, azi1 = 0, azi2 = 0;
+  g.Inverse(pts[17].y, pts[17].x, pts[18].y, pts[18].x, s12, azi1, azi2);
+  CHECK(pts[18].heading_deg == Approx(azi2 < 0 ? azi2 + 360 : azi2).margin(1e-9));
+  CHECK(pts[18].heading_deg == Approx(273).margin(2));
+  g.Inverse(pts[18].y, pts[18].x, pts[19].y, pts[19].x, s12, azi1, azi2);
+  CHECK(s12 > 40e3);  // the gap between the tracks: 47 km
+  CHECK(std::abs(pts[18].heading_deg - (azi1 + 360)) > 30);  // 234.6 deg: across the gap
+  // The second track's first point heads to its own second point.
+  g.Inverse(pts[19].y, pts[19].x, pts[20].y, pts[20].x, s12, azi1, azi2);
+  CHECK(pts[19].heading_deg == Approx(azi1 < 0 ? azi1 + 360 : azi1).margin(1e-9));
+  // Lines of the <trkpt> tags (grep -n '<trkpt' test_trk2.gpx: 16 ... 114, 117, 126, 130, ... 165).
+  CHECK(pts[0].line == 16);
+  CHECK(pts[18].line == 117);
+  CHECK(pts[19].line == 126);
+  CHECK(pts[25].line == 165);
+  CHECK(pts[19].ground == "trkpt20");
+
+  // Segments within one track, a namespace prefix, a comment that looks like a point.
+  std::ofstream("seg.gpx") << "<?xml version=\"1.0\"?>\n<g:gpx xmlns:g=\"http://www.topografix.com/GPX/1/1\">\n"
+                              "<!-- <trkpt lat=\"1\" lon=\"1\"/> -->\n<g:trk><g:trkseg>\n"
+                              "<g:trkpt lat=\"52.0000\" lon=\"4.0000\"/>\n<g:trkpt lat=\"52.0010\" lon=\"4.0000\"/>\n"
+                              "</g:trkseg><g:trkseg>\n"
+                              "<g:trkpt lat=\"52.0010\" lon=\"4.0100\"/>\n<g:trkpt lat=\"52.0010\" lon=\"4.0200\"/>\n"
+                              "</g:trkseg></g:trk></g:gpx>\n";
+  const auto s = readGpxPoses("seg.gpx");
+  REQUIRE(s.size() == 4);
+  CHECK(s[0].heading_deg == Approx(0).margin(1e-6));  // north
+  CHECK(s[1].heading_deg == Approx(0).margin(1e-6));  // arrival from the south, not east to segment 2
+  CHECK(s[2].heading_deg == Approx(90).margin(0.01));  // east
+  CHECK(s[3].heading_deg == Approx(90).margin(0.01));
+  CHECK(s[2].line == 8);
+
+  // A segment of one point has no heading: left out (with a warning), the rest kept.
+  std::ofstream("one.gpx") << "<gpx><trk><trkseg><trkpt lat=\"52\" lon=\"4\"/></trkseg>\n"
+                              "<trkseg><trkpt lat=\"52\" lon=\"4.01\"/><trkpt lat=\"52\" lon=\"4.02\"/></trkseg></trk></gpx>\n";
+  CHECK(readGpxPoses("one.gpx").size() == 2);
+
+  struct Bad {
+    std::string text, message;
+  };
+  for (const Bad& b : std::vector<Bad>{
+           {"<gpx><trk><trkseg>\n<trkpt lat=\"52\"/>\n<trkpt lat=\"52\" lon=\"4\"/></trkseg></trk></gpx>",
+            "poses: bad.gpx:2: track point 1 has no lon"},
+           {"<gpx><trk><trkseg>\n<trkpt lat=\"52\" lon=\"4\"/>\n\n<trkpt lat=\"north\" lon=\"4\"/></trkseg></trk></gpx>",
+            "poses: bad.gpx:4: track point 2: lat=\"north\" is not a number"},
+           {"<gpx><trk><trkseg>\n<trkpt lat=\"52\" lon=\"4\"/>\n<trkpt lat=\"95\" lon=\"4\"/></trkseg></trk></gpx>",
+            "poses: bad.gpx:3: track point 2 (lat 95, lon 4) is not a WGS84 position"},
+           {"<gpx><trk><trkseg>\n<trkpt lat=\"52\" lon=\"4\"/>\n<trkpt lat=\"52\" lon=\"5\"></trkseg></trk></gpx>",
+            "poses: bad.gpx:3: not valid XML (mismatched tag)"},
+           {"<gpx><trk><trkseg><trkpt lat=\"52\" lon=\"4\"/></trkseg></trk></gpx>",
+            "poses: bad.gpx: fewer than 2 track points (<trkpt>)"},
+           {"", "poses: bad.gpx:1: not valid XML (no element found)"},
+       }) {
+    std::ofstream("bad.gpx", std::ios::trunc) << b.text;
+    INFO(b.text);
+    CHECK_THROWS_WITH(readGpxPoses("bad.gpx"), b.message);
+  }
+}

@@ -28,7 +28,7 @@ struct Pose {
   double x = 0.0, y = 0.0;   // position in the source CRS
   double heading_deg = 0.0;  // compass bearing, true north, clockwise, [0, 360)
   std::string source;        // file the pose came from
-  std::size_t line = 0;      // 1-based line (list line, CSV row, GPX point index)
+  std::size_t line = 0;      // 1-based line of the file (list line, CSV row, GPX <trkpt> tag)
 };
 
 // The seed's list + yaw file (radians, robotcar convention). Positions in EPSG:32630.
@@ -38,10 +38,13 @@ std::vector<Pose> readRobotCarPoses(const std::filesystem::path& list, const std
 // CSV with a header naming at least x, y, heading (and optionally ground), any order.
 std::vector<Pose> readCsvPoses(const std::filesystem::path& csv, YawConvention convention, bool radians);
 
-// GPX 1.0/1.1 track points (<trkpt lat= lon=>); x = longitude, y = latitude (EPSG:4326).
-// Heading = initial geodesic bearing to the next point that is at least min_step_m away (the last
-// points take the previous heading); points closer than min_step_m to the previous kept point are
-// dropped so that a parked receiver's jitter gives no headings.
+// GPX 1.0/1.1 track points (<trkpt lat= lon=>, read by expat: any namespace prefix, comments,
+// CDATA); x = longitude, y = latitude (EPSG:4326). Within each track segment (<trkseg>; a <trk>
+// without one is one segment): points closer than min_step_m to the previous kept point are
+// dropped (a parked receiver's jitter gives no headings), and the heading of a point is the initial
+// geodesic bearing to the next kept point (the last point: the bearing of arrival from the one
+// before). Headings never cross a segment or track boundary; a segment that never moves min_step_m
+// is left out with a warning. Errors name file:line (the line of the <trkpt> tag).
 std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step_m = 1.0);
 
 }  // namespace cvml::data
