@@ -40,7 +40,7 @@ int main(int argc, char** argv) {
   app.add_option("--labels", labels, "VIGOR label files: corrected or original")->check(CLI::IsMember({"corrected", "original"}));
   app.add_option("--root", root, "Folder of the seed's Oxford_split files (with --split robotcar)");
   app.add_option("--splits", splits, "Which RobotCar splits (training, validation, test1, test2, test3)")->delimiter(',');
-  app.add_option("--poses", poses, "A pose file instead of --split: .csv (x,y,heading[,ground]), .gpx, or a RobotCar list");
+  app.add_option("--poses", poses, "A pose file instead of --split: .csv (x,y,heading[,ground]) or .gpx (RobotCar lists: --split robotcar --root)");
   app.add_option("--pose-crs", pose_crs, "CRS of --poses positions (default: EPSG:4326 for GPX, EPSG:32630 otherwise)");
   app.add_option("--yaw-convention", yaw_conv, "Heading convention of a CSV: robotcar, compass, enu")
       ->check(CLI::IsMember({"robotcar", "compass", "enu"}))->capture_default_str();

@@ -80,6 +80,7 @@ std::vector<VigorLine> readVigorSplitFile(const std::filesystem::path& path) {
     v.line = ln;
     out.push_back(std::move(v));
   }
+  if (out.empty()) throw Error("vigor", path.string() + ": no panorama lines (an empty split file)");
   return out;
 }
 
@@ -93,6 +94,7 @@ std::vector<std::string> readVigorSatelliteList(const std::filesystem::path& pat
     checkName(name, path, i + 1);
     out.emplace_back(name);
   }
+  if (out.empty()) throw Error("vigor", path.string() + ": no satellite names (an empty list)");
   return out;
 }
 

@@ -324,3 +324,25 @@ TEST_CASE("cvml-synth --vigor-panoramas and --vigor-area: a learning-sized city 
   CHECK(bad.exit_code == 1);
   CHECK_THAT(bad.err, Catch::Contains("--vigor-area must be in [150, 20000] m"));
 }
+
+TEST_CASE("synthetic RobotCar poses stay far enough inside the world for every cvml-sample mode, whatever the seed",
+          "[synth][robotcar]") {
+  // Seed 11 once put a training pose within a train-mode patch (800 px turned, plus up to 283 px
+  // of offset) of the world's edge, and cvml-sample's default --edge error refused it. Every split
+  // in every mode (each patch cut, only the manifest written) must pass with the default policy.
+  for (const char* seed : {"11", "23"}) {
+    const std::string dir = std::string("s") + seed;
+    const auto synth = test::runCommand((test::toolsDir() / "cvml-synth").string() + " -o " + dir +
+                                        " --size small --parts world,robotcar --quiet --seed " + seed);
+    INFO(synth.err);
+    REQUIRE(synth.exit_code == 0);
+    for (const char* mode : {"train", "test", "orientations"}) {
+      const auto r = test::runCommand((test::toolsDir() / "cvml-sample").string() + " --split robotcar --root " + dir +
+                                      "/robotcar --map " + dir + "/world/satellite.tif --splits training validation " +
+                                      "test1 test2 test3 --dry-run --quiet --mode " + mode + " -o " + dir + "_" + mode);
+      INFO("seed " << seed << ", mode " << mode << ": " << r.err);
+      CHECK(r.exit_code == 0);
+    }
+    fs::remove_all(dir);
+  }
+}

@@ -65,4 +65,8 @@ TEST_CASE("split lines are validated with file and line", "[vigor]") {
   }
   CHECK_THROWS_WITH(readVigorSplitFile("s3.txt"),
                     "vigor: s3.txt:1: '../p,1,2,.jpg' must be a plain file name (no path)");
+  // An empty file (or blank lines only) is a broken tree, named as such -- not "0 panoramas" later.
+  std::ofstream("empty.txt") << "\n\n";
+  CHECK_THROWS_WITH(readVigorSplitFile("empty.txt"), "vigor: empty.txt: no panorama lines (an empty split file)");
+  CHECK_THROWS_WITH(readVigorSatelliteList("empty.txt"), "vigor: empty.txt: no satellite names (an empty list)");
 }

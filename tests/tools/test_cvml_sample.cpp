@@ -105,6 +105,21 @@ TEST_CASE("cvml-sample bad input: exit 1, one line naming file and line, nothing
     CHECK(r.err.find("leaves the map or meets nodata") != std::string::npos);
     CHECK(runCommand(base() + " --splits validation --size 3000 --resize 100 --edge pad -o padded").exit_code == 0);
   }
+  SECTION("a RobotCar list given as --poses: the help and the error point to --split robotcar") {
+    copyLists();
+    const auto r = runCommand(tool() + " --poses rc/validation.txt --map " + mapPath().string() + " -o out");
+    CHECK(r.exit_code == 1);
+    CHECK(r.err == "cvml-sample: sample: rc/validation.txt: pose files must be .csv or .gpx (use --split robotcar for lists)\n");
+    const auto help = runCommand(tool() + " --help");
+    CHECK_THAT(help.out, Catch::Contains(".gpx (RobotCar lists: --split robotcar --root)"));
+    CHECK_THAT(help.out, !Catch::Contains("or a RobotCar list"));
+  }
+  SECTION("--threads beyond 1024") {
+    copyLists();
+    const auto r = runCommand(base() + " --splits validation --threads 100000 -o out");
+    CHECK(r.exit_code == 2);
+    CHECK_THAT(r.err, Catch::StartsWith("cvml-sample: --threads: Value 100000 not in range 0 to 1024"));
+  }
   CHECK(lines(runCommand("true").err) == 0);
   CHECK_FALSE(fs::exists("out"));
   for (auto& e : fs::directory_iterator("."))

@@ -19,6 +19,7 @@
 #include "cvml/common/log.hpp"
 #include "cvml/common/prng.hpp"
 #include "cvml/common/progress.hpp"
+#include "cvml/data/sampler.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
 #include "cvml/data/robotcar.hpp"
@@ -393,12 +394,25 @@ class Writer {
     }
   }
 
-  // A drive along the road grid: no U-turns, inside the world, about `length_m` long.
+  // A drive along the road grid: no U-turns, about `length_m` long, and far enough inside the
+  // world that cvml-sample's patches of every mode stay on satellite.tif (whose pixels are wpx):
+  // a train patch reaches half its diagonal (source_size / 2 * sqrt 2) plus the largest camera
+  // offset from the pose; a test patch's centre lies within source_size / 4 of the camera along
+  // each axis (the same reach, sqrt 2 * 200 px); an orientation patch only its half diagonal. To
+  // that: the traversals' lateral offset from the centreline (< 2.4 m) and a bilinear kernel.
+  static double routeMarginWpx(const World& world) {
+    const data::SamplerOptions so;
+    const double test_reach = std::sqrt(2.0) * so.source_size / 4.0;
+    return so.source_size / 2.0 * std::sqrt(2.0) + std::max(so.max_offset_px, test_reach) +
+           2.5 / world.metresPerWpx() + 2.0;
+  }
+
   std::vector<Vec2> route(const World& world, double length_m) const {
     const auto& nodes = world.roadNodes();
     const auto& edges = world.roadEdges();
     const double m = 1.0 / world.metresPerWpx();
-    const Vec2 lo = world.lo() + Vec2{25 * m, 25 * m}, hi = world.hi() - Vec2{25 * m, 25 * m};
+    const double margin = routeMarginWpx(world);
+    const Vec2 lo = world.lo() + Vec2{margin, margin}, hi = world.hi() - Vec2{margin, margin};
     const auto inside = [&](int n) {
       const Vec2 p = nodes[n].p;
       return p.x > lo.x && p.x < hi.x && p.y > lo.y && p.y < hi.y;

@@ -25,7 +25,9 @@ void addCommonOptions(CLI::App& app, CommonOptions& o, unsigned flags) {
       ->check(CLI::IsMember({"auto", "bar", "lines", "off"}))
       ->capture_default_str();
   if (flags & kWithThreads)
-    app.add_option("--threads", o.threads, "Worker threads (0 = all cores)")->capture_default_str();
+    app.add_option("--threads", o.threads, "Worker threads (0 = all cores; at most 1024)")
+        ->check(CLI::Range(0u, 1024u))
+        ->capture_default_str();
   if (flags & kWithOverwrite) app.add_flag("--overwrite", o.overwrite, "Replace existing outputs");
   if (flags & kWithSeed)
     app.add_option("--seed", o.seed, "Seed of all randomness (same seed, same bytes)")->capture_default_str();

@@ -63,9 +63,9 @@ struct VigorLine {
 };
 
 // Reads a split file. Every line must have 13 fields, numeric offsets and names without path
-// separators; errors name file and line (cvml::Error "vigor").
+// separators; errors name file and line (cvml::Error "vigor"). A file without any line is an error.
 std::vector<VigorLine> readVigorSplitFile(const std::filesystem::path& path);
-// Reads satellite_list.txt (one file name per line).
+// Reads satellite_list.txt (one file name per line; an empty list is an error).
 std::vector<std::string> readVigorSatelliteList(const std::filesystem::path& path);
 
 // Panorama pixel (x = col, y = row) in its 640 px satellite image.
