@@ -21,6 +21,8 @@ packages=(
   python3-opencv
   # benchmarks' peers (bench/loader: a PyTorch DataLoader)
   python3-torch
+  # the fuzz targets (bench/fuzz.sh, and CI's sanitizer run of every parser): clang + libFuzzer
+  clang-14 libclang-rt-14-dev
 )
 
 missing=()

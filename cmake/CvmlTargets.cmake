@@ -6,12 +6,20 @@
 
 function(cvml_configure_target target)
   cmake_parse_arguments(ARG "TORCH" "" "" ${ARGN})
-  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor)
+  # -Wshadow=local is GCC's; clang (the fuzz build) has no such spelling.
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic $<$<CXX_COMPILER_ID:GNU>:-Wshadow=local>
+                                           -Wnon-virtual-dtor)
   if(CVML_WERROR)
     target_compile_options(${target} PRIVATE -Werror)
   endif()
   if(CVML_SANITIZE AND NOT ARG_TORCH)
     target_compile_options(${target} PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer
+                                             -fno-sanitize-recover=undefined)
+    target_link_options(${target} PRIVATE -fsanitize=address,undefined)
+  endif()
+  if(CVML_FUZZ AND NOT ARG_TORCH)
+    # Coverage for libFuzzer in every library; the fuzz executables link the fuzzer itself.
+    target_compile_options(${target} PRIVATE -fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer
                                              -fno-sanitize-recover=undefined)
     target_link_options(${target} PRIVATE -fsanitize=address,undefined)
   endif()
