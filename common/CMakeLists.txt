@@ -4,6 +4,7 @@ cvml_library(common common SOURCES
   src/error.cpp
   src/hash.cpp
   src/log.cpp
+  src/parallel.cpp
   src/progress.cpp
   src/prng.cpp
   src/temporaries.cpp

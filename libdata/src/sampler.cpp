@@ -7,19 +7,16 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include <atomic>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
-#include <exception>
-#include <mutex>
-#include <thread>
 
 #include <nlohmann/json.hpp>
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
+#include "cvml/common/parallel.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/prng.hpp"
 #include "cvml/common/progress.hpp"
@@ -177,21 +174,13 @@ void PatchSampler::prefilterWhole(const std::uint8_t* whole, std::uint8_t* dst, 
   // so OpenCV sees exactly the padded band): the result does not depend on the thread count.
   const int pad = static_cast<int>(std::ceil(4 * sigma)) + 2, band_rows = 256;
   const int bands = (H + band_rows - 1) / band_rows;
-  std::atomic<int> next{0};
-  const auto work = [&] {
-    for (int b; (b = next++) < bands;) {
-      const int r0 = b * band_rows, r1 = std::min(H, r0 + band_rows);
-      const int p0 = std::max(0, r0 - pad), p1 = std::min(H, r1 + pad);
-      cv::Mat out;
-      cv::GaussianBlur(full.rowRange(p0, p1), out, cv::Size(0, 0), sigma, sigma,
-                       cv::BORDER_REPLICATE | cv::BORDER_ISOLATED);
-      out.rowRange(r0 - p0, r1 - p0).copyTo(result.rowRange(r0, r1));
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < std::max(1, threads); ++t) pool.emplace_back(work);
-  work();
-  for (auto& th : pool) th.join();
+  parallelFor(static_cast<std::size_t>(bands), threads, [&](std::size_t band) {
+    const int r0 = static_cast<int>(band) * band_rows, r1 = std::min(H, r0 + band_rows);
+    const int p0 = std::max(0, r0 - pad), p1 = std::min(H, r1 + pad);
+    cv::Mat out;
+    cv::GaussianBlur(full.rowRange(p0, p1), out, cv::Size(0, 0), sigma, sigma, cv::BORDER_REPLICATE | cv::BORDER_ISOLATED);
+    out.rowRange(r0 - p0, r1 - p0).copyTo(result.rowRange(r0, r1));
+  });
 }
 
 std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const {
@@ -361,21 +350,16 @@ SampleReport runSampleJob(const SampleJob& job) {
   }
   const int S = job.sampler.patch_size;
   const fs::path tmp = out_dir.tempPath();
-  std::atomic<std::size_t> next{0};
-  std::exception_ptr error;
-  std::mutex error_mutex;
   Progress progress(job.label, tasks.size());
-  const auto worker = [&] {
-    std::vector<std::uint8_t> rgb(static_cast<std::size_t>(S) * S * 3);
-    for (;;) {
-      const std::size_t i = next++;
-      if (i >= tasks.size()) return;
-      Task& t = tasks[i];
-      try {
-        {
-          std::lock_guard<std::mutex> lock(error_mutex);
-          if (error) return;
-        }
+  // One patch buffer per worker (scratch: every patch is checksummed and written before the next).
+  std::vector<std::vector<std::uint8_t>> buffers(static_cast<std::size_t>(parallelWorkers(tasks.size(), job.threads)),
+                                                 std::vector<std::uint8_t>(static_cast<std::size_t>(S) * S * 3));
+  sampler.prepare(job.threads);
+  parallelFor(
+      tasks.size(), job.threads,
+      [&](std::size_t i, int worker) {
+        Task& t = tasks[i];
+        std::vector<std::uint8_t>& rgb = buffers[static_cast<std::size_t>(worker)];
         t.invalid = sampler.warp(t.g, rgb.data());
         if (t.invalid) {
           const Pose& p = job.poses[t.pose];
@@ -385,8 +369,7 @@ SampleReport runSampleJob(const SampleJob& job) {
                                       std::to_string(t.invalid) + " px; use --edge skip or pad)");
           if (job.sampler.edge == EdgePolicy::kSkip) {
             t.skip = true;
-            progress.add();
-            continue;
+            return;
           }
         }
         t.checksum = patchChecksum(rgb.data(), rgb.size());
@@ -396,20 +379,8 @@ SampleReport runSampleJob(const SampleJob& job) {
           if (!cv::imwrite((tmp / t.name).string(), bgr, {cv::IMWRITE_PNG_COMPRESSION, 1}))
             throw Error("sample", (job.output_dir / t.name).string() + ": cannot write");
         }
-      } catch (...) {
-        std::lock_guard<std::mutex> lock(error_mutex);
-        if (!error) error = std::current_exception();
-        return;
-      }
-      progress.add();
-    }
-  };
-  sampler.prepare(job.threads);
-  std::vector<std::thread> pool;
-  for (int k = 1; k < std::max(1, job.threads); ++k) pool.emplace_back(worker);
-  worker();
-  for (auto& th : pool) th.join();
-  if (error) std::rethrow_exception(error);
+      },
+      &progress);
   progress.finish();
 
   std::string csv = std::string(kManifestHeader) + "\n";
@@ -500,13 +471,10 @@ std::size_t runVigorSampleJob(const VigorSampleJob& job) {
       std::sort(sats.begin(), sats.end());
       sats.erase(std::unique(sats.begin(), sats.end()), sats.end());
       fs::create_directories(out.tempPath() / city / "satellite");
-      std::atomic<std::size_t> next{0};
-      std::exception_ptr error;
-      std::mutex em;
       Progress progress("sample vigor " + city, sats.size());
-      const auto work = [&] {
-        for (std::size_t i; (i = next++) < sats.size();) {
-          try {
+      parallelFor(
+          sats.size(), job.threads,
+          [&](std::size_t i) {
             const fs::path src = job.root / city / "satellite" / sats[i];
             const cv::Mat img = cv::imread(src.string(), cv::IMREAD_COLOR);
             if (img.empty()) throw Error("sample", src.string() + ": cannot read the satellite image");
@@ -514,19 +482,8 @@ std::size_t runVigorSampleJob(const VigorSampleJob& job) {
             cv::resize(img, small, cv::Size(job.resize, job.resize), 0, 0, cv::INTER_AREA);
             if (!cv::imwrite((out.tempPath() / city / "satellite" / sats[i]).string(), small))
               throw Error("sample", (job.output_dir / city / "satellite" / sats[i]).string() + ": cannot write");
-            progress.add();
-          } catch (...) {
-            std::lock_guard<std::mutex> lock(em);
-            if (!error) error = std::current_exception();
-            return;
-          }
-        }
-      };
-      std::vector<std::thread> pool;
-      for (int t = 1; t < std::max(1, job.threads); ++t) pool.emplace_back(work);
-      work();
-      for (auto& th : pool) th.join();
-      if (error) std::rethrow_exception(error);
+          },
+          &progress);
     }
   }
   out.commit();

@@ -6,10 +6,10 @@
 
 #include <algorithm>
 #include <atomic>
-#include <thread>
 
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
+#include "cvml/common/parallel.hpp"
 #include "cvml/geo/gdal_support.hpp"
 
 namespace cvml::geo {
@@ -137,10 +137,7 @@ class DeflateTiles {
       }
       libdeflate_free_compressor(c);
     };
-    std::vector<std::thread> pool;
-    for (int k = 1; k < workers; ++k) pool.emplace_back(work, k);
-    work(0);
-    for (auto& t : pool) t.join();
+    parallelFor(static_cast<std::size_t>(workers), workers, [&work](std::size_t k) { work(static_cast<int>(k)); });
     if (failed) throw Error(component_, "output " + path_ + ": out of memory for the DEFLATE compressor");
     const int by = r0 / block_;
     if (mask) {
@@ -336,7 +333,6 @@ void GeoTiffWriter::close() {
 #include <cstring>
 #include <functional>
 #include <list>
-#include <thread>
 #include <mutex>
 #include <unordered_map>
 
@@ -515,10 +511,8 @@ bool RasterReader::hasMask() const { return impl_->alpha_band || impl_->mask_ban
 namespace {
 void parallelBands(int rows, int threads, const std::function<void(int, int)>& fn) {
   threads = std::max(1, std::min(threads, rows));
-  std::vector<std::thread> pool;
-  for (int t = 1; t < threads; ++t) pool.emplace_back(fn, rows * t / threads, rows * (t + 1) / threads);
-  fn(0, rows / threads);
-  for (auto& th : pool) th.join();
+  parallelForRanges(static_cast<std::size_t>(rows), static_cast<std::size_t>(threads), threads,
+                    [&fn](std::size_t b0, std::size_t b1, int) { fn(static_cast<int>(b0), static_cast<int>(b1)); });
 }
 }  // namespace
 

@@ -8,17 +8,16 @@
 #include <chrono>
 #include <cstring>
 #include <cmath>
-#include <exception>
 #include <limits>
 #include <list>
 #include <map>
 #include <mutex>
 #include <optional>
-#include <thread>
 #include <unordered_map>
 
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
+#include "cvml/common/parallel.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
@@ -552,26 +551,7 @@ json stitch(const StitchOptions& o) {
   for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].y1;
   for (int s0 = 0; s0 < strips; s0 += batch) {
     const int n = std::min(batch, strips - s0);
-    std::exception_ptr error;
-    std::mutex em;
-    std::vector<std::thread> pool;
-    for (int k = 1; k < n; ++k)
-      pool.emplace_back([&, k] {
-        try {
-          render(s0 + k, bufs[k]);
-        } catch (...) {
-          std::lock_guard<std::mutex> lock(em);
-          error = std::current_exception();
-        }
-      });
-    try {
-      render(s0, bufs[0]);
-    } catch (...) {
-      std::lock_guard<std::mutex> lock(em);
-      error = std::current_exception();
-    }
-    for (auto& th : pool) th.join();
-    if (error) std::rethrow_exception(error);
+    parallelFor(static_cast<std::size_t>(n), n, [&](std::size_t k) { render(s0 + static_cast<int>(k), bufs[k]); });
     for (int k = 0; k < n; ++k) {
       const int r0 = (s0 + k) * strip, rows = std::min(strip, plan.height - r0);
       const std::size_t px = static_cast<std::size_t>(plan.width) * rows;

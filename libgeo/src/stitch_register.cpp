@@ -3,14 +3,12 @@
 #include <opencv2/imgproc.hpp>
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
-#include <exception>
 #include <map>
 #include <mutex>
-#include <thread>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/parallel.hpp"
 #include "cvml/geo/stitch.hpp"
 #include "stitch_internal.hpp"
 
@@ -80,7 +78,6 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
   }
   std::vector<Pair> pairs(cand.size());
   std::vector<char> ok(cand.size(), 0);
-  std::atomic<std::size_t> next{0};
   std::mutex cache_m;
   // Grey tiles, decoded once and dropped after the last pair that needs them (pairs are handed
   // out in order), so memory follows the overlap front, not the tile count.
@@ -99,48 +96,36 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
     greys[i] = g;
     return g;
   };
-  std::exception_ptr error;
-  const auto work = [&] {
-    for (std::size_t k; (k = next++) < cand.size();) {
-      try {
-        const auto [i, j] = cand[k];
-        // Overlap rectangle in output px, rounded inwards; the same rectangle cut from both tiles.
-        const int x0 = static_cast<int>(std::ceil(std::max(org[i].x, org[j].x))) + 2;
-        const int y0 = static_cast<int>(std::ceil(std::max(org[i].y, org[j].y))) + 2;
-        const int x1 = static_cast<int>(std::floor(std::min(org[i].x + tiles[i].width, org[j].x + tiles[j].width))) - 2;
-        const int y1 = static_cast<int>(std::floor(std::min(org[i].y + tiles[i].height, org[j].y + tiles[j].height))) - 2;
-        if (x1 - x0 < 48 || y1 - y0 < 48) continue;
-        const cv::Mat gi = grey(i), gj = grey(j);
-        const auto cut = [&](const cv::Mat& g, Vec2 o_) {
-          // Sub-pixel origins: resample the cut by the fractional offset (bilinear).
-          cv::Mat f, out;
-          g.convertTo(f, CV_32F);
-          const cv::Matx23d m(1, 0, x0 - o_.x, 0, 1, y0 - o_.y);
-          cv::warpAffine(f, out, m, cv::Size(x1 - x0, y1 - y0), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_REPLICATE);
-          return out;
-        };
-        const cv::Mat A = cut(gi, org[i]), B = cut(gj, org[j]);
-        cv::Mat win;
-        cv::createHanningWindow(win, A.size(), CV_32F);
-        double response = 0;
-        const cv::Point2d s = cv::phaseCorrelate(A, B, win, &response);
-        // B's content appears moved by s relative to A: s = (-c_j) - (-c_i) = c_i - c_j.
-        pairs[k] = {i, j, {s.x, s.y}, response};
-        ok[k] = 1;
-        std::lock_guard<std::mutex> lock(cache_m);
-        for (std::size_t t : {i, j})
-          if (last_use[t] == k) greys.erase(t);
-      } catch (...) {
-        error = std::current_exception();
-        return;
-      }
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < threads; ++t) pool.emplace_back(work);
-  work();
-  for (auto& th : pool) th.join();
-  if (error) std::rethrow_exception(error);
+  // Pairs in order on the threads; the first error (a tile that cannot be decoded) wins.
+  parallelFor(cand.size(), threads, [&](std::size_t k) {
+    const auto [i, j] = cand[k];
+    // Overlap rectangle in output px, rounded inwards; the same rectangle cut from both tiles.
+    const int x0 = static_cast<int>(std::ceil(std::max(org[i].x, org[j].x))) + 2;
+    const int y0 = static_cast<int>(std::ceil(std::max(org[i].y, org[j].y))) + 2;
+    const int x1 = static_cast<int>(std::floor(std::min(org[i].x + tiles[i].width, org[j].x + tiles[j].width))) - 2;
+    const int y1 = static_cast<int>(std::floor(std::min(org[i].y + tiles[i].height, org[j].y + tiles[j].height))) - 2;
+    if (x1 - x0 < 48 || y1 - y0 < 48) return;
+    const cv::Mat gi = grey(i), gj = grey(j);
+    const auto cut = [&](const cv::Mat& g, Vec2 o_) {
+      // Sub-pixel origins: resample the cut by the fractional offset (bilinear).
+      cv::Mat f, out;
+      g.convertTo(f, CV_32F);
+      const cv::Matx23d m(1, 0, x0 - o_.x, 0, 1, y0 - o_.y);
+      cv::warpAffine(f, out, m, cv::Size(x1 - x0, y1 - y0), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_REPLICATE);
+      return out;
+    };
+    const cv::Mat A = cut(gi, org[i]), B = cut(gj, org[j]);
+    cv::Mat win;
+    cv::createHanningWindow(win, A.size(), CV_32F);
+    double response = 0;
+    const cv::Point2d s = cv::phaseCorrelate(A, B, win, &response);
+    // B's content appears moved by s relative to A: s = (-c_j) - (-c_i) = c_i - c_j.
+    pairs[k] = {i, j, {s.x, s.y}, response};
+    ok[k] = 1;
+    std::lock_guard<std::mutex> lock(cache_m);
+    for (std::size_t t : {i, j})
+      if (last_use[t] == k) greys.erase(t);
+  });
   std::vector<Pair> good;
   for (std::size_t k = 0; k < pairs.size(); ++k)
     if (ok[k] && pairs[k].response > 0.02) good.push_back(pairs[k]);

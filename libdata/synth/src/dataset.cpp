@@ -1,22 +1,19 @@
 #include "cvml/synth/dataset.hpp"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
-#include <exception>
 #include <fstream>
 #include <functional>
 #include <map>
-#include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
-#include <thread>
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/hash.hpp"
 #include "cvml/common/log.hpp"
+#include "cvml/common/parallel.hpp"
 #include "cvml/common/prng.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/data/sampler.hpp"
@@ -60,37 +57,6 @@ Preset presetFor(const std::string& size) {
 // The seed's RobotCar map area (all real poses of ../shared/data lie inside), UTM 30U.
 constexpr double kOxfordEmin = 619200, kOxfordEmax = 621000, kOxfordNmin = 5734400,
                  kOxfordNmax = 5736400;
-
-void parallelFor(std::size_t n, int threads, const std::function<void(std::size_t)>& fn,
-                 Progress* progress) {
-  std::atomic<std::size_t> next{0};
-  std::exception_ptr error;
-  std::mutex error_mutex;
-  const auto worker = [&] {
-    for (;;) {
-      const std::size_t i = next++;
-      if (i >= n) return;
-      {
-        std::lock_guard<std::mutex> lock(error_mutex);
-        if (error) return;
-      }
-      try {
-        fn(i);
-      } catch (...) {
-        std::lock_guard<std::mutex> lock(error_mutex);
-        if (!error) error = std::current_exception();
-        return;
-      }
-      if (progress) progress->add();
-    }
-  };
-  const int t = std::max(1, std::min<int>(threads, static_cast<int>(n)));
-  std::vector<std::thread> pool;
-  for (int k = 1; k < t; ++k) pool.emplace_back(worker);
-  worker();
-  for (auto& th : pool) th.join();
-  if (error) std::rethrow_exception(error);
-}
 
 double mercRes() {
   return geo::mercatorMetresPerPixel(kWorldZoom, 1.0);

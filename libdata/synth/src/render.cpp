@@ -5,9 +5,9 @@
 #include <functional>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <thread>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/parallel.hpp"
 #include "cvml/common/prng.hpp"
 
 namespace cvml::synth {
@@ -59,18 +59,11 @@ std::uint8_t toByte(float v) {
   return static_cast<std::uint8_t>(std::lround(std::clamp(v, 0.0f, 255.0f)));
 }
 
+// Rows [0, rows) in `threads` contiguous bands (fewer for small images), one per thread.
 void parallelRows(int rows, int threads, const std::function<void(int, int)>& fn) {
   threads = std::max(1, std::min(threads, rows / 8 + 1));
-  if (threads == 1) {
-    fn(0, rows);
-    return;
-  }
-  std::vector<std::thread> pool;
-  for (int t = 0; t < threads; ++t) {
-    const int r0 = rows * t / threads, r1 = rows * (t + 1) / threads;
-    pool.emplace_back([&fn, r0, r1] { fn(r0, r1); });
-  }
-  for (auto& th : pool) th.join();
+  parallelForRanges(static_cast<std::size_t>(rows), static_cast<std::size_t>(threads), threads,
+                    [&fn](std::size_t r0, std::size_t r1, int) { fn(static_cast<int>(r0), static_cast<int>(r1)); });
 }
 
 }  // namespace
