@@ -14,7 +14,8 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake /usr/share/cmake/geographiclib)
 
 option(CVML_WERROR "Treat compiler warnings as errors" OFF)
-option(CVML_SANITIZE "Build non-torch targets with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
+set(CVML_SANITIZE OFF CACHE STRING
+    "Sanitizers for the non-torch targets: OFF, ON (AddressSanitizer + UndefinedBehaviorSanitizer) or thread (ThreadSanitizer)")
 option(CVML_FUZZ "Build the libFuzzer targets of tests/fuzz (clang; ASan + UBSan; no train/, no tests): bench/fuzz.sh" OFF)
 option(CVML_BUILD_TRAIN "Build train/ (needs LibTorch)" ON)
 option(CVML_BUILD_TESTS "Build the tests" ON)
@@ -43,7 +44,7 @@ if(CVML_FUZZ)
 endif()
 if(CVML_SANITIZE AND CVML_BUILD_TRAIN)
   # Debian's LibTorch is not built with ASan; train/ is left out of sanitizer builds.
-  message(STATUS "CVML_SANITIZE: train/ is not built (LibTorch is not ASan-instrumented)")
+  message(STATUS "CVML_SANITIZE: train/ is not built (LibTorch is not sanitizer-instrumented)")
   set(CVML_BUILD_TRAIN OFF)
 endif()
 

@@ -1,8 +1,9 @@
 # Shared compile settings for every cvml target.
 #
 # cvml_configure_target(<target> [TORCH]) adds the project's warning flags, -Werror when
-# CVML_WERROR is on, and the sanitizers when CVML_SANITIZE is on -- except for targets marked
-# TORCH: Debian's LibTorch is not built with ASan, and mixing the two gives false reports.
+# CVML_WERROR is on, and the sanitizers when CVML_SANITIZE is on (ON: ASan + UBSan; thread: TSan)
+# -- except for targets marked TORCH: Debian's LibTorch is not built with sanitizers, and mixing
+# the two gives false reports.
 
 function(cvml_configure_target target)
   cmake_parse_arguments(ARG "TORCH" "" "" ${ARGN})
@@ -12,7 +13,10 @@ function(cvml_configure_target target)
   if(CVML_WERROR)
     target_compile_options(${target} PRIVATE -Werror)
   endif()
-  if(CVML_SANITIZE AND NOT ARG_TORCH)
+  if(CVML_SANITIZE STREQUAL "thread" AND NOT ARG_TORCH)
+    target_compile_options(${target} PRIVATE -fsanitize=thread -fno-omit-frame-pointer)
+    target_link_options(${target} PRIVATE -fsanitize=thread)
+  elseif(CVML_SANITIZE AND NOT ARG_TORCH)
     target_compile_options(${target} PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer
                                              -fno-sanitize-recover=undefined)
     target_link_options(${target} PRIVATE -fsanitize=address,undefined)

@@ -1,6 +1,7 @@
 cvml_library(common common SOURCES
   src/atomic_dir.cpp
   src/atomic_output.cpp
+  src/csv.cpp
   src/error.cpp
   src/hash.cpp
   src/log.cpp

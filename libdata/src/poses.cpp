@@ -10,6 +10,7 @@
 #include <string_view>
 #include <type_traits>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/text.hpp"
@@ -70,38 +71,28 @@ std::vector<Pose> readRobotCarPoses(const std::filesystem::path& list, const std
 }
 
 std::vector<Pose> readCsvPoses(const std::filesystem::path& csv, YawConvention convention, bool radians) {
-  const auto lines = readLines(csv, "poses");
-  if (lines.empty()) throw Error("poses", csv.string() + ": empty file");
-  std::map<std::string, std::size_t> col;
-  const auto header = split(lines[0], ',');
-  for (std::size_t i = 0; i < header.size(); ++i) col[std::string(trim(header[i]))] = i;
-  for (const char* need : {"x", "y", "heading"})
-    if (!col.count(need))
-      throw Error("poses", where(csv, 1) + ": header needs columns x, y, heading (and optionally ground)");
+  const CsvTable t = CsvTable::read(csv, "poses");
+  t.require({"x", "y", "heading"});
+  const bool has_ground = t.has("ground");
   std::vector<Pose> out;
-  for (std::size_t i = 1; i < lines.size(); ++i) {
-    if (trim(lines[i]).empty()) continue;
-    const auto f = split(lines[i], ',');
-    const std::string at = where(csv, i + 1);
-    if (f.size() != header.size())
-      throw Error("poses", at + ": " + std::to_string(f.size()) + " fields, header has " + std::to_string(header.size()));
+  for (std::size_t r = 0; r < t.rows(); ++r) {
+    const std::string at = t.where(r);
     Pose p;
-    p.x = parseDouble(trim(f[col["x"]]), "poses", at + ": x");
-    p.y = parseDouble(trim(f[col["y"]]), "poses", at + ": y");
-    // Strict ranges: a heading beyond one turn either way, or a non-finite coordinate, is a wrong
-    // column or unit, not a pose (1e308 would otherwise wrap to some angle).
-    const double h = parseDouble(trim(f[col["heading"]]), "poses", at + ": heading");
+    p.x = t.number(r, "x");
+    p.y = t.number(r, "y");
+    // Strict ranges: a heading beyond one turn either way is a wrong column or unit, not a pose
+    // (1e308 would otherwise wrap to some angle).
+    const double h = t.number(r, "heading");
     const double limit = radians ? 2 * kPi : 360.0;
     if (!(std::fabs(h) <= limit))
-      throw Error("poses", at + ": heading " + std::string(trim(f[col["heading"]])) + " is outside " +
+      throw Error("poses", at + ": heading " + t.text(r, "heading") + " is outside " +
                                (radians ? "-2 pi .. 2 pi rad" : "-360 .. 360 deg"));
-    if (!std::isfinite(p.x) || !std::isfinite(p.y)) throw Error("poses", at + ": x and y must be finite");
     p.heading_deg = compassDegrees(h, convention, radians);
-    p.ground = col.count("ground") ? std::string(trim(f[col["ground"]])) : std::to_string(out.size());
-    if (col.count("ground") && !isSafeRelativePath(p.ground))
+    p.ground = has_ground ? t.text(r, "ground") : std::to_string(out.size());
+    if (has_ground && !isSafeRelativePath(p.ground))
       throw Error("poses", at + ": ground '" + p.ground + "' must be a relative path without '..'");
     p.source = csv.string();
-    p.line = i + 1;
+    p.line = t.line(r);
     out.push_back(std::move(p));
   }
   return out;

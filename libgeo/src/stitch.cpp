@@ -16,6 +16,7 @@
 #include <unordered_map>
 
 #include "cvml/common/atomic_output.hpp"
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/parallel.hpp"
 #include "cvml/common/log.hpp"
@@ -315,34 +316,22 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
 // --gcp: reads the control points, fits world_from_mosaic_pixel, warns outliers; the report part.
 json georeferenceFromGcps(const fs::path& path, const std::vector<StitchTile>& tiles,
                           const std::vector<Placement>& placed, GeoTransform* out_gt) {
-  const auto lines = readLines(path, "stitch");
-  std::size_t first = 0;
-  while (first < lines.size() && (trim(lines[first]).empty() || trim(lines[first])[0] == '#')) ++first;
-  if (first == lines.size()) throw Error("stitch", path.string() + ": no header (col,row,x,y[,tile][,name])");
-  const auto head = splitCsvLine(lines[first]);
-  std::map<std::string, std::size_t> col;
-  for (std::size_t i = 0; i < head.size(); ++i) col[std::string(trim(head[i]))] = i;
-  for (const char* need : {"col", "row", "x", "y"})
-    if (!col.count(need)) throw Error("stitch", where(path, first + 1) + ": header needs col,row,x,y (and may have tile, name)");
+  const CsvTable t = CsvTable::read(path, "stitch", /*comments=*/true);
+  t.require({"col", "row", "x", "y"});
   std::map<std::string, std::size_t> tile_of;
   for (std::size_t i = 0; i < tiles.size(); ++i) tile_of[tiles[i].name] = i;
   std::vector<ControlPoint> pts;
   std::vector<std::string> names;
-  for (std::size_t l = first + 1; l < lines.size(); ++l) {
-    if (trim(lines[l]).empty() || trim(lines[l])[0] == '#') continue;
-    const std::string at = where(path, l + 1);
-    const auto f = splitCsvLine(lines[l]);
-    if (f.size() != head.size()) throw Error("stitch", at + ": field count differs from the header");
-    const auto num = [&](const char* k) { return parseDouble(trim(f[col[k]]), "stitch", at + ": " + k); };
-    Vec2 px{num("col"), num("row")};
-    if (col.count("tile") && !trim(f[col["tile"]]).empty()) {
-      const std::string t(trim(f[col["tile"]]));
-      const auto it = tile_of.find(t);
-      if (it == tile_of.end()) throw Error("stitch", at + ": tile " + t + " is not among the input tiles");
+  for (std::size_t l = 0; l < t.rows(); ++l) {
+    Vec2 px{t.number(l, "col"), t.number(l, "row")};
+    if (t.has("tile") && !t.text(l, "tile").empty()) {
+      const std::string& tile = t.text(l, "tile");
+      const auto it = tile_of.find(tile);
+      if (it == tile_of.end()) throw Error("stitch", t.where(l) + ": tile " + tile + " is not among the input tiles");
       px = px + placed[it->second].origin;
     }
-    pts.push_back({px, {num("x"), num("y")}});
-    names.push_back(col.count("name") ? std::string(trim(f[col["name"]])) : "line " + std::to_string(l + 1));
+    pts.push_back({px, {t.number(l, "x"), t.number(l, "y")}});
+    names.push_back(t.has("name") ? t.text(l, "name") : "line " + std::to_string(t.line(l)));
   }
   AffineFit fit;
   try {

@@ -7,6 +7,7 @@
 #include <regex>
 #include <set>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/text.hpp"
@@ -58,13 +59,9 @@ struct IndexRow {
 };
 
 std::map<std::string, IndexRow> readIndex(const fs::path& p) {
-  const auto lines = readLines(p, "stitch");
-  if (lines.empty()) throw Error("stitch", p.string() + ": empty index");
-  const auto head = splitCsvLine(lines[0]);
-  std::map<std::string, std::size_t> col;
-  for (std::size_t i = 0; i < head.size(); ++i) col[std::string(trim(head[i]))] = i;
+  const CsvTable t = CsvTable::read(p, "stitch");
   const auto has = [&](std::initializer_list<const char*> names) {
-    return std::all_of(names.begin(), names.end(), [&](const char* n) { return col.count(n) > 0; });
+    return std::all_of(names.begin(), names.end(), [&](const char* n) { return t.has(n); });
   };
   IndexRow::Kind kind;
   if (has({"file", "crs", "gt0", "gt1", "gt2", "gt3", "gt4", "gt5"})) kind = IndexRow::kGeoTransform;
@@ -75,15 +72,12 @@ std::map<std::string, IndexRow> readIndex(const fs::path& p) {
     throw Error("stitch", where(p, 1) + ": index header needs file and one of: crs,gt0..gt5 | crs,cx,cy,resolution | "
                                         "crs,x0,y0,resolution | lat,lon,zoom[,scale]");
   std::map<std::string, IndexRow> out;
-  for (std::size_t i = 1; i < lines.size(); ++i) {
-    if (trim(lines[i]).empty()) continue;
-    const std::string at = where(p, i + 1);
-    const auto f = splitCsvLine(lines[i]);
-    if (f.size() != head.size()) throw Error("stitch", at + ": field count differs from the header");
-    const auto num = [&](const std::string& k) { return parseDouble(trim(f[col.at(k)]), "stitch", at + ": " + k); };
+  for (std::size_t row = 0; row < t.rows(); ++row) {
+    const std::string at = t.where(row);
+    const auto num = [&](const std::string& k) { return t.number(row, k); };
     IndexRow r;
     r.kind = kind;
-    if (col.count("crs")) r.crs = std::string(trim(f[col["crs"]]));
+    if (t.has("crs")) r.crs = t.text(row, "crs");
     switch (kind) {
       case IndexRow::kGeoTransform:
         for (int k = 0; k < 6; ++k) r.gt[k] = num("gt" + std::to_string(k));
@@ -99,7 +93,7 @@ std::map<std::string, IndexRow> readIndex(const fs::path& p) {
         r.crs = "EPSG:3857";
         r.y = num("lat");
         r.x = num("lon");
-        const double z = num("zoom"), sc = col.count("scale") ? num("scale") : 1.0;
+        const double z = num("zoom"), sc = t.has("scale") ? num("scale") : 1.0;
         if (z != std::floor(z) || z < 0 || z > 30) throw Error("stitch", at + ": zoom must be an integer in [0, 30]");
         if (sc != 1 && sc != 2) throw Error("stitch", at + ": scale must be 1 or 2");
         if (!(std::abs(r.y) < kMaxLatitudeDeg)) throw Error("stitch", at + ": lat outside Web Mercator's range");
@@ -108,7 +102,7 @@ std::map<std::string, IndexRow> readIndex(const fs::path& p) {
         break;
       }
     }
-    out[std::string(trim(f[col["file"]]))] = r;
+    out[t.text(row, "file")] = r;
   }
   return out;
 }

@@ -8,6 +8,7 @@
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/hash.hpp"
 #include "cvml/common/log.hpp"
@@ -30,26 +31,18 @@ struct TrackPose {
 };
 
 std::vector<TrackPose> readTrack(const fs::path& path) {
-  const auto lines = readLines(path, "split");
-  if (lines.empty()) throw Error("split", path.string() + ": empty traversal file");
-  const auto header = split(lines[0], ',');
-  if (header.size() < 4 || trim(header[0]) != "timestamp_us" || trim(header[1]) != "easting" ||
-      trim(header[2]) != "northing" || trim(header[3]) != "yaw_rad")
-    throw Error("split", where(path, 1) + ": header must start with timestamp_us,easting,northing,yaw_rad");
+  const CsvTable t = CsvTable::read(path, "split");
+  t.require({"timestamp_us", "easting", "northing", "yaw_rad"});
   std::vector<TrackPose> out;
-  for (std::size_t i = 1; i < lines.size(); ++i) {
-    if (trim(lines[i]).empty()) continue;
-    const auto f = split(lines[i], ',');
-    const std::string at = where(path, i + 1);
-    if (f.size() < 4) throw Error("split", at + ": expected at least 4 fields, got " + std::to_string(f.size()));
+  for (std::size_t r = 0; r < t.rows(); ++r) {
     TrackPose p;
-    p.t_us = parseInt(trim(f[0]), "split", at + ": timestamp_us");
-    p.e = parseDouble(trim(f[1]), "split", at + ": easting");
-    p.n = parseDouble(trim(f[2]), "split", at + ": northing");
-    p.yaw = parseDouble(trim(f[3]), "split", at + ": yaw_rad");
+    p.t_us = t.integer(r, "timestamp_us");
+    p.e = t.number(r, "easting");
+    p.n = t.number(r, "northing");
+    p.yaw = t.number(r, "yaw_rad");
     if (std::abs(p.yaw) > 3.14159265358979323846 + 1e-9)
-      throw Error("split", at + ": yaw_rad " + formatDouble(p.yaw) + " is outside [-pi, pi]");
-    p.line = i + 1;
+      throw Error("split", t.where(r) + ": yaw_rad " + formatDouble(p.yaw) + " is outside [-pi, pi]");
+    p.line = t.line(r);
     out.push_back(p);
   }
   std::stable_sort(out.begin(), out.end(), [](const TrackPose& a, const TrackPose& b) { return a.t_us < b.t_us; });

@@ -105,6 +105,12 @@ TEST_CASE("CSV poses: numbers are whole tokens within the quantity's range", "[r
   std::ofstream("rad.csv") << "x,y,heading\n620000,5735000,7\n";
   CHECK_THROWS_WITH(readCsvPoses("rad.csv", YawConvention::kRobotCar, true),
                     "poses: rad.csv:2: heading 7 is outside -2 pi .. 2 pi rad");
+  // RFC 4180 quoting: a ground name with a comma (VIGOR's names hold them) is one field.
+  std::ofstream("quoted.csv") << "ground,x,y,heading\n\"pano,40.73,-73.99,.jpg\",620000,5735000,10\n";
+  const auto q = readCsvPoses("quoted.csv", YawConvention::kCompass, false);
+  REQUIRE(q.size() == 1);
+  CHECK(q[0].ground == "pano,40.73,-73.99,.jpg");
+  CHECK(q[0].x == 620000);
   std::ofstream("word.csv") << "x,y,heading\n620000,5735000,north\n";
   CHECK_THROWS_WITH(readCsvPoses("word.csv", YawConvention::kCompass, false), Catch::StartsWith("poses: word.csv:2: heading"));
 }

@@ -91,7 +91,7 @@ TEST_CASE("robotcar split refuses leakage and bad tracks", "[robotcar_split]") {
   CHECK_THROWS_WITH(runRobotCarSplit(o), "split: t/a.csv:3: yaw_rad: expected a finite number, got 'nan'");
   std::ofstream("t/b.csv") << "time,x,y\n";
   o.roles = {{"b", RobotCarRole::kTraining}};
-  CHECK_THROWS_WITH(runRobotCarSplit(o), Catch::Contains("t/b.csv:1: header must start with"));
+  CHECK_THROWS_WITH(runRobotCarSplit(o), Catch::Contains("t/b.csv:1: the header needs column(s) timestamp_us, easting, northing, yaw_rad (it has: time, x, y)"));
   o.roles = {{"missing", RobotCarRole::kTraining}};
   CHECK_THROWS_WITH(runRobotCarSplit(o), "split: traversal missing: t/missing.csv not found");
   CHECK_FALSE(fs::exists("out"));

@@ -10,6 +10,7 @@
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
@@ -89,21 +90,12 @@ struct RunModel {
   double readCvrSigma(bool last) const {
     const fs::path csv = dir / "metrics_epochs.csv";
     if (!fs::is_regular_file(csv)) throw Error("eval", csv.string() + ": missing (CVR's sigma comes from it)");
-    const auto lines = readLines(csv, "eval");
-    if (lines.empty()) throw Error("eval", csv.string() + ": empty");
-    const auto head = splitCsvLine(lines[0]);
-    const auto col = [&](const char* name) {
-      const auto it = std::find(head.begin(), head.end(), name);
-      if (it == head.end()) throw Error("eval", csv.string() + ":1: no column " + name);
-      return static_cast<std::size_t>(it - head.begin());
-    };
-    const std::size_t c_mean = col("val_mean_m"), c_sigma = col("cvr_sigma_px");
+    const CsvTable t = CsvTable::read(csv, "eval");
+    t.require({"val_mean_m", "cvr_sigma_px"});
     double best = std::numeric_limits<double>::infinity(), sigma = std::nan("");
-    for (std::size_t i = 1; i < lines.size(); ++i) {
-      const auto f = splitCsvLine(lines[i]);
-      if (f.size() != head.size()) throw Error("eval", where(csv, i + 1) + ": expected " + std::to_string(head.size()) + " fields");
-      double m = 0, s = 0;
-      if (!tryParseDouble(f[c_mean], m) || !tryParseDouble(f[c_sigma], s)) continue;
+    for (std::size_t r = 0; r < t.rows(); ++r) {
+      double m = 0, s = 0;  // "nan" (an epoch without validation) is skipped
+      if (!tryParseDouble(t.text(r, "val_mean_m"), m) || !tryParseDouble(t.text(r, "cvr_sigma_px"), s)) continue;
       if (last || m < best) best = m, sigma = s;
     }
     if (!(sigma > 0) || !std::isfinite(sigma))

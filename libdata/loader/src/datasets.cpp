@@ -7,6 +7,7 @@
 #include <thread>
 #include <unordered_map>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/image_io.hpp"
@@ -300,20 +301,9 @@ VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
   std::unordered_map<std::string, std::string> city_of;
   const fs::path samples = o_.split.parent_path() / (o_.split.stem().string() + ".samples.csv");
   if (fs::is_regular_file(samples)) {
-    const auto rows = readLines(samples, "loader");
-    const auto header = rows.empty() ? std::vector<std::string>{} : splitCsvLine(rows[0]);
-    std::size_t pano_col = header.size(), city_col = header.size();
-    for (std::size_t i = 0; i < header.size(); ++i) {
-      if (header[i] == "panorama") pano_col = i;
-      if (header[i] == "city") city_col = i;
-    }
-    if (pano_col == header.size() || city_col == header.size())
-      throw Error("loader", samples.string() + ":1: expected the columns panorama and city");
-    for (std::size_t r = 1; r < rows.size(); ++r) {
-      const auto f = splitCsvLine(rows[r]);
-      if (f.size() != header.size()) throw Error("loader", where(samples, r + 1) + ": expected " + std::to_string(header.size()) + " fields");
-      city_of.emplace(f[pano_col], f[city_col]);
-    }
+    const CsvTable t = CsvTable::read(samples, "loader");
+    t.require({"panorama", "city"});
+    for (std::size_t r = 0; r < t.rows(); ++r) city_of.emplace(t.text(r, "panorama"), t.text(r, "city"));
   } else if (o_.city.empty()) {
     throw Error("loader", o_.split.string() + ": no " + samples.filename().string() +
                               " beside it gives each line's city; name the city");
