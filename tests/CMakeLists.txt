@@ -10,6 +10,8 @@ target_compile_definitions(cvml_test_support PUBLIC
   CVML_TOOLS_DIR="${CMAKE_BINARY_DIR}/bin"
   CVML_TEST_CACHE_DIR="${CMAKE_BINARY_DIR}/test-cache")
 cvml_configure_target(cvml_test_support)
+add_executable(cvml-test-peak-rss support/peak_rss.cpp)
+cvml_configure_target(cvml-test-peak-rss)
 
 function(cvml_test_executable folder)
   cmake_parse_arguments(ARG "TORCH" "" "SOURCES;LIBS" ${ARGN})

@@ -167,6 +167,14 @@ struct Plan {
   GeoTransform gt() const { return GeoTransform::northUp(x0, y0, res_x, res_y); }
 };
 
+// How far from an integer an offset of `px` pixels may be and still lie on the grid: 1e-6 px, plus
+// the drift that sameSize()'s 1e-9 relative tolerance on pixel sizes allows over |px| pixels. A
+// georeference printed in decimal (GDAL's world files carry 10 decimals: 0.1492910709 for
+// 0.14929107086948...) puts a tile 7000 px away 1.4e-6 px off its integer position; it is still
+// on the grid, copied, not shifted by a bilinear 1e-6 px (which left the last row and column of a
+// mosaic of such tiles empty).
+double gridTolerancePx(double px) { return 1e-6 + 1e-9 * std::abs(px); }
+
 std::string gigapixels(double px) {
   char b[32];
   std::snprintf(b, sizeof b, "%.3g", px / 1e9);
@@ -259,15 +267,17 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   }
   if (plan.direct[0] && !(o.bbox && o.tr)) {
     // On the first tile's pixel grid: aligned tiles are copied, never resampled. (Tolerance
-    // 1e-6 px, as for "integer" placements: georeferences printed in decimal are not exact.)
+    // gridTolerancePx, as for "integer" placements: georeferences printed in decimal are not exact.)
     const Vec2 t0 = tiles[0].gt.worldFromPixel({0, 0});
-    plan.x0 = t0.x + std::floor((minx - t0.x) / plan.res_x + 1e-6) * plan.res_x;
-    plan.y0 = t0.y - std::floor((t0.y - maxy) / plan.res_y + 1e-6) * plan.res_y;
+    const double kx = (minx - t0.x) / plan.res_x, ky = (t0.y - maxy) / plan.res_y;
+    plan.x0 = t0.x + std::floor(kx + gridTolerancePx(kx)) * plan.res_x;
+    plan.y0 = t0.y - std::floor(ky + gridTolerancePx(ky)) * plan.res_y;
   } else {
     plan.x0 = minx;
     plan.y0 = maxy;
   }
-  const double w = std::ceil((maxx - plan.x0) / plan.res_x - 1e-6), h = std::ceil((plan.y0 - miny) / plan.res_y - 1e-6);
+  const double wx = (maxx - plan.x0) / plan.res_x, hy = (plan.y0 - miny) / plan.res_y;
+  const double w = std::ceil(wx - gridTolerancePx(wx)), h = std::ceil(hy - gridTolerancePx(hy));
   if (!(w >= 1 && h >= 1) || w > 4e9 || h > 4e9 || w > std::numeric_limits<int>::max() || h > std::numeric_limits<int>::max())
     throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px is not possible (check --tr and --bbox)");
   if (w * h > o.max_pixels)
@@ -294,7 +304,8 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
     if (plan.direct[i]) {
       const Vec2 tl = t.gt.worldFromPixel({0, 0});
       const Vec2 q = Vec2{(tl.x - plan.x0) / plan.res_x, (plan.y0 - tl.y) / plan.res_y} + corr[i];
-      const bool integer = std::abs(q.x - std::round(q.x)) < 1e-6 && std::abs(q.y - std::round(q.y)) < 1e-6;
+      const bool integer = std::abs(q.x - std::round(q.x)) <= gridTolerancePx(q.x) &&
+                           std::abs(q.y - std::round(q.y)) <= gridTolerancePx(q.y);
       if (integer || shift_ok) {
         p.kind = integer ? Placement::kCopy : Placement::kShift;
         p.origin = integer ? Vec2{std::round(q.x), std::round(q.y)} : q;

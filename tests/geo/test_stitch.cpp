@@ -861,26 +861,29 @@ struct Measured {
   double peak_mb = 0;  // the child's own peak RSS (wait4), MB
 };
 
-// Runs a tool directly (no shell), stderr captured, and measures that one process's peak RSS.
+// Runs a tool directly (no shell), stderr captured, and measures that one process's peak RSS
+// (through cvml-test-peak-rss: a child forked from this test process would count its memory).
 Measured runMeasured(const std::vector<std::string>& argv) {
-  const fs::path err_file = "measured.stderr";
+  const fs::path err_file = "measured.stderr", rss_file = "measured.rss";
+  fs::remove(rss_file);
   const pid_t pid = ::fork();
   if (pid == 0) {
     const int fd = ::open(err_file.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
     ::dup2(fd, 2);
+    std::vector<std::string> full = {(test::toolsDir() / "cvml-test-peak-rss").string(), rss_file.string()};
+    full.insert(full.end(), argv.begin(), argv.end());
     std::vector<char*> args;
-    for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+    for (const auto& a : full) args.push_back(const_cast<char*>(a.c_str()));
     args.push_back(nullptr);
     ::execv(args[0], args.data());
     ::_exit(127);
   }
   int status = 0;
-  rusage ru{};
-  ::wait4(pid, &status, 0, &ru);
+  ::waitpid(pid, &status, 0);
   Measured m;
   m.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
   m.err = readFile(err_file, "test");
-  m.peak_mb = ru.ru_maxrss / 1024.0;
+  m.peak_mb = fs::exists(rss_file) ? std::stod(readFile(rss_file, "test")) / 1024.0 : 1e9;
   return m;
 }
 
@@ -952,4 +955,56 @@ TEST_CASE("cvml-stitch refuses a decompression bomb and a continent-wide grid fr
   r = runMeasured({tool, "png", "-o", "below.tif", "--src-crs", "EPSG:3857", "--max-pixels", formatDouble(area - 1)});
   CHECK(r.exit_code == 1);
   CHECK_THAT(r.err, Catch::Contains("is more than --max-pixels " + formatDouble(area - 1)));
+}
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+TEST_CASE("tiles whose world files carry GDAL's 10 decimals are on the grid however far apart", "[stitch]") {
+  // Zoom-20 Web Mercator pixels: 0.14929107086948487 m, written 0.1492910709 (GDAL's %.10f).
+  // Tiles placed with the true size drift from the rounded one by 2e-10 px per px: 1.4e-6 px at
+  // 7000 px. Such a tile is still on the grid -- copied byte for byte -- and the mosaic's last
+  // column and row are the tiles' own (they were holes when it was shifted by 1.4e-6 px).
+  const double res = 0.14929107086948487, x0 = -140519.39122612402, y0 = 6756479.373820094;
+  fs::create_directories("wf");
+  Pcg32 rng(7);
+  std::vector<cv::Mat> tiles;
+  // A row of tiles 7000 px apart, and one 7000 px below the first: a 7064 x 7064 grid, mostly empty.
+  const std::vector<std::pair<int, int>> at = {{0, 0}, {7000, 0}, {0, 7000}};
+  for (std::size_t k = 0; k < at.size(); ++k) {
+    cv::Mat t(64, 64, CV_8UC3);
+    for (int y = 0; y < 64; ++y)
+      for (int x = 0; x < 64; ++x)
+        for (int c = 0; c < 3; ++c) t.at<cv::Vec3b>(y, x)[c] = static_cast<std::uint8_t>(rng.uniformInt(256));
+    const std::string name = "wf/t" + std::to_string(k);
+    REQUIRE(cv::imwrite(name + ".png", t));
+    char wld[256];
+    std::snprintf(wld, sizeof wld, "%.10f\n0.0000000000\n0.0000000000\n%.10f\n%.10f\n%.10f\n", res, -res,
+                  x0 + at[k].first * res + res / 2, y0 - at[k].second * res - res / 2);
+    std::ofstream(name + ".pgw") << wld;
+    cv::Mat rgb;
+    cv::cvtColor(t, rgb, cv::COLOR_BGR2RGB);
+    tiles.push_back(rgb);
+  }
+  StitchOptions o;
+  o.input = "wf";
+  o.output = "wf.tif";
+  o.src_crs = "EPSG:3857";
+  const auto rep = stitch(o);
+  for (const auto& in : rep["inputs"]) CHECK(in["placement"] == "copy");
+  const Image im = load("wf.tif");
+  REQUIRE(im.w == 7064);
+  REQUIRE(im.h == 7064);
+  for (std::size_t k = 0; k < at.size(); ++k) {
+    std::size_t differ = 0, holes = 0;
+    for (int y = 0; y < 64; ++y)
+      for (int x = 0; x < 64; ++x) {
+        const std::size_t q = static_cast<std::size_t>(at[k].second + y) * im.w + at[k].first + x;
+        holes += im.mask[q] == 0;
+        for (int c = 0; c < 3; ++c) differ += im.rgb[3 * q + c] != tiles[k].ptr<std::uint8_t>(y)[3 * x + c];
+      }
+    INFO("tile " << k);
+    CHECK(holes == 0);
+    CHECK(differ == 0);
+  }
 }
