@@ -362,14 +362,30 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
   return {manifest, warnings.size()};
 }
 
+namespace {
+VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs::path& root_override);
+}  // namespace
+
 VerifyReport verifySplit(const fs::path& manifest_path, const fs::path& root_override) {
-  VerifyReport report;
   json m;
   try {
     m = json::parse(readFile(manifest_path, "split"));
   } catch (const json::exception& e) {
     throw Error("split", manifest_path.string() + ": not a valid manifest: " + e.what());
   }
+  // A manifest with a missing key or a value of the wrong type (edited by hand, or truncated into
+  // valid JSON) is an error naming the file, not nlohmann's bare "key 'samples' not found".
+  try {
+    return verifyParsed(manifest_path, m, root_override);
+  } catch (const json::exception& e) {
+    throw Error("split", manifest_path.string() + ": not a cvml-split VIGOR manifest: " + e.what());
+  }
+}
+
+namespace {
+VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs::path& root_override) {
+  VerifyReport report;
+  if (!m.is_object()) throw Error("split", manifest_path.string() + ": not a cvml-split VIGOR manifest (not a JSON object)");
   if (m.value("tool", "") != "cvml-split" || m.value("kind", "") != "vigor")
     throw Error("split", manifest_path.string() + ": not a cvml-split VIGOR manifest");
   const fs::path out_dir = manifest_path.parent_path().empty() ? fs::path(".") : manifest_path.parent_path();
@@ -412,6 +428,14 @@ VerifyReport verifySplit(const fs::path& manifest_path, const fs::path& root_ove
                          ("cvml-split-verify-" + std::to_string(::getpid()));
   o.output = regen;
   o.overwrite = true;
+  // The regenerated copy goes whatever happens below (an exception included).
+  struct RemoveOnExit {
+    fs::path path;
+    ~RemoveOnExit() {
+      std::error_code ec;
+      fs::remove_all(path, ec);
+    }
+  } cleanup{regen};
   try {
     runVigorSplit(o);
     for (const auto& out : m.at("outputs")) {
@@ -428,9 +452,8 @@ VerifyReport verifySplit(const fs::path& manifest_path, const fs::path& root_ove
   } catch (const Error& e) {
     report.differences.push_back(std::string("regenerating failed: ") + e.what());
   }
-  std::error_code ec;
-  fs::remove_all(regen, ec);
   return report;
 }
+}  // namespace
 
 }  // namespace cvml::splits

@@ -4,6 +4,10 @@
 #include <filesystem>
 #include <fstream>
 
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/vigor.hpp"
@@ -298,4 +302,29 @@ TEST_CASE("synthetic VIGOR tree: a planted duplicate panorama across train and t
   o.output = "out";
   CHECK_THROWS_WITH(runVigorSplit(o), Catch::Contains("same_area: panorama " + field(test_lines[2], 0) + " is in both"));
   CHECK_FALSE(fs::exists("out"));
+}
+
+TEST_CASE("verify: a manifest with a missing key or a wrong type is one error naming the file", "[vigor_split]") {
+  // Found by the manifest fuzz target (tests/fuzz/corpus/manifest/regression_missing_samples.json):
+  // nlohmann's "[json.exception.out_of_range.403] key 'samples' not found" escaped as is.
+  const auto root = copyExcerpt();
+  runVigorSplit(excerptOptions(root, "out"));
+  auto m = nlohmann::json::parse(cvml::readFile("out/manifest.json", "t"));
+  const auto write = [](const std::string& name, const nlohmann::json& j) { std::ofstream(name) << j.dump(2); };
+  auto no_samples = m;
+  no_samples["settings"].erase("samples");
+  write("out/missing.json", no_samples);
+  CHECK_THROWS_WITH(verifySplit("out/missing.json"),
+                    Catch::StartsWith("split: out/missing.json: not a cvml-split VIGOR manifest: ") &&
+                        Catch::Contains("key 'samples' not found"));
+  auto wrong_type = m;
+  wrong_type["tool"] = 3;
+  write("out/wrong.json", wrong_type);
+  CHECK_THROWS_WITH(verifySplit("out/wrong.json"), Catch::StartsWith("split: out/wrong.json: not a cvml-split VIGOR manifest"));
+  write("out/array.json", nlohmann::json::array({1, 2}));
+  CHECK_THROWS_WITH(verifySplit("out/array.json"),
+                    "split: out/array.json: not a cvml-split VIGOR manifest (not a JSON object)");
+  // Nothing of the regeneration is left behind in the temporary folder.
+  for (const auto& e : fs::directory_iterator(fs::temp_directory_path()))
+    CHECK(e.path().filename().string().find("cvml-split-verify-" + std::to_string(::getpid())) == std::string::npos);
 }
