@@ -8,18 +8,21 @@
 # Not a test; run by hand:
 #   bash bench/fuzz.sh                     # 10^6 runs or 120 s per target
 #   bash bench/fuzz.sh --seconds 600 gpx   # one target, longer
+#   bash bench/fuzz.sh --runs 10000 --seed 1  # reproducible (what CI runs): the same inputs every time
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 runs=1000000
 seconds=120
 timeout=10
+seed=0  # 0: libFuzzer picks one (a new exploration every run)
 targets=()
 while (($#)); do
   case "$1" in
     --runs) runs="$2"; shift ;;
     --seconds) seconds="$2"; shift ;;
     --timeout) timeout="$2"; shift ;;
-    -h|--help) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --seed) seed="$2"; shift ;;
+    -h|--help) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) echo "fuzz: unknown option $1" >&2; exit 2 ;;
     *) targets+=("$1") ;;
   esac
@@ -44,7 +47,7 @@ for t in "${targets[@]}"; do
   log="build-fuzz/logs/$t.log"
   before=$(find build-fuzz/crashes -name "$t-*" | wc -l)
   rc=0
-  ASAN_OPTIONS=detect_leaks=1 "$bin" "$work" -runs="$runs" -max_total_time="$seconds" -timeout="$timeout" \
+  ASAN_OPTIONS=detect_leaks=1 "$bin" "$work" -runs="$runs" -max_total_time="$seconds" -timeout="$timeout" -seed="$seed" \
     -rss_limit_mb=2048 -print_final_stats=1 -artifact_prefix="build-fuzz/crashes/$t-" >"$log" 2>&1 || rc=$?
   crashes=$(( $(find build-fuzz/crashes -name "$t-*" | wc -l) - before ))
   ((rc == 0)) || ((crashes > 0)) || crashes=1  # a failure without an artifact still counts
