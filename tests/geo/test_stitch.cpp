@@ -771,17 +771,23 @@ TEST_CASE("static-map names and the truth index give the same mosaic, and a COG 
   CHECK_FALSE(fs::exists("cog.tif.cvml-gtiff.tif"));
 }
 
-TEST_CASE("cvml-stitch reads world files strictly and says what is wrong with a tile", "[stitch]") {
-  const std::string tool = (test::toolsDir() / "cvml-stitch").string();
-  const fs::path piece = worldSubset();
-  cutTiles(piece, "tif", 2, 40, [](int) { return 0; });
-  // The same tiles as PNG + world file (+ .prj), as the seed's downloads are.
+namespace {
+// 2 x 2 overlapping tiles of the world (tif/tile_<r>_<c>.tif), and the same tiles as PNG + world
+// file (.wld) + .prj in png/, as the seed's downloads are (GDAL's .aux.xml removed).
+void pngTilesWithWorldFiles() {
+  cutTiles(worldSubset(), "tif", 2, 40, [](int) { return 0; });
   fs::create_directories("png");
   for (const char* t : {"tile_0_0", "tile_0_1", "tile_1_0", "tile_1_1"})
     REQUIRE(runCommand(std::string("gdal_translate -q -of PNG -co WORLDFILE=YES tif/") + t + ".tif png/" + t + ".png")
                 .exit_code == 0);
   for (const auto& e : fs::directory_iterator("png"))
     if (e.path().extension() == ".xml") fs::remove(e.path());
+}
+}  // namespace
+
+TEST_CASE("cvml-stitch reads world files strictly and says what is wrong with a tile", "[stitch]") {
+  const std::string tool = (test::toolsDir() / "cvml-stitch").string();
+  pngTilesWithWorldFiles();
   auto r = runCommand(tool + " png -o good.tif --src-crs EPSG:3857 --quiet");
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
@@ -892,14 +898,7 @@ Measured runMeasured(const std::vector<std::string>& argv) {
 TEST_CASE("cvml-stitch refuses a decompression bomb and a continent-wide grid from headers, in little memory",
           "[stitch][limits]") {
   const std::string tool = (test::toolsDir() / "cvml-stitch").string();
-  const fs::path piece = worldSubset();
-  cutTiles(piece, "tif", 2, 40, [](int) { return 0; });
-  fs::create_directories("png");
-  for (const char* t : {"tile_0_0", "tile_0_1", "tile_1_0", "tile_1_1"})
-    REQUIRE(runCommand(std::string("gdal_translate -q -of PNG -co WORLDFILE=YES tif/") + t + ".tif png/" + t + ".png")
-                .exit_code == 0);
-  for (const auto& e : fs::directory_iterator("png"))
-    if (e.path().extension() == ".xml") fs::remove(e.path());
+  pngTilesWithWorldFiles();
   auto good = runMeasured({tool, "png", "-o", "good.tif", "--src-crs", "EPSG:3857", "--quiet"});
   INFO(good.err);
   REQUIRE(good.exit_code == 0);
