@@ -21,13 +21,19 @@
 
 namespace cvml::fuzz {
 
+// The process's scratch folder, removed when the process exits normally (libFuzzer's -runs and
+// -max_total_time end with exit(); a crash leaves it for the reproducer's sake).
 inline const std::filesystem::path& scratch() {
-  static const std::filesystem::path dir = [] {
-    const auto d = std::filesystem::temp_directory_path() / ("cvml-fuzz-" + std::to_string(::getpid()));
-    std::filesystem::create_directories(d);
-    return d;
-  }();
-  return dir;
+  struct Scratch {
+    std::filesystem::path dir = std::filesystem::temp_directory_path() / ("cvml-fuzz-" + std::to_string(::getpid()));
+    Scratch() { std::filesystem::create_directories(dir); }
+    ~Scratch() {
+      std::error_code ec;
+      std::filesystem::remove_all(dir, ec);
+    }
+  };
+  static const Scratch s;
+  return s.dir;
 }
 
 inline std::filesystem::path put(const std::string& name, const std::string& bytes) {
