@@ -53,6 +53,12 @@ int main(int argc, char** argv) {
   app.add_option("--prior", o.prior_px, "Registration prior: expected tile offset, px")->capture_default_str();
   app.add_option("--blend", o.blend, "last (as gdalbuildvrt), first, feather (seamless)")
       ->check(CLI::IsMember({"last", "first", "feather"}))->capture_default_str();
+  app.add_option("--ot", o.output_type, "Output data type (Byte, UInt16, Int16, UInt32, Int32, UInt64, Int64, Float32, "
+                                       "Float64; default: the tiles'): converted as gdal_translate -ot (rounded, clamped)");
+  app.add_option("--src-nodata", o.src_nodata, "Nodata of the tiles: one value for all bands or one per band (replaces the files' own)")
+      ->expected(1, 65535);
+  double dst_nodata = 0;
+  auto* dst_nodata_opt = app.add_option("--dst-nodata", dst_nodata, "Nodata of the mosaic (default: the tiles'; without any, an internal mask)");
   app.add_option("--compress", compress, "deflate, zstd, lzw, jpeg, webp, none")
       ->check(CLI::IsMember({"deflate", "zstd", "lzw", "jpeg", "webp", "none"}))->capture_default_str();
   app.add_option("--deflate-level", o.tiff.deflate_level,
@@ -70,6 +76,7 @@ int main(int argc, char** argv) {
   return tools::runTool(app, argc, argv, common, [&] {
     std::transform(compress.begin(), compress.end(), compress.begin(), ::toupper);
     o.tiff.compress = compress;
+    if (*dst_nodata_opt) o.dst_nodata = dst_nodata;
     if (!tr.empty()) o.tr = std::array<double, 2>{tr[0], tr.size() > 1 ? tr[1] : tr[0]};
     if (!bbox.empty()) o.bbox = std::array<double, 4>{bbox[0], bbox[1], bbox[2], bbox[3]};
     if (!(max_memory_mb >= 1 && max_memory_mb <= 1e9)) throw Error("stitch", "--max-memory must be in [1, 1e9] MB");

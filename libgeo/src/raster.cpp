@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
@@ -206,16 +207,84 @@ void writeFloatGeoTiff(const std::filesystem::path& path, int width, int height,
   out.commit();
 }
 
+bool BandFormat::operator==(const BandFormat& o) const {
+  const bool nodata_same = nodata.has_value() == o.nodata.has_value() &&
+                           (!nodata || *nodata == *o.nodata || (std::isnan(*nodata) && std::isnan(*o.nodata)));
+  return nodata_same && colour == o.colour && description == o.description;
+}
+
+std::size_t RasterFormat::sampleBytes() const {
+  return static_cast<std::size_t>(GDALGetDataTypeSizeBytes(static_cast<GDALDataType>(type)));
+}
+
+std::string RasterFormat::typeName() const {
+  const char* n = GDALGetDataTypeName(static_cast<GDALDataType>(type));
+  return n ? n : "Unknown";
+}
+
+bool RasterFormat::anyNodata() const {
+  return std::any_of(bands.begin(), bands.end(), [](const BandFormat& b) { return b.nodata.has_value(); });
+}
+
+int dataTypeFromName(const std::string& name, const std::string& component) {
+  for (const GDALDataType t : {GDT_Byte, GDT_UInt16, GDT_Int16, GDT_UInt32, GDT_Int32, GDT_UInt64, GDT_Int64, GDT_Float32,
+                               GDT_Float64})
+    if (EQUAL(name.c_str(), GDALGetDataTypeName(t))) return static_cast<int>(t);
+  throw Error(component, "data type '" + name + "' is not one of Byte, UInt16, Int16, UInt32, Int32, UInt64, Int64, Float32, Float64");
+}
+
+namespace {
+
+// The legacy constructor's layout: 8-bit grey, RGB or RGBA.
+RasterFormat byteFormat(int bands, bool alpha) {
+  RasterFormat f;
+  f.bands.assign(std::max(bands, 0), BandFormat{});
+  if (bands >= 3) {
+    f.bands[0].colour = GCI_RedBand;
+    f.bands[1].colour = GCI_GreenBand;
+    f.bands[2].colour = GCI_BlueBand;
+  } else if (bands >= 1) {
+    f.bands[0].colour = GCI_GrayIndex;
+  }
+  if ((alpha || bands == 4) && bands >= 2) {
+    f.bands.back().colour = GCI_AlphaBand;
+    f.alpha_band = bands;
+  }
+  return f;
+}
+
+}  // namespace
+
 GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int height, int bands,
+                             const GeoTransform& world_from_pixel, const Crs& crs,
+                             const GeoTiffOptions& o, bool overwrite, const std::string& component)
+    : GeoTiffWriter(path, width, height,
+                    (bands == 1 || bands == 3 || bands == 4)
+                        ? byteFormat(bands, o.alpha)
+                        : throw Error(component, "output " + path.string() + ": bad band count " + std::to_string(bands)),
+                    world_from_pixel, crs, o, overwrite, component) {}
+
+GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int height, const RasterFormat& format,
                              const GeoTransform& world_from_pixel, const Crs& crs,
                              const GeoTiffOptions& o, bool overwrite, const std::string& component)
     : impl_(std::make_unique<Impl>(path, overwrite, component)),
       width_(width),
       height_(height),
-      bands_(bands) {
+      bands_(format.count()),
+      format_(format) {
   initGdal();
-  if (width <= 0 || height <= 0 || (bands != 1 && bands != 3 && bands != 4))
+  const auto type = static_cast<GDALDataType>(format.type);
+  if (width <= 0 || height <= 0 || bands_ < 1 || bands_ > 65535)
     throw Error(component, "output " + path.string() + ": bad raster size or band count");
+  if (type == GDT_Unknown || GDALDataTypeIsComplex(type) || GDALGetDataTypeSizeBytes(type) <= 0)
+    throw Error(component, "output " + path.string() + ": data type " + format.typeName() + " is not supported");
+  // GeoTIFF keeps one nodata value (TIFFTAG_GDAL_NODATA) for all bands.
+  for (const BandFormat& b : format.bands)
+    if (!(BandFormat{b.nodata, 0, ""} == BandFormat{format.bands[0].nodata, 0, ""}))
+      throw Error(component, "output " + path.string() + ": bands with different nodata values (GeoTIFF stores one for all bands)");
+  const bool is_byte = type == GDT_Byte;
+  const bool rgb = is_byte && bands_ >= 3 && format.bands[0].colour == GCI_RedBand && format.bands[1].colour == GCI_GreenBand &&
+                   format.bands[2].colour == GCI_BlueBand;
   GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
   if (!drv) throw Error(component, "GDAL has no GTiff driver");
   CPLStringList co;
@@ -224,15 +293,16 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
   co.SetNameValue("BLOCKYSIZE", std::to_string(o.block_size).c_str());
   co.SetNameValue("COMPRESS", o.compress.c_str());
   if (o.compress != "JPEG" && o.compress != "WEBP" && o.compress != "NONE" && o.predictor > 1)
-    co.SetNameValue("PREDICTOR", std::to_string(o.predictor).c_str());
-  if (bands >= 3) co.SetNameValue("PHOTOMETRIC", o.compress == "JPEG" ? "YCBCR" : "RGB");
-  if (o.compress == "JPEG" && bands == 4) co.SetNameValue("PHOTOMETRIC", "RGB");
-  if (o.alpha || bands == 4) co.SetNameValue("ALPHA", "YES");
-  const double raw = static_cast<double>(width) * height * bands;
+    co.SetNameValue("PREDICTOR", GDALDataTypeIsFloating(type) ? "3" : std::to_string(o.predictor).c_str());
+  if (rgb) co.SetNameValue("PHOTOMETRIC", o.compress == "JPEG" && bands_ == 3 ? "YCBCR" : "RGB");
+  else if (bands_ > 1) co.SetNameValue("PHOTOMETRIC", "MINISBLACK");
+  if (format.alpha_band == bands_ && bands_ > 1) co.SetNameValue("ALPHA", "YES");
+  const double raw = static_cast<double>(width) * height * format.pixelBytes();
   co.SetNameValue("BIGTIFF", raw > 3.9e9 ? "YES" : "NO");
   // The own DEFLATE path lays the file out through GDAL too, so options that only shape the
   // container (BIGTIFF) keep it; any other option is GDAL's to apply.
-  const bool own = o.own_deflate && o.compress == "DEFLATE" &&
+  const bool own = o.own_deflate && o.compress == "DEFLATE" && is_byte && format.palette.empty() &&
+                   (bands_ == 1 || bands_ == 3 || bands_ == 4) &&
                    std::all_of(o.creation_options.begin(), o.creation_options.end(),
                                [](const std::string& kv) { return kv.rfind("BIGTIFF=", 0) == 0; });
   if (own) co.SetNameValue("SPARSE_OK", "TRUE");
@@ -244,11 +314,31 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
     co.SetNameValue(kv.substr(0, eq).c_str(), kv.substr(eq + 1).c_str());
   }
   clearGdalError();
-  impl_->ds = drv->Create(impl_->out.tempPath().c_str(), width, height, bands, GDT_Byte, co.List());
+  impl_->ds = drv->Create(impl_->out.tempPath().c_str(), width, height, bands_, type, co.List());
   if (!impl_->ds) throwGdalError(component, "output " + path.string() + ": cannot create GeoTIFF");
   auto gt = world_from_pixel.toGdal();
   impl_->ds->SetGeoTransform(gt.data());
   impl_->ds->SetSpatialRef(&crs.ogr());
+  for (int b = 1; b <= bands_; ++b) {
+    const BandFormat& bf = format.bands[b - 1];
+    GDALRasterBand* band = impl_->ds->GetRasterBand(b);
+    if (bf.nodata) band->SetNoDataValue(*bf.nodata);
+    if (!bf.description.empty()) band->SetDescription(bf.description.c_str());
+    // Colours the photometric tag already says are left alone (GTiff would otherwise move them into
+    // an .aux.xml beside the file).
+    if (bf.colour != GCI_Undefined && band->GetColorInterpretation() != static_cast<GDALColorInterp>(bf.colour))
+      band->SetColorInterpretation(static_cast<GDALColorInterp>(bf.colour));
+  }
+  if (!format.palette.empty()) {
+    GDALColorTable table;
+    for (std::size_t i = 0; i < format.palette.size(); ++i) {
+      const auto& e = format.palette[i];
+      const GDALColorEntry c{e[0], e[1], e[2], e[3]};
+      table.SetColorEntry(static_cast<int>(i), &c);
+    }
+    if (impl_->ds->GetRasterBand(1)->SetColorTable(&table) != CE_None)
+      throwGdalError(component, "output " + path.string() + ": cannot write the palette");
+  }
   if (o.mask) {
     CPLSetThreadLocalConfigOption("GDAL_TIFF_INTERNAL_MASK", "YES");
     const CPLErr err = impl_->ds->CreateMaskBand(GMF_PER_DATASET);
@@ -261,7 +351,7 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
     GDALClose(impl_->ds);
     impl_->ds = nullptr;
     if (CPLGetLastErrorType() == CE_Failure) throwGdalError(component, "output " + path.string() + ": cannot create GeoTIFF");
-    impl_->own = std::make_unique<DeflateTiles>(impl_->out.tempPath().string(), width, height, bands, o.mask,
+    impl_->own = std::make_unique<DeflateTiles>(impl_->out.tempPath().string(), width, height, bands_, o.mask,
                                                 o.threads, o.deflate_level, component);
   }
 }
@@ -278,18 +368,19 @@ void GeoTiffWriter::writeMaskRows(int row0, int rows, const std::uint8_t* mask) 
 
 GeoTiffWriter::~GeoTiffWriter() = default;
 
-void GeoTiffWriter::writeRows(int row0, int rows, const std::uint8_t* pixels) {
-  if (impl_->own && !impl_->own_finished) return impl_->own->rows(row0, rows, pixels);
+void GeoTiffWriter::writeRows(int row0, int rows, const void* pixels) {
+  if (impl_->own && !impl_->own_finished) return impl_->own->rows(row0, rows, static_cast<const std::uint8_t*>(pixels));
   writeWindow(0, row0, width_, rows, pixels);
 }
 
-void GeoTiffWriter::writeWindow(int x0, int y0, int w, int h, const std::uint8_t* pixels) {
+void GeoTiffWriter::writeWindow(int x0, int y0, int w, int h, const void* pixels) {
   if (impl_->own) throw Error(impl_->component, "the DEFLATE writer takes whole rows in order (writeRows)");
   if (!impl_->ds) throw Error(impl_->component, "GeoTIFF already closed");
   clearGdalError();
+  const auto sample = static_cast<GSpacing>(format_.sampleBytes());
   const CPLErr err = impl_->ds->RasterIO(
-      GF_Write, x0, y0, w, h, const_cast<std::uint8_t*>(pixels), w, h, GDT_Byte, bands_, nullptr,
-      bands_, static_cast<GSpacing>(bands_) * w, 1, nullptr);
+      GF_Write, x0, y0, w, h, const_cast<void*>(pixels), w, h, static_cast<GDALDataType>(format_.type), bands_, nullptr,
+      sample * bands_, sample * bands_ * w, sample, nullptr);
   if (err != CE_None)
     throwGdalError(impl_->component, "output " + impl_->out.target().string() + ": write failed");
 }

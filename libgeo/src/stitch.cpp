@@ -13,6 +13,7 @@
 #include <map>
 #include <mutex>
 #include <optional>
+#include <tuple>
 #include <unordered_map>
 
 #include "cvml/common/atomic_output.hpp"
@@ -40,7 +41,7 @@ using detail::TileData;
 
 namespace detail {
 
-std::shared_ptr<TileData> decodeTile(const StitchTile& t) {
+std::shared_ptr<TileData> decodeTile(const StitchTile& t, GDALDataType type) {
   Opened f;
   clearGdalError();
   f.ds = static_cast<GDALDataset*>(GDALOpenEx(t.path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
@@ -48,23 +49,53 @@ std::shared_ptr<TileData> decodeTile(const StitchTile& t) {
   auto d = std::make_shared<TileData>();
   d->w = t.width;
   d->h = t.height;
-  const int nb = f.ds->GetRasterCount();
-  int bands[3] = {1, nb >= 3 ? 2 : 1, nb >= 3 ? 3 : 1};
-  d->rgb.resize(static_cast<std::size_t>(d->w) * d->h * 3);
+  d->type = type == GDT_Unknown ? t.format.type : static_cast<int>(type);
+  d->bands = t.format.count();
+  if (f.ds->GetRasterCount() != d->bands) throw Error("stitch", "tile " + t.name + ": band count changed since it was listed");
+  const auto sample = static_cast<GSpacing>(GDALGetDataTypeSizeBytes(static_cast<GDALDataType>(d->type)));
+  const std::size_t n = static_cast<std::size_t>(d->w) * d->h;
+  d->px.resize(n * d->bands * sample);
   clearGdalError();
-  if (f.ds->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->rgb.data(), d->w, d->h, GDT_Byte, 3, bands, 3,
-                     static_cast<GSpacing>(3) * d->w, 1, nullptr) != CE_None)
+  if (f.ds->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->px.data(), d->w, d->h, static_cast<GDALDataType>(d->type),
+                     d->bands, nullptr, sample * d->bands, sample * d->bands * d->w, sample, nullptr) != CE_None)
     throwGdalError("stitch", "tile " + t.name + ": cannot decode");
-  int alpha = 0;
-  for (int b = 1; b <= nb; ++b)
-    if (f.ds->GetRasterBand(b)->GetColorInterpretation() == GCI_AlphaBand) alpha = b;
-  if (alpha) {
-    d->mask.resize(static_cast<std::size_t>(d->w) * d->h);
-    if (f.ds->GetRasterBand(alpha)->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->mask.data(), d->w, d->h,
-                                             GDT_Byte, 1, d->w, nullptr) != CE_None)
-      throwGdalError("stitch", "tile " + t.name + ": cannot decode alpha");
+  if (t.format.alpha_band || t.mask_band) {
+    // Alpha > 0 (read as Float32: any type's alpha keeps its sign), or the mask band's bytes.
+    d->mask.resize(n);
+    GDALRasterBand* band = t.format.alpha_band ? f.ds->GetRasterBand(t.format.alpha_band) : f.ds->GetRasterBand(1)->GetMaskBand();
+    CPLErr err;
+    if (t.format.alpha_band) {
+      std::vector<float> alpha(n);
+      err = band->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, alpha.data(), d->w, d->h, GDT_Float32, 0, 0, nullptr);
+      for (std::size_t k = 0; k < n; ++k) d->mask[k] = alpha[k] > 0 ? 255 : 0;
+    } else {
+      err = band->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->mask.data(), d->w, d->h, GDT_Byte, 0, 0, nullptr);
+    }
+    if (err != CE_None) throwGdalError("stitch", "tile " + t.name + ": cannot decode its alpha or mask band");
   }
   return d;
+}
+
+double convertedTo(double v, GDALDataType type) {
+  if (GDALDataTypeIsFloating(type)) return type == GDT_Float32 ? static_cast<double>(static_cast<float>(v)) : v;
+  if (std::isnan(v)) return 0;
+  double lo = 0, hi = 0;
+  switch (type) {
+    case GDT_Byte: lo = 0, hi = 255; break;
+    case GDT_UInt16: lo = 0, hi = 65535; break;
+    case GDT_Int16: lo = -32768, hi = 32767; break;
+    case GDT_UInt32: lo = 0, hi = 4294967295.0; break;
+    case GDT_Int32: lo = -2147483648.0, hi = 2147483647.0; break;
+    case GDT_UInt64: lo = 0, hi = 18446744073709551615.0; break;
+    case GDT_Int64: lo = -9223372036854775808.0, hi = 9223372036854775807.0; break;
+    default: return v;
+  }
+  return std::clamp(std::round(v), lo, hi);
+}
+
+bool representable(double v, GDALDataType type) {
+  if (GDALDataTypeIsFloating(type)) return std::isnan(v) || (std::isfinite(v) ? type == GDT_Float64 || std::abs(v) <= 3.4028234663852886e38 : true);
+  return !std::isnan(v) && convertedTo(v, type) == v;
 }
 
 }  // namespace detail
@@ -75,7 +106,8 @@ using detail::decodeTile;
 
 class TileCache {
  public:
-  TileCache(const std::vector<StitchTile>& tiles, const StitchOptions& o) : tiles_(tiles), o_(o) {}
+  // Tiles decode into samples of `type` (the mosaic's).
+  TileCache(const std::vector<StitchTile>& tiles, const StitchOptions& o, GDALDataType type) : tiles_(tiles), o_(o), type_(type) {}
   // nullptr when the tile is bad and --skip-bad is on.
   std::shared_ptr<const TileData> get(std::size_t i) {
     {
@@ -89,7 +121,7 @@ class TileCache {
     }
     std::shared_ptr<TileData> d;
     try {
-      d = decodeTile(tiles_[i]);
+      d = decodeTile(tiles_[i], type_);
     } catch (const Error& e) {
       if (!o_.skip_bad) throw;
       std::lock_guard<std::mutex> lock(m_);
@@ -103,12 +135,12 @@ class TileCache {
     if (it != map_.end()) return it->second.first;
     lru_.push_front(i);
     map_.emplace(i, std::make_pair(d, lru_.begin()));
-    bytes_ += d->rgb.size() + d->mask.size();
+    bytes_ += d->bytes();
     while (bytes_ > o_.max_memory && lru_.size() > 1) {
       const std::size_t old = lru_.back();
       lru_.pop_back();
       auto v = map_.find(old);
-      bytes_ -= v->second.first->rgb.size() + v->second.first->mask.size();
+      bytes_ -= v->second.first->bytes();
       map_.erase(v);
     }
     return d;
@@ -119,7 +151,7 @@ class TileCache {
     for (auto it = lru_.begin(); it != lru_.end();) {
       if (bottom[*it] <= row) {
         auto v = map_.find(*it);
-        bytes_ -= v->second.first->rgb.size() + v->second.first->mask.size();
+        bytes_ -= v->second.first->bytes();
         map_.erase(v);
         it = lru_.erase(it);
       } else {
@@ -136,6 +168,7 @@ class TileCache {
  private:
   const std::vector<StitchTile>& tiles_;
   const StitchOptions& o_;
+  GDALDataType type_;
   std::mutex m_;
   std::list<std::size_t> lru_;
   std::unordered_map<std::size_t, std::pair<std::shared_ptr<TileData>, std::list<std::size_t>::iterator>> map_;
@@ -149,6 +182,8 @@ struct Placement {
   enum Kind { kCopy, kShift, kWarp } kind = kCopy;
   Vec2 origin;                         // kCopy/kShift: output px of the tile's (0,0) corner
   int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // footprint in output px, clipped to the grid (may be empty)
+  double xscale = 0, yscale = 0;       // kWarp: the warp kernel's scale (output px per source px)
+  std::array<bool, 4> seams{true, true, true, true};  // kWarp: left, top, right, bottom edge has a neighbour beyond it
   double margin = 0;                   // kWarp: source px near the tile's edge that the kernel
                                        // would need pixels beyond it for
   static const char* name(Kind k) { return k == kCopy ? "copy" : k == kShift ? "shift" : "warp"; }
@@ -277,7 +312,11 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
     plan.y0 = maxy;
   }
   const double wx = (maxx - plan.x0) / plan.res_x, hy = (plan.y0 - miny) / plan.res_y;
-  const double w = std::ceil(wx - gridTolerancePx(wx)), h = std::ceil(hy - gridTolerancePx(hy));
+  // With --bbox and --tr, gdalwarp's -te/-tr rule: the nearest whole number of pixels (the extent
+  // is then not exactly the asked-for one); otherwise every tile fits.
+  const bool te_tr = o.bbox && o.tr;
+  const double w = te_tr ? std::floor(wx + 0.5) : std::ceil(wx - gridTolerancePx(wx));
+  const double h = te_tr ? std::floor(hy + 0.5) : std::ceil(hy - gridTolerancePx(hy));
   if (!(w >= 1 && h >= 1) || w > 4e9 || h > 4e9 || w > std::numeric_limits<int>::max() || h > std::numeric_limits<int>::max())
     throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px is not possible (check --tr and --bbox)");
   if (w * h > o.max_pixels)
@@ -289,9 +328,11 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
 }
 
 // Fills plan.placed; corrections (output px) move direct tiles.
-void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vector<Vec2>& corr, const StitchOptions& o) {
+void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vector<Vec2>& corr, const StitchOptions& o,
+                bool palette) {
   plan.placed.assign(tiles.size(), {});
-  const bool shift_ok = o.resample.empty() || o.resample == "bilinear";
+  // A sub-pixel shift is bilinear; a palette's indices go through the warper as nearest neighbour.
+  const bool shift_ok = !palette && (o.resample.empty() || o.resample == "bilinear");
   const auto clip = [&](Placement& p, double x0, double y0, double x1, double y1) {
     p.x0 = std::clamp(static_cast<int>(std::floor(x0)), 0, plan.width);
     p.y0 = std::clamp(static_cast<int>(std::floor(y0)), 0, plan.height);
@@ -321,6 +362,357 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
     // The kernel widens with down-sampling (output px larger than the tile's), as in GDAL's warper.
     const double scale = std::max({1.0, plan.res_x / s.resolution, plan.res_y / s.resolution});
     p.margin = detail::kernelRadius(plan.alg) * scale + 1.0;
+  }
+  // The warp kernel's scale (how far its footprint widens when down-sampling). GDAL derives it per
+  // warped window from the window's size over its source window's, so a tile warped into a strip's
+  // part of its footprint would get another scale than the whole image does -- and other pixels
+  // (up to 23 DN at 1.28x down-sampling). Every tile of one source grid (CRS and pixel size) gets
+  // the scale gdalwarp computes for the whole of that grid instead: the output px its footprint
+  // touches over its size in source px, with GDAL's rounding of near-integer reciprocals.
+  std::map<std::tuple<const Crs*, double, double>, std::array<double, 4>> grids;  // union: min x, min y, max x, max y
+  for (std::size_t i = 0; i < tiles.size(); ++i) {
+    if (plan.placed[i].kind != Placement::kWarp) continue;
+    const auto& a = tiles[i].gt.world_from_pixel();
+    const Vec2 tl = tiles[i].gt.worldFromPixel({0, 0}), br = tiles[i].gt.worldFromPixel({double(tiles[i].width), double(tiles[i].height)});
+    auto [it, fresh] = grids.try_emplace({tiles[i].crs.get(), a.a(), a.e()}, std::array<double, 4>{tl.x, br.y, br.x, tl.y});
+    if (!fresh) it->second = {std::min(it->second[0], tl.x), std::min(it->second[1], br.y), std::max(it->second[2], br.x), std::max(it->second[3], tl.y)};
+  }
+  for (const auto& [key, box] : grids) {
+    const auto& [crs, ax, ey] = key;
+    const double w = std::round((box[2] - box[0]) / ax), h = std::round((box[3] - box[1]) / -ey);
+    const detail::WarpSuggestion s = detail::suggestWarp(static_cast<int>(std::min(w, 2e9)), static_cast<int>(std::min(h, 2e9)),
+                                                         GeoTransform::northUp(box[0], box[3], ax, -ey), *crs, *plan.crs);
+    const auto rounded = [](double sc) {
+      if (sc < 1.0) {
+        const double r = 1.0 / sc;
+        if (std::abs(r - std::round(r)) < 0.05) return 1.0 / std::round(r);
+      }
+      return sc;
+    };
+    // gdalwarp's whole-image scale: the output px the source's footprint touches (whole pixels:
+    // GDAL sizes the window in them) over the source px inside the grid.
+    const auto axis = [&](double lo, double hi, double origin, double res, int size, double src_px) {
+      const double a = std::clamp((lo - origin) / res, 0.0, double(size)), b = std::clamp((hi - origin) / res, 0.0, double(size));
+      const double touched = std::ceil(b - 1e-9) - std::floor(a + 1e-9);
+      const double inside = src_px * (b - a) / ((hi - lo) / res);
+      return touched > 0 && inside > 0 ? rounded(touched / inside) : 0.0;
+    };
+    const double xscale = axis(s.min_x, s.max_x, plan.x0, plan.res_x, plan.width, w);
+    const double yscale = axis(plan.y0 - s.max_y, plan.y0 - s.min_y, 0.0, plan.res_y, plan.height, h);
+    log::debug("stitch: warp scale {} x {} for a {} x {} px source grid", xscale, yscale, w, h);
+    std::vector<std::size_t> members;
+    for (std::size_t i = 0; i < tiles.size(); ++i) {
+      const auto& a = tiles[i].gt.world_from_pixel();
+      if (plan.placed[i].kind == Placement::kWarp && tiles[i].crs.get() == crs && a.a() == ax && a.e() == ey) {
+        plan.placed[i].xscale = xscale;
+        plan.placed[i].yscale = yscale;
+        members.push_back(i);
+      }
+    }
+    // A tile edge is a seam when another tile of the grid reaches beyond it (and overlaps the
+    // tile along it); the others are the mosaic's border, where the whole image's kernel is as
+    // short as the tile's, so feathering must not discount the pixels there.
+    const auto box_of = [&](std::size_t i) {
+      const Vec2 tl = tiles[i].gt.worldFromPixel({0, 0}), br = tiles[i].gt.worldFromPixel({double(tiles[i].width), double(tiles[i].height)});
+      return std::array<double, 4>{tl.x, br.y, br.x, tl.y};  // min x, min y, max x, max y
+    };
+    for (std::size_t i : members) {
+      const auto bi = box_of(i);
+      const double ex = 0.5 * ax, ey_ = 0.5 * -ey;
+      std::array<bool, 4> seam{false, false, false, false};
+      for (std::size_t j : members) {
+        if (j == i) continue;
+        const auto bj = box_of(j);
+        const bool ov_y = bj[1] < bi[3] && bj[3] > bi[1], ov_x = bj[0] < bi[2] && bj[2] > bi[0];
+        if (ov_y && bj[0] < bi[0] - ex && bj[2] > bi[0]) seam[0] = true;  // left
+        if (ov_x && bj[3] > bi[3] + ey_ && bj[1] < bi[3]) seam[1] = true;  // top
+        if (ov_y && bj[2] > bi[2] + ex && bj[0] < bi[2]) seam[2] = true;  // right
+        if (ov_x && bj[1] < bi[1] - ey_ && bj[3] > bi[1]) seam[3] = true;  // bottom
+      }
+      plan.placed[i].seams = seam;
+    }
+  }
+}
+
+// What the mosaic is made of, from the tiles and the options (see stitch.hpp, "Samples").
+struct Mosaic {
+  RasterFormat format;  // written
+  GDALDataType type = GDT_Byte;
+  enum Holes { kMaskBand, kAlpha, kNodata } holes = kMaskBand;
+  std::vector<double> dst_nodata;                            // per band (kNodata)
+  std::vector<std::vector<std::optional<double>>> src_nodata;  // per tile, per band, in `type`
+  bool palette() const { return !format.palette.empty(); }
+};
+
+Mosaic mosaicOf(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
+  Mosaic m;
+  const StitchTile& t0 = tiles[0];
+  m.type = o.output_type.empty() ? static_cast<GDALDataType>(t0.format.type)
+                                 : static_cast<GDALDataType>(dataTypeFromName(o.output_type, "stitch"));
+  for (const StitchTile& t : tiles) {
+    const auto differ = [&](const std::string& what, const std::string& a, const std::string& b) {
+      return Error("stitch", "tile " + t.name + ": " + what + " " + a + " differs from " + b + " of " + t0.name +
+                                 (what == "data type" ? " (give --ot TYPE to convert all tiles to one)" : ""));
+    };
+    if (o.output_type.empty() && t.format.type != t0.format.type) throw differ("data type", t.format.typeName(), t0.format.typeName());
+    if (t.format.count() != t0.format.count())
+      throw differ("band count", std::to_string(t.format.count()), std::to_string(t0.format.count()));
+    if (t.format.alpha_band != t0.format.alpha_band)
+      throw differ("alpha band", std::to_string(t.format.alpha_band), std::to_string(t0.format.alpha_band));
+    if (t.format.palette != t0.format.palette)
+      throw differ("palette", t.format.palette.empty() ? "(none)" : std::to_string(t.format.palette.size()) + " entries",
+                   t0.format.palette.empty() ? "(none)" : std::to_string(t0.format.palette.size()) + " entries");
+  }
+  m.format = t0.format;
+  m.format.type = static_cast<int>(m.type);
+  const int nb = m.format.count();
+  bool any_nodata = false;
+  m.src_nodata.resize(tiles.size());
+  for (std::size_t i = 0; i < tiles.size(); ++i)
+    for (const BandFormat& b : tiles[i].format.bands) {
+      m.src_nodata[i].push_back(b.nodata ? std::optional<double>(detail::convertedTo(*b.nodata, m.type)) : std::nullopt);
+      any_nodata = any_nodata || b.nodata.has_value();
+    }
+  if (m.format.alpha_band) {
+    m.holes = Mosaic::kAlpha;
+    if (o.dst_nodata) throw Error("stitch", "--dst-nodata: the tiles have an alpha band, which marks what is not covered");
+  } else if (any_nodata || o.dst_nodata) {
+    m.holes = Mosaic::kNodata;
+    // --dst-nodata, else the first tile's own value as its file says it (converted by --ot).
+    std::optional<double> v = o.dst_nodata;
+    for (std::size_t i = 0; i < tiles.size() && !v; ++i)
+      for (const BandFormat& b : tiles[i].format.bands)
+        if (!v && b.nodata) v = static_cast<GDALDataType>(tiles[i].format.type) == m.type ? *b.nodata : detail::convertedTo(*b.nodata, m.type);
+    if (!detail::representable(*v, m.type))
+      throw Error("stitch", "--dst-nodata " + formatDouble(*v) + " is not a " + m.format.typeName() + " value");
+    m.dst_nodata.assign(nb, *v);
+  }
+  for (int b = 0; b < nb; ++b) m.format.bands[b].nodata = m.holes == Mosaic::kNodata ? std::optional<double>(m.dst_nodata[b]) : std::nullopt;
+  if (m.palette() && o.blend == "feather")
+    throw Error("stitch", "tile " + t0.name + " has a palette: its indices cannot be feathered (give --blend last or first)");
+  if (m.palette() && !o.resample.empty() && o.resample != "near")
+    throw Error("stitch", "tile " + t0.name + " has a palette: its indices can only be resampled with --resample near");
+  return m;
+}
+
+// `v` as a sample of T: rounded to nearest and clamped for integers (GDAL's conversion).
+template <class T>
+T sampleOf(double v) {
+  if constexpr (std::is_integral_v<T>) {
+    v = std::round(v);
+    if (!(v > static_cast<double>(std::numeric_limits<T>::lowest()))) return std::numeric_limits<T>::lowest();
+    if (v >= static_cast<double>(std::numeric_limits<T>::max())) return std::numeric_limits<T>::max();
+    return static_cast<T>(v);
+  } else {
+    return static_cast<T>(v);
+  }
+}
+
+// A sample that is no data: its band's nodata (already in T), or NaN.
+template <class T>
+bool isNodata(T v, const std::optional<double>& nodata) {
+  if constexpr (std::is_floating_point_v<T>) {
+    if (std::isnan(v)) return true;
+    if (nodata && std::isnan(*nodata)) return false;
+  }
+  return nodata && v == static_cast<T>(*nodata);
+}
+
+// Everything a strip needs.
+struct StripJob {
+  const Plan& plan;
+  const std::vector<StitchTile>& tiles;
+  const StitchOptions& o;
+  const Mosaic& m;
+  TileCache& cache;
+  int strip;  // rows per strip
+};
+
+// Renders strip s: px gets width*rows*bands samples of T (holes per m.holes), mask (kMaskBand)
+// width*rows bytes. Returns the pixels any band of which is covered.
+template <class T>
+std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>& px_bytes, std::vector<std::uint8_t>& mask) {
+  // float keeps 8- and 16-bit and Float32 sums exact enough; wider types accumulate in double.
+  using Acc = std::conditional_t<(sizeof(T) <= 2 || std::is_same_v<T, float>), float, double>;
+  const Plan& plan = job.plan;
+  const StitchOptions& o = job.o;
+  const Mosaic& m = job.m;
+  const int nb = m.format.count();
+  const int r0 = s * job.strip, rows = std::min(job.strip, plan.height - r0), W = plan.width;
+  const std::size_t npx = static_cast<std::size_t>(W) * rows;
+  px_bytes.assign(npx * nb * sizeof(T), 0);
+  T* out = reinterpret_cast<T*>(px_bytes.data());
+  std::vector<std::uint8_t> valid(npx * nb, 0);
+  // Floating point: NaN samples never blend, but a NaN is written where nothing valid lands (as
+  // GDAL keeps it: a NaN that is not the nodata value is a sample to GDAL).
+  std::vector<std::uint8_t> nan_seen(std::is_floating_point_v<T> ? npx * nb : 0, 0);
+  const auto saw_nan = [&](std::size_t i, T v) {
+    if constexpr (std::is_floating_point_v<T>)
+      if (std::isnan(v)) nan_seen[i] = 1;
+  };
+  const bool feather = o.blend == "feather", last = o.blend == "last";
+  std::vector<Acc> acc;
+  std::vector<float> wsum;
+  if (feather) {
+    acc.assign(npx * nb, Acc(0));
+    wsum.assign(npx * nb, 0.f);
+  }
+  // One source sample into output sample i (= pixel * nb + band), by the blending rule.
+  const auto put = [&](std::size_t i, T v, float weight) {
+    if (feather) {
+      acc[i] += static_cast<Acc>(weight) * static_cast<Acc>(v);
+      wsum[i] += weight;
+      valid[i] = 1;
+    } else if (last || !valid[i]) {
+      out[i] = v;
+      valid[i] = 1;
+    }
+  };
+  const auto put_value = [&](std::size_t i, double v, float weight) {
+    if (feather) {
+      acc[i] += static_cast<Acc>(weight * v);
+      wsum[i] += weight;
+      valid[i] = 1;
+    } else if (last || !valid[i]) {
+      out[i] = sampleOf<T>(v);
+      valid[i] = 1;
+    }
+  };
+  std::vector<double> dst_nodata = m.dst_nodata;
+  // Feathering warped tiles: what tiles whose kernel was complete at a sample said of it (bit 0:
+  // valid, bit 1: not). A sample only incomplete kernels call valid, while a complete one calls it
+  // nodata, is nodata -- as in the whole image (GDAL's average, e.g., needs enough valid weight).
+  std::vector<std::uint8_t> verdict(feather ? npx * nb : 0, 0);
+  detail::Warped warped;
+  std::vector<float> edge;
+  for (std::size_t ti = 0; ti < job.tiles.size(); ++ti) {
+    const Placement& pl = plan.placed[ti];
+    const StitchTile& t = job.tiles[ti];
+    const int y_lo = std::max(r0, pl.y0), y_hi = std::min(r0 + rows, pl.y1);
+    const int x_lo = pl.x0, x_hi = pl.x1;
+    if (y_lo >= y_hi || x_lo >= x_hi) continue;
+    const auto d = job.cache.get(ti);
+    if (!d) continue;
+    const T* src = reinterpret_cast<const T*>(d->px.data());
+    const auto& nodata = m.src_nodata[ti];
+    const bool tile_nodata = std::any_of(nodata.begin(), nodata.end(), [](const auto& v) { return v.has_value(); }) ||
+                             std::is_floating_point_v<T>;
+    const auto src_ok = [&](std::size_t k, int b) {
+      return (d->mask.empty() || d->mask[k]) && !isNodata<T>(src[k * nb + b], nodata[b]);
+    };
+    if (pl.kind == Placement::kWarp) {
+      // GDAL's warper into this strip's part of the footprint, then blended like any tile;
+      // feather weight = distance to the tile's edge beyond the kernel's reach (plus a trace,
+      // so that a pixel no other tile covers keeps the warper's value).
+      const int ww = x_hi - x_lo, wh = y_hi - y_lo;
+      const GeoTransform win_gt(plan.gt().world_from_pixel() * Affine2::translation(x_lo, y_lo));
+      std::vector<double> src_nd;
+      if (std::any_of(nodata.begin(), nodata.end(), [](const auto& v) { return v.has_value(); }))
+        for (const auto& v : nodata) src_nd.push_back(v ? *v : std::numeric_limits<double>::quiet_NaN());
+      const detail::WarpSource ws{d->px.data(), m.type, nb, m.format.alpha_band, d->mask.empty() || m.format.alpha_band ? nullptr : d->mask.data(),
+                                  src_nd.empty() ? nullptr : src_nd.data(), t.width, t.height, t.gt, t.crs.get(), pl.seams};
+      detail::warpTile(ws, win_gt, *plan.crs, ww, wh, plan.alg, o.warp_error_px, pl.xscale, pl.yscale,
+                       m.holes == Mosaic::kNodata ? dst_nodata.data() : nullptr, warped, feather ? &edge : nullptr);
+      const T* wpx = reinterpret_cast<const T*>(warped.px.data());
+      for (int y = 0; y < wh; ++y)
+        for (int x = 0; x < ww; ++x) {
+          const std::size_t k = static_cast<std::size_t>(y) * ww + x;
+          const float density = warped.density.empty() ? 1.f : warped.density[k];
+          const std::size_t q = static_cast<std::size_t>(y + y_lo - r0) * W + x + x_lo;
+          const bool complete = feather && edge[k] > static_cast<float>(pl.margin);
+          if (density <= 0) {
+            if (complete)
+              for (int b = 0; b < nb; ++b) verdict[q * nb + b] |= 2;
+            continue;
+          }
+          const float wgt = feather ? density * (std::max(0.f, edge[k] - static_cast<float>(pl.margin)) + 1e-3f) : 1.f;
+          for (int b = 0; b < nb; ++b) {
+            const T v = wpx[k * nb + b];
+            const bool ok = !(warped.density.empty() && isNodata<T>(v, dst_nodata[b]));
+            if (complete) verdict[q * nb + b] |= ok ? 1 : 2;
+            if (ok) put(q * nb + b, v, wgt);
+          }
+        }
+      continue;
+    }
+    const bool integer = pl.kind == Placement::kCopy;
+    for (int y = y_lo; y < y_hi; ++y) {
+      const std::size_t orow = static_cast<std::size_t>(y - r0) * W;
+      if (integer && last && d->mask.empty() && !tile_nodata) {
+        // Whole-row copy: aligned tile, every sample valid, later tiles win.
+        const int iv = y - static_cast<int>(pl.origin.y);
+        const int u0 = x_lo - static_cast<int>(pl.origin.x);
+        const std::size_t from = (static_cast<std::size_t>(iv) * t.width + u0) * nb, to = (orow + x_lo) * nb;
+        const std::size_t len = static_cast<std::size_t>(x_hi - x_lo) * nb;
+        std::memcpy(out + to, src + from, len * sizeof(T));
+        std::memset(valid.data() + to, 1, len);
+        continue;
+      }
+      for (int x = x_lo; x < x_hi; ++x) {
+        // Tile pixel-centre index of the output pixel centre.
+        const double u = x - pl.origin.x, v = y - pl.origin.y;
+        const std::size_t q = orow + x;
+        // Feather weight: distance (px) of the sample to the tile's nearest edge.
+        const float wgt = feather ? static_cast<float>(std::max(0.0, std::min({u + 0.5, t.width - 0.5 - u, v + 0.5, t.height - 0.5 - v}))) : 1.f;
+        if (integer) {
+          const int iu = static_cast<int>(u), iv = static_cast<int>(v);
+          if (iu < 0 || iv < 0 || iu >= t.width || iv >= t.height) continue;
+          const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
+          for (int b = 0; b < nb; ++b) {
+            if (src_ok(k, b)) put(q * nb + b, src[k * nb + b], wgt);
+            else if (d->mask.empty() || d->mask[k]) saw_nan(q * nb + b, src[k * nb + b]);
+          }
+        } else {
+          if (u < 0 || v < 0 || u > t.width - 1 || v > t.height - 1) continue;
+          const int iu = std::min(static_cast<int>(u), t.width - 2), iv = std::min(static_cast<int>(v), t.height - 2);
+          const double fu = u - iu, fv = v - iv;
+          const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
+          for (int b = 0; b < nb; ++b) {
+            if (!(src_ok(k, b) && src_ok(k + 1, b) && src_ok(k + t.width, b) && src_ok(k + t.width + 1, b))) continue;
+            const double top = src[k * nb + b] * (1 - fu) + src[(k + 1) * nb + b] * fu;
+            const double bot = src[(k + t.width) * nb + b] * (1 - fu) + src[(k + t.width + 1) * nb + b] * fu;
+            put_value(q * nb + b, top * (1 - fv) + bot * fv, wgt);
+          }
+        }
+      }
+    }
+  }
+  if (feather)
+    for (std::size_t i = 0; i < acc.size(); ++i) {
+      if (verdict[i] == 2) valid[i] = 0;
+      else if (wsum[i] > 0) out[i] = sampleOf<T>(static_cast<double>(acc[i] / wsum[i]));
+    }
+  // Holes, coverage, mask.
+  std::uint64_t covered = 0;
+  if (m.holes == Mosaic::kMaskBand) mask.assign(npx, 0);
+  for (std::size_t q = 0; q < npx; ++q) {
+    bool any = false;
+    for (int b = 0; b < nb; ++b) {
+      const std::size_t i = q * nb + b;
+      if (valid[i]) any = true;
+      else if (!nan_seen.empty() && nan_seen[i]) out[i] = std::numeric_limits<T>::quiet_NaN();
+      else out[i] = m.holes == Mosaic::kNodata ? sampleOf<T>(m.dst_nodata[b]) : T(0);
+    }
+    covered += any;
+    if (m.holes == Mosaic::kMaskBand) mask[q] = any ? 255 : 0;
+  }
+  return covered;
+}
+
+using RenderFn = std::uint64_t (*)(const StripJob&, int, std::vector<std::uint8_t>&, std::vector<std::uint8_t>&);
+
+RenderFn rendererFor(GDALDataType type) {
+  switch (type) {
+    case GDT_Byte: return &renderStrip<std::uint8_t>;
+    case GDT_UInt16: return &renderStrip<std::uint16_t>;
+    case GDT_Int16: return &renderStrip<std::int16_t>;
+    case GDT_UInt32: return &renderStrip<std::uint32_t>;
+    case GDT_Int32: return &renderStrip<std::int32_t>;
+    case GDT_UInt64: return &renderStrip<std::uint64_t>;
+    case GDT_Int64: return &renderStrip<std::int64_t>;
+    case GDT_Float32: return &renderStrip<float>;
+    case GDT_Float64: return &renderStrip<double>;
+    default: throw Error("stitch", std::string("data type ") + GDALGetDataTypeName(type) + " is not supported");
   }
 }
 
@@ -377,7 +769,9 @@ json stitch(const StitchOptions& o) {
   checkOutputPath(o.output.string() + ".json", o.overwrite, "stitch");
   std::vector<std::string> skipped;
   std::vector<StitchTile> tiles = discoverTiles(o, &skipped);
+  const Mosaic mosaic = mosaicOf(tiles, o);
   Plan plan = planGrid(tiles, o);
+  if (mosaic.palette()) plan.alg = GRA_NearestNeighbour;  // indices: near only (mosaicOf checked --resample)
   timings["discovery_and_grid"] = since();
   const Crs& crs = *plan.crs;
   log::info("stitch: {} tiles -> {} x {} px, {}", tiles.size(), plan.width, plan.height, crs.name());
@@ -393,14 +787,14 @@ json stitch(const StitchOptions& o) {
     timings["registration"] = since();
     for (std::size_t i = 0; i < tiles.size(); ++i) tiles[i].correction = corr[i];
   }
-  placeTiles(plan, tiles, corr, o);
+  placeTiles(plan, tiles, corr, o, mosaic.palette());
   const std::vector<Placement>& placed = plan.placed;
   const bool any_warp = std::any_of(placed.begin(), placed.end(), [](const Placement& p) { return p.kind == Placement::kWarp; });
 
   GeoTiffOptions topt = o.tiff;
   topt.threads = std::max(topt.threads, o.threads);
-  topt.mask = true;  // holes: an internal 1-bit mask (cheaper than a 4th band)
-  topt.own_deflate = !o.cog;  // our parallel DEFLATE (the COG driver re-encodes anyway)
+  topt.mask = mosaic.holes == Mosaic::kMaskBand;  // holes: an internal 1-bit mask (cheaper than a band)
+  topt.own_deflate = !o.cog;  // our parallel DEFLATE (8-bit; the COG driver re-encodes anyway)
   // Decoded tiles live in our own cache; GDAL's block cache only needs the blocks in flight.
   GDALSetCacheMax64(std::min<GIntBig>(GDALGetCacheMax64(), GIntBig{64} << 20));
   // The georeference written: the grid's, or the --gcp fit's.
@@ -418,151 +812,33 @@ json stitch(const StitchOptions& o) {
   }
   // A COG is made by GDAL's COG driver from a finished GeoTIFF: write that beside the output first.
   const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
-  GeoTiffWriter writer(tiff_path, plan.width, plan.height, 3, out_gt, out_crs, topt, o.overwrite || o.cog, "stitch");
-  TileCache cache(tiles, o);
-  // Strip height: 512 rows (one block row), or 256 for very wide mosaics so that the strips in
-  // flight (RGBA + feather accumulators, ~20 bytes/px each) stay near 128 MB.
-  const int strip = static_cast<double>(plan.width) * 512 * 20 * std::max(1, o.threads) > 128e6 ? 256 : 512;
+  GeoTiffWriter writer(tiff_path, plan.width, plan.height, mosaic.format, out_gt, out_crs, topt, o.overwrite || o.cog, "stitch");
+  TileCache cache(tiles, o, mosaic.type);
+  // Strip height: 512 rows (one block row), halved until the strips in flight (samples, validity
+  // and feather accumulators) stay near 128 MB.
+  const double px_bytes = static_cast<double>(mosaic.format.pixelBytes()) + mosaic.format.count() + 1 +
+                          (o.blend == "feather" ? mosaic.format.count() * (mosaic.format.sampleBytes() <= 4 ? 8.0 : 12.0) : 0.0);
+  int strip = 512;
+  while (strip > 16 && static_cast<double>(plan.width) * strip * px_bytes * std::max(1, o.threads) > 128e6) strip /= 2;
   const int strips = (plan.height + strip - 1) / strip;
   Progress progress("stitch", static_cast<std::uint64_t>(strips));
   std::uint64_t covered = 0;
-  std::mutex covered_m;
-  const auto render = [&](int s, std::vector<std::uint8_t>& out) {
-    const int r0 = s * strip, rows = std::min(strip, plan.height - r0), W = plan.width;
-    out.assign(static_cast<std::size_t>(W) * rows * 4, 0);
-    std::vector<float> acc, wsum;
-    const bool feather = o.blend == "feather";
-    if (feather) {
-      acc.assign(static_cast<std::size_t>(W) * rows * 3, 0.f);
-      wsum.assign(static_cast<std::size_t>(W) * rows, 0.f);
-    }
-    std::vector<std::uint8_t> warped;
-    std::vector<float> edge;
-    const auto visit = [&](std::size_t i) {
-      const Placement& pl = placed[i];
-      const StitchTile& t = tiles[i];
-      const int y_lo = std::max(r0, pl.y0), y_hi = std::min(r0 + rows, pl.y1);
-      const int x_lo = pl.x0, x_hi = pl.x1;
-      if (y_lo >= y_hi || x_lo >= x_hi) return;
-      const auto d = cache.get(i);
-      if (!d) return;
-      if (pl.kind == Placement::kWarp) {
-        // GDAL's warper into this strip's part of the footprint, then blended like any tile;
-        // feather weight = distance to the tile's edge beyond the kernel's reach (plus a trace,
-        // so that a pixel no other tile covers keeps the warper's value).
-        const int ww = x_hi - x_lo, wh = y_hi - y_lo;
-        const GeoTransform win_gt(plan.gt().world_from_pixel() * Affine2::translation(x_lo, y_lo));
-        const detail::WarpSource src{d->rgb.data(), d->mask.empty() ? nullptr : d->mask.data(), t.width, t.height, t.gt,
-                                     t.crs.get()};
-        detail::warpTile(src, win_gt, crs, ww, wh, plan.alg, o.warp_error_px, warped, feather ? &edge : nullptr);
-        for (int y = 0; y < wh; ++y)
-          for (int x = 0; x < ww; ++x) {
-            const std::size_t k = static_cast<std::size_t>(y) * ww + x;
-            const std::uint8_t* px = &warped[4 * k];
-            if (px[3] == 0) continue;
-            const std::size_t q = static_cast<std::size_t>(y + y_lo - r0) * W + x + x_lo;
-            std::uint8_t* op = &out[4 * q];
-            if (feather) {
-              const float wgt = px[3] / 255.f * (std::max(0.f, edge[k] - static_cast<float>(pl.margin)) + 1e-3f);
-              for (int ch = 0; ch < 3; ++ch) acc[3 * q + ch] += wgt * px[ch];
-              wsum[q] += wgt;
-              op[3] = 255;
-            } else if (o.blend == "last" || op[3] == 0) {
-              std::copy_n(px, 3, op);
-              op[3] = 255;
-            }
-          }
-        return;
-      }
-      const bool integer = pl.kind == Placement::kCopy;
-      for (int y = y_lo; y < y_hi; ++y) {
-        std::uint8_t* orow = out.data() + static_cast<std::size_t>(y - r0) * W * 4;
-        if (integer && !feather && d->mask.empty()) {
-          // Whole-row copy: aligned tile, no mask.
-          const int iv = y - static_cast<int>(pl.origin.y);
-          const int u0 = x_lo - static_cast<int>(pl.origin.x);
-          const std::uint8_t* src = &d->rgb[(static_cast<std::size_t>(iv) * t.width + u0) * 3];
-          std::uint8_t* op = orow + 4 * x_lo;
-          const bool last = o.blend == "last";
-          for (int x = x_lo; x < x_hi; ++x, src += 3, op += 4)
-            if (last || op[3] == 0) {
-              op[0] = src[0];
-              op[1] = src[1];
-              op[2] = src[2];
-              op[3] = 255;
-            }
-          continue;
-        }
-        for (int x = x_lo; x < x_hi; ++x) {
-          // Tile pixel-centre index of the output pixel centre.
-          const double u = x - pl.origin.x, v = y - pl.origin.y;
-          std::uint8_t px[3];
-          if (integer) {
-            const int iu = static_cast<int>(u), iv = static_cast<int>(v);
-            if (iu < 0 || iv < 0 || iu >= t.width || iv >= t.height) continue;
-            const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
-            if (!d->mask.empty() && !d->mask[k]) continue;
-            std::copy_n(&d->rgb[3 * k], 3, px);
-          } else {
-            if (u < 0 || v < 0 || u > t.width - 1 || v > t.height - 1) continue;
-            const int iu = std::min(static_cast<int>(u), t.width - 2), iv = std::min(static_cast<int>(v), t.height - 2);
-            const double fu = u - iu, fv = v - iv;
-            const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
-            if (!d->mask.empty() && !(d->mask[k] && d->mask[k + 1] && d->mask[k + t.width] && d->mask[k + t.width + 1])) continue;
-            for (int ch = 0; ch < 3; ++ch) {
-              const double top = d->rgb[3 * k + ch] * (1 - fu) + d->rgb[3 * (k + 1) + ch] * fu;
-              const double bot = d->rgb[3 * (k + t.width) + ch] * (1 - fu) + d->rgb[3 * (k + t.width + 1) + ch] * fu;
-              px[ch] = static_cast<std::uint8_t>(std::lround(top * (1 - fv) + bot * fv));
-            }
-          }
-          std::uint8_t* op = orow + 4 * x;
-          if (feather) {
-            // Distance (px) of the sample to the tile's nearest edge.
-            const double wgt = std::max(0.0, std::min({u + 0.5, t.width - 0.5 - u, v + 0.5, t.height - 0.5 - v}));
-            const std::size_t q = static_cast<std::size_t>(y - r0) * W + x;
-            for (int ch = 0; ch < 3; ++ch) acc[3 * q + ch] += static_cast<float>(wgt) * px[ch];
-            wsum[q] += static_cast<float>(wgt);
-            op[3] = 255;
-          } else if (o.blend == "last" || op[3] == 0) {
-            op[0] = px[0];
-            op[1] = px[1];
-            op[2] = px[2];
-            op[3] = 255;
-          }
-        }
-      }
-    };
-    for (std::size_t i = 0; i < tiles.size(); ++i) visit(i);
-    if (feather)
-      for (std::size_t q = 0; q < wsum.size(); ++q)
-        if (wsum[q] > 0)
-          for (int ch = 0; ch < 3; ++ch)
-            out[4 * q + ch] = static_cast<std::uint8_t>(std::min(255.0f, acc[3 * q + ch] / wsum[q] + 0.5f));
-    std::uint64_t c = 0;
-    for (std::size_t q = 3; q < out.size(); q += 4) c += out[q] != 0;
-    std::lock_guard<std::mutex> lock(covered_m);
-    covered += c;
-  };
+  const StripJob job{plan, tiles, o, mosaic, cache, strip};
+  const RenderFn render = rendererFor(mosaic.type);
   // Strips in parallel batches, written in order.
   const int batch = std::max(1, o.threads);
-  std::vector<std::vector<std::uint8_t>> bufs(batch);
-  std::vector<std::uint8_t> rgb_out, mask_out;
+  std::vector<std::vector<std::uint8_t>> bufs(batch), masks(batch);
+  std::vector<std::uint64_t> cov(batch);
   std::vector<double> placed_bottom(tiles.size());
   for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].y1;
   for (int s0 = 0; s0 < strips; s0 += batch) {
     const int n = std::min(batch, strips - s0);
-    parallelFor(static_cast<std::size_t>(n), n, [&](std::size_t k) { render(s0 + static_cast<int>(k), bufs[k]); });
+    parallelFor(static_cast<std::size_t>(n), n, [&](std::size_t k) { cov[k] = render(job, s0 + static_cast<int>(k), bufs[k], masks[k]); });
     for (int k = 0; k < n; ++k) {
       const int r0 = (s0 + k) * strip, rows = std::min(strip, plan.height - r0);
-      const std::size_t px = static_cast<std::size_t>(plan.width) * rows;
-      rgb_out.resize(px * 3);
-      mask_out.resize(px);
-      for (std::size_t q = 0; q < px; ++q) {
-        std::memcpy(&rgb_out[3 * q], &bufs[k][4 * q], 3);
-        mask_out[q] = bufs[k][4 * q + 3];
-      }
-      writer.writeRows(r0, rows, rgb_out.data());
-      writer.writeMaskRows(r0, rows, mask_out.data());
+      writer.writeRows(r0, rows, bufs[k].data());
+      if (topt.mask) writer.writeMaskRows(r0, rows, masks[k].data());
+      covered += cov[k];
       cache.evictAbove(static_cast<double>(r0 + rows), placed_bottom);
       progress.add();
     }

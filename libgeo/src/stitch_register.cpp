@@ -7,6 +7,8 @@
 #include <map>
 #include <mutex>
 
+#include <gdal_priv.h>
+
 #include "cvml/common/error.hpp"
 #include "cvml/common/parallel.hpp"
 #include "cvml/geo/stitch.hpp"
@@ -39,9 +41,42 @@ std::vector<Vec2> relativeOrigins(const std::vector<StitchTile>& tiles) {
   return org;
 }
 
-cv::Mat greyOf(const TileData& d) {
-  cv::Mat rgb(d.h, d.w, CV_8UC3, const_cast<std::uint8_t*>(d.rgb.data())), g;
-  cv::cvtColor(rgb, g, cv::COLOR_RGB2GRAY);
+// The tile's brightness for phase correlation, as float: the mean of its first (up to) three
+// bands that are not alpha. Samples that are not data (alpha 0, mask 0, the band's nodata, NaN)
+// take the mean of the valid ones, so that nodata never correlates.
+cv::Mat greyOf(const StitchTile& t, const TileData& d) {
+  cv::Mat raw(d.h, d.w, CV_64FC(d.bands));
+  const int type = d.type;
+  // GDAL converts the samples to double (exactly for every type up to 32 bits).
+  GDALCopyWords64(d.px.data(), static_cast<GDALDataType>(type), GDALGetDataTypeSizeBytes(static_cast<GDALDataType>(type)),
+                  raw.ptr<double>(), GDT_Float64, sizeof(double), static_cast<GPtrDiff_t>(d.w) * d.h * d.bands);
+  std::vector<int> use;
+  for (int b = 0; b < d.bands && use.size() < 3; ++b)
+    if (b + 1 != t.format.alpha_band) use.push_back(b);
+  cv::Mat g(d.h, d.w, CV_32F);
+  cv::Mat ok(d.h, d.w, CV_8U, cv::Scalar(1));
+  double sum = 0;
+  std::size_t n_ok = 0;
+  for (int y = 0; y < d.h; ++y)
+    for (int x = 0; x < d.w; ++x) {
+      const std::size_t k = static_cast<std::size_t>(y) * d.w + x;
+      const double* p = raw.ptr<double>() + k * d.bands;
+      bool valid = d.mask.empty() || d.mask[k];
+      double v = 0;
+      for (int b : use) {
+        const auto& nd = t.format.bands[b].nodata;
+        if (std::isnan(p[b]) || (nd && p[b] == *nd)) valid = false;
+        v += p[b];
+      }
+      if (valid) {
+        g.at<float>(y, x) = static_cast<float>(v / use.size());
+        sum += v / use.size();
+        ++n_ok;
+      } else {
+        ok.at<std::uint8_t>(y, x) = 0;
+      }
+    }
+  g.setTo(cv::Scalar(n_ok ? sum / n_ok : 0.0), ok == 0);
   return g;
 }
 
@@ -91,7 +126,7 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
       if (it != greys.end()) return it->second;
     }
     const auto td = decodeTile(tiles[i]);
-    cv::Mat g = greyOf(*td);
+    cv::Mat g = greyOf(tiles[i], *td);
     std::lock_guard<std::mutex> lock(cache_m);
     greys[i] = g;
     return g;

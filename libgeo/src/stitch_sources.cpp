@@ -241,6 +241,56 @@ void checkWorldFile(const fs::path& wf) {
     throw Error("stitch", wf.string() + ": a pixel size (line 1 or 4) is zero");
 }
 
+// The tile's samples as the mosaic will read them: data type (complex types refused), bands with
+// nodata (--src-nodata replaces the file's; a value no sample of the type can hold -- a Byte band
+// with nodata -1 -- is dropped with a warning, as it can never match), colours, descriptions,
+// palette and alpha band.
+namespace {
+RasterFormat tileFormat(GDALDataset& ds, const std::string& name, const StitchOptions& o, std::set<std::string>& warned) {
+  RasterFormat f;
+  const int nb = ds.GetRasterCount();
+  if (nb < 1) throw Error("stitch", "tile " + name + ": no raster bands");
+  const GDALDataType type = ds.GetRasterBand(1)->GetRasterDataType();
+  f.type = static_cast<int>(type);
+  if (GDALDataTypeIsComplex(type) || type == GDT_Unknown)
+    throw Error("stitch", "tile " + name + ": " + f.typeName() + " samples are not imagery (complex or unknown type)");
+  if (!o.src_nodata.empty() && o.src_nodata.size() != 1 && static_cast<int>(o.src_nodata.size()) != nb)
+    throw Error("stitch", "--src-nodata gives " + std::to_string(o.src_nodata.size()) + " values; tile " + name + " has " +
+                              std::to_string(nb) + " bands (give one value, or one per band)");
+  f.bands.resize(nb);
+  for (int b = 1; b <= nb; ++b) {
+    GDALRasterBand* band = ds.GetRasterBand(b);
+    if (band->GetRasterDataType() != type)
+      throw Error("stitch", "tile " + name + ": band " + std::to_string(b) + " is " + GDALGetDataTypeName(band->GetRasterDataType()) +
+                                ", band 1 " + f.typeName() + " (bands of one data type are needed)");
+    BandFormat& bf = f.bands[b - 1];
+    bf.colour = band->GetColorInterpretation();
+    if (const char* d = band->GetDescription(); d && *d) bf.description = d;
+    if (bf.colour == GCI_AlphaBand) f.alpha_band = b;
+    int has = 0;
+    const double nd = band->GetNoDataValue(&has);
+    std::optional<double> value;
+    if (!o.src_nodata.empty()) value = o.src_nodata[o.src_nodata.size() == 1 ? 0 : b - 1];
+    else if (has) value = nd;
+    if (value && !detail::representable(*value, type)) {
+      // Once per band and value: a folder of such tiles would repeat it for each.
+      if (warned.insert(std::to_string(b) + " " + formatDouble(*value)).second)
+        log::warn("stitch: tile {}: band {} nodata {} is not a {} value, so no sample can be nodata: ignored (here and in "
+                  "the other tiles)", name, b, formatDouble(*value), f.typeName());
+      value.reset();
+    }
+    if (f.alpha_band != b) bf.nodata = value;
+  }
+  if (const GDALColorTable* ct = ds.GetRasterBand(1)->GetColorTable()) {
+    for (int i = 0; i < ct->GetColorEntryCount(); ++i) {
+      const GDALColorEntry* e = ct->GetColorEntry(i);
+      f.palette.push_back({e->c1, e->c2, e->c3, e->c4});
+    }
+  }
+  return f;
+}
+}  // namespace
+
 std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::string>* skipped) {
   initGdal();
   std::vector<fs::path> files;
@@ -265,6 +315,7 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
   if (!o.pattern.empty()) pattern.emplace(o.pattern);
   std::vector<std::shared_ptr<const Crs>> crss;  // the distinct CRSs met so far
   std::vector<StitchTile> tiles;
+  std::set<std::string> nodata_warned;
   for (const fs::path& path : files) {
     StitchTile t;
     t.path = path;
@@ -296,11 +347,13 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       }
     }
     const int w = f.ds->GetRasterXSize(), h = f.ds->GetRasterYSize();
+    t.format = tileFormat(*f.ds, t.name, o, nodata_warned);
+    {
+      const int flags = f.ds->GetRasterBand(1)->GetMaskFlags();
+      t.mask_band = !t.format.alpha_band && (flags & GMF_PER_DATASET) && !(flags & (GMF_ALL_VALID | GMF_NODATA | GMF_ALPHA));
+    }
     // A tile must fit the decoded-tile cache: refuse it from its header, before any decoding.
-    bool alpha = false;
-    for (int b = 1; b <= f.ds->GetRasterCount(); ++b)
-      alpha = alpha || f.ds->GetRasterBand(b)->GetColorInterpretation() == GCI_AlphaBand;
-    const double decoded = static_cast<double>(w) * h * (alpha ? 4 : 3);
+    const double decoded = static_cast<double>(w) * h * (static_cast<double>(t.format.pixelBytes()) + (t.mask_band || t.format.alpha_band ? 1 : 0));
     if (decoded > static_cast<double>(o.max_memory)) {
       const std::string msg = "tile " + t.name + ": " + std::to_string(w) + " x " + std::to_string(h) + " px decode to " +
                               megabytes(decoded) + ", more than --max-memory " + megabytes(double(o.max_memory)) +

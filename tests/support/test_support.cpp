@@ -64,6 +64,29 @@ const std::filesystem::path& synthSmall() {
   return dir;
 }
 
+std::filesystem::path debianFile(const std::string& package, const std::string& path_suffix) {
+  namespace fs = std::filesystem;
+  const fs::path root = fs::path(CVML_TEST_CACHE_DIR) / "debian" / package;
+  if (!fs::is_directory(root)) {
+    // Fetched beside the target and renamed into place: test processes running at once never see
+    // a half-extracted package.
+    const fs::path tmp = root.string() + ".tmp-" + std::to_string(::getpid());
+    fs::create_directories(tmp);
+    const auto r = runCommand("cd '" + tmp.string() + "' && apt-get download " + package + " >/dev/null 2>&1 && dpkg-deb -x " +
+                              package + "_*.deb x 2>&1 && rm -f " + package + "_*.deb");
+    std::error_code ec;
+    if (r.exit_code == 0) fs::rename(tmp, root, ec);
+    fs::remove_all(tmp, ec);
+    if (!fs::is_directory(root)) skip("Debian package " + package + " could not be downloaded (apt-get download)");
+  }
+  for (const auto& e : fs::recursive_directory_iterator(root)) {
+    const std::string s = e.path().generic_string();
+    if (s.size() >= path_suffix.size() && s.compare(s.size() - path_suffix.size(), path_suffix.size(), path_suffix) == 0)
+      return e.path();
+  }
+  skip("Debian package " + package + " has no file " + path_suffix);
+}
+
 std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<std::uint8_t>& b) {
   if (a.size() != b.size()) return "sizes differ: " + std::to_string(a.size()) + " vs " + std::to_string(b.size());
   std::size_t n = 0, first = a.size();

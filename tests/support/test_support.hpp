@@ -42,6 +42,11 @@ struct CommandResult {
 // Runs a shell command line (sh -c), capturing stdout and stderr.
 CommandResult runCommand(const std::string& command_line);
 
+// A file shipped by a Debian package (e.g. "r-cran-terra", "terra/ex/elev.tif": the path ends
+// with it), fetched once per build with apt-get download + dpkg-deb -x into build/test-cache/debian
+// (a real-data source for tests, never a runtime dependency). skip()s when it cannot be fetched.
+std::filesystem::path debianFile(const std::string& package, const std::string& path_suffix);
+
 // Equality of two (large) byte buffers for CHECK(): "" when equal, else what differs (sizes, the
 // count of differing bytes and the first one) -- Catch would otherwise print millions of values.
 std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<std::uint8_t>& b);

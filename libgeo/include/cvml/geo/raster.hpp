@@ -2,13 +2,16 @@
 // GeoTIFF output through GDAL: tiled, compressed, georeferenced, written block by block so that
 // a raster of any size is produced with bounded memory.
 //
-// Pixels are 8-bit, band-interleaved on disk (PHOTOMETRIC=RGB for 3 bands); callers hand over
-// rows of interleaved samples (RGBRGB... or RGBA...). The file is written at a temporary path
-// and renamed into place by close() (atomic output).
+// Samples of any of GDAL's real data types (RasterFormat; 8-bit RGB by default), band-interleaved
+// on disk (PHOTOMETRIC=RGB for 3 8-bit bands); callers hand over rows of pixel-interleaved samples
+// (RGBRGB... or RGBA...) in the file's type. The file is written at a temporary path and renamed
+// into place by close() (atomic output).
 
+#include <array>
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -16,6 +19,34 @@
 #include "cvml/geo/crs.hpp"
 
 namespace cvml::geo {
+
+// One band of a raster: its nodata value (none = every value is data), colour interpretation and
+// description, as GDAL reports them.
+struct BandFormat {
+  std::optional<double> nodata;
+  int colour = 0;           // a GDALColorInterp value (0 = GCI_Undefined)
+  std::string description;  // "" = none
+  bool operator==(const BandFormat& o) const;
+};
+
+// What a raster's pixels are. `type` is a GDALDataType value (so that this header needs no GDAL
+// include): GDT_Byte = 1 ... GDT_Float64 = 7, GDT_UInt64 = 12, GDT_Int64 = 13; complex types are
+// not imagery and are refused where a RasterFormat is built.
+struct RasterFormat {
+  int type = 1;                                // GDT_Byte
+  std::vector<BandFormat> bands{3};            // in file order
+  std::vector<std::array<short, 4>> palette;   // band 1's colour table (RGBA entries); empty = none
+  int alpha_band = 0;                          // 1-based index of the alpha band (GCI_AlphaBand), 0 = none
+  int count() const { return static_cast<int>(bands.size()); }
+  std::size_t sampleBytes() const;             // bytes of one sample of `type`
+  std::size_t pixelBytes() const { return sampleBytes() * bands.size(); }
+  std::string typeName() const;                // GDAL's name: "Byte", "Int16", "Float32", ...
+  bool anyNodata() const;
+};
+
+// GDAL's data type of a name as gdal_translate's -ot takes it ("Byte", "UInt16", "Int16", "UInt32",
+// "Int32", "UInt64", "Int64", "Float32", "Float64"; any case); throws cvml::Error(component, ...).
+int dataTypeFromName(const std::string& name, const std::string& component);
 
 struct GeoTiffOptions {
   int block_size = 512;               // internal tile size, px (multiple of 16)
@@ -43,8 +74,14 @@ void writeFloatGeoTiff(const std::filesystem::path& path, int width, int height,
 
 class GeoTiffWriter {
  public:
-  // bands: 1, 3 or 4. BigTIFF is chosen when the uncompressed size could exceed 4 GB.
+  // 8-bit, bands: 1, 3 or 4. BigTIFF is chosen when the uncompressed size could exceed 4 GB.
   GeoTiffWriter(const std::filesystem::path& path, int width, int height, int bands,
+                const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& options,
+                bool overwrite, const std::string& component);
+  // Any RasterFormat: its type, bands (nodata, colour interpretation, descriptions; an alpha band
+  // as EXTRASAMPLES=unassociated alpha) and palette are written. own_deflate applies to 8-bit only;
+  // the PREDICTOR of floating-point data is 3 (floating-point differencing) where 2 is asked.
+  GeoTiffWriter(const std::filesystem::path& path, int width, int height, const RasterFormat& format,
                 const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& options,
                 bool overwrite, const std::string& component);
   ~GeoTiffWriter();
@@ -54,12 +91,13 @@ class GeoTiffWriter {
   int width() const { return width_; }
   int height() const { return height_; }
   int bands() const { return bands_; }
+  const RasterFormat& format() const { return format_; }
 
-  // Writes `rows` full rows starting at `row0`; `pixels` holds rows*width*bands interleaved bytes.
-  // (With own_deflate: in order, top to bottom.)
-  void writeRows(int row0, int rows, const std::uint8_t* pixels);
-  // Writes a window (x0, y0, w, h) of interleaved bytes.
-  void writeWindow(int x0, int y0, int w, int h, const std::uint8_t* pixels);
+  // Writes `rows` full rows starting at `row0`; `pixels` holds rows*width*bands interleaved
+  // samples of the format's type. (With own_deflate: in order, top to bottom.)
+  void writeRows(int row0, int rows, const void* pixels);
+  // Writes a window (x0, y0, w, h) of interleaved samples.
+  void writeWindow(int x0, int y0, int w, int h, const void* pixels);
   // Mask rows (0 = nodata, 255 = valid), with GeoTiffOptions::mask.
   void writeMaskRows(int row0, int rows, const std::uint8_t* mask);
   // Internal overviews (2, 4, 8, ... until < 256 px), "AVERAGE" resampling; before close().
@@ -71,6 +109,7 @@ class GeoTiffWriter {
   struct Impl;
   std::unique_ptr<Impl> impl_;
   int width_, height_, bands_;
+  RasterFormat format_;
 };
 
 }  // namespace cvml::geo

@@ -43,15 +43,30 @@
 // solve of all tile corrections with a weak prior to the nominal positions, re-weighted (Huber,
 // IRLS) so that bad pairs lose their pull. A global translation is not observable from content:
 // the prior keeps the mean correction near zero.
+// Samples: the mosaic keeps the tiles' data type (any of GDAL's real types, 8 to 64 bits, integer
+// or floating point; --ot converts, as gdal_translate -ot: rounded and clamped), their bands (all
+// of them; colour interpretation and descriptions of the first tile) and band 1's palette. Tiles
+// of different types, band counts, alpha bands or palettes are refused (one line naming both).
+// Validity: a source sample is data unless its pixel's alpha is 0 (alpha band), its per-dataset
+// mask is 0, it equals its band's nodata (the file's, or --src-nodata), or it is NaN. Nodata is
+// per band, as in gdalbuildvrt's VRT (each band is composited on its own); nodata never enters
+// blending, feathering, registration or resampling (GDAL's warper gets it as source nodata).
+// What the mosaic marks where nothing valid lands, per band:
+//   - an alpha band in the tiles: alpha 0 (and 0 in every band) -- the alpha band stays a band;
+//   - nodata in the tiles or --dst-nodata: the nodata value (--dst-nodata, or the first tile's;
+//     GeoTIFF keeps one value for all bands);
+//   - otherwise: 0 in an internal mask band (GDAL's per-dataset mask), samples 0.
+// A palette's indices are not quantities: palette mosaics take no feathering and are resampled
+// "near" only (a sub-pixel shift goes through GDAL's warper as nearest neighbour).
 // Blending: last (later tiles win, as gdalbuildvrt), first, or feather (weights grow with the
-// distance to each tile's edge, so seams vanish). Uncovered pixels: 0 in the internal mask band.
+// distance to each tile's edge, so seams vanish).
 // Streaming: strips of output rows; tiles are decoded once into a cache bounded by max_memory and
 // dropped when the strips have passed them; GDAL's own block cache is capped at 64 MB.
 // Size limits, checked from headers before anything is decoded or allocated: a tile whose decoded
-// pixels (3 bytes/px, +1 with an alpha band) exceed max_memory is refused (it could never fit the
+// pixels (bands x sample bytes per px, +1 with a mask band) exceed max_memory is refused (it could never fit the
 // cache: a decompression bomb -- a small PNG whose header claims 60000 x 60000 -- or a tile that
 // needs a larger --max-memory); --skip-bad leaves it out of the grid. An output grid of more than
-// max_pixels px (default 4e9: 4 gigapixels, ~16 GB of RGB + mask) is refused (typically tiles
+// max_pixels px (default 4e9: 4 gigapixels, ~16 GB of 8-bit RGB + mask) is refused (typically tiles
 // that are not where they are thought to be, or a --dst-crs far from their own). Peak memory:
 // max_memory + one decoded tile per thread + the strips in flight (<= ~128 MB) + GDAL's 64 MB.
 
@@ -97,6 +112,9 @@ struct StitchOptions {
   bool skip_bad = false;
   std::filesystem::path gcp;     // control points CSV (see above)
   std::string gcp_crs;           // CRS of their world coordinates ("" = the tiles')
+  std::vector<double> src_nodata;  // replaces the tiles' own nodata: one value for all bands or one per band
+  std::optional<double> dst_nodata;  // the mosaic's nodata (default: the tiles')
+  std::string output_type;       // --ot: the mosaic's data type ("" = the tiles'; GDAL's names)
   void check() const;  // throws cvml::Error("stitch", ...)
 };
 
@@ -109,6 +127,11 @@ struct StitchTile {
   std::shared_ptr<const Crs> crs;  // tiles in one CRS share the object
   std::string source;     // "embedded", "index", "pattern:<name>"
   Vec2 correction;        // registration, output px
+  // Data type, bands (nodata after --src-nodata; a nodata value no sample of the type can hold is
+  // dropped with a warning), palette, alpha band; mask_band: a per-dataset mask band that is not
+  // the alpha band or nodata (e.g. a cvml-stitch mosaic's).
+  RasterFormat format;
+  bool mask_band = false;
 };
 
 // Discovery + georeference (no pixels decoded beyond headers). Errors name the tile.
