@@ -49,7 +49,7 @@ int main(int argc, char** argv) {
                  "Resampling for reprojected/resized tiles: near, bilinear (default), cubic, cubicspline, lanczos, average, ...");
   app.add_option("--warp-error", o.warp_error_px, "Reprojection approximation error, px (gdalwarp's -et; 0 = exact)")
       ->capture_default_str();
-  app.add_flag("--register", o.register_tiles, "Refine tile positions by phase correlation + robust global least squares");
+  app.add_flag("--register", o.register_tiles, "Refine tile positions by phase correlation of every pair overlapping >= 64 x 64 px + robust global least squares (anchored to the tiles that agree with their georeference)");
   app.add_option("--prior", o.prior_px, "Registration prior: expected tile offset, px")->capture_default_str();
   app.add_option("--blend", o.blend, "last (as gdalbuildvrt), first, feather (seamless)")
       ->check(CLI::IsMember({"last", "first", "feather"}))->capture_default_str();

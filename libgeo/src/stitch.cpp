@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstring>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <list>
 #include <map>
@@ -216,6 +217,42 @@ std::string gigapixels(double px) {
   return b;
 }
 
+// Tiles of one source grid (CRS and pixel size): what gdalwarp would see as one uncut image.
+struct SourceGrid {
+  const Crs* crs = nullptr;
+  double ax = 0, ey = 0;                  // pixel size terms of the world_from_pixel affine
+  double min_x = 1e300, min_y = 1e300, max_x = -1e300, max_y = -1e300;  // union, in crs units
+  std::vector<std::size_t> members;
+  int width() const { return static_cast<int>(std::min(2e9, std::round((max_x - min_x) / ax))); }
+  int height() const { return static_cast<int>(std::min(2e9, std::round((max_y - min_y) / -ey))); }
+  GeoTransform gt() const { return GeoTransform::northUp(min_x, max_y, ax, -ey); }
+};
+
+std::vector<SourceGrid> sourceGrids(const std::vector<StitchTile>& tiles, const std::function<bool(std::size_t)>& take) {
+  std::vector<SourceGrid> grids;
+  for (std::size_t i = 0; i < tiles.size(); ++i) {
+    if (!take(i)) continue;
+    const auto& a = tiles[i].gt.world_from_pixel();
+    SourceGrid* g = nullptr;
+    for (auto& x : grids)
+      if (x.crs == tiles[i].crs.get() && x.ax == a.a() && x.ey == a.e()) g = &x;
+    if (!g) {
+      grids.push_back({});
+      g = &grids.back();
+      g->crs = tiles[i].crs.get();
+      g->ax = a.a();
+      g->ey = a.e();
+    }
+    const Vec2 tl = tiles[i].gt.worldFromPixel({0, 0}), br = tiles[i].gt.worldFromPixel({double(tiles[i].width), double(tiles[i].height)});
+    g->min_x = std::min(g->min_x, tl.x);
+    g->max_x = std::max(g->max_x, br.x);
+    g->min_y = std::min(g->min_y, br.y);
+    g->max_y = std::max(g->max_y, tl.y);
+    g->members.push_back(i);
+  }
+  return grids;
+}
+
 Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   Plan plan;
   if (!o.dst_crs.empty()) {
@@ -239,6 +276,11 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   plan.suggestion.resize(n);
   for (std::size_t i = 0; i < n; ++i)
     if (!same[i]) plan.suggestion[i] = detail::suggestWarp(tiles[i].width, tiles[i].height, tiles[i].gt, *tiles[i].crs, *plan.crs);
+  // gdalwarp's suggestion for each source grid as a whole (GDALSuggestedWarpOutput2 of the uncut
+  // image): the default pixel size and bounds of a reprojected mosaic, as gdalwarp would choose them.
+  std::vector<detail::WarpSuggestion> whole;
+  for (const SourceGrid& g : sourceGrids(tiles, [&](std::size_t i) { return !same[i]; }))
+    whole.push_back(detail::suggestWarp(g.width(), g.height(), g.gt(), *g.crs, *plan.crs));
   // Pixel size.
   const auto own = [&](std::size_t i) {
     const auto& a = tiles[i].gt.world_from_pixel();
@@ -249,12 +291,14 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
     plan.res_y = (*o.tr)[1];
   } else {
     // The finest of the tiles already in the output CRS; only when there are none, the finest of
-    // gdalwarp's suggestions for the reprojected ones.
+    // gdalwarp's suggestions for the reprojected source grids.
     const bool any_same = std::any_of(same.begin(), same.end(), [](char c) { return c != 0; });
     plan.res_x = plan.res_y = 1e300;
+    if (!any_same)
+      for (const auto& s : whole) plan.res_x = plan.res_y = std::min(plan.res_x, s.resolution);
     for (std::size_t i = 0; i < n; ++i) {
-      if (any_same && !same[i]) continue;
-      const auto r = same[i] ? own(i) : std::array<double, 2>{plan.suggestion[i]->resolution, plan.suggestion[i]->resolution};
+      if (!same[i]) continue;
+      const auto r = own(i);
       if (same[i] && same[0] && o.resample.empty()) {
         const auto r0 = own(0);
         if (!sameSize(r[0], r0[0]) || !sameSize(r[1], r0[1]))
@@ -279,12 +323,13 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
       maxx = std::max(maxx, br.x);
       maxy = std::max(maxy, tl.y);
       miny = std::min(miny, br.y);
-    } else {
-      minx = std::min(minx, plan.suggestion[i]->min_x);
-      maxx = std::max(maxx, plan.suggestion[i]->max_x);
-      miny = std::min(miny, plan.suggestion[i]->min_y);
-      maxy = std::max(maxy, plan.suggestion[i]->max_y);
     }
+  }
+  for (const auto& s : whole) {
+    minx = std::min(minx, s.min_x);
+    maxx = std::max(maxx, s.max_x);
+    miny = std::min(miny, s.min_y);
+    maxy = std::max(maxy, s.max_y);
   }
   if (o.bbox && o.tr) {  // exactly the asked-for grid, as gdalwarp -te -tr
     if (minx >= (*o.bbox)[2] || maxx <= (*o.bbox)[0] || miny >= (*o.bbox)[3] || maxy <= (*o.bbox)[1])
@@ -347,7 +392,7 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
       const Vec2 q = Vec2{(tl.x - plan.x0) / plan.res_x, (plan.y0 - tl.y) / plan.res_y} + corr[i];
       const bool integer = std::abs(q.x - std::round(q.x)) <= gridTolerancePx(q.x) &&
                            std::abs(q.y - std::round(q.y)) <= gridTolerancePx(q.y);
-      if (integer || shift_ok) {
+      if (integer || (shift_ok && t.width >= 2 && t.height >= 2)) {
         p.kind = integer ? Placement::kCopy : Placement::kShift;
         p.origin = integer ? Vec2{std::round(q.x), std::round(q.y)} : q;
         clip(p, p.origin.x, p.origin.y, p.origin.x + t.width, p.origin.y + t.height);
@@ -369,19 +414,9 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
   // (up to 23 DN at 1.28x down-sampling). Every tile of one source grid (CRS and pixel size) gets
   // the scale gdalwarp computes for the whole of that grid instead: the output px its footprint
   // touches over its size in source px, with GDAL's rounding of near-integer reciprocals.
-  std::map<std::tuple<const Crs*, double, double>, std::array<double, 4>> grids;  // union: min x, min y, max x, max y
-  for (std::size_t i = 0; i < tiles.size(); ++i) {
-    if (plan.placed[i].kind != Placement::kWarp) continue;
-    const auto& a = tiles[i].gt.world_from_pixel();
-    const Vec2 tl = tiles[i].gt.worldFromPixel({0, 0}), br = tiles[i].gt.worldFromPixel({double(tiles[i].width), double(tiles[i].height)});
-    auto [it, fresh] = grids.try_emplace({tiles[i].crs.get(), a.a(), a.e()}, std::array<double, 4>{tl.x, br.y, br.x, tl.y});
-    if (!fresh) it->second = {std::min(it->second[0], tl.x), std::min(it->second[1], br.y), std::max(it->second[2], br.x), std::max(it->second[3], tl.y)};
-  }
-  for (const auto& [key, box] : grids) {
-    const auto& [crs, ax, ey] = key;
-    const double w = std::round((box[2] - box[0]) / ax), h = std::round((box[3] - box[1]) / -ey);
-    const detail::WarpSuggestion s = detail::suggestWarp(static_cast<int>(std::min(w, 2e9)), static_cast<int>(std::min(h, 2e9)),
-                                                         GeoTransform::northUp(box[0], box[3], ax, -ey), *crs, *plan.crs);
+  for (const SourceGrid& g : sourceGrids(tiles, [&](std::size_t i) { return plan.placed[i].kind == Placement::kWarp; })) {
+    const double w = g.width(), h = g.height();
+    const detail::WarpSuggestion s = detail::suggestWarp(g.width(), g.height(), g.gt(), *g.crs, *plan.crs);
     const auto rounded = [](double sc) {
       if (sc < 1.0) {
         const double r = 1.0 / sc;
@@ -400,14 +435,10 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
     const double xscale = axis(s.min_x, s.max_x, plan.x0, plan.res_x, plan.width, w);
     const double yscale = axis(plan.y0 - s.max_y, plan.y0 - s.min_y, 0.0, plan.res_y, plan.height, h);
     log::debug("stitch: warp scale {} x {} for a {} x {} px source grid", xscale, yscale, w, h);
-    std::vector<std::size_t> members;
-    for (std::size_t i = 0; i < tiles.size(); ++i) {
-      const auto& a = tiles[i].gt.world_from_pixel();
-      if (plan.placed[i].kind == Placement::kWarp && tiles[i].crs.get() == crs && a.a() == ax && a.e() == ey) {
-        plan.placed[i].xscale = xscale;
-        plan.placed[i].yscale = yscale;
-        members.push_back(i);
-      }
+    const std::vector<std::size_t>& members = g.members;
+    for (std::size_t i : members) {
+      plan.placed[i].xscale = xscale;
+      plan.placed[i].yscale = yscale;
     }
     // A tile edge is a seam when another tile of the grid reaches beyond it (and overlaps the
     // tile along it); the others are the mosaic's border, where the whole image's kernel is as
@@ -418,7 +449,7 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
     };
     for (std::size_t i : members) {
       const auto bi = box_of(i);
-      const double ex = 0.5 * ax, ey_ = 0.5 * -ey;
+      const double ex = 0.5 * g.ax, ey_ = 0.5 * -g.ey;
       std::array<bool, 4> seam{false, false, false, false};
       for (std::size_t j : members) {
         if (j == i) continue;
@@ -663,9 +694,12 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
             else if (d->mask.empty() || d->mask[k]) saw_nan(q * nb + b, src[k * nb + b]);
           }
         } else {
-          if (u < 0 || v < 0 || u > t.width - 1 || v > t.height - 1) continue;
-          const int iu = std::min(static_cast<int>(u), t.width - 2), iv = std::min(static_cast<int>(v), t.height - 2);
-          const double fu = u - iu, fv = v - iv;
+          // The tile's own pixel area, [-0.5, w - 0.5] in pixel-centre coordinates: within half a
+          // pixel of its edge the edge pixel is repeated (a shifted tile leaves no hole row).
+          if (u < -0.5 || v < -0.5 || u >= t.width - 0.5 || v >= t.height - 0.5) continue;
+          const double uc = std::clamp(u, 0.0, t.width - 1.0), vc = std::clamp(v, 0.0, t.height - 1.0);
+          const int iu = std::min(static_cast<int>(uc), std::max(t.width - 2, 0)), iv = std::min(static_cast<int>(vc), std::max(t.height - 2, 0));
+          const double fu = uc - iu, fv = vc - iv;
           const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
           for (int b = 0; b < nb; ++b) {
             if (!(src_ok(k, b) && src_ok(k + 1, b) && src_ok(k + t.width, b) && src_ok(k + t.width + 1, b))) continue;

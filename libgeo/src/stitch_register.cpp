@@ -10,6 +10,7 @@
 #include <gdal_priv.h>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/log.hpp"
 #include "cvml/common/parallel.hpp"
 #include "cvml/geo/stitch.hpp"
 #include "stitch_internal.hpp"
@@ -220,6 +221,34 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
       w[k] = base_w[k] * (res <= 1.0 ? 1.0 : 1.0 / res);  // Huber, delta = 1 px
     }
   }
+  // The gauge: a common translation of all tiles is not observable, and the prior (mean correction
+  // near zero) would move every tile by a share of one tile's misplacement -- the whole mosaic by
+  // 0.1-0.3 px, and its border into holes. Anchor instead to the tiles that agree with their
+  // nominal position: subtract the median correction (per axis) of the registered tiles.
+  std::vector<char> linked(n, 0);
+  for (const auto& pr : good) linked[pr.a] = linked[pr.b] = 1;
+  std::vector<double> cx, cy;
+  for (std::size_t i = 0; i < n; ++i)
+    if (linked[i]) {
+      cx.push_back(c[i].x);
+      cy.push_back(c[i].y);
+    }
+  if (!cx.empty()) {
+    const auto median = [](std::vector<double> v) {
+      std::sort(v.begin(), v.end());
+      return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+    };
+    const Vec2 m{median(cx), median(cy)};
+    for (std::size_t i = 0; i < n; ++i)
+      if (linked[i]) c[i] = c[i] - m;
+  }
+  // Tiles no pair links keep their nominal place: say so (registration needs >= 64 px of overlap).
+  std::vector<std::string> alone;
+  for (std::size_t i = 0; i < n; ++i)
+    if (!linked[i]) alone.push_back(tiles[i].name);
+  if (!alone.empty() && n > 1)
+    log::warn("stitch: --register: {} of {} tiles overlap no neighbour by >= 64 x 64 px with enough texture (e.g. {}): they keep "
+              "their nominal position", alone.size(), n, alone.front());
   if (report) {
     std::vector<double> res;
     for (const auto& pr : good)
@@ -233,7 +262,9 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
                  {"prior_px", prior_px},
                  {"residual_median_px", res.empty() ? 0.0 : res[res.size() / 2]},
                  {"residual_max_px", res.empty() ? 0.0 : res.back()},
-                 {"corrections", corr}};
+                 {"corrections", corr},
+                 {"unregistered_tiles", alone},
+                 {"minimum_overlap_px", 64}};
   }
   return c;
 }

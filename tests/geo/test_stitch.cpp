@@ -1,5 +1,6 @@
 // cvml-stitch: GDAL equivalence, registration, feathering, real imagery, bad input.
 #include <catch2/catch.hpp>
+#include <gdal_priv.h>
 
 #include <cmath>
 #include <filesystem>
@@ -176,6 +177,60 @@ TEST_CASE("feathering: seams carry no more gradient energy than last-wins", "[st
   INFO("seam energy last " << e_last << " feather " << e_feather);
   CHECK(e_feather <= e_last);
   CHECK(e_feather < 0.8 * e_last);
+}
+
+TEST_CASE("registration with one tile off moves that tile alone and leaves no hole", "[stitch][register]") {
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 3, 120, [](int) { return 0; });
+  // tile_1_1 claims to lie 3 px right and 2 px below where its pixels belong.
+  {
+    GDALDatasetUniquePtr ds(GDALDataset::Open("tiles/tile_1_1.tif", GDAL_OF_RASTER | GDAL_OF_UPDATE));
+    REQUIRE(ds);
+    double gt[6];
+    ds->GetGeoTransform(gt);
+    gt[0] += 3 * gt[1];
+    gt[3] += 2 * gt[5];
+    ds->SetGeoTransform(gt);
+  }
+  StitchOptions o;
+  o.input = "tiles";
+  o.output = "reg.tif";
+  o.register_tiles = true;
+  o.threads = 2;
+  const auto rep = stitch(o);
+  for (const auto& c : rep["registration"]["corrections"]) {
+    INFO(c.dump());
+    const Vec2 d{c["dx_px"], c["dy_px"]};
+    if (c["tile"] == "tile_1_1.tif") {
+      CHECK(d.x == Approx(-3).margin(0.1));
+      CHECK(d.y == Approx(-2).margin(0.1));
+    } else {
+      // The gauge sits on the tiles that agree: they stay where their georeference says.
+      CHECK(std::abs(d.x) <= 0.05);
+      CHECK(std::abs(d.y) <= 0.05);
+    }
+  }
+  CHECK(rep["registration"]["unregistered_tiles"].empty());
+  // No new holes: the grid is the original's and every pixel is covered; the content is back.
+  const Image a = load("reg.tif"), orig = load(piece);
+  REQUIRE(a.w == orig.w);
+  REQUIRE(a.h == orig.h);
+  CHECK(rep["coverage"] == 1.0);
+  double err = 0;
+  for (std::size_t i = 0; i < a.rgb.size(); ++i) err += std::abs(a.rgb[i] - orig.rgb[i]);
+  CHECK(err / a.rgb.size() < 1.0);
+}
+
+TEST_CASE("registration says which tiles overlap too little to be registered", "[stitch][register]") {
+  const fs::path piece = worldSubset();
+  cutTiles(piece, "tiles", 3, 40, [](int) { return 0; });  // 40 px overlaps: under the 64 px pairs need
+  const auto r = runCommand((test::toolsDir() / "cvml-stitch").string() + " tiles -o r.tif --register");
+  REQUIRE(r.exit_code == 0);
+  CHECK(r.err.find("--register: 9 of 9 tiles overlap no neighbour by >= 64 x 64 px") != std::string::npos);
+  const auto rep = nlohmann::json::parse(readFile("r.tif.json", "t"));
+  CHECK(rep["registration"]["unregistered_tiles"].size() == 9);
+  CHECK(rep["registration"]["minimum_overlap_px"] == 64);
+  CHECK(runCommand((test::toolsDir() / "cvml-stitch").string() + " --help").out.find(">= 64 x 64 px") != std::string::npos);
 }
 
 TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", "[stitch]") {

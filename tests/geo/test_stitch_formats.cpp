@@ -413,3 +413,20 @@ TEST_CASE("tiles with and without nodata reproject as gdalwarp of the uncut imag
       }
   }
 }
+
+TEST_CASE("a reprojected mosaic's default grid is gdalwarp's for the uncut image", "[stitch][formats][warp][real]") {
+  // GDALSuggestedWarpOutput2 of the source grid as a whole, not the finest of the tiles' own
+  // suggestions (which gave 584 x 672 px at 14.668 m where gdalwarp picks 581 x 670 at 14.7085 m).
+  const auto all = sources();
+  for (const std::string name : {"int16_dem", "float32_grid"}) {
+    const Source& s = named(all, name);
+    INFO(name);
+    cutGrid(s, name + "_t", false, 16);
+    REQUIRE(runCommand(stitchTool() + " " + name + "_t -o d.tif --overwrite --quiet --dst-crs EPSG:32631").exit_code == 0);
+    REQUIRE(runCommand("gdalwarp -q -overwrite -t_srs EPSG:32631 " + s.file.string() + " gw.tif").exit_code == 0);
+    const Raster ours = readRaster("d.tif"), ref = readRaster("gw.tif");
+    CHECK(ours.w == ref.w);
+    CHECK(ours.h == ref.h);
+    for (int k = 0; k < 6; ++k) CHECK(ours.gt[k] == Approx(ref.gt[k]).epsilon(1e-9).margin(1e-9));
+  }
+}

@@ -39,10 +39,13 @@
 // gdalwarp's -et). A warped tile's pixels within the kernel's reach of its own edge are
 // incomplete; feathering gives them no weight where another tile covers the same place, so a
 // mosaic of overlapping tiles reprojects as the whole image would.
-// Registration: phase correlation (OpenCV) on every overlapping pair, then one least-squares
-// solve of all tile corrections with a weak prior to the nominal positions, re-weighted (Huber,
-// IRLS) so that bad pairs lose their pull. A global translation is not observable from content:
-// the prior keeps the mean correction near zero.
+// Registration: phase correlation (OpenCV) on every pair overlapping >= 64 x 64 px, then one
+// least-squares solve of all tile corrections with a weak prior to the nominal positions,
+// re-weighted (Huber, IRLS) so that bad pairs lose their pull. A global translation is not
+// observable from content: the solution is shifted so that the median correction is zero, i.e.
+// anchored to the tiles that agree with their georeference (one misplaced tile moves alone).
+// Tiles no pair links keep their nominal position, with a warning and a list in the report.
+// A "shift" placement repeats a tile's edge pixels within half a pixel of its edge (no hole rows).
 // Samples: the mosaic keeps the tiles' data type (any of GDAL's real types, 8 to 64 bits, integer
 // or floating point; --ot converts, as gdal_translate -ot: rounded and clamped), their bands (all
 // of them; colour interpretation and descriptions of the first tile) and band 1's palette. Tiles
