@@ -29,7 +29,7 @@ while (($#)); do
   shift
 done
 command -v clang++-14 >/dev/null || { echo "fuzz: clang++-14 is missing (apt-get install clang-14 libclang-rt-14-dev)" >&2; exit 1; }
-all=(poses_csv gpx npy robotcar vigor decode stitch_tile stitch_names stitch_index manifest)
+all=(poses_csv gpx npy robotcar vigor decode stitch_tile stitch_names stitch_index stitch_gcp manifest)
 ((${#targets[@]})) || targets=("${all[@]}")
 if [ ! -f build-fuzz/build.ninja ]; then
   cmake -S . -B build-fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++-14 -DCVML_FUZZ=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo >/dev/null

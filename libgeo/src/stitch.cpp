@@ -6,14 +6,16 @@
 
 #include <algorithm>
 #include <chrono>
-#include <cstring>
 #include <cmath>
+#include <condition_variable>
+#include <cstring>
 #include <functional>
 #include <limits>
 #include <list>
 #include <map>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <tuple>
 #include <unordered_map>
 
@@ -120,6 +122,30 @@ class TileCache {
         return it->second.first;
       }
     }
+    {
+      // One decode per tile at a time: a thread that needs a tile another is decoding waits for it
+      // (strips decoded side by side need the same row of tiles).
+      std::unique_lock<std::mutex> lock(m_);
+      while (decoding_.count(i)) done_.wait(lock);
+      if (bad_.count(i)) return nullptr;
+      auto it = map_.find(i);
+      if (it != map_.end()) {
+        lru_.splice(lru_.begin(), lru_, it->second.second);
+        return it->second.first;
+      }
+      decoding_.insert(i);
+    }
+    struct Done {
+      TileCache* c;
+      std::size_t i;
+      ~Done() {
+        {
+          std::lock_guard<std::mutex> lock(c->m_);
+          c->decoding_.erase(i);
+        }
+        c->done_.notify_all();
+      }
+    } done{this, i};
     std::shared_ptr<TileData> d;
     try {
       d = decodeTile(tiles_[i], type_);
@@ -174,6 +200,8 @@ class TileCache {
   std::list<std::size_t> lru_;
   std::unordered_map<std::size_t, std::pair<std::shared_ptr<TileData>, std::list<std::size_t>::iterator>> map_;
   std::map<std::size_t, std::string> bad_;
+  std::set<std::size_t> decoding_;
+  std::condition_variable done_;
   std::size_t bytes_ = 0;
   std::size_t decodes_ = 0;
 };
@@ -217,38 +245,48 @@ std::string gigapixels(double px) {
   return b;
 }
 
-// Tiles of one source grid (CRS and pixel size): what gdalwarp would see as one uncut image.
+// Tiles of one source grid (CRS and the linear part of world_from_pixel: pixel size and any
+// rotation): what gdalwarp would see as one uncut image. Boxes are in the first member's pixel
+// frame (x right, y down), where every member is an axis-aligned rectangle.
 struct SourceGrid {
   const Crs* crs = nullptr;
-  double ax = 0, ey = 0;                  // pixel size terms of the world_from_pixel affine
-  double min_x = 1e300, min_y = 1e300, max_x = -1e300, max_y = -1e300;  // union, in crs units
+  Affine2 ref;  // the first member's world_from_pixel
+  double x0 = 1e300, y0 = 1e300, x1 = -1e300, y1 = -1e300;  // union
   std::vector<std::size_t> members;
-  int width() const { return static_cast<int>(std::min(2e9, std::round((max_x - min_x) / ax))); }
-  int height() const { return static_cast<int>(std::min(2e9, std::round((max_y - min_y) / -ey))); }
-  GeoTransform gt() const { return GeoTransform::northUp(min_x, max_y, ax, -ey); }
+  std::vector<std::array<double, 4>> boxes;  // per member: x0, y0, x1, y1
+  int width() const { return static_cast<int>(std::min(2e9, std::round(x1 - x0))); }
+  int height() const { return static_cast<int>(std::min(2e9, std::round(y1 - y0))); }
+  GeoTransform gt() const { return GeoTransform(ref * Affine2::translation(x0, y0)); }
 };
 
 std::vector<SourceGrid> sourceGrids(const std::vector<StitchTile>& tiles, const std::function<bool(std::size_t)>& take) {
   std::vector<SourceGrid> grids;
+  const auto same_linear = [](const Affine2& p, const Affine2& q) {
+    const double scale = std::max({std::abs(q.a()), std::abs(q.b()), std::abs(q.d()), std::abs(q.e())});
+    return std::abs(p.a() - q.a()) <= 1e-9 * scale && std::abs(p.b() - q.b()) <= 1e-9 * scale &&
+           std::abs(p.d() - q.d()) <= 1e-9 * scale && std::abs(p.e() - q.e()) <= 1e-9 * scale;
+  };
   for (std::size_t i = 0; i < tiles.size(); ++i) {
     if (!take(i)) continue;
-    const auto& a = tiles[i].gt.world_from_pixel();
+    const Affine2& a = tiles[i].gt.world_from_pixel();
     SourceGrid* g = nullptr;
     for (auto& x : grids)
-      if (x.crs == tiles[i].crs.get() && x.ax == a.a() && x.ey == a.e()) g = &x;
+      if (x.crs == tiles[i].crs.get() && same_linear(a, x.ref)) g = &x;
     if (!g) {
       grids.push_back({});
       g = &grids.back();
       g->crs = tiles[i].crs.get();
-      g->ax = a.a();
-      g->ey = a.e();
+      g->ref = a;
     }
-    const Vec2 tl = tiles[i].gt.worldFromPixel({0, 0}), br = tiles[i].gt.worldFromPixel({double(tiles[i].width), double(tiles[i].height)});
-    g->min_x = std::min(g->min_x, tl.x);
-    g->max_x = std::max(g->max_x, br.x);
-    g->min_y = std::min(g->min_y, br.y);
-    g->max_y = std::max(g->max_y, tl.y);
+    const Affine2 to_ref = g->ref.inverse() * a;
+    const Vec2 p = to_ref.apply({0, 0}), q = to_ref.apply({double(tiles[i].width), double(tiles[i].height)});
+    const std::array<double, 4> box{std::min(p.x, q.x), std::min(p.y, q.y), std::max(p.x, q.x), std::max(p.y, q.y)};
+    g->x0 = std::min(g->x0, box[0]);
+    g->y0 = std::min(g->y0, box[1]);
+    g->x1 = std::max(g->x1, box[2]);
+    g->y1 = std::max(g->y1, box[3]);
     g->members.push_back(i);
+    g->boxes.push_back(box);
   }
   return grids;
 }
@@ -271,7 +309,9 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   for (std::size_t i = 0; i < n; ++i) {
     auto it = same_of.find(tiles[i].crs.get());
     if (it == same_of.end()) it = same_of.emplace(tiles[i].crs.get(), tiles[i].crs->isSame(*plan.crs)).first;
-    same[i] = it->second;
+    // A rotated tile is never on a north-up grid: it is warped, even within its own CRS.
+    const Affine2& a = tiles[i].gt.world_from_pixel();
+    same[i] = it->second && a.b() == 0 && a.d() == 0;
   }
   plan.suggestion.resize(n);
   for (std::size_t i = 0; i < n; ++i)
@@ -432,8 +472,12 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
       const double inside = src_px * (b - a) / ((hi - lo) / res);
       return touched > 0 && inside > 0 ? rounded(touched / inside) : 0.0;
     };
-    const double xscale = axis(s.min_x, s.max_x, plan.x0, plan.res_x, plan.width, w);
-    const double yscale = axis(plan.y0 - s.max_y, plan.y0 - s.min_y, 0.0, plan.res_y, plan.height, h);
+    // (A rotated grid's footprint box is larger than its image: the window ratio overstates the
+    // scale -- gdalwarp itself splits such a warp into chunks of other ratios. There GDAL's own
+    // per-window scale is kept.)
+    const bool rotated = g.ref.b() != 0 || g.ref.d() != 0;
+    const double xscale = rotated ? 0.0 : axis(s.min_x, s.max_x, plan.x0, plan.res_x, plan.width, w);
+    const double yscale = rotated ? 0.0 : axis(plan.y0 - s.max_y, plan.y0 - s.min_y, 0.0, plan.res_y, plan.height, h);
     log::debug("stitch: warp scale {} x {} for a {} x {} px source grid", xscale, yscale, w, h);
     const std::vector<std::size_t>& members = g.members;
     for (std::size_t i : members) {
@@ -442,25 +486,21 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
     }
     // A tile edge is a seam when another tile of the grid reaches beyond it (and overlaps the
     // tile along it); the others are the mosaic's border, where the whole image's kernel is as
-    // short as the tile's, so feathering must not discount the pixels there.
-    const auto box_of = [&](std::size_t i) {
-      const Vec2 tl = tiles[i].gt.worldFromPixel({0, 0}), br = tiles[i].gt.worldFromPixel({double(tiles[i].width), double(tiles[i].height)});
-      return std::array<double, 4>{tl.x, br.y, br.x, tl.y};  // min x, min y, max x, max y
-    };
-    for (std::size_t i : members) {
-      const auto bi = box_of(i);
-      const double ex = 0.5 * g.ax, ey_ = 0.5 * -g.ey;
+    // short as the tile's, so feathering must not discount the pixels there. (Pixel frame: the
+    // top edge is the smaller y.)
+    for (std::size_t m = 0; m < members.size(); ++m) {
+      const auto& bi = g.boxes[m];
       std::array<bool, 4> seam{false, false, false, false};
-      for (std::size_t j : members) {
-        if (j == i) continue;
-        const auto bj = box_of(j);
+      for (std::size_t n2 = 0; n2 < members.size(); ++n2) {
+        if (n2 == m) continue;
+        const auto& bj = g.boxes[n2];
         const bool ov_y = bj[1] < bi[3] && bj[3] > bi[1], ov_x = bj[0] < bi[2] && bj[2] > bi[0];
-        if (ov_y && bj[0] < bi[0] - ex && bj[2] > bi[0]) seam[0] = true;  // left
-        if (ov_x && bj[3] > bi[3] + ey_ && bj[1] < bi[3]) seam[1] = true;  // top
-        if (ov_y && bj[2] > bi[2] + ex && bj[0] < bi[2]) seam[2] = true;  // right
-        if (ov_x && bj[1] < bi[1] - ey_ && bj[3] > bi[1]) seam[3] = true;  // bottom
+        if (ov_y && bj[0] < bi[0] - 0.5 && bj[2] > bi[0]) seam[0] = true;  // left
+        if (ov_x && bj[1] < bi[1] - 0.5 && bj[3] > bi[1]) seam[1] = true;  // top
+        if (ov_y && bj[2] > bi[2] + 0.5 && bj[0] < bi[2]) seam[2] = true;  // right
+        if (ov_x && bj[3] > bi[3] + 0.5 && bj[1] < bi[3]) seam[3] = true;  // bottom
       }
-      plan.placed[i].seams = seam;
+      plan.placed[members[m]].seams = seam;
     }
   }
 }
@@ -867,6 +907,21 @@ json stitch(const StitchOptions& o) {
   for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].y1;
   for (int s0 = 0; s0 < strips; s0 += batch) {
     const int n = std::min(batch, strips - s0);
+    // The tiles this batch of strips needs, decoded side by side first (a PNG's inflate is one
+    // thread's work: strip by strip, one tile after another, decoding was serial), as far as the
+    // cache holds them; the strips then find them decoded.
+    {
+      const int r_lo = s0 * strip, r_hi = std::min(plan.height, (s0 + n) * strip);
+      std::vector<std::size_t> need;
+      double bytes = 0;
+      for (std::size_t i = 0; i < tiles.size(); ++i)
+        if (placed[i].y0 < r_hi && placed[i].y1 > r_lo && placed[i].x0 < placed[i].x1) {
+          bytes += static_cast<double>(tiles[i].width) * tiles[i].height * mosaic.format.pixelBytes();
+          if (bytes > 0.75 * static_cast<double>(o.max_memory)) break;
+          need.push_back(i);
+        }
+      parallelFor(need.size(), batch, [&](std::size_t k) { cache.get(need[k]); });
+    }
     parallelFor(static_cast<std::size_t>(n), n, [&](std::size_t k) { cov[k] = render(job, s0 + static_cast<int>(k), bufs[k], masks[k]); });
     for (int k = 0; k < n; ++k) {
       const int r0 = (s0 + k) * strip, rows = std::min(strip, plan.height - r0);

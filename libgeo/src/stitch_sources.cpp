@@ -430,7 +430,10 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       throw Error("stitch", "tile " + t.name + ": no georeference: embed one (GeoTIFF), add a world file + .prj, "
                                                "give --index FILE, or --pattern utm-en|static|xyz");
     }
-    if (g[2] != 0 || g[4] != 0) throw Error("stitch", "tile " + t.name + ": rotated geotransforms are not supported");
+    // Rotation terms (g[2], g[4]) are fine: such a tile is warped onto the north-up grid.
+    if (!(std::isfinite(g[0]) && std::isfinite(g[1]) && std::isfinite(g[2]) && std::isfinite(g[3]) && std::isfinite(g[4]) &&
+          std::isfinite(g[5])) || g[1] * g[5] - g[2] * g[4] == 0)
+      throw Error("stitch", "tile " + t.name + ": its geotransform is singular or not finite");
     for (const auto& c : crss)
       if (c->isSame(*crs)) t.crs = c;
     if (!t.crs) {

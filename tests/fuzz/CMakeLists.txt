@@ -1,6 +1,6 @@
 # libFuzzer targets (-DCVML_FUZZ=ON with clang; see fuzz_support.hpp and bench/fuzz.sh). Each
 # cvml_fuzz_<name> has a seed corpus in corpus/<name>/.
-set(CVML_FUZZ_TARGETS poses_csv gpx npy robotcar vigor decode stitch_tile stitch_names stitch_index manifest)
+set(CVML_FUZZ_TARGETS poses_csv gpx npy robotcar vigor decode stitch_tile stitch_names stitch_index stitch_gcp manifest)
 foreach(name IN LISTS CVML_FUZZ_TARGETS)
   add_executable(cvml_fuzz_${name} fuzz_${name}.cpp)
   target_link_libraries(cvml_fuzz_${name} PRIVATE cvml::splits cvml::data cvml::geo opencv_core opencv_imgcodecs GDAL::GDAL)

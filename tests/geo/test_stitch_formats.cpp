@@ -345,7 +345,7 @@ namespace {
 // gdalwarp's suggested size, -et 0 / --warp-error 0 (exact transformer both sides). Returns the
 // share of pixels valid in both that are within 1 DN, and counts the pixels valid in one only.
 struct WarpDiff {
-  double within1 = 0;
+  double within1 = 0, mean_abs = 0;
   std::size_t footprint_diff = 0, valid = 0;
   int max_diff = 0;
 };
@@ -375,9 +375,11 @@ WarpDiff compareWarp(const fs::path& src, const fs::path& tiles, const std::stri
     ++d.valid;
     const double e = std::abs(ours.at(0, k) - ref.at(0, k));
     ok += e <= 1.0;
+    d.mean_abs += e;
     d.max_diff = std::max(d.max_diff, static_cast<int>(std::lround(e)));
   }
   d.within1 = d.valid ? static_cast<double>(ok) / d.valid : 0;
+  d.mean_abs = d.valid ? d.mean_abs / d.valid : 0;
   return d;
 }
 }  // namespace
@@ -428,5 +430,44 @@ TEST_CASE("a reprojected mosaic's default grid is gdalwarp's for the uncut image
     CHECK(ours.w == ref.w);
     CHECK(ours.h == ref.h);
     for (int k = 0; k < 6; ++k) CHECK(ours.gt[k] == Approx(ref.gt[k]).epsilon(1e-9).margin(1e-9));
+  }
+}
+
+TEST_CASE("tiles with a rotated geotransform reproject through the warper as gdalwarp does", "[stitch][formats][warp][real]") {
+  // terra's DEM given a geotransform rotated by 12 degrees (as a scanned map or an aerial frame
+  // carries it), cut into tiles (gdal_translate keeps the rotation), stitched into EPSG:3857.
+  const auto all = sources();
+  const Raster d = readRaster(named(all, "int16_dem").file);
+  const double r = d.gt[1], th = 12 * M_PI / 180;
+  const std::array<double, 6> rot{d.gt[0], r * std::cos(th), r * std::sin(th), d.gt[3], r * std::sin(th), -r * std::cos(th)};
+  writeRaster("rotated.tif", d.w, d.h, GDT_Int16, {d.px}, rot, "EPSG:4326", -32768.0);
+  const Source s{"rotated", "rotated.tif", false, ""};
+  cutGrid(s, "rot_tiles", false, 30);
+  {
+    const Raster t = readRaster("rot_tiles/t11.tif");
+    REQUIRE(t.gt[2] != 0);  // the tiles really are rotated
+  }
+  // The default grid is gdalwarp's, and the pixels are.
+  REQUIRE(runCommand(stitchTool() + " rot_tiles -o rd.tif --quiet --dst-crs EPSG:3857").exit_code == 0);
+  REQUIRE(runCommand("gdalwarp -q -overwrite -t_srs EPSG:3857 rotated.tif rgw.tif").exit_code == 0);
+  const Raster ours = readRaster("rd.tif"), ref = readRaster("rgw.tif");
+  CHECK(ours.w == ref.w);
+  CHECK(ours.h == ref.h);
+  for (int k = 0; k < 6; ++k) CHECK(ours.gt[k] == Approx(ref.gt[k]).epsilon(1e-9).margin(1e-9));
+  // near is exact. Bilinear and cubic widen with the kernel scale GDAL derives per warped window
+  // (destination window over its source window); for a rotated source gdalwarp itself splits the
+  // whole image into chunks of other ratios (here 95 x 71 px from 95 x 59), so there is no one
+  // scale to match: the pixels agree to within the scale's effect.
+  for (const std::string method : {"near", "bilinear", "cubic"}) {
+    INFO(method);
+    const WarpDiff w = compareWarp("rotated.tif", "rot_tiles", "EPSG:3857", 1.0, method, false);
+    CHECK(w.valid > 2000);
+    CHECK(w.footprint_diff == 0);
+    if (method == "near") {
+      CHECK(w.max_diff == 0);
+    } else {
+      CHECK(w.within1 >= 0.9);
+      CHECK(w.mean_abs <= 0.5);
+    }
   }
 }

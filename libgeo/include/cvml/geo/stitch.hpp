@@ -27,12 +27,14 @@
 //
 // Grid: --dst-crs (default: the tiles' common CRS; tiles in several CRSs need it), pixel size --tr
 // (default: the finest of the tiles already in the output CRS -- tiles of different sizes need
-// --resample -- or, when every tile is reprojected, the finest of gdalwarp's suggestions for
-// them), north-up; bounds = union of
-// the tiles, cut to --bbox (in the output CRS). When the first tile is already in the output CRS
-// at the output pixel size, the grid's origin lies on its pixel grid (no resampling anywhere for
-// aligned tiles); otherwise it is the bounds' top-left corner (with --bbox and --tr: exactly
-// gdalwarp's -te/-tr grid).
+// --resample -- or, when every tile is reprojected, the finest of gdalwarp's suggestions
+// (GDALSuggestedWarpOutput2) for each source grid as a whole: tiles of one CRS and pixel size,
+// i.e. gdalwarp's grid for the uncut image), north-up; bounds = union of the tiles (reprojected:
+// of those suggestions), cut to --bbox (in the output CRS). When the first tile is already in the
+// output CRS at the output pixel size, the grid's origin lies on its pixel grid (no resampling
+// anywhere for aligned tiles); otherwise it is the bounds' top-left corner (with --bbox and --tr:
+// gdalwarp's -te/-tr grid, the size rounded to the nearest pixel as gdalwarp does).
+// Geotransforms with rotation terms are accepted: such tiles are always warped.
 // Placement per tile: "copy" (output CRS and pixel size, integer offset: bytes copied), "shift"
 // (sub-pixel offset, e.g. after --register: bilinear translation), "warp" (anything else: GDAL's
 // warper with --resample, default bilinear, transformer approximated within --warp-error px like
@@ -64,7 +66,9 @@
 // Blending: last (later tiles win, as gdalbuildvrt), first, or feather (weights grow with the
 // distance to each tile's edge, so seams vanish).
 // Streaming: strips of output rows; tiles are decoded once into a cache bounded by max_memory and
-// dropped when the strips have passed them; GDAL's own block cache is capped at 64 MB.
+// dropped when the strips have passed them; the tiles a batch of strips needs are decoded side by
+// side (threads) before the strips are drawn, within 3/4 of max_memory; GDAL's own block cache is
+// capped at 64 MB.
 // Size limits, checked from headers before anything is decoded or allocated: a tile whose decoded
 // pixels (bands x sample bytes per px, +1 with a mask band) exceed max_memory is refused (it could never fit the
 // cache: a decompression bomb -- a small PNG whose header claims 60000 x 60000 -- or a tile that
