@@ -416,7 +416,8 @@ SampleReport runSampleJob(const SampleJob& job) {
                         {"patches", report.patches},
                         {"skipped", report.skipped},
                         {"padded", report.padded}};
-  writeFileAtomic(tmp / "report.json", rep.dump(2) + "\n", false, "sample");
+  // Names from the user's files need not be UTF-8: invalid bytes become U+FFFD in this report.
+  writeFileAtomic(tmp / "report.json", rep.dump(2, ' ', false, nlohmann::json::error_handler_t::replace) + "\n", false, "sample");
   out_dir.commit();
   return report;
 }

@@ -999,7 +999,10 @@ json stitch(const StitchOptions& o) {
                  {"tile_decodes", cache.decodes()},
                  {"timings_s", timings},
                  {"seconds", secs}};
-  writeFileAtomic(o.output.string() + ".json", report.dump(2) + "\n", o.overwrite, "stitch");
+  // Tile names and control-point names come from file systems and CSVs and need not be UTF-8; JSON
+  // must be: invalid bytes become U+FFFD in this (informational) report instead of an exception.
+  writeFileAtomic(o.output.string() + ".json", report.dump(2, ' ', false, json::error_handler_t::replace) + "\n", o.overwrite,
+                  "stitch");
   return report;
 }
 

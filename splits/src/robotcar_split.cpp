@@ -166,7 +166,14 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
                    {"settings", {{"roles", roles}, {"min_spacing_m", o.min_spacing_m}}},
                    {"algorithm", "per traversal in time order: keep the first pose, then each pose >= min_spacing_m from the last kept"},
                    {"counts", counts}, {"inputs", inputs}, {"outputs", outputs}};
-  writeFileAtomic(tmp / "manifest.json", manifest.dump(2) + "\n", false, "split");
+  // The manifest is read back by verify: a name that is not UTF-8 cannot be kept in it exactly.
+  std::string text;
+  try {
+    text = manifest.dump(2) + "\n";
+  } catch (const nlohmann::json::type_error& e) {
+    throw Error("split", "manifest: an input name or path is not valid UTF-8 (" + std::string(e.what()) + ")");
+  }
+  writeFileAtomic(tmp / "manifest.json", text, false, "split");
   out_dir.commit();
   return manifest;
 }

@@ -357,7 +357,14 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
       {"outputs", outputs},
       {"warnings", warnings}};
   for (const auto& [k, v] : counts.items()) manifest["settings_written"].push_back(k);
-  writeFileAtomic(tmp / "manifest.json", manifest.dump(2) + "\n", false, "split");
+  // The manifest is read back by verify: a name that is not UTF-8 cannot be kept in it exactly.
+  std::string text;
+  try {
+    text = manifest.dump(2) + "\n";
+  } catch (const nlohmann::json::type_error& e) {
+    throw Error("split", "manifest: an input name or path is not valid UTF-8 (" + std::string(e.what()) + ")");
+  }
+  writeFileAtomic(tmp / "manifest.json", text, false, "split");
   out_dir.commit();
   return {manifest, warnings.size()};
 }

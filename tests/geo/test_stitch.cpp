@@ -505,6 +505,22 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   CHECK_THROWS_WITH(stitch(o), Catch::Contains("--register: tile tile_0_1.tif would be reprojected or resampled"));
 }
 
+TEST_CASE("names that are not UTF-8 still give a valid report (the stitch_gcp fuzz finding)", "[stitch][gcp]") {
+  // An 8 x 8 tile in a local frame and control points whose name holds the byte 0xA4: the report's
+  // JSON writer threw nlohmann's type_error (not a cvml::Error) after the mosaic was written.
+  fs::create_directories("t");
+  const fs::path piece = worldSubset();
+  REQUIRE(runCommand("gdal_translate -q -of PNG -srcwin 0 0 8 8 " + piece.string() + " t/a.png && rm -f t/a.png.aux.xml").exit_code == 0);
+  std::ofstream("index.csv") << "file,crs,x0,y0,resolution\na.png,local,0,0,1\n";
+  std::ofstream("points.csv") << "col,row,x,y,name\n0,0,500000,5700000,n\xa4w\n8,0,500008,5700000,ne\n0,8,500000,5699992,sw\n";
+  const auto r = runCommand((test::toolsDir() / "cvml-stitch").string() +
+                            " t -o g.tif --index index.csv --gcp points.csv --gcp-crs EPSG:32630 --blend last --quiet");
+  CHECK(r.exit_code == 0);
+  const auto rep = nlohmann::json::parse(readFile("g.tif.json", "t"));
+  CHECK(rep["gcp"]["points"][0]["name"] == "n\xef\xbf\xbdw");  // U+FFFD in place of the byte
+  CHECK(runCommand("gdalinfo g.tif").out.find("UTM zone 30N") != std::string::npos);
+}
+
 TEST_CASE("control points (--gcp) georeference tiles that carry only relative positions", "[stitch][gcp]") {
   // The truth index (EPSG:3857) and the same tiles in a local frame: translated and in pixel units.
   const fs::path tiles = test::synthSmall() / "tiles/utm-en";

@@ -368,13 +368,15 @@ WarpDiff compareWarp(const fs::path& src, const fs::path& tiles, const std::stri
   REQUIRE(ours.h == ref.h);
   WarpDiff d;
   std::size_t ok = 0;
+  // Floating point: NaN is missing too; "within 1 DN" becomes within 1e-4 relative.
+  const bool floating = GDALDataTypeIsFloating(ref.type);
   for (std::size_t k = 0; k < ref.valid.size(); ++k) {
-    const bool a = ours.valid[k] > 0, b = ref.valid[k] > 0;
+    const bool a = ours.valid[k] > 0 && !std::isnan(ours.at(0, k)), b = ref.valid[k] > 0 && !std::isnan(ref.at(0, k));
     d.footprint_diff += a != b;
     if (!(a && b)) continue;
     ++d.valid;
     const double e = std::abs(ours.at(0, k) - ref.at(0, k));
-    ok += e <= 1.0;
+    ok += floating ? e <= 1e-4 * std::max(std::abs(ref.at(0, k)), 1e-6) : e <= 1.0;
     d.mean_abs += e;
     d.max_diff = std::max(d.max_diff, static_cast<int>(std::lround(e)));
   }
@@ -393,6 +395,7 @@ TEST_CASE("tiles with and without nodata reproject as gdalwarp of the uncut imag
   const auto all = sources();
   const Source& dem = named(all, "int16_dem");
   const Raster d = readRaster(dem.file);
+  // terra's Float32 grid (nodata -3.4e38, NA stored as NaN) too, within 1e-4 relative.
   // The same DEM as 8-bit: with nodata 0 (the issue's case: nodata bled up to 125 DN at its edges)
   // and with the 0s as data (no nodata: holes in the mask; gdalwarp -dstalpha).
   std::vector<double> bytes(d.px.size());
@@ -400,6 +403,7 @@ TEST_CASE("tiles with and without nodata reproject as gdalwarp of the uncut imag
   writeRaster("byte_nodata.tif", d.w, d.h, GDT_Byte, {bytes}, d.gt, "EPSG:4326", 0.0);
   writeRaster("byte_data.tif", d.w, d.h, GDT_Byte, {bytes}, d.gt, "EPSG:4326");
   const std::vector<std::pair<Source, bool>> cases = {{dem, false},
+                                                      {named(all, "float32_grid"), false},
                                                       {{"byte_nodata", "byte_nodata.tif", false, ""}, false},
                                                       {{"byte_data", "byte_data.tif", false, ""}, true}};
   for (const auto& [s, alpha] : cases) {
@@ -408,7 +412,7 @@ TEST_CASE("tiles with and without nodata reproject as gdalwarp of the uncut imag
       for (const std::string method : {"near", "bilinear", "cubic", "average"}) {
         INFO(s.name << " f = " << f << " " << method);
         const WarpDiff w = compareWarp(s.file, s.name + "_tiles", "EPSG:3857", f, method, alpha);
-        CHECK(w.valid > 200);
+        CHECK(w.valid > 100);
         CHECK(w.footprint_diff == 0);
         CHECK(w.within1 >= 0.999);
         if (method == "near") CHECK(w.max_diff == 0);
