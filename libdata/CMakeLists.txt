@@ -5,9 +5,8 @@ cvml_library(data data SOURCES
   src/robotcar.cpp
   src/vigor.cpp
   src/image_io.cpp)
-target_link_libraries(cvml_data PUBLIC cvml::geo PRIVATE ${GeographicLib_LIBRARIES} EXPAT::EXPAT xxhash opencv_core opencv_imgproc opencv_imgcodecs
+target_link_libraries(cvml_data PUBLIC cvml::geo PRIVATE EXPAT::EXPAT xxhash opencv_core opencv_imgproc opencv_imgcodecs
                       PkgConfig::TURBOJPEG)
 target_include_directories(cvml_data SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
-target_include_directories(cvml_data PRIVATE ${GeographicLib_INCLUDE_DIRS})
 add_subdirectory(synth)
 add_subdirectory(loader)

@@ -3,6 +3,7 @@ cvml_library(geo geo SOURCES
   src/control_points.cpp
   src/crs.cpp
   src/gdal_support.cpp
+  src/geodesic.cpp
   src/raster.cpp
   src/stitch.cpp
   src/stitch_register.cpp

@@ -1,6 +1,5 @@
 #include "cvml/data/poses.hpp"
 
-#include <GeographicLib/Geodesic.hpp>
 #include <expat.h>
 
 #include <cmath>
@@ -16,6 +15,7 @@
 #include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
 #include "cvml/data/robotcar.hpp"
+#include "cvml/geo/geodesic.hpp"
 
 namespace cvml::data {
 
@@ -191,7 +191,6 @@ std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step
   // Per segment: drop points within min_step_m of the previous kept one, then the heading of each
   // point is the bearing to the next kept point of the same segment (the last one: the bearing of
   // arrival from the one before). Headings never cross a segment or track boundary.
-  const GeographicLib::Geodesic& g = GeographicLib::Geodesic::WGS84();
   std::vector<Pose> out;
   std::size_t dropped_segments = 0;
   for (std::size_t first = 0; first < st.points.size();) {
@@ -199,9 +198,8 @@ std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step
     while (last < st.points.size() && st.points[last].segment == st.points[first].segment) ++last;
     std::vector<GpxPoint> kept = {st.points[first]};
     for (std::size_t i = first + 1; i < last; ++i) {
-      double s12 = 0;
-      g.Inverse(kept.back().lat, kept.back().lon, st.points[i].lat, st.points[i].lon, s12);
-      if (s12 >= min_step_m) kept.push_back(st.points[i]);
+      if (geo::geodesicInverse({kept.back().lat, kept.back().lon}, {st.points[i].lat, st.points[i].lon}).distance_m >= min_step_m)
+        kept.push_back(st.points[i]);
     }
     first = last;
     if (kept.size() < 2) {
@@ -214,8 +212,8 @@ std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step
       const bool has_next = i + 1 < kept.size();
       const GpxPoint& a = kept[has_next ? i : i - 1];
       const GpxPoint& b = kept[has_next ? i + 1 : i];
-      double s12 = 0, azi1 = 0, azi2 = 0;
-      g.Inverse(a.lat, a.lon, b.lat, b.lon, s12, azi1, azi2);
+      const geo::GeodesicLine l = geo::geodesicInverse({a.lat, a.lon}, {b.lat, b.lon});
+      const double azi1 = l.azimuth1_deg, azi2 = l.azimuth2_deg;
       Pose p;
       p.x = kept[i].lon;
       p.y = kept[i].lat;

@@ -19,6 +19,7 @@
 #include "cvml/common/log.hpp"
 #include "cvml/common/parallel.hpp"
 #include "cvml/common/prng.hpp"
+#include "cvml/geo/geodesic.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
 
@@ -69,12 +70,9 @@ PatchSampler::~PatchSampler() = default;
 
 PatchSampler::MapPose PatchSampler::toMap(const Pose& pose) const {
   const geo::Vec2 ll = to_wgs84_->apply({pose.x, pose.y});  // (lon, lat)
-  // 1 m along the heading on the WGS84 ellipsoid (meridian and prime-vertical radii).
-  constexpr double a = 6378137.0, e2 = 0.00669437999014132;
-  const double lat = ll.y * kDeg, s2 = std::sin(lat) * std::sin(lat);
-  const double m_radius = a * (1 - e2) / std::pow(1 - e2 * s2, 1.5), n_radius = a / std::sqrt(1 - e2 * s2);
-  const double h = pose.heading_deg * kDeg;
-  const geo::Vec2 ahead{ll.x + std::sin(h) / (n_radius * std::cos(lat)) / kDeg, ll.y + std::cos(h) / m_radius / kDeg};
+  // 1 m along the heading on the WGS84 ellipsoid.
+  const geo::LatLon a = geo::geodesicDirect({ll.y, ll.x}, pose.heading_deg, 1.0);
+  const geo::Vec2 ahead{a.lon_deg, a.lat_deg};
   const geo::Vec2 p = map_.geoTransform().pixelFromWorld(wgs84_to_map_->apply(ll));
   const geo::Vec2 q = map_.geoTransform().pixelFromWorld(wgs84_to_map_->apply(ahead));
   const geo::Vec2 d = q - p;

@@ -1,7 +1,6 @@
 // cvml-stitch: the output grid, tile placement, the streamed mosaic, --gcp, the report.
 #include "cvml/geo/stitch.hpp"
 
-#include <GeographicLib/Geodesic.hpp>
 #include <gdal_priv.h>
 
 #include <algorithm>
@@ -29,6 +28,7 @@
 #include "cvml/geo/control_points.hpp"
 #include "cvml/geo/crs.hpp"
 #include "cvml/geo/gdal_support.hpp"
+#include "cvml/geo/geodesic.hpp"
 #include "cvml/geo/web_mercator.hpp"
 #include "stitch_internal.hpp"
 #include "tile_warp.hpp"
@@ -970,9 +970,8 @@ json stitch(const StitchOptions& o) {
     const Vec2 c{plan.width / 2.0, plan.height / 2.0};
     const Vec2 a = to_ll.apply(out_gt.worldFromPixel(c)), bx = to_ll.apply(out_gt.worldFromPixel(c + Vec2{1, 0})),
                by = to_ll.apply(out_gt.worldFromPixel(c + Vec2{0, 1}));
-    const auto& g = GeographicLib::Geodesic::WGS84();
-    g.Inverse(a.y, a.x, bx.y, bx.x, mpp_x);
-    g.Inverse(a.y, a.x, by.y, by.x, mpp_y);
+    mpp_x = geodesicInverse({a.y, a.x}, {bx.y, bx.x}).distance_m;
+    mpp_y = geodesicInverse({a.y, a.x}, {by.y, by.x}).distance_m;
   } catch (const Error&) {
   }
   for (const auto& [i, msg] : cache.bad()) skipped.push_back(msg);
