@@ -418,6 +418,15 @@ TEST_CASE("tiles with and without nodata reproject as gdalwarp of the uncut imag
         if (method == "near") CHECK(w.max_diff == 0);
       }
   }
+  // gdalwarp's other methods on the DEM, at 1.29x and 3.9x down-sampling and 4.8x up-sampling.
+  for (const double f : {1.0, 3.0, 0.25})
+    for (const std::string method : {"cubicspline", "lanczos", "mode", "max", "min", "med", "q1", "q3", "sum", "rms"}) {
+      INFO("int16_dem f = " << f << " " << method);
+      const WarpDiff w = compareWarp(dem.file, "int16_dem_tiles", "EPSG:3857", f, method, false);
+      CHECK(w.valid > 400);
+      CHECK(w.footprint_diff == 0);
+      CHECK(w.within1 >= 0.999);
+    }
 }
 
 TEST_CASE("a reprojected mosaic's default grid is gdalwarp's for the uncut image", "[stitch][formats][warp][real]") {
