@@ -651,8 +651,9 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
   };
   std::vector<double> dst_nodata = m.dst_nodata;
   // Feathering warped tiles: what tiles whose kernel was complete at a sample said of it (bit 0:
-  // valid, bit 1: not). A sample only incomplete kernels call valid, while a complete one calls it
-  // nodata, is nodata -- as in the whole image (GDAL's average, e.g., needs enough valid weight).
+  // valid, bit 1: not; copied and shifted samples count as complete and valid). A sample only
+  // incomplete kernels call valid, while a complete one calls it nodata, is nodata -- as in the
+  // whole image (GDAL's average, e.g., needs enough valid weight).
   std::vector<std::uint8_t> verdict(feather ? npx * nb : 0, 0);
   detail::Warped warped;
   std::vector<float> edge;
@@ -730,8 +731,12 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
           if (iu < 0 || iv < 0 || iu >= t.width || iv >= t.height) continue;
           const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
           for (int b = 0; b < nb; ++b) {
-            if (src_ok(k, b)) put(q * nb + b, src[k * nb + b], wgt);
-            else if (d->mask.empty() || d->mask[k]) saw_nan(q * nb + b, src[k * nb + b]);
+            if (src_ok(k, b)) {
+              put(q * nb + b, src[k * nb + b], wgt);
+              if (feather) verdict[q * nb + b] |= 1;  // a copied sample is complete
+            } else if (d->mask.empty() || d->mask[k]) {
+              saw_nan(q * nb + b, src[k * nb + b]);
+            }
           }
         } else {
           // The tile's own pixel area, [-0.5, w - 0.5] in pixel-centre coordinates: within half a
@@ -746,6 +751,7 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
             const double top = src[k * nb + b] * (1 - fu) + src[(k + 1) * nb + b] * fu;
             const double bot = src[(k + t.width) * nb + b] * (1 - fu) + src[(k + t.width + 1) * nb + b] * fu;
             put_value(q * nb + b, top * (1 - fv) + bot * fv, wgt);
+            if (feather) verdict[q * nb + b] |= 1;  // so is a shifted one
           }
         }
       }

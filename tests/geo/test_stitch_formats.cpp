@@ -484,3 +484,28 @@ TEST_CASE("tiles with a rotated geotransform reproject through the warper as gda
     }
   }
 }
+
+TEST_CASE("a warped tile's nodata never erases a copied tile's data where they overlap", "[stitch][formats][warp][real]") {
+  // Tile a: the DEM's left part on the output grid (copied). Tile b: its right part, overlapping a
+  // by 30 columns, reprojected to Web Mercator first (so it has nodata corners of its own) and
+  // warped back. Feathered, a sample that a copies must stay data even where b's kernel says nodata.
+  const auto all = sources();
+  const Source& dem = named(all, "int16_dem");
+  fs::create_directories("mix");
+  REQUIRE(runCommand("gdal_translate -q -srcwin 0 0 60 90 " + dem.file.string() + " mix/a.tif").exit_code == 0);
+  REQUIRE(runCommand("gdal_translate -q -srcwin 30 0 65 90 " + dem.file.string() + " b4326.tif && gdalwarp -q -t_srs EPSG:3857 b4326.tif mix/b.tif")
+              .exit_code == 0);
+  REQUIRE(runCommand(stitchTool() + " mix -o mix.tif --quiet --dst-crs EPSG:4326").exit_code == 0);
+  const Raster ours = readRaster("mix.tif"), a = readRaster("mix/a.tif");
+  REQUIRE(ours.gt[0] == Approx(a.gt[0]));
+  REQUIRE(ours.gt[3] == Approx(a.gt[3]));
+  std::size_t lost = 0, data = 0;
+  for (int y = 0; y < a.h; ++y)
+    for (int x = 0; x < a.w; ++x) {
+      if (a.at(0, static_cast<std::size_t>(y) * a.w + x) == -32768) continue;
+      ++data;
+      lost += ours.at(0, static_cast<std::size_t>(y) * ours.w + x) == -32768;
+    }
+  CHECK(data > 2000);
+  CHECK(lost == 0);
+}
