@@ -7,6 +7,7 @@
 #include <fstream>
 #include <map>
 #include <sstream>
+#include <tuple>
 
 #include <nlohmann/json.hpp>
 
@@ -1025,6 +1026,29 @@ TEST_CASE("cvml-stitch refuses a decompression bomb and a continent-wide grid fr
   r = runMeasured({tool, "png", "-o", "below.tif", "--src-crs", "EPSG:3857", "--max-pixels", formatDouble(area - 1)});
   CHECK(r.exit_code == 1);
   CHECK_THAT(r.err, Catch::Contains("is more than --max-pixels " + formatDouble(area - 1)));
+}
+
+TEST_CASE("tiles in Germany and Georgia reprojected onto one grid are refused from their headers, in little memory",
+          "[stitch][limits]") {
+  // The issue's case: a 0.15 m tile near Munich (UTM 32N) and one near Tbilisi (UTM 38N) with
+  // --dst-crs EPSG:3857 would make a grid of ~1e13 px. It is refused by --max-pixels after the
+  // warp suggestions (headers only), before anything is decoded or allocated.
+  fs::create_directories("far");
+  const std::vector<std::uint8_t> px(256 * 256 * 3, 90);
+  for (const auto& [name, epsg, e, n] : std::vector<std::tuple<std::string, int, double, double>>{
+           {"munich.tif", 32632, 690000.0, 5334000.0}, {"tbilisi.tif", 32638, 485000.0, 4620000.0}}) {
+    GeoTiffWriter w(fs::path("far") / name, 256, 256, 3, GeoTransform::northUp(e, n, 0.15, 0.15), Crs::fromEpsg(epsg), {}, false, "t");
+    w.writeRows(0, 256, px.data());
+    w.close();
+  }
+  const auto r = runMeasured({(test::toolsDir() / "cvml-stitch").string(), "far", "-o", "far.tif", "--dst-crs", "EPSG:3857"});
+  INFO(r.err);
+  CHECK(r.exit_code == 1);
+  CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+  CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: output grid of ") &&
+                        Catch::Contains("gigapixels) is more than --max-pixels 4000000000: check the tiles' georeference, --dst-crs"));
+  CHECK(r.peak_mb < 100);
+  CHECK_FALSE(fs::exists("far.tif"));
 }
 
 #include <opencv2/imgcodecs.hpp>
