@@ -648,7 +648,7 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
       valid[i] = 1;
     }
   };
-  std::vector<double> dst_nodata = m.dst_nodata;
+  const std::vector<double>& dst_nodata = m.dst_nodata;
   // Feathering warped tiles: what tiles whose kernel was complete at a sample said of it (bit 0:
   // valid, bit 1: not; copied and shifted samples count as complete and valid). A sample only
   // incomplete kernels call valid, while a complete one calls it nodata, is nodata -- as in the

@@ -16,6 +16,7 @@
 #include "cvml/data/npy.hpp"
 #include "cvml/data/robotcar.hpp"
 #include "cvml/splits/version.hpp"
+#include "cvml/splits/vigor_split.hpp"  // writeManifest, beside its reader verifySplit
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -166,14 +167,7 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
                    {"settings", {{"roles", roles}, {"min_spacing_m", o.min_spacing_m}}},
                    {"algorithm", "per traversal in time order: keep the first pose, then each pose >= min_spacing_m from the last kept"},
                    {"counts", counts}, {"inputs", inputs}, {"outputs", outputs}};
-  // The manifest is read back by verify: a name that is not UTF-8 cannot be kept in it exactly.
-  std::string text;
-  try {
-    text = manifest.dump(2) + "\n";
-  } catch (const nlohmann::json::type_error& e) {
-    throw Error("split", "manifest: an input name or path is not valid UTF-8 (" + std::string(e.what()) + ")");
-  }
-  writeFileAtomic(tmp / "manifest.json", text, false, "split");
+  writeManifest(tmp, manifest);
   out_dir.commit();
   return manifest;
 }

@@ -357,14 +357,7 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
       {"outputs", outputs},
       {"warnings", warnings}};
   for (const auto& [k, v] : counts.items()) manifest["settings_written"].push_back(k);
-  // The manifest is read back by verify: a name that is not UTF-8 cannot be kept in it exactly.
-  std::string text;
-  try {
-    text = manifest.dump(2) + "\n";
-  } catch (const nlohmann::json::type_error& e) {
-    throw Error("split", "manifest: an input name or path is not valid UTF-8 (" + std::string(e.what()) + ")");
-  }
-  writeFileAtomic(tmp / "manifest.json", text, false, "split");
+  writeManifest(tmp, manifest);
   out_dir.commit();
   return {manifest, warnings.size()};
 }
@@ -372,6 +365,17 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
 namespace {
 VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs::path& root_override);
 }  // namespace
+
+void writeManifest(const fs::path& dir, const nlohmann::json& manifest) {
+  // verifySplit reads it back: a name that is not UTF-8 cannot be kept in it exactly.
+  std::string text;
+  try {
+    text = manifest.dump(2) + "\n";
+  } catch (const nlohmann::json::type_error& e) {
+    throw Error("split", "manifest: an input name or path is not valid UTF-8 (" + std::string(e.what()) + ")");
+  }
+  writeFileAtomic(dir / "manifest.json", text, false, "split");
+}
 
 VerifyReport verifySplit(const fs::path& manifest_path, const fs::path& root_override) {
   json m;

@@ -328,3 +328,18 @@ TEST_CASE("verify: a manifest with a missing key or a wrong type is one error na
   for (const auto& e : fs::directory_iterator(fs::temp_directory_path()))
     CHECK(e.path().filename().string().find("cvml-split-verify-" + std::to_string(::getpid())) == std::string::npos);
 }
+
+TEST_CASE("a manifest whose names are not UTF-8 is refused in one line, not written", "[split]") {
+  // JSON cannot hold the byte 0xA4 and verify could not match the name: a cvml::Error, no file.
+  fs::create_directories("m");
+  const nlohmann::json manifest = {{"inputs", {{{"file", std::string("sat/ny_\xa4.png")}}}}};
+  try {
+    cvml::splits::writeManifest("m", manifest);
+    FAIL("no error");
+  } catch (const cvml::Error& e) {
+    CHECK_THAT(e.what(), Catch::Contains("manifest: an input name or path is not valid UTF-8"));
+  }
+  CHECK_FALSE(fs::exists("m/manifest.json"));
+  cvml::splits::writeManifest("m", {{"inputs", {{{"file", "sat/ny_a.png"}}}}});
+  CHECK(nlohmann::json::parse(std::ifstream("m/manifest.json"))["inputs"][0]["file"] == "sat/ny_a.png");
+}

@@ -62,6 +62,10 @@ struct VerifyReport {
 // Re-hashes the inputs and outputs listed in a manifest and regenerates the split from the
 // manifest's settings into a temporary folder, comparing bytes. `root_override` replaces the
 // recorded root when the data moved.
+// Writes DIR/manifest.json (both split kinds); a name that is not valid UTF-8 is a cvml::Error
+// ("split"), as JSON cannot hold it and verifySplit could not match it.
+void writeManifest(const std::filesystem::path& dir, const nlohmann::json& manifest);
+
 VerifyReport verifySplit(const std::filesystem::path& manifest_path,
                          const std::filesystem::path& root_override = {});
 
