@@ -17,8 +17,10 @@ function(cvml_configure_target target)
     target_compile_options(${target} PRIVATE -fsanitize=thread -fno-omit-frame-pointer)
     target_link_options(${target} PRIVATE -fsanitize=thread)
   elseif(CVML_SANITIZE AND NOT ARG_TORCH)
+    # GCC's -Wmaybe-uninitialized misfires on libstdc++'s <regex> under ASan's instrumentation.
     target_compile_options(${target} PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer
-                                             -fno-sanitize-recover=undefined)
+                                             -fno-sanitize-recover=undefined
+                                             $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)
     target_link_options(${target} PRIVATE -fsanitize=address,undefined)
   endif()
   if(CVML_FUZZ AND NOT ARG_TORCH)

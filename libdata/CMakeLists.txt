@@ -2,6 +2,7 @@ cvml_library(data data SOURCES
   src/npy.cpp
   src/poses.cpp
   src/sampler.cpp
+  src/sample_job.cpp
   src/robotcar.cpp
   src/vigor.cpp
   src/image_io.cpp)

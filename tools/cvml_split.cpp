@@ -21,21 +21,20 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.fallthrough();  // common options may follow the subcommand
   cvml::tools::CommonOptions common;
-  cvml::tools::addCommonOptions(app, common, cvml::tools::kWithThreads);
+  cvml::tools::addCommonOptions(app, common, 0);  // one thread: splitting is file-bound
 
   cvml::splits::VigorSplitOptions vigor;
-  std::string labels = "corrected", compat = "own", samples = "positives";
   auto* v = app.add_subcommand("vigor", "VIGOR same-area, cross-area and tuning splits");
   v->add_option("--root", vigor.root, "VIGOR folder (with splits/<City>/ or <City>/ inside)")->required();
   v->add_option("-o,--output", vigor.output, "Output folder (created; refused if it exists without --overwrite)")->required();
   v->add_option("--cities", vigor.cities, "Cities in concatenation order (default NewYork,Seattle,SanFrancisco,Chicago)")
       ->delimiter(',');
-  v->add_option("--labels", labels, "Label files: corrected (*__corrected.txt, per-city m/px) or original (0.114 m/px)")
-      ->check(CLI::IsMember({"corrected", "original"}))->capture_default_str();
-  v->add_option("--compat", compat, "Validation algorithm: own (cvml PRNG) or seed (sklearn train_test_split, bit-exact)")
-      ->check(CLI::IsMember({"own", "seed"}))->capture_default_str();
-  v->add_option("--samples", samples, "Samples listed per part: positives or all (positives + semi-positives)")
-      ->check(CLI::IsMember({"positives", "all"}))->capture_default_str();
+  cvml::tools::addEnumOption(*v, "--labels", vigor.labels, cvml::splits::kLabelsNames,
+                             "Label files: corrected (*__corrected.txt, per-city m/px) or original (0.114 m/px)");
+  cvml::tools::addEnumOption(*v, "--compat", vigor.algorithm, cvml::splits::kValAlgorithmNames,
+                             "Validation algorithm: own (cvml PRNG) or seed (sklearn train_test_split, bit-exact)");
+  cvml::tools::addEnumOption(*v, "--samples", vigor.samples, cvml::splits::kSampleKindsNames,
+                             "Samples listed per part: positives or all (positives + semi-positives)");
   v->add_option("--seed", vigor.seed, "Seed of the validation split (42 = the seed's random_state)")->capture_default_str();
   v->add_option("--val-fraction", vigor.val_fraction, "Validation share of the training panoramas")->capture_default_str();
   v->add_flag("--check-images", vigor.check_images, "Every referenced panorama and satellite image must exist");
@@ -60,9 +59,6 @@ int main(int argc, char** argv) {
 
   return cvml::tools::runTool(app, argc, argv, common, [&] {
     if (*v) {
-      vigor.labels = labels == "original" ? cvml::splits::Labels::kOriginal : cvml::splits::Labels::kCorrected;
-      vigor.algorithm = compat == "seed" ? cvml::splits::ValAlgorithm::kSeed : cvml::splits::ValAlgorithm::kOwn;
-      vigor.samples = samples == "all" ? cvml::splits::SampleKinds::kAll : cvml::splits::SampleKinds::kPositives;
       const auto result = cvml::splits::runVigorSplit(vigor);
       for (const auto& [setting, parts] : result.manifest["counts"].items()) {
         std::string line = setting + ":";

@@ -51,8 +51,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_flag("--register", o.register_tiles, "Refine tile positions by phase correlation of every pair overlapping >= 64 x 64 px + robust global least squares (anchored to the tiles that agree with their georeference)");
   app.add_option("--prior", o.prior_px, "Registration prior: expected tile offset, px")->capture_default_str();
-  app.add_option("--blend", o.blend, "last (as gdalbuildvrt), first, feather (seamless)")
-      ->check(CLI::IsMember({"last", "first", "feather"}))->capture_default_str();
+  tools::addEnumOption(app, "--blend", o.blend, geo::kBlendModeNames, "last (as gdalbuildvrt), first, feather (seamless)");
   app.add_option("--ot", o.output_type, "Output data type (Byte, UInt16, Int16, UInt32, Int32, UInt64, Int64, Float32, "
                                        "Float64; default: the tiles'): converted as gdal_translate -ot (rounded, clamped)");
   app.add_option("--src-nodata", o.src_nodata, "Nodata of the tiles: one value for all bands or one per band (replaces the files' own)")

@@ -20,9 +20,9 @@ int main(int argc, char** argv) {
   cvml::synth::SynthOptions o;
   double lat = o.anchor.lat_deg, lon = o.anchor.lon_deg;
   app.add_option("-o,--output", o.output, "Output folder (refused if it exists, unless --overwrite)")->required();
-  app.add_option("--size", o.size, "small (seconds), medium, or oxford (the seed's map area, UTM 30U "
-                                   "619200-621000 E, 5734400-5736400 N)")
-      ->check(CLI::IsMember({"small", "medium", "oxford"}))->capture_default_str();
+  cvml::tools::addEnumOption(app, "--size", o.size, cvml::synth::kSynthSizeNames,
+                             "small (seconds), medium, or oxford (the seed's map area, UTM 30U "
+                             "619200-621000 E, 5734400-5736400 N)");
   app.add_option("--lat", lat, "World centre latitude, deg (not for --size oxford)")->capture_default_str();
   app.add_option("--lon", lon, "World centre longitude, deg")->capture_default_str();
   app.add_option("--parts", o.parts, "What to write: world, tiles, robotcar, vigor")->delimiter(',');

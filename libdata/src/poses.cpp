@@ -2,6 +2,7 @@
 
 #include <expat.h>
 
+#include <cctype>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -28,10 +29,7 @@ double wrap360(double d) {
 }  // namespace
 
 YawConvention parseYawConvention(const std::string& name) {
-  if (name == "robotcar") return YawConvention::kRobotCar;
-  if (name == "compass") return YawConvention::kCompass;
-  if (name == "enu") return YawConvention::kEnu;
-  throw Error("poses", "yaw convention '" + name + "' is not robotcar, compass or enu");
+  return parseEnum(kYawConventionNames, name, "poses", "yaw convention");
 }
 
 double compassDegrees(double value, YawConvention convention, bool radians) {
@@ -272,4 +270,22 @@ std::vector<Pose> readRobotCarSplitPoses(const std::filesystem::path& root, cons
   }
   throw Error("poses", "RobotCar split '" + split + "' is not training, validation or test1..test9");
 }
+
+PoseFile readPoseFile(const std::filesystem::path& path, const std::string& crs, YawConvention convention,
+                      std::optional<bool> radians) {
+  std::string ext = path.extension().string();
+  for (char& ch : ext) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  PoseFile out;
+  if (ext == ".gpx") {
+    out.poses = readGpxPoses(path);
+    out.crs = crs.empty() ? "EPSG:4326" : crs;
+  } else if (ext == ".csv") {
+    out.poses = readCsvPoses(path, convention, radians.value_or(convention == YawConvention::kRobotCar));
+    out.crs = crs.empty() ? "EPSG:" + std::to_string(kRobotCarEpsg) : crs;
+  } else {
+    throw Error("sample", path.string() + ": pose files must be .csv or .gpx (use --split robotcar for lists)");
+  }
+  return out;
+}
+
 }  // namespace cvml::data

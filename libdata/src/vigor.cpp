@@ -1,7 +1,9 @@
 #include "cvml/data/vigor.hpp"
 
 #include <cmath>
+#include <cstdio>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 
@@ -95,6 +97,68 @@ std::vector<std::string> readVigorSatelliteList(const std::filesystem::path& pat
     out.emplace_back(name);
   }
   if (out.empty()) throw Error("vigor", path.string() + ": no satellite names (an empty list)");
+  return out;
+}
+
+namespace {
+std::string oneDecimal(double v) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.1f", v);
+  return buf;
+}
+}  // namespace
+
+std::string formatVigorSplitLine(const std::string& panorama, const std::array<VigorPair, 4>& pairs) {
+  std::string l = panorama;
+  for (const VigorPair& p : pairs) l += " " + p.satellite + " " + oneDecimal(p.r) + " " + oneDecimal(p.c);
+  return l + "\n";
+}
+
+std::string formatVigorSatelliteList(const std::vector<std::string>& names) {
+  std::string out;
+  for (const std::string& n : names) out += n + "\n";
+  return out;
+}
+
+std::filesystem::path vigorSamplesPath(const std::filesystem::path& split_file) {
+  return split_file.parent_path() / (split_file.stem().string() + ".samples.csv");
+}
+
+std::string formatVigorSamplesCsv(const std::vector<VigorSample>& samples) {
+  std::string out = "panorama,satellite,kind,r,c,city\n";
+  for (const VigorSample& s : samples)
+    out += csvField(s.panorama) + "," + csvField(s.satellite) + "," +
+           (s.kind == VigorKind::kPositive ? "positive" : "semi_positive") + "," + formatDouble(s.r) + "," +
+           formatDouble(s.c) + "," + csvField(s.city) + "\n";
+  return out;
+}
+
+std::vector<VigorSample> readVigorSamplesCsv(const std::filesystem::path& path) {
+  const CsvTable t = CsvTable::read(path, "vigor");
+  t.require({"panorama", "satellite", "kind", "r", "c", "city"});
+  std::vector<VigorSample> out;
+  out.reserve(t.rows());
+  for (std::size_t row = 0; row < t.rows(); ++row) {
+    VigorSample s;
+    s.line = t.line(row);
+    s.panorama = t.text(row, "panorama");
+    s.satellite = t.text(row, "satellite");
+    checkName(s.panorama, path, s.line);
+    checkName(s.satellite, path, s.line);
+    const std::string kind = t.text(row, "kind");
+    if (kind == "positive") {
+      s.kind = VigorKind::kPositive;
+    } else if (kind == "semi_positive") {
+      s.kind = VigorKind::kSemiPositive;
+    } else {
+      throw Error("vigor", t.where(row) + ": kind '" + kind + "' is neither positive nor semi_positive");
+    }
+    s.r = t.number(row, "r");
+    s.c = t.number(row, "c");
+    s.city = t.text(row, "city");
+    if (!findVigorCity(s.city)) throw Error("vigor", t.where(row) + ": unknown VIGOR city '" + s.city + "'");
+    out.push_back(std::move(s));
+  }
   return out;
 }
 

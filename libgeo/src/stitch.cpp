@@ -558,7 +558,7 @@ Mosaic mosaicOf(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
     m.dst_nodata.assign(nb, *v);
   }
   for (int b = 0; b < nb; ++b) m.format.bands[b].nodata = m.holes == Mosaic::kNodata ? std::optional<double>(m.dst_nodata[b]) : std::nullopt;
-  if (m.palette() && o.blend == "feather")
+  if (m.palette() && o.blend == BlendMode::kFeather)
     throw Error("stitch", "tile " + t0.name + " has a palette: its indices cannot be feathered (give --blend last or first)");
   if (m.palette() && !o.resample.empty() && o.resample != "near")
     throw Error("stitch", "tile " + t0.name + " has a palette: its indices can only be resampled with --resample near");
@@ -620,7 +620,7 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
     if constexpr (std::is_floating_point_v<T>)
       if (std::isnan(v)) nan_seen[i] = 1;
   };
-  const bool feather = o.blend == "feather", last = o.blend == "last";
+  const bool feather = o.blend == BlendMode::kFeather, last = o.blend == BlendMode::kLast;
   std::vector<Acc> acc;
   std::vector<float> wsum;
   if (feather) {
@@ -896,7 +896,7 @@ json stitch(const StitchOptions& o) {
   // Strip height: 512 rows (one block row), halved until the strips in flight (samples, validity
   // and feather accumulators) stay near 128 MB.
   const double px_bytes = static_cast<double>(mosaic.format.pixelBytes()) + mosaic.format.count() + 1 +
-                          (o.blend == "feather" ? mosaic.format.count() * (mosaic.format.sampleBytes() <= 4 ? 8.0 : 12.0) : 0.0);
+                          (o.blend == BlendMode::kFeather ? mosaic.format.count() * (mosaic.format.sampleBytes() <= 4 ? 8.0 : 12.0) : 0.0);
   int strip = 512;
   while (strip > 16 && static_cast<double>(plan.width) * strip * px_bytes * std::max(1, o.threads) > 128e6) strip /= 2;
   const int strips = (plan.height + strip - 1) / strip;
@@ -996,7 +996,7 @@ json stitch(const StitchOptions& o) {
                  {"resample", any_warp ? json({{"method", o.resample.empty() ? "bilinear" : o.resample},
                                                {"warp_error_px", o.warp_error_px}})
                                        : json(nullptr)},
-                 {"blend", o.blend},
+                 {"blend", enumName(kBlendModeNames, o.blend)},
                  {"registration", reg},
                  {"gcp", gcp_report},
                  {"coverage", static_cast<double>(covered) / (static_cast<double>(plan.width) * plan.height)},

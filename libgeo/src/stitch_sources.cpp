@@ -184,8 +184,7 @@ std::string megabytes(double bytes) {
 void StitchOptions::check() const {
   if (!fs::is_directory(input)) throw Error("stitch", "input " + input.string() + ": not a folder");
   if (output.empty()) throw Error("stitch", "-o/--output is required");
-  if (blend != "last" && blend != "first" && blend != "feather")
-    throw Error("stitch", "--blend must be last, first or feather");
+  enumName(kBlendModeNames, blend);  // a value outside the enum (a cast int) is refused
   if (!pattern.empty()) NamePattern check_pattern(pattern);
   if (crop_top < 0 || crop_bottom < 0 || crop_left < 0 || crop_right < 0) throw Error("stitch", "crops must be >= 0 px");
   if (scale != 1 && scale != 2) throw Error("stitch", "--scale must be 1 or 2");

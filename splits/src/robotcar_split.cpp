@@ -8,7 +8,6 @@
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
-#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/hash.hpp"
 #include "cvml/common/log.hpp"
@@ -24,35 +23,6 @@ using nlohmann::json;
 namespace cvml::splits {
 
 namespace {
-
-struct TrackPose {
-  std::int64_t t_us;
-  double e, n, yaw;
-  std::size_t line;
-};
-
-std::vector<TrackPose> readTrack(const fs::path& path) {
-  const CsvTable t = CsvTable::read(path, "split");
-  t.require({"timestamp_us", "easting", "northing", "yaw_rad"});
-  std::vector<TrackPose> out;
-  for (std::size_t r = 0; r < t.rows(); ++r) {
-    TrackPose p;
-    p.t_us = t.integer(r, "timestamp_us");
-    p.e = t.number(r, "easting");
-    p.n = t.number(r, "northing");
-    p.yaw = t.number(r, "yaw_rad");
-    if (std::abs(p.yaw) > 3.14159265358979323846 + 1e-9)
-      throw Error("split", t.where(r) + ": yaw_rad " + formatDouble(p.yaw) + " is outside [-pi, pi]");
-    p.line = t.line(r);
-    out.push_back(p);
-  }
-  std::stable_sort(out.begin(), out.end(), [](const TrackPose& a, const TrackPose& b) { return a.t_us < b.t_us; });
-  for (std::size_t i = 1; i < out.size(); ++i)
-    if (out[i].t_us == out[i - 1].t_us)
-      throw Error("split", where(path, out[i].line) + ": timestamp " + std::to_string(out[i].t_us) +
-                               " repeats line " + std::to_string(out[i - 1].line));
-  return out;
-}
 
 json spacingStats(std::vector<double> d, double min_spacing) {
   if (d.empty()) return json::object();
@@ -112,7 +82,7 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
   for (const auto& [date, role] : o.roles) {
     const fs::path path = o.traversals / (date + ".csv");
     if (!fs::is_regular_file(path)) throw Error("split", "traversal " + date + ": " + path.string() + " not found");
-    const auto track = readTrack(path);
+    const auto track = data::readTraversalCsv(path);
     inputs.push_back({{"path", path.filename().string()}, {"sha256", sha256HexOfFile(path, "split")}, {"rows", track.size()}});
     const std::string stem = role == RobotCarRole::kTraining     ? "training"
                              : role == RobotCarRole::kValidation ? "validation"
@@ -120,18 +90,18 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
     if (!lists.count(stem)) order.push_back(stem);
     ListOut& l = lists[stem];
     std::vector<double> spacing;
-    const TrackPose* last = nullptr;
-    for (const TrackPose& p : track) {
-      if (last && std::hypot(p.e - last->e, p.n - last->n) < o.min_spacing_m) continue;
-      if (last) spacing.push_back(std::hypot(p.e - last->e, p.n - last->n));
+    const data::TraversalPose* last = nullptr;
+    for (const data::TraversalPose& p : track) {
+      const auto gap = [&] { return std::hypot(p.easting_m - last->easting_m, p.northing_m - last->northing_m); };
+      if (last && gap() < o.min_spacing_m) continue;
+      if (last) spacing.push_back(gap());
       last = &p;
-      const std::string name = formatDouble(p.e) + "_" + formatDouble(p.n) + ".png";
-      const std::string ground = date + "/ground/" + name;
-      if (!grounds.insert(ground).second)
-        throw Error("split", where(path, p.line) + ": ground image " + ground + " is selected twice");
-      l.list += ground + " " + date + "/satellite/" + name + " " + formatDouble(p.e) + " " + formatDouble(p.n) + "\n";
-      l.lookup += date + "/stereo/centre/" + std::to_string(p.t_us) + ".png " + ground + "\n";
-      l.yaw.push_back(p.yaw);
+      const data::RobotCarEntry entry = data::robotCarEntry(date, p.easting_m, p.northing_m);
+      if (!grounds.insert(entry.ground).second)
+        throw Error("split", where(path, p.line) + ": ground image " + entry.ground + " is selected twice");
+      l.list += data::formatRobotCarListLine(entry);
+      l.lookup += data::formatRobotCarLookupLine(data::robotCarLookup(entry, p.timestamp_us));
+      l.yaw.push_back(p.yaw_rad);
       ++l.n;
     }
     counts[stem][date] = {{"role", roleName(role)}, {"poses", track.size()}, {"selected", spacing.size() + (last ? 1 : 0)},

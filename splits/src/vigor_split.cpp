@@ -44,7 +44,6 @@ struct CityData {
 
 std::string labelsSuffix(Labels l) { return l == Labels::kCorrected ? "__corrected" : ""; }
 
-const char* algorithmName(ValAlgorithm a) { return a == ValAlgorithm::kOwn ? "own" : "seed"; }
 
 class Reader {
  public:
@@ -214,18 +213,20 @@ json countPart(const Part& part) {
 
 void writePart(const fs::path& dir, const std::string& rel, const Part& part, SampleKinds kinds,
                json& outputs) {
-  std::string lines, samples = "panorama,satellite,kind,r,c,city\n";
+  std::string lines;
+  std::vector<data::VigorSample> rows;
   for (const Sample& s : part) {
-    lines += s.line->text;
+    lines += s.line->text;  // the line as read, unchanged
     lines += '\n';
     const int n = kinds == SampleKinds::kAll ? 4 : 1;
     for (int k = 0; k < n; ++k) {
       const auto& p = s.line->pairs[k];
-      samples += csvField(s.line->panorama) + "," + csvField(p.satellite) + "," + (k == 0 ? "positive" : "semi_positive") +
-                 "," + formatDouble(p.r) + "," + formatDouble(p.c) + "," + s.city + "\n";
+      rows.push_back({s.line->panorama, p.satellite, k == 0 ? data::VigorKind::kPositive : data::VigorKind::kSemiPositive,
+                      p.r, p.c, s.city, 0});
     }
   }
-  const std::string samples_rel = rel.substr(0, rel.size() - 4) + ".samples.csv";
+  const std::string samples = data::formatVigorSamplesCsv(rows);
+  const std::string samples_rel = data::vigorSamplesPath(rel).generic_string();
   fs::create_directories((dir / rel).parent_path());
   writeFileAtomic(dir / rel, lines, false, "split");
   writeFileAtomic(dir / samples_rel, samples, false, "split");
@@ -335,11 +336,11 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
       {"root", absolute_root.string()},
       {"settings",
        {{"cities", o.cities},
-        {"labels", o.labels == Labels::kCorrected ? "corrected" : "original"},
-        {"compat", algorithmName(o.algorithm)},
+        {"labels", enumName(kLabelsNames, o.labels)},
+        {"compat", enumName(kValAlgorithmNames, o.algorithm)},
         {"seed", o.seed},
         {"val_fraction", o.val_fraction},
-        {"samples", o.samples == SampleKinds::kAll ? "all" : "positives"},
+        {"samples", enumName(kSampleKindsNames, o.samples)},
         {"check_images", o.check_images},
         {"lenient", o.lenient},
         {"positive_slack_px", o.positive_slack_px},
@@ -426,9 +427,11 @@ VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs
   VigorSplitOptions o;
   o.root = root;
   o.cities = s.at("cities").get<std::vector<std::string>>();
-  o.labels = s.at("labels") == "original" ? Labels::kOriginal : Labels::kCorrected;
-  o.algorithm = s.at("compat") == "seed" ? ValAlgorithm::kSeed : ValAlgorithm::kOwn;
-  o.samples = s.at("samples") == "all" ? SampleKinds::kAll : SampleKinds::kPositives;
+  // An unknown name is an error naming the manifest, never a silent default.
+  const std::string where_settings = manifest_path.string() + ": settings";
+  o.labels = parseEnum(kLabelsNames, s.at("labels").get<std::string>(), "split", where_settings + ".labels");
+  o.algorithm = parseEnum(kValAlgorithmNames, s.at("compat").get<std::string>(), "split", where_settings + ".compat");
+  o.samples = parseEnum(kSampleKindsNames, s.at("samples").get<std::string>(), "split", where_settings + ".samples");
   o.seed = s.at("seed").get<std::uint64_t>();
   o.val_fraction = s.at("val_fraction").get<double>();
   o.check_images = s.at("check_images").get<bool>();

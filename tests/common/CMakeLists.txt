@@ -1,3 +1,3 @@
 cvml_test_executable(common SOURCES
-  test_prng.cpp test_atomic_output.cpp test_text.cpp test_progress.cpp test_error.cpp test_parallel.cpp test_csv.cpp
+  test_prng.cpp test_atomic_output.cpp test_text.cpp test_progress.cpp test_error.cpp test_parallel.cpp test_csv.cpp test_enum_names.cpp
   LIBS cvml::common)

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
 #include "cvml/data/poses.hpp"
 #include "cvml/data/robotcar.hpp"
@@ -185,4 +186,63 @@ TEST_CASE("GPX poses: headings stay within a track segment, errors name the line
     INFO(b.text);
     CHECK_THROWS_WITH(readGpxPoses("bad.gpx"), b.message);
   }
+}
+
+TEST_CASE("list and lookup writers reproduce the real release's lines byte for byte", "[robotcar]") {
+  // The writers compose what readRobotCarList/readRobotCarLookup read: the real excerpt's lines,
+  // rebuilt from (date, easting, northing, timestamp) alone, must come out as released.
+  const auto dir = cvml::test::dataDir() / "oxford_split";
+  const auto list = readRobotCarList(dir / "test1_j_head300.txt");
+  const auto lookup = readRobotCarLookup(dir / "lookup_test1_head300.txt");
+  const auto list_text = cvml::readLines(dir / "test1_j_head300.txt", "t");
+  const auto lookup_text = cvml::readLines(dir / "lookup_test1_head300.txt", "t");
+  REQUIRE(list.size() == list_text.size());
+  REQUIRE(lookup.size() == lookup_text.size());
+  std::map<std::string, std::int64_t> time_of;
+  for (const auto& l : lookup) time_of[l.ground] = l.timestamp_us;
+  for (std::size_t i = 0; i < list.size(); ++i) {
+    const RobotCarEntry e = robotCarEntry(list[i].traversal, list[i].easting_m, list[i].northing_m);
+    CHECK(e.ground == list[i].ground);
+    CHECK(e.satellite == list[i].satellite);
+    CHECK(formatRobotCarListLine(e) == list_text[i] + "\n");
+  }
+  for (std::size_t i = 0; i < lookup.size(); ++i) {
+    RobotCarEntry e;
+    e.ground = lookup[i].ground;
+    e.traversal = lookup[i].ground.substr(0, lookup[i].ground.find('/'));
+    CHECK(formatRobotCarLookupLine(robotCarLookup(e, lookup[i].timestamp_us)) == lookup_text[i] + "\n");
+  }
+  CHECK_THROWS_WITH(robotCarEntry("../x", 1, 2), "robotcar: traversal name '../x' must be a plain name");
+}
+
+TEST_CASE("traversal CSV: the writer's text reads back to the same poses, bad rows name file:line", "[robotcar]") {
+  std::vector<TraversalPose> poses(3);
+  poses[0] = {1439562296582428LL, 619787.1450088092, 5734845.910437141, -3.0915926535897933, true, 0};
+  poses[1] = {1439562296832428LL, 619788.25, 5734846.5, 0.1 + 0.2, false, 0};
+  poses[2] = {1439562297082428LL, 619790.0, 5734847.0, 3.141592653589793, true, 0};
+  { std::ofstream("trav.csv") << formatTraversalCsv(poses); }
+  const auto back = readTraversalCsv("trav.csv");
+  REQUIRE(back.size() == 3);
+  for (std::size_t i = 0; i < 3; ++i) {
+    CHECK(back[i].timestamp_us == poses[i].timestamp_us);
+    CHECK(back[i].easting_m == poses[i].easting_m);  // exact: shortest round-trip decimals
+    CHECK(back[i].northing_m == poses[i].northing_m);
+    CHECK(back[i].yaw_rad == poses[i].yaw_rad);
+    CHECK(back[i].kept == poses[i].kept);
+    CHECK(back[i].line == i + 2);
+  }
+  // Any column order, no kept column, rows out of time order are sorted.
+  { std::ofstream("t2.csv") << "yaw_rad,northing,easting,timestamp_us\n0.5,2,1,20\n-0.5,4,3,10\n"; }
+  const auto t2 = readTraversalCsv("t2.csv");
+  REQUIRE(t2.size() == 2);
+  CHECK(t2[0].timestamp_us == 10);
+  CHECK(t2[0].easting_m == 3);
+  CHECK(t2[0].line == 3);
+  CHECK_FALSE(t2[0].kept);
+  { std::ofstream("t3.csv") << "timestamp_us,easting,northing,yaw_rad\n10,1,2,0\n10,3,4,0\n"; }
+  CHECK_THROWS_WITH(readTraversalCsv("t3.csv"), "robotcar: t3.csv:3: timestamp 10 repeats line 2");
+  { std::ofstream("t4.csv") << "timestamp_us,easting,northing,yaw_rad\n10,1,2,4\n"; }
+  CHECK_THROWS_WITH(readTraversalCsv("t4.csv"), "robotcar: t4.csv:2: yaw_rad 4 is outside [-pi, pi]");
+  { std::ofstream("t5.csv") << "timestamp_us,easting,northing,yaw_rad,kept\n10,1,2,0,2\n"; }
+  CHECK_THROWS_WITH(readTraversalCsv("t5.csv"), "robotcar: t5.csv:2: kept must be 0 or 1, got 2");
 }

@@ -17,6 +17,7 @@
 #include "cvml/data/npy.hpp"
 #include "cvml/data/poses.hpp"
 #include "cvml/data/robotcar.hpp"
+#include "cvml/data/sample_job.hpp"
 #include "cvml/data/sampler.hpp"
 #include "cvml/geo/control_points.hpp"
 #include "cvml/geo/raster.hpp"

@@ -5,6 +5,7 @@
 #include <fstream>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/text.hpp"
 #include "cvml/data/vigor.hpp"
 #include "test_support.hpp"
 
@@ -69,4 +70,44 @@ TEST_CASE("split lines are validated with file and line", "[vigor]") {
   std::ofstream("empty.txt") << "\n\n";
   CHECK_THROWS_WITH(readVigorSplitFile("empty.txt"), "vigor: empty.txt: no panorama lines (an empty split file)");
   CHECK_THROWS_WITH(readVigorSatelliteList("empty.txt"), "vigor: empty.txt: no satellite names (an empty list)");
+}
+
+TEST_CASE("the split-line writer reproduces the real release's lines byte for byte", "[vigor]") {
+  const auto path = cvml::test::dataDir() / "vigor/splits/NewYork/same_area_balanced_test__corrected.txt";
+  const auto lines = readVigorSplitFile(path);
+  const auto text = cvml::readLines(path, "t");
+  REQUIRE(lines.size() == text.size());
+  for (std::size_t i = 0; i < lines.size(); ++i) CHECK(formatVigorSplitLine(lines[i].panorama, lines[i].pairs) == text[i] + "\n");
+  CHECK(formatVigorSatelliteList({"satellite_1_2.png", "satellite_3_4.png"}) == "satellite_1_2.png\nsatellite_3_4.png\n");
+}
+
+TEST_CASE("samples table: written rows read back, quoted names keep their commas, bad rows name file:line", "[vigor]") {
+  const auto lines = readVigorSplitFile(cvml::test::dataDir() / "vigor/splits/NewYork/same_area_balanced_test__corrected.txt");
+  std::vector<VigorSample> rows;
+  for (const auto& l : lines)
+    for (int k = 0; k < 4; ++k)
+      rows.push_back({l.panorama, l.pairs[k].satellite, k ? VigorKind::kSemiPositive : VigorKind::kPositive,
+                      l.pairs[k].r + 0.1 * k, l.pairs[k].c, "NewYork", 0});
+  CHECK(vigorSamplesPath("a/b/train.txt") == std::filesystem::path("a/b/train.samples.csv"));
+  { std::ofstream("train.samples.csv") << formatVigorSamplesCsv(rows); }
+  const auto back = readVigorSamplesCsv("train.samples.csv");
+  REQUIRE(back.size() == rows.size());
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    CHECK(back[i].panorama == rows[i].panorama);  // "<panoid>,<lat>,<lon>,.jpg": commas survive
+    CHECK(back[i].satellite == rows[i].satellite);
+    CHECK(back[i].kind == rows[i].kind);
+    CHECK(back[i].r == rows[i].r);
+    CHECK(back[i].c == rows[i].c);
+    CHECK(back[i].city == "NewYork");
+    CHECK(back[i].line == i + 2);
+  }
+  const std::string head = "panorama,satellite,kind,r,c,city\n";
+  { std::ofstream("k.csv") << head << "\"p,1,2,.jpg\",satellite_1_2.png,negative,0,0,NewYork\n"; }
+  CHECK_THROWS_WITH(readVigorSamplesCsv("k.csv"), "vigor: k.csv:2: kind 'negative' is neither positive nor semi_positive");
+  { std::ofstream("c.csv") << head << "\"p,1,2,.jpg\",satellite_1_2.png,positive,0,0,Paris\n"; }
+  CHECK_THROWS_WITH(readVigorSamplesCsv("c.csv"), "vigor: c.csv:2: unknown VIGOR city 'Paris'");
+  { std::ofstream("n.csv") << head << "\"../p,1,2,.jpg\",satellite_1_2.png,positive,0,0,NewYork\n"; }
+  CHECK_THROWS_WITH(readVigorSamplesCsv("n.csv"), "vigor: n.csv:2: '../p,1,2,.jpg' must be a plain file name (no path)");
+  { std::ofstream("m.csv") << "panorama,city\n\"p,1,2,.jpg\",NewYork\n"; }
+  CHECK_THROWS_WITH(readVigorSamplesCsv("m.csv"), Catch::StartsWith("vigor: m.csv:1: the header needs column(s) satellite, kind, r, c"));
 }

@@ -30,7 +30,7 @@ extern "C" int LLVMFuzzerTestOneInput(const unsigned char* data, std::size_t siz
   o.index = cvml::fuzz::scratch() / "gcp_index.csv";
   o.gcp = gcp;
   o.gcp_crs = "EPSG:32630";
-  o.blend = "last";
+  o.blend = cvml::geo::BlendMode::kLast;
   cvml::fuzz::expectParsedOrError([&] { cvml::geo::stitch(o); });
   return 0;
 }

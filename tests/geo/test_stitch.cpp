@@ -118,7 +118,7 @@ TEST_CASE("blend last: identical to gdalbuildvrt + gdal_translate on the same ti
   StitchOptions o;
   o.input = "tiles";
   o.output = "ours.tif";
-  o.blend = "last";
+  o.blend = BlendMode::kLast;
   o.threads = 2;
   stitch(o);
   // GDAL: the same files in the same (sorted) order; later sources win in a VRT.
@@ -153,10 +153,10 @@ TEST_CASE("blend last: identical to gdalbuildvrt + gdal_translate on the same ti
 TEST_CASE("tiles without brightness changes stitch back to the original exactly", "[stitch]") {
   const fs::path piece = worldSubset();
   cutTiles(piece, "tiles", 4, 64, [](int) { return 0; });
-  for (const char* blend : {"last", "first", "feather"}) {
+  for (const auto& [name, blend] : kBlendModeNames) {
     StitchOptions o;
     o.input = "tiles";
-    o.output = std::string("m_") + blend + ".tif";
+    o.output = std::string("m_") + name + ".tif";
     o.blend = blend;
     stitch(o);
     CHECK(test::bytesDiffer(load(o.output).rgb, load(piece).rgb) == "");
@@ -168,10 +168,10 @@ TEST_CASE("feathering: seams carry no more gradient energy than last-wins", "[st
   cutTiles(piece, "tiles", 3, 120, [](int k) { return (k % 2 ? 18 : -14) + 3 * k; });
   StitchOptions o;
   o.input = "tiles";
-  o.blend = "last";
+  o.blend = BlendMode::kLast;
   o.output = "last.tif";
   stitch(o);
-  o.blend = "feather";
+  o.blend = BlendMode::kFeather;
   o.output = "feather.tif";
   stitch(o);
   const double e_last = seamEnergy(load("last.tif"), 3, 120), e_feather = seamEnergy(load("feather.tif"), 3, 120);
@@ -310,7 +310,7 @@ TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", 
 
 TEST_CASE("utm-en names: mosaic georeference agrees with PROJ's cs2cs within 1 cm", "[stitch]") {
   StitchOptions o = utmEnTiles(test::synthSmall() / "tiles/utm-en", "utm.tif");
-  o.blend = "last";
+  o.blend = BlendMode::kLast;
   const auto rep = stitch(o);
   // The first tile (sorted names) is centred on its UTM name; our grid is on its pixel grid.
   std::vector<fs::path> names;
@@ -377,7 +377,7 @@ TEST_CASE("real aerial and Landsat GeoTIFFs cut into tiles stitch back identical
     StitchOptions o;
     o.input = dir;
     o.output = "real_" + std::to_string(k) + ".tif";
-    o.blend = "feather";
+    o.blend = BlendMode::kFeather;
     stitch(o);
     const Image a = load(o.output), b = load(sources[k]);
     CHECK(a.gt == b.gt);
@@ -463,7 +463,7 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   CHECK_FALSE(fs::exists("mixed.tif"));
   o.resample = "bilinear";
   o.warp_error_px = 0;
-  o.blend = "first";
+  o.blend = BlendMode::kFirst;
   const auto rep = stitch(o);
   std::map<std::string, std::string> placement;
   for (const auto& in : rep["inputs"]) placement[in["tile"]] = in["placement"];
@@ -545,7 +545,7 @@ TEST_CASE("control points (--gcp) georeference tiles that carry only relative po
   t.input = tiles;
   t.index = tiles / "truth.csv";
   t.output = "truth.tif";
-  t.blend = "last";
+  t.blend = BlendMode::kLast;
   const auto rt = stitch(t);
   const auto tg = rt["grid"]["geotransform"].get<std::array<double, 6>>();
   const Affine2 world_from_px = Affine2::fromGdal(tg);
@@ -612,7 +612,7 @@ TEST_CASE("name templates (--pattern) with named fields give the presets' georef
   for (auto& e : fs::directory_iterator(root / "utm-en"))
     if (e.path().extension() == ".png") fs::copy_file(e.path(), "en/tile_" + e.path().stem().string() + "_v2.png");
   StitchOptions p = utmEnTiles(root / "utm-en", "preset.tif");
-  p.blend = "last";
+  p.blend = BlendMode::kLast;
   const auto rp = stitch(p);
   StitchOptions q = p;
   q.input = "en";

@@ -88,7 +88,7 @@ TEST_CASE("robotcar split refuses leakage and bad tracks", "[robotcar_split]") {
   std::ofstream("t/a.csv") << "timestamp_us,easting,northing,yaw_rad\n1,2,3,0.5\n2,4,5,nan\n";
   o.traversals = "t";
   o.roles = {{"a", RobotCarRole::kTraining}};
-  CHECK_THROWS_WITH(runRobotCarSplit(o), "split: t/a.csv:3: yaw_rad: expected a finite number, got 'nan'");
+  CHECK_THROWS_WITH(runRobotCarSplit(o), "robotcar: t/a.csv:3: yaw_rad: expected a finite number, got 'nan'");
   std::ofstream("t/b.csv") << "time,x,y\n";
   o.roles = {{"b", RobotCarRole::kTraining}};
   CHECK_THROWS_WITH(runRobotCarSplit(o), Catch::Contains("t/b.csv:1: the header needs column(s) timestamp_us, easting, northing, yaw_rad (it has: time, x, y)"));

@@ -321,6 +321,13 @@ TEST_CASE("verify: a manifest with a missing key or a wrong type is one error na
   wrong_type["tool"] = 3;
   write("out/wrong.json", wrong_type);
   CHECK_THROWS_WITH(verifySplit("out/wrong.json"), Catch::StartsWith("split: out/wrong.json: not a cvml-split VIGOR manifest"));
+  // A setting's name outside its table was read as the default ("corrected", "own", "positives")
+  // and the regeneration compared against the wrong split: now it is an error naming the key.
+  auto unknown = m;
+  unknown["settings"]["compat"] = "sklearn";
+  write("out/unknown.json", unknown);
+  CHECK_THROWS_WITH(verifySplit("out/unknown.json"),
+                    "split: out/unknown.json: settings.compat 'sklearn' is not own or seed");
   write("out/array.json", nlohmann::json::array({1, 2}));
   CHECK_THROWS_WITH(verifySplit("out/array.json"),
                     "split: out/array.json: not a cvml-split VIGOR manifest (not a JSON object)");

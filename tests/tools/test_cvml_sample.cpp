@@ -114,6 +114,19 @@ TEST_CASE("cvml-sample bad input: exit 1, one line naming file and line, nothing
     CHECK_THAT(help.out, Catch::Contains(".gpx (RobotCar lists: --split robotcar --root)"));
     CHECK_THAT(help.out, !Catch::Contains("or a RobotCar list"));
   }
+  SECTION("an unknown enum value is a usage error listing the names, and --help shows them with the default") {
+    copyLists();
+    const auto r = runCommand(base() + " --splits validation --edge bogus -o out");
+    CHECK(r.exit_code == 2);
+    CHECK_THAT(r.err, Catch::StartsWith("cvml-sample: --edge: 'bogus' is not error, skip or pad\n"));
+    const auto m = runCommand(base() + " --splits validation --mode Train -o out");  // names are exact
+    CHECK(m.exit_code == 2);
+    CHECK_THAT(m.err, Catch::StartsWith("cvml-sample: --mode: 'Train' is not train, test or orientations\n"));
+    const auto help = runCommand(tool() + " --help");
+    CHECK_THAT(help.out, Catch::Contains("--edge TEXT:{error,skip,pad}=error"));
+    CHECK_THAT(help.out, Catch::Contains("--mode TEXT:{train,test,orientations}\n"));  // no default: per split
+    CHECK_THAT(help.out, !Catch::Contains("--manifest-only"));
+  }
   SECTION("--threads beyond 1024") {
     copyLists();
     const auto r = runCommand(base() + " --splits validation --threads 100000 -o out");

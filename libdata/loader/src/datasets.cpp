@@ -7,7 +7,6 @@
 #include <thread>
 #include <unordered_map>
 
-#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/image_io.hpp"
@@ -299,11 +298,9 @@ VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
   if (lines.empty()) throw Error("loader", o_.split.string() + ": the split file has no lines");
   // Each line's city: cvml-split's samples.csv beside the split, else the one city given.
   std::unordered_map<std::string, std::string> city_of;
-  const fs::path samples = o_.split.parent_path() / (o_.split.stem().string() + ".samples.csv");
+  const fs::path samples = data::vigorSamplesPath(o_.split);
   if (fs::is_regular_file(samples)) {
-    const CsvTable t = CsvTable::read(samples, "loader");
-    t.require({"panorama", "city"});
-    for (std::size_t r = 0; r < t.rows(); ++r) city_of.emplace(t.text(r, "panorama"), t.text(r, "city"));
+    for (const data::VigorSample& row : data::readVigorSamplesCsv(samples)) city_of.emplace(row.panorama, row.city);
   } else if (o_.city.empty()) {
     throw Error("loader", o_.split.string() + ": no " + samples.filename().string() +
                               " beside it gives each line's city; name the city");

@@ -47,11 +47,13 @@ struct Preset {
   int pano_w;
 };
 
-Preset presetFor(const std::string& size) {
-  if (size == "small") return {360, 360, 40, 560, 6, 320, 384, 288, 80, 200, 24, 1024};
-  if (size == "medium") return {1000, 1000, 20, 560, 6, 1500, 512, 384, 80, 400, 150, 2048};
-  if (size == "oxford") return {0, 0, 40, 560, 6, 3000, 512, 384, 80, 400, 150, 2048};
-  throw Error("synth", "--size must be small, medium or oxford, got '" + size + "'");
+Preset presetFor(SynthSize size) {
+  switch (size) {
+    case SynthSize::kSmall: return {360, 360, 40, 560, 6, 320, 384, 288, 80, 200, 24, 1024};
+    case SynthSize::kMedium: return {1000, 1000, 20, 560, 6, 1500, 512, 384, 80, 400, 150, 2048};
+    case SynthSize::kOxford: return {0, 0, 40, 560, 6, 3000, 512, 384, 80, 400, 150, 2048};
+  }
+  throw Error("synth", "unknown --size");
 }
 
 // The seed's RobotCar map area (all real poses of ../shared/data lie inside), UTM 30U.
@@ -518,31 +520,29 @@ class Writer {
     }
     mkdirs("robotcar/traversals");
     struct Entry {
-      std::string ground, raw;
-      double e, n, yaw;
+      data::RobotCarEntry list;
+      data::RobotCarLookup lookup;
+      double yaw;
       Vec2 wpx;
       double bearing;
       const Appearance* look;
     };
     std::map<std::string, std::vector<Entry>> lists;  // list name -> entries
     for (auto& tv : travs) {
-      std::string csv = "timestamp_us,easting,northing,yaw_rad,kept\n";
-      std::vector<char> is_kept(tv.poses.size(), 0);
-      for (std::size_t i : tv.kept) is_kept[i] = 1;
+      std::vector<data::TraversalPose> track(tv.poses.size());
+      for (std::size_t i : tv.kept) track[i].kept = true;
       for (std::size_t i = 0; i < tv.poses.size(); ++i) {
         const Pose& p = tv.poses[i];
         const geo::UtmPoint& u = p.utm;
         const double yaw = std::remainder(p.bearing_rad + 0.5 * geo::kPi, 2 * geo::kPi);
-        csv += std::to_string(p.t_us) + "," + formatDouble(u.easting_m) + "," +
-               formatDouble(u.northing_m) + "," + formatDouble(yaw) + "," +
-               (is_kept[i] ? "1" : "0") + "\n";
-        if (!is_kept[i]) continue;
+        track[i].timestamp_us = p.t_us;
+        track[i].easting_m = u.easting_m;
+        track[i].northing_m = u.northing_m;
+        track[i].yaw_rad = yaw;
+        if (!track[i].kept) continue;
         Entry en;
-        const std::string stem = formatDouble(u.easting_m) + "_" + formatDouble(u.northing_m);
-        en.ground = tv.date + "/ground/" + stem + ".png";
-        en.raw = tv.date + "/stereo/centre/" + std::to_string(p.t_us) + ".png";
-        en.e = u.easting_m;
-        en.n = u.northing_m;
+        en.list = data::robotCarEntry(tv.date, u.easting_m, u.northing_m);
+        en.lookup = data::robotCarLookup(en.list, p.t_us);
         en.yaw = yaw;
         en.wpx = p.wpx;
         en.bearing = p.bearing_rad;
@@ -552,7 +552,8 @@ class Writer {
                                                            : tv.role + "_j";
         lists[list].push_back(en);
       }
-      writeFileAtomic(root_ / "robotcar/traversals" / (tv.date + ".csv"), csv, false, "synth");
+      writeFileAtomic(root_ / "robotcar/traversals" / (tv.date + ".csv"), data::formatTraversalCsv(track), false,
+                      "synth");
       summary_.files++;
     }
     // Lists are not in time order in the real release: shuffle them (seeded).
@@ -565,10 +566,8 @@ class Writer {
       std::string list, lookup;
       std::vector<double> yaw;
       for (const Entry& e : entries) {
-        const std::string sat = e.ground.substr(0, e.ground.find('/')) + "/satellite/" +
-                                e.ground.substr(e.ground.rfind('/') + 1);
-        list += e.ground + " " + sat + " " + formatDouble(e.e) + " " + formatDouble(e.n) + "\n";
-        lookup += e.raw + " " + e.ground + "\n";
+        list += data::formatRobotCarListLine(e.list);
+        lookup += data::formatRobotCarLookupLine(e.lookup);
         yaw.push_back(e.yaw);
         all_images.push_back(&e);
       }
@@ -602,7 +601,7 @@ class Writer {
           cam.width = preset_.pin_w;
           cam.height = preset_.pin_h;
           cam.hfov_deg = preset_.hfov_deg;
-          const fs::path out = root_ / "robotcar" / e.ground;
+          const fs::path out = root_ / "robotcar" / e.list.ground;
           fs::create_directories(out.parent_path());
           writeImage(out.string(), ground.renderPinhole(cam));
         },
@@ -716,11 +715,12 @@ class Writer {
     mkdirs("vigor/truth");
     // Split files: offsets rounded to whole pixels, written as VIGOR does ("-139.0").
     const auto line = [&](const Pano& p) {
-      std::string l = p.name;
-      for (const auto& off : p.pairs)
-        l += " " + off.satellite + " " + fixed(std::round(off.r), 1) + " " +
-             fixed(std::round(off.c), 1);
-      return l + "\n";
+      std::array<data::VigorPair, 4> whole = p.pairs;
+      for (auto& off : whole) {
+        off.r = std::round(off.r);
+        off.c = std::round(off.c);
+      }
+      return data::formatVigorSplitLine(p.name, whole);
     };
     std::string all, train, test, list;
     std::vector<int> order(panos.size());
@@ -731,7 +731,11 @@ class Writer {
       all += l;
       (k % 2 == 0 ? train : test) += l;
     }
-    for (const Sat& s : sats) list += s.name + "\n";
+    {
+      std::vector<std::string> names;
+      for (const Sat& s : sats) names.push_back(s.name);
+      list = data::formatVigorSatelliteList(names);
+    }
     const fs::path sp = root_ / "vigor/splits" / city;
     // The labels are exact at the city's corrected resolution, so the same text is also written
     // under the corrected names (cvml-split's default --labels corrected reads those).
@@ -801,7 +805,7 @@ WorldOptions mainWorldOptions(const SynthOptions& o) {
   const Preset preset = presetFor(o.size);
   WorldOptions w;
   w.seed = o.seed;
-  if (o.size == "oxford") {
+  if (o.size == SynthSize::kOxford) {
     const geo::UtmZone z = geo::parseUtmZone(data::kRobotCarUtmZone);
     Vec2 lo{1e300, 1e300}, hi{-1e300, -1e300};
     for (double e : {kOxfordEmin, kOxfordEmax})
@@ -873,7 +877,7 @@ SynthSummary writeSynthDataset(const SynthOptions& options) {
   for (std::size_t i = 0; i < files.size(); ++i) hashes[files[i].generic_string()] = digests[i];
   json manifest = {{"tool", "cvml-synth"},
                    {"seed", options.seed},
-                   {"size", options.size},
+                   {"size", enumName(kSynthSizeNames, options.size)},
                    {"anchor", {options.anchor.lat_deg, options.anchor.lon_deg}},
                    {"parts", options.parts},
                    {"schemes", options.schemes},

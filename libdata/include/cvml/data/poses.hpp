@@ -8,8 +8,11 @@
 // geotransform rotation) is the sampler's job.
 
 #include <filesystem>
+#include <optional>
 #include <string>
 #include <vector>
+
+#include "cvml/common/enum_names.hpp"
 
 namespace cvml::data {
 
@@ -18,6 +21,8 @@ namespace cvml::data {
 //   compass:  0 = north, clockwise
 //   enu:      0 = east, counter-clockwise (the maths convention)
 enum class YawConvention { kRobotCar, kCompass, kEnu };
+inline constexpr EnumNames<YawConvention, 3> kYawConventionNames{
+    {{"robotcar", YawConvention::kRobotCar}, {"compass", YawConvention::kCompass}, {"enu", YawConvention::kEnu}}};
 YawConvention parseYawConvention(const std::string& name);  // throws cvml::Error("poses", ...)
 // Compass degrees (true north, clockwise, in [0, 360)) of a heading given in `convention`;
 // `radians` says the value's unit.
@@ -46,6 +51,19 @@ std::vector<Pose> readCsvPoses(const std::filesystem::path& csv, YawConvention c
 // before). Headings never cross a segment or track boundary; a segment that never moves min_step_m
 // is left out with a warning. Errors name file:line (the line of the <trkpt> tag).
 std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step_m = 1.0);
+
+// A pose file, its reader chosen by the extension (case-insensitive):
+//   .gpx  readGpxPoses; positions in EPSG:4326 unless `crs` names another;
+//   .csv  readCsvPoses with `convention`, in radians when `radians` says so (default: radians for
+//         the robotcar convention, degrees otherwise); positions in EPSG:32630 (the RobotCar zone)
+//         unless `crs` names another.
+// Anything else is refused naming the file (RobotCar lists go through readRobotCarSplitPoses).
+struct PoseFile {
+  std::vector<Pose> poses;
+  std::string crs;  // the CRS of the positions, as given or defaulted ("EPSG:4326", ...)
+};
+PoseFile readPoseFile(const std::filesystem::path& path, const std::string& crs, YawConvention convention,
+                      std::optional<bool> radians);
 
 }  // namespace cvml::data
 

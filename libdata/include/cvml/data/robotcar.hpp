@@ -40,6 +40,41 @@ struct RobotCarLookup {
 };
 std::vector<RobotCarLookup> readRobotCarLookup(const std::filesystem::path& path);
 
+// Writers, beside their readers: every list or lookup line the project writes (cvml-synth's
+// RobotCar tree, cvml-split's RobotCar lists) is made here, and reads back through the readers
+// above to the same entry.
+//
+// A pose's image file stem "<E>_<N>": each coordinate in the shortest decimal that reads back to
+// the same double (formatDouble), the naming of the seed's release (e.g. "619947.05_5736243.6").
+std::string robotCarImageStem(double easting_m, double northing_m);
+// The entry of a pose of traversal `date`: <date>/ground/<stem>.png, <date>/satellite/<stem>.png.
+RobotCarEntry robotCarEntry(const std::string& date, double easting_m, double northing_m);
+// The lookup of a pose: <date>/stereo/centre/<timestamp_us>.png and the entry's ground image.
+RobotCarLookup robotCarLookup(const RobotCarEntry& entry, std::int64_t timestamp_us);
+// "<ground> <satellite> <E> <N>\n" and "<raw_image> <ground>\n".
+std::string formatRobotCarListLine(const RobotCarEntry& e);
+std::string formatRobotCarLookupLine(const RobotCarLookup& l);
+
+// Traversal CSV: the whole pose stream of one traversal before thinning (cvml-synth writes
+// robotcar/traversals/<date>.csv; cvml-split thins it into lists). Header
+//   timestamp_us,easting,northing,yaw_rad[,kept]
+// easting/northing in UTM 30U metres; yaw_rad in the robotcar convention (radians, 0 = west,
+// clockwise) within [-pi, pi]; kept (optional, 0/1): the pose is in cvml-synth's own lists. Columns
+// are found by header name, in any order; extra columns are ignored.
+struct TraversalPose {
+  std::int64_t timestamp_us = 0;
+  double easting_m = 0.0, northing_m = 0.0;
+  double yaw_rad = 0.0;
+  bool kept = false;
+  std::size_t line = 0;  // 1-based line in the file (0 for poses not read from a file)
+};
+// Rows sorted by timestamp (stable); a repeated timestamp, a yaw outside [-pi, pi] or a
+// non-numeric field is refused naming file:line (cvml::Error "robotcar").
+std::vector<TraversalPose> readTraversalCsv(const std::filesystem::path& path);
+// The file's text, header included, with the kept column; reads back through readTraversalCsv to
+// the same values (numbers in shortest round-trip form).
+std::string formatTraversalCsv(const std::vector<TraversalPose>& poses);
+
 // Heading conversions for the robotcar yaw convention (radians, no wrapping).
 // enu: 0 = east, counter-clockwise.   compass: 0 = north, clockwise.
 inline double enuYawFromRobotCarYaw(double robotcar_yaw_rad) {

@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "cvml/data/poses.hpp"
+#include "cvml/common/enum_names.hpp"
 #include "cvml/geo/affine.hpp"
 #include "cvml/geo/crs.hpp"
 #include "cvml/geo/raster.hpp"
@@ -42,6 +43,14 @@ enum class SampleMode {
 };
 enum class EdgePolicy { kError, kSkip, kPad };
 enum class OffsetDistribution { kSeed, kDisc };
+
+// Their names (command line, manifests, reports): cvml/common/enum_names.hpp.
+inline constexpr EnumNames<SampleMode, 3> kSampleModeNames{
+    {{"train", SampleMode::kTrain}, {"test", SampleMode::kTest}, {"orientations", SampleMode::kOrientations}}};
+inline constexpr EnumNames<EdgePolicy, 3> kEdgePolicyNames{
+    {{"error", EdgePolicy::kError}, {"skip", EdgePolicy::kSkip}, {"pad", EdgePolicy::kPad}}};
+inline constexpr EnumNames<OffsetDistribution, 2> kOffsetDistributionNames{
+    {{"seed", OffsetDistribution::kSeed}, {"disc", OffsetDistribution::kDisc}}};
 
 struct SamplerOptions {
   int source_size = 800;         // map pixels the patch spans (800 = 73.92 m at Oxford, zoom 20)
@@ -120,52 +129,5 @@ class PatchSampler {
 // 64-bit XXH3 of the patch pixels (RGB bytes, row-major) -- the manifest's checksum; `xxhsum -H3`
 // of the raw bytes gives the same value.
 std::uint64_t patchChecksum(const std::uint8_t* rgb, std::size_t bytes);
-
-// The whole job behind `cvml-sample`: poses -> patches (PNG) + manifest.csv + report.json in
-// output_dir (created atomically). Rows follow the pose order; with threads > 1 the bytes are
-// identical.
-struct SampleJob {
-  std::vector<Pose> poses;
-  geo::Crs pose_crs = geo::Crs::fromEpsg(32630);
-  std::filesystem::path map;
-  std::filesystem::path output_dir;
-  SamplerOptions sampler;
-  bool write_images = true;  // false: --dry-run / --manifest-only (checksums still computed)
-  bool overwrite = false;
-  int threads = 1;
-  std::string label = "sample";  // progress label
-};
-struct SampleReport {
-  std::size_t poses = 0, patches = 0, skipped = 0, padded = 0;
-};
-SampleReport runSampleJob(const SampleJob& job);
-
-// The manifest header (one row per patch).
-inline constexpr const char* kManifestHeader =
-    "ground,patch,cam_x,cam_y,heading_deg,mpp,pose_x,pose_y,map_x,map_y,m00,m01,m02,m10,m11,m12,seed,checksum";
-
-}  // namespace cvml::data
-
-namespace cvml::data {
-
-// `cvml-sample --split vigor`: per city, the manifest of every panorama-satellite pair of the
-// VIGOR split files (pano_label_balanced, or the same-area train + test files when absent):
-//   OUT/<City>/manifest.csv  panorama,satellite,kind,cam_x,cam_y,mpp   (RFC 4180 quoting: VIGOR's
-//                            panorama names hold commas)
-// with kind positive|semi_positive, the camera pixel in the (optionally resized) satellite image
-// (pixel-corner frame: x = (320 - c) * s, y = (320 + r) * s with s = resize / 640) and metres per
-// pixel (city m/px / s). With resize > 0 and images, the resized satellite images are written to
-// OUT/<City>/satellite/ (INTER_AREA).
-struct VigorSampleJob {
-  std::filesystem::path root;       // VIGOR folder (<City>/satellite/, splits/<City>/)
-  std::filesystem::path output_dir;
-  std::vector<std::string> cities;  // default: all four
-  bool corrected = true;            // *__corrected.txt labels (per-city m/px) or the original (0.114)
-  int resize = 0;                   // 0 = keep 640 px
-  bool write_images = false;
-  bool overwrite = false;
-  int threads = 1;
-};
-std::size_t runVigorSampleJob(const VigorSampleJob& job);  // returns the number of rows
 
 }  // namespace cvml::data

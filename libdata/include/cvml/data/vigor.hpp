@@ -19,6 +19,7 @@
 #include <string_view>
 #include <vector>
 
+#include "cvml/common/enum_names.hpp"
 #include "cvml/geo/web_mercator.hpp"
 
 namespace cvml::data {
@@ -54,6 +55,11 @@ struct VigorPair {
 };
 
 enum class VigorKind { kPositive, kSemiPositive };
+// Which label files: the SliceMatch-corrected *__corrected.txt (per-city m/px) or the release's
+// original ones (0.114 m/px everywhere).
+enum class VigorLabels { kCorrected, kOriginal };
+inline constexpr EnumNames<VigorLabels, 2> kVigorLabelsNames{
+    {{"corrected", VigorLabels::kCorrected}, {"original", VigorLabels::kOriginal}}};
 
 struct VigorLine {
   std::string panorama;            // panorama file name
@@ -67,6 +73,34 @@ struct VigorLine {
 std::vector<VigorLine> readVigorSplitFile(const std::filesystem::path& path);
 // Reads satellite_list.txt (one file name per line; an empty list is an error).
 std::vector<std::string> readVigorSatelliteList(const std::filesystem::path& path);
+
+// Writers, beside their readers (cvml-synth's VIGOR tree and cvml-split call these):
+// one split line with '\n': the panorama, then each pair's satellite, r and c with one decimal, as
+// the release writes its whole-pixel offsets ("-68.0"); it reads back through readVigorSplitFile
+// to the same names and (one-decimal) offsets.
+std::string formatVigorSplitLine(const std::string& panorama, const std::array<VigorPair, 4>& pairs);
+// satellite_list.txt's text: one name per line.
+std::string formatVigorSatelliteList(const std::vector<std::string>& names);
+
+// The samples table cvml-split writes beside every split file it writes (<stem>.samples.csv; the
+// loader reads each line's city from it): one row per panorama-satellite pair the split offers,
+//   panorama,satellite,kind,r,c,city
+// with RFC 4180 quoting (panorama names hold commas); kind "positive" or "semi_positive"; r, c the
+// split line's offsets (shortest round-trip decimals); city one of vigorCities().
+struct VigorSample {
+  std::string panorama;
+  std::string satellite;
+  VigorKind kind = VigorKind::kPositive;
+  double r = 0.0, c = 0.0;
+  std::string city;
+  std::size_t line = 0;  // 1-based line in the file (0 when not read from one)
+};
+// <dir>/<stem>.samples.csv for the split file <dir>/<stem>.txt.
+std::filesystem::path vigorSamplesPath(const std::filesystem::path& split_file);
+std::string formatVigorSamplesCsv(const std::vector<VigorSample>& samples);
+// Every row checked: names plain file names, kind and city known, offsets finite; errors name
+// file:line (cvml::Error "vigor").
+std::vector<VigorSample> readVigorSamplesCsv(const std::filesystem::path& path);
 
 // Panorama pixel (x = col, y = row) in its 640 px satellite image.
 inline geo::Vec2 panoPixelInSatellite(const VigorPair& p) {

@@ -85,10 +85,17 @@
 
 #include <nlohmann/json.hpp>
 
+#include "cvml/common/enum_names.hpp"
 #include "cvml/geo/affine.hpp"
 #include "cvml/geo/raster.hpp"
 
 namespace cvml::geo {
+
+// Where tiles overlap: the last tile in name order wins (gdalbuildvrt's rule), the first wins, or
+// the tiles are feathered (weights falling linearly to 0 at each tile's edge: no seams).
+enum class BlendMode { kLast, kFirst, kFeather };
+inline constexpr EnumNames<BlendMode, 3> kBlendModeNames{
+    {{"last", BlendMode::kLast}, {"first", BlendMode::kFirst}, {"feather", BlendMode::kFeather}}};
 
 struct StitchOptions {
   std::filesystem::path input;   // folder of tiles
@@ -109,7 +116,7 @@ struct StitchOptions {
   double warp_error_px = 0.125;  // approximation of the reprojection, px (gdalwarp's -et; 0 = exact)
   bool register_tiles = false;
   double prior_px = 10.0;        // registration prior: std. dev. of a tile's offset, px
-  std::string blend = "feather"; // last | first | feather
+  BlendMode blend = BlendMode::kFeather;
   GeoTiffOptions tiff;
   bool overviews = false;
   bool cog = false;

@@ -23,11 +23,19 @@
 
 #include <nlohmann/json.hpp>
 
+#include "cvml/common/enum_names.hpp"
+#include "cvml/data/vigor.hpp"
+
 namespace cvml::splits {
 
-enum class Labels { kCorrected, kOriginal };
+using Labels = data::VigorLabels;
 enum class ValAlgorithm { kOwn, kSeed };
 enum class SampleKinds { kPositives, kAll };
+// Their names on the command line and in manifest.json's settings.
+inline constexpr const EnumNames<Labels, 2>& kLabelsNames = data::kVigorLabelsNames;
+inline constexpr EnumNames<ValAlgorithm, 2> kValAlgorithmNames{{{"own", ValAlgorithm::kOwn}, {"seed", ValAlgorithm::kSeed}}};
+inline constexpr EnumNames<SampleKinds, 2> kSampleKindsNames{
+    {{"positives", SampleKinds::kPositives}, {"all", SampleKinds::kAll}}};
 
 struct VigorSplitOptions {
   std::filesystem::path root;          // VIGOR folder: holds splits/<City>/ (or <City>/ directly)

@@ -28,17 +28,24 @@
 #include <string>
 #include <vector>
 
+#include "cvml/common/enum_names.hpp"
 #include "cvml/geo/web_mercator.hpp"
 #include "cvml/synth/render.hpp"
 #include "cvml/synth/world.hpp"
 
 namespace cvml::synth {
 
+// The presets: small (seconds; a 360 m square world), medium (1 km), oxford (the seed's RobotCar
+// map area, UTM 30U 619200-621000 E, 5734400-5736400 N).
+enum class SynthSize { kSmall, kMedium, kOxford };
+inline constexpr EnumNames<SynthSize, 3> kSynthSizeNames{
+    {{"small", SynthSize::kSmall}, {"medium", SynthSize::kMedium}, {"oxford", SynthSize::kOxford}}};
+
 struct SynthOptions {
   std::filesystem::path output;  // output folder (created atomically)
   bool overwrite = false;
   std::uint64_t seed = 1;
-  std::string size = "small";            // small | medium | oxford
+  SynthSize size = SynthSize::kSmall;
   geo::LatLon anchor{51.7566, -1.2599};  // world centre (ignored by --size oxford)
   std::vector<std::string> parts = {"world", "tiles", "robotcar", "vigor"};
   std::vector<std::string> schemes = {"utm-en", "static", "xyz", "geotiff"};

@@ -11,6 +11,8 @@
 #include <functional>
 #include <string>
 
+#include "cvml/common/enum_names.hpp"
+
 namespace cvml::tools {
 
 struct CommonOptions {
@@ -29,6 +31,28 @@ enum CommonFlags : unsigned { kWithThreads = 1, kWithOverwrite = 2, kWithSeed = 
 
 // Adds --verbose, --quiet, --progress and the flagged ones to `app`.
 void addCommonOptions(CLI::App& app, CommonOptions& options, unsigned flags);
+
+// An enum option bound through its name table (cvml/common/enum_names.hpp): `--edge skip` stores
+// EdgePolicy::kSkip; any other word is a usage error naming the choices; --help shows the names
+// and the variable's current value as the default.
+template <class E, std::size_t N>
+CLI::Option* addEnumOption(CLI::App& app, const std::string& name, E& variable, const EnumNames<E, N>& table,
+                           const std::string& description) {
+  std::string names;
+  for (const auto& entry : table) names += (names.empty() ? "" : ",") + std::string(entry.first);
+  CLI::Option* opt = app.add_option_function<std::string>(
+      name, [&variable, table](const std::string& text) { variable = parseEnum(table, text, "cli", "value"); },
+      description);
+  opt->check(CLI::Validator(
+      [table](const std::string& text) -> std::string {
+        for (const auto& entry : table)
+          if (text == entry.first) return {};
+        return "'" + text + "' is not " + enumChoices(table);
+      },
+      "{" + names + "}"));
+  opt->default_str(enumName(table, variable));
+  return opt;
+}
 
 // Parses, applies logging/progress settings, runs `body`, maps the outcome to an exit code.
 int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& options,
