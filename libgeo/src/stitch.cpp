@@ -836,11 +836,111 @@ json georeferenceFromGcps(const fs::path& path, const std::vector<StitchTile>& t
           {"outliers", outliers}, {"rotation_deg", dec.rotation_deg}, {"scale", {dec.scale_x, dec.scale_y}}};
 }
 
+// The mosaic streamed into `writer`: strips in parallel batches, written in order, each batch's
+// tiles decoded side by side first.
+struct Rendered {
+  std::uint64_t covered = 0;  // pixels any band of which is covered
+  std::size_t decodes = 0;    // tile decodes (each tile once unless evicted and needed again)
+  std::vector<std::string> bad;  // tiles skipped while rendering (--skip-bad), with the reason
+};
+
+Rendered renderMosaic(const Plan& plan, const std::vector<StitchTile>& tiles, const StitchOptions& o, const Mosaic& mosaic,
+                      GeoTiffWriter& writer, bool write_mask) {
+  const std::vector<Placement>& placed = plan.placed;
+  TileCache cache(tiles, o, mosaic.type);
+  // Strip height: 512 rows (one block row), halved until the strips in flight (samples, validity
+  // and feather accumulators) stay near 128 MB.
+  const double px_bytes = static_cast<double>(mosaic.format.pixelBytes()) + mosaic.format.count() + 1 +
+                          (o.blend == BlendMode::kFeather ? mosaic.format.count() * (mosaic.format.sampleBytes() <= 4 ? 8.0 : 12.0) : 0.0);
+  int strip = 512;
+  while (strip > 16 && static_cast<double>(plan.width) * strip * px_bytes * std::max(1, o.threads) > 128e6) strip /= 2;
+  const int strips = (plan.height + strip - 1) / strip;
+  Progress progress("stitch", static_cast<std::uint64_t>(strips));
+  Rendered out;
+  const StripJob job{plan, tiles, o, mosaic, cache, strip};
+  const RenderFn render = rendererFor(mosaic.type);
+  const int batch = std::max(1, o.threads);
+  std::vector<std::vector<std::uint8_t>> bufs(batch), masks(batch);
+  std::vector<std::uint64_t> cov(batch);
+  std::vector<double> placed_bottom(tiles.size());
+  for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].y1;
+  for (int s0 = 0; s0 < strips; s0 += batch) {
+    const int n = std::min(batch, strips - s0);
+    // The tiles this batch of strips needs, decoded side by side first (a PNG's inflate is one
+    // thread's work: strip by strip, one tile after another, decoding was serial), as far as the
+    // cache holds them; the strips then find them decoded.
+    {
+      const int r_lo = s0 * strip, r_hi = std::min(plan.height, (s0 + n) * strip);
+      std::vector<std::size_t> need;
+      double bytes = 0;
+      for (std::size_t i = 0; i < tiles.size(); ++i)
+        if (placed[i].y0 < r_hi && placed[i].y1 > r_lo && placed[i].x0 < placed[i].x1) {
+          bytes += static_cast<double>(tiles[i].width) * tiles[i].height * mosaic.format.pixelBytes();
+          if (bytes > 0.75 * static_cast<double>(o.max_memory)) break;
+          need.push_back(i);
+        }
+      parallelFor(need.size(), batch, [&](std::size_t k) { cache.get(need[k]); });
+    }
+    parallelFor(static_cast<std::size_t>(n), n, [&](std::size_t k) { cov[k] = render(job, s0 + static_cast<int>(k), bufs[k], masks[k]); });
+    for (int k = 0; k < n; ++k) {
+      const int r0 = (s0 + k) * strip, rows = std::min(strip, plan.height - r0);
+      writer.writeRows(r0, rows, bufs[k].data());
+      if (write_mask) writer.writeMaskRows(r0, rows, masks[k].data());
+      out.covered += cov[k];
+      cache.evictAbove(static_cast<double>(r0 + rows), placed_bottom);
+      progress.add();
+    }
+  }
+  progress.finish();
+  out.decodes = cache.decodes();
+  for (const auto& [i, msg] : cache.bad()) out.bad.push_back(msg);
+  return out;
+}
+
+// The finished GeoTIFF at `tiff` re-encoded by GDAL's COG driver into o.output (atomically).
+void writeCog(const fs::path& tiff, const StitchOptions& o) {
+  GDALDriver* cog = GetGDALDriverManager()->GetDriverByName("COG");
+  if (!cog) throw Error("stitch", "--cog: this GDAL has no COG driver");
+  AtomicOutput out(o.output, o.overwrite, "stitch");
+  clearGdalError();
+  GDALDatasetUniquePtr src(GDALDataset::Open(tiff.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY));
+  if (!src) throwGdalError("stitch", "cannot reopen " + tiff.string() + " for the COG");
+  CPLStringList co;
+  co.SetNameValue("COMPRESS", o.tiff.compress.c_str());
+  co.SetNameValue("BLOCKSIZE", std::to_string(o.tiff.block_size).c_str());
+  co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
+  if (o.tiff.compress == "DEFLATE" || o.tiff.compress == "ZSTD" || o.tiff.compress == "LZW") co.SetNameValue("PREDICTOR", "YES");
+  co.SetNameValue("BIGTIFF", "IF_SAFER");
+  clearGdalError();
+  GDALDatasetUniquePtr dst(cog->CreateCopy(out.tempPath().c_str(), src.get(), FALSE, co.List(), nullptr, nullptr));
+  if (!dst) throwGdalError("stitch", "output " + o.output.string() + ": COG creation failed");
+  dst.reset();  // flushed and closed before the rename
+  out.commit();
+}
+
+// Ground metres per pixel along x and y at the grid's centre (geodesic, WGS84); nullopt for a CRS
+// without a transformation to WGS84 (an engineering or local CRS), which the report says as null.
+std::optional<std::array<double, 2>> metresPerPixelAtCentre(const Crs& crs, const GeoTransform& gt, int width, int height) {
+  try {
+    const CrsTransform to_ll(crs, Crs::fromEpsg(4326));
+    const Vec2 c{width / 2.0, height / 2.0};
+    const Vec2 a = to_ll.apply(gt.worldFromPixel(c)), bx = to_ll.apply(gt.worldFromPixel(c + Vec2{1, 0})),
+               by = to_ll.apply(gt.worldFromPixel(c + Vec2{0, 1}));
+    return std::array<double, 2>{geodesicInverse({a.y, a.x}, {bx.y, bx.x}).distance_m,
+                                 geodesicInverse({a.y, a.x}, {by.y, by.x}).distance_m};
+  } catch (const Error& e) {
+    log::debug("stitch: no metres per pixel for the report ({}): {}", crs.name(), e.message());
+    return std::nullopt;
+  }
+}
+
 }  // namespace
 
 json stitch(const StitchOptions& o) {
   o.check();
   initGdal();
+  if (o.cog && !GetGDALDriverManager()->GetDriverByName("COG"))  // before any work
+    throw Error("stitch", "--cog: this GDAL has no COG driver");
   const auto t_start = std::chrono::steady_clock::now();
   const auto since = [&t_start] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count(); };
   json timings = json::object();  // seconds since the start at the end of each phase
@@ -892,94 +992,23 @@ json stitch(const StitchOptions& o) {
   // A COG is made by GDAL's COG driver from a finished GeoTIFF: write that beside the output first.
   const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
   GeoTiffWriter writer(tiff_path, plan.width, plan.height, mosaic.format, out_gt, out_crs, topt, o.overwrite || o.cog, "stitch");
-  TileCache cache(tiles, o, mosaic.type);
-  // Strip height: 512 rows (one block row), halved until the strips in flight (samples, validity
-  // and feather accumulators) stay near 128 MB.
-  const double px_bytes = static_cast<double>(mosaic.format.pixelBytes()) + mosaic.format.count() + 1 +
-                          (o.blend == BlendMode::kFeather ? mosaic.format.count() * (mosaic.format.sampleBytes() <= 4 ? 8.0 : 12.0) : 0.0);
-  int strip = 512;
-  while (strip > 16 && static_cast<double>(plan.width) * strip * px_bytes * std::max(1, o.threads) > 128e6) strip /= 2;
-  const int strips = (plan.height + strip - 1) / strip;
-  Progress progress("stitch", static_cast<std::uint64_t>(strips));
-  std::uint64_t covered = 0;
-  const StripJob job{plan, tiles, o, mosaic, cache, strip};
-  const RenderFn render = rendererFor(mosaic.type);
-  // Strips in parallel batches, written in order.
-  const int batch = std::max(1, o.threads);
-  std::vector<std::vector<std::uint8_t>> bufs(batch), masks(batch);
-  std::vector<std::uint64_t> cov(batch);
-  std::vector<double> placed_bottom(tiles.size());
-  for (std::size_t i = 0; i < tiles.size(); ++i) placed_bottom[i] = placed[i].y1;
-  for (int s0 = 0; s0 < strips; s0 += batch) {
-    const int n = std::min(batch, strips - s0);
-    // The tiles this batch of strips needs, decoded side by side first (a PNG's inflate is one
-    // thread's work: strip by strip, one tile after another, decoding was serial), as far as the
-    // cache holds them; the strips then find them decoded.
-    {
-      const int r_lo = s0 * strip, r_hi = std::min(plan.height, (s0 + n) * strip);
-      std::vector<std::size_t> need;
-      double bytes = 0;
-      for (std::size_t i = 0; i < tiles.size(); ++i)
-        if (placed[i].y0 < r_hi && placed[i].y1 > r_lo && placed[i].x0 < placed[i].x1) {
-          bytes += static_cast<double>(tiles[i].width) * tiles[i].height * mosaic.format.pixelBytes();
-          if (bytes > 0.75 * static_cast<double>(o.max_memory)) break;
-          need.push_back(i);
-        }
-      parallelFor(need.size(), batch, [&](std::size_t k) { cache.get(need[k]); });
-    }
-    parallelFor(static_cast<std::size_t>(n), n, [&](std::size_t k) { cov[k] = render(job, s0 + static_cast<int>(k), bufs[k], masks[k]); });
-    for (int k = 0; k < n; ++k) {
-      const int r0 = (s0 + k) * strip, rows = std::min(strip, plan.height - r0);
-      writer.writeRows(r0, rows, bufs[k].data());
-      if (topt.mask) writer.writeMaskRows(r0, rows, masks[k].data());
-      covered += cov[k];
-      cache.evictAbove(static_cast<double>(r0 + rows), placed_bottom);
-      progress.add();
-    }
-  }
+  const Rendered rendered = renderMosaic(plan, tiles, o, mosaic, writer, topt.mask);
   if (o.overviews && !o.cog) writer.buildOverviews();
   writer.close();
   timings["mosaic_written"] = since();
-  progress.finish();
   if (o.cog) {
-    struct Remove {
+    struct Remove {  // the intermediate GeoTIFF goes whatever happens
       fs::path p;
       ~Remove() {
         std::error_code ec;
         fs::remove(p, ec);
       }
     } cleanup{tiff_path};
-    AtomicOutput out(o.output, o.overwrite, "stitch");
-    GDALDataset* src = static_cast<GDALDataset*>(GDALOpen(tiff_path.c_str(), GA_ReadOnly));
-    GDALDriver* cog = GetGDALDriverManager()->GetDriverByName("COG");
-    if (!src || !cog) throw Error("stitch", "COG driver unavailable");
-    CPLStringList co;
-    co.SetNameValue("COMPRESS", o.tiff.compress.c_str());
-    co.SetNameValue("BLOCKSIZE", std::to_string(o.tiff.block_size).c_str());
-    co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
-    if (o.tiff.compress == "DEFLATE" || o.tiff.compress == "ZSTD" || o.tiff.compress == "LZW") co.SetNameValue("PREDICTOR", "YES");
-    co.SetNameValue("BIGTIFF", "IF_SAFER");
-    clearGdalError();
-    GDALDataset* dst = cog->CreateCopy(out.tempPath().c_str(), src, FALSE, co.List(), nullptr, nullptr);
-    GDALClose(src);
-    if (!dst) throwGdalError("stitch", "output " + o.output.string() + ": COG creation failed");
-    GDALClose(dst);
-    out.commit();
+    writeCog(tiff_path, o);
     timings["cog_written"] = since();
   }
-
-  // Metres per pixel at the centre (geodesic, WGS84).
-  double mpp_x = 0, mpp_y = 0;
-  try {
-    const CrsTransform to_ll(out_crs, Crs::fromEpsg(4326));
-    const Vec2 c{plan.width / 2.0, plan.height / 2.0};
-    const Vec2 a = to_ll.apply(out_gt.worldFromPixel(c)), bx = to_ll.apply(out_gt.worldFromPixel(c + Vec2{1, 0})),
-               by = to_ll.apply(out_gt.worldFromPixel(c + Vec2{0, 1}));
-    mpp_x = geodesicInverse({a.y, a.x}, {bx.y, bx.x}).distance_m;
-    mpp_y = geodesicInverse({a.y, a.x}, {by.y, by.x}).distance_m;
-  } catch (const Error&) {
-  }
-  for (const auto& [i, msg] : cache.bad()) skipped.push_back(msg);
+  const auto mpp = metresPerPixelAtCentre(out_crs, out_gt, plan.width, plan.height);
+  skipped.insert(skipped.end(), rendered.bad.begin(), rendered.bad.end());
   json inputs = json::array();
   for (std::size_t i = 0; i < tiles.size(); ++i)
     inputs.push_back({{"tile", tiles[i].name}, {"width", tiles[i].width}, {"height", tiles[i].height},
@@ -992,15 +1021,15 @@ json stitch(const StitchOptions& o) {
                  {"skipped", skipped},
                  {"grid", {{"crs", out_crs.name()}, {"epsg", out_crs.epsg() ? json(*out_crs.epsg()) : json(nullptr)}, {"width", plan.width},
                            {"height", plan.height}, {"geotransform", out_gt.toGdal()},
-                           {"metres_per_pixel_at_centre", {mpp_x, mpp_y}}}},
+                           {"metres_per_pixel_at_centre", mpp ? json(*mpp) : json(nullptr)}}},
                  {"resample", any_warp ? json({{"method", o.resample.empty() ? "bilinear" : o.resample},
                                                {"warp_error_px", o.warp_error_px}})
                                        : json(nullptr)},
                  {"blend", enumName(kBlendModeNames, o.blend)},
                  {"registration", reg},
                  {"gcp", gcp_report},
-                 {"coverage", static_cast<double>(covered) / (static_cast<double>(plan.width) * plan.height)},
-                 {"tile_decodes", cache.decodes()},
+                 {"coverage", static_cast<double>(rendered.covered) / (static_cast<double>(plan.width) * plan.height)},
+                 {"tile_decodes", rendered.decodes},
                  {"timings_s", timings},
                  {"seconds", secs}};
   // Tile names and control-point names come from file systems and CSVs and need not be UTF-8; JSON
