@@ -16,7 +16,7 @@ list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake /usr/share/cmake
 option(CVML_WERROR "Treat compiler warnings as errors" OFF)
 set(CVML_SANITIZE OFF CACHE STRING
     "Sanitizers for the non-torch targets: OFF, ON (AddressSanitizer + UndefinedBehaviorSanitizer) or thread (ThreadSanitizer)")
-option(CVML_FUZZ "Build the libFuzzer targets of tests/fuzz (clang; ASan + UBSan; no train/, no tests): bench/fuzz.sh" OFF)
+option(CVML_FUZZ "Build the libFuzzer targets of tests/fuzz and the tests (clang; ASan + UBSan; no train/): bench/fuzz.sh" OFF)
 option(CVML_BUILD_TRAIN "Build train/ (needs LibTorch)" ON)
 option(CVML_BUILD_TESTS "Build the tests" ON)
 option(CVML_TORCH_ONLY "Build only common/, the network, losses and weights (train core) and bench/train against LibTorch: no GDAL, OpenCV or OpenImageIO (e.g. a GPU machine with PyTorch's bundled LibTorch)" OFF)
@@ -39,8 +39,9 @@ if(CVML_FUZZ)
   if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
     message(FATAL_ERROR "CVML_FUZZ needs clang (libFuzzer): -DCMAKE_CXX_COMPILER=clang++-14")
   endif()
+  # The test executables build here too (ASan + UBSan, as the fuzz targets): .ci/run runs a subset
+  # of the suite with them, reusing the libraries the fuzz targets already compiled.
   set(CVML_BUILD_TRAIN OFF)
-  set(CVML_BUILD_TESTS OFF)
 endif()
 if(CVML_SANITIZE AND CVML_BUILD_TRAIN)
   # Debian's LibTorch is not built with ASan; train/ is left out of sanitizer builds.

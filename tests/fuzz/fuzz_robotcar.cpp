@@ -1,5 +1,6 @@
-// RobotCar lists, lookups and list + yaw pairs (the seed's Oxford_split format). The input is
-// split at the first NUL byte: list text, then the yaw .npy bytes.
+// RobotCar lists, lookups and list + yaw pairs (the seed's Oxford_split format), and traversal
+// CSVs (cvml-synth / cvml-split). The input is split at the first NUL byte: list text, then the yaw
+// .npy bytes; the text is also read as a traversal CSV.
 #include "cvml/data/poses.hpp"
 #include "cvml/data/robotcar.hpp"
 #include "fuzz_support.hpp"
@@ -12,5 +13,6 @@ extern "C" int LLVMFuzzerTestOneInput(const unsigned char* data, std::size_t siz
   cvml::fuzz::expectParsedOrError([&] { cvml::data::readRobotCarList(list); });
   cvml::fuzz::expectParsedOrError([&] { cvml::data::readRobotCarLookup(list); });
   cvml::fuzz::expectParsedOrError([&] { cvml::data::readRobotCarPoses(list, yaw); });
+  cvml::fuzz::expectParsedOrError([&] { cvml::data::readTraversalCsv(list); });
   return 0;
 }

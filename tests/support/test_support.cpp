@@ -41,7 +41,12 @@ const std::filesystem::path& synthSmall() {
     const int fd = ::open((cache / "synth.lock").c_str(), O_CREAT | O_RDWR, 0644);
     ::flock(fd, LOCK_EX);
     // Keyed on the cvml-synth binary (size + mtime): a rebuilt generator regenerates the tree.
-    const std::filesystem::path tool = toolsDir() / "cvml-synth";
+    // CVML_TEST_SYNTH_TOOL names another cvml-synth to make it (the sanitizer run in .ci/run uses
+    // the normal build's: the tree's bytes are the same, pinned by tools/pinned, in a fraction of
+    // an instrumented generator's time).
+    const char* synth_override = std::getenv("CVML_TEST_SYNTH_TOOL");
+    const std::filesystem::path tool =
+        synth_override && *synth_override ? std::filesystem::path(synth_override) : toolsDir() / "cvml-synth";
     const std::string stamp = std::to_string(std::filesystem::file_size(tool)) + " " +
                               std::to_string(std::filesystem::last_write_time(tool).time_since_epoch().count());
     const std::filesystem::path stamp_file = cache / "synth-small-seed1.stamp";
@@ -49,7 +54,7 @@ const std::filesystem::path& synthSmall() {
     if (std::ifstream in(stamp_file); in) std::getline(in, old_stamp);
     if (!std::filesystem::exists(target / "manifest.json") || old_stamp != stamp) {
       std::filesystem::remove_all(target);
-      const auto r = runCommand((toolsDir() / "cvml-synth").string() + " -o " + target.string() +
+      const auto r = runCommand(tool.string() + " -o " + target.string() +
                                 " --seed 1 --threads 2 --quiet");
       if (r.exit_code != 0) {
         ::close(fd);
