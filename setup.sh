@@ -23,6 +23,8 @@ packages=(
   python3-torch
   # the fuzz targets (bench/fuzz.sh, and CI's sanitizer run of every parser): clang + libFuzzer
   clang-14 libclang-rt-14-dev
+  # the tree's formatting (.clang-format; CI checks it)
+  clang-format-14
 )
 
 missing=()

@@ -9,8 +9,8 @@
 #include <sys/resource.h>
 
 #include <chrono>
-#include <cstdlib>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <iostream>
 #include <string>
@@ -94,8 +94,10 @@ int main(int argc, char** argv) try {
     const at::Tensor s = train::normaliseImages(t["satellite"], Normalization::kImageNet);
     checksum += g.index({0, 0, 0, 0}).item<float>() + s.index({0, 0, 0, 0}).item<float>();
     const auto c1 = std::chrono::steady_clock::now();
-    if (got == 0) t0 = c1;  // the first batch includes start-up: timed separately
-    else trainer_s += std::chrono::duration<double>(c1 - c0).count();
+    if (got == 0)
+      t0 = c1;  // the first batch includes start-up: timed separately
+    else
+      trainer_s += std::chrono::duration<double>(c1 - c0).count();
     ++got;
   }
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

@@ -1,12 +1,11 @@
 // cvml's patch sampler alone (no PNG encoding): patches/s over the poses of a RobotCar root.
 //   cvml-bench-sample MAP ROBOTCAR_ROOT THREADS [PATCH_SIZE]
 // Prints {"what": "cvml sampler", "threads": T, "patches": N, "patches_per_s": R}.
-#include <opencv2/core.hpp>
-
 #include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <opencv2/core.hpp>
 #include <thread>
 #include <vector>
 
@@ -55,8 +54,9 @@ int main(int argc, char** argv) {
   work();
   for (auto& t : pool) t.join();
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  std::printf("{\"what\": \"cvml sampler\", \"threads\": %d, \"patches\": %zu, \"patches_per_s\": %.2f, "
-              "\"decode_s\": %.3f, \"warp_only_patches_per_s\": %.2f}\n",
-              threads, g.size(), g.size() / (s + decode_s), decode_s, g.size() / s);
+  std::printf(
+      "{\"what\": \"cvml sampler\", \"threads\": %d, \"patches\": %zu, \"patches_per_s\": %.2f, "
+      "\"decode_s\": %.3f, \"warp_only_patches_per_s\": %.2f}\n",
+      threads, g.size(), g.size() / (s + decode_s), decode_s, g.size() / s);
   return sink == 0xffffffffffffffffULL;
 }

@@ -34,7 +34,8 @@ int main(int argc, char** argv) {
   for (int chain = 0; chain < 2; ++chain) {
     const auto c = geo::registerTiles(tiles, 10.0, 2, nullptr, chain == 1);
     geo::Vec2 mean{0, 0};
-    for (std::size_t i = 0; i < tiles.size(); ++i) mean = mean + (1.0 / tiles.size()) * (c[i] - truth.at(tiles[i].name));
+    for (std::size_t i = 0; i < tiles.size(); ++i)
+      mean = mean + (1.0 / tiles.size()) * (c[i] - truth.at(tiles[i].name));
     double s2 = 0;
     for (std::size_t i = 0; i < tiles.size(); ++i) {
       const geo::Vec2 e = c[i] - truth.at(tiles[i].name) - mean;

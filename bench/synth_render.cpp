@@ -23,7 +23,8 @@ int main() {
     for (int threads : {1, 2}) {
       const int size = 2048;
       const auto s0 = Clock::now();
-      const cv::Mat img = sat.render(cvml::geo::Affine2::translation(c.x - size / 2, c.y - size / 2), size, size, threads);
+      const cv::Mat img =
+          sat.render(cvml::geo::Affine2::translation(c.x - size / 2, c.y - size / 2), size, size, threads);
       const double s = std::chrono::duration<double>(Clock::now() - s0).count();
       std::printf("{\"what\": \"satellite, %s sampling\", \"threads\": %d, \"mpx_per_s\": %.2f}\n",
                   sampling == Sampling::kSensor ? "sensor" : "point", threads, size * size / 1e6 / s);

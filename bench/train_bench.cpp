@@ -6,8 +6,8 @@
 //   cvml-bench-train L N WIDTH FLOOR BATCH THREADS STEPS GROUND_H GROUND_W DEVICE [WEIGHTS_OUT]
 // Prints one JSON line; WEIGHTS_OUT gets the initial state dict (for bench/train/peer.py).
 #include <chrono>
-#include <cstdlib>
 #include <cstdio>
+#include <cstdlib>
 #include <iostream>
 #include <string>
 
@@ -21,7 +21,8 @@ using Clock = std::chrono::steady_clock;
 
 int main(int argc, char** argv) try {
   if (argc < 11) {
-    std::cerr << "usage: cvml-bench-train L N WIDTH FLOOR BATCH THREADS STEPS GROUND_H GROUND_W cpu|cuda [WEIGHTS_OUT]\n";
+    std::cerr
+        << "usage: cvml-bench-train L N WIDTH FLOOR BATCH THREADS STEPS GROUND_H GROUND_W cpu|cuda [WEIGHTS_OUT]\n";
     return 2;
   }
   ModelOptions o;
@@ -55,7 +56,9 @@ int main(int argc, char** argv) try {
     if (cuda) torch::cuda::synchronize();
   };
   double loss_value = 0, step_s = 0, fwd_s = 0, bwd_s = 0;
-  const auto secs = [](Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); };
+  const auto secs = [](Clock::time_point a, Clock::time_point b) {
+    return std::chrono::duration<double>(b - a).count();
+  };
   for (int s = -2; s < steps; ++s) {  // two warm-up steps
     sync();
     const auto t0 = Clock::now();
@@ -92,10 +95,11 @@ int main(int argc, char** argv) try {
   }
   std::printf(
       "{\"side\": \"cvml\", \"L\": %d, \"N\": %d, \"width\": %g, \"batch\": %d, \"threads\": %d, \"parameters\": %lld, "
-      "\"step_s\": %.4f, \"forward_s\": %.4f, \"backward_s\": %.4f, \"infer_pair_s\": %.4f, \"last_loss\": %.4f, \"device\": \"%s\", "
+      "\"step_s\": %.4f, \"forward_s\": %.4f, \"backward_s\": %.4f, \"infer_pair_s\": %.4f, \"last_loss\": %.4f, "
+      "\"device\": \"%s\", "
       "\"cpu_runtime\": \"%s\"}\n",
-      L, o.cells, o.width, batch, threads, static_cast<long long>(parameterCount(*net)), step_s / steps, fwd_s / steps, bwd_s / steps,
-      infer_s / reps, loss_value, cuda ? "cuda" : "cpu", tuning.c_str());
+      L, o.cells, o.width, batch, threads, static_cast<long long>(parameterCount(*net)), step_s / steps, fwd_s / steps,
+      bwd_s / steps, infer_s / reps, loss_value, cuda ? "cuda" : "cpu", tuning.c_str());
   return 0;
 } catch (const std::exception& e) {
   std::cerr << "cvml-bench-train: " << e.what() << "\n";

@@ -23,26 +23,31 @@ int main(int argc, char** argv) {
   std::string unit;
   data::SampleMode mode = data::SampleMode::kTrain;
   bool dry_run = false;
-  CLI::Option* split_opt = tools::addEnumOption(
-      app, "--split", r.source, data::kPoseSplitNames,
-      "Dataset layout: robotcar (the seed's lists + yaw under --root) or vigor "
-      "(per-city manifests of the VIGOR split files under --root)");
+  CLI::Option* split_opt =
+      tools::addEnumOption(app, "--split", r.source, data::kPoseSplitNames,
+                           "Dataset layout: robotcar (the seed's lists + yaw under --root) or vigor "
+                           "(per-city manifests of the VIGOR split files under --root)");
   split_opt->default_str("");
   app.add_option("--cities", r.cities, "VIGOR cities (default: all four)")->delimiter(',');
   tools::addEnumOption(app, "--labels", r.labels, data::kVigorLabelsNames, "VIGOR label files: corrected or original");
   app.add_option("--root", r.root, "Folder of the seed's Oxford_split files (with --split robotcar)");
-  app.add_option("--splits", r.splits, "Which RobotCar splits (training, validation, test1, test2, test3)")->delimiter(',');
-  app.add_option("--poses", r.poses, "A pose file instead of --split: .csv (x,y,heading[,ground]) or .gpx (RobotCar lists: --split robotcar --root)");
-  app.add_option("--pose-crs", r.pose_crs, "CRS of --poses positions (default: EPSG:4326 for GPX, EPSG:32630 otherwise)");
+  app.add_option("--splits", r.splits, "Which RobotCar splits (training, validation, test1, test2, test3)")
+      ->delimiter(',');
+  app.add_option(
+      "--poses", r.poses,
+      "A pose file instead of --split: .csv (x,y,heading[,ground]) or .gpx (RobotCar lists: --split robotcar --root)");
+  app.add_option("--pose-crs", r.pose_crs,
+                 "CRS of --poses positions (default: EPSG:4326 for GPX, EPSG:32630 otherwise)");
   tools::addEnumOption(app, "--yaw-convention", r.yaw_convention, data::kYawConventionNames,
                        "Heading convention of a CSV: robotcar, compass, enu");
-  app.add_option("--heading-unit", unit, "deg or rad (default: rad for robotcar, deg otherwise)")->check(CLI::IsMember({"deg", "rad"}));
+  app.add_option("--heading-unit", unit, "deg or rad (default: rad for robotcar, deg otherwise)")
+      ->check(CLI::IsMember({"deg", "rad"}));
   app.add_option("--map", r.map, "The mosaic (GeoTIFF or any GDAL raster with a georeference); not for --split vigor");
   app.add_option("-o,--output", r.output, "Output folder (refused if it exists, unless --overwrite)")->required();
-  CLI::Option* mode_opt = tools::addEnumOption(
-      app, "--mode", mode, data::kSampleModeNames,
-      "train (random offsets), test (50%-overlap grid), orientations (16 rotations); "
-      "default: train for training, test otherwise");
+  CLI::Option* mode_opt =
+      tools::addEnumOption(app, "--mode", mode, data::kSampleModeNames,
+                           "train (random offsets), test (50%-overlap grid), orientations (16 rotations); "
+                           "default: train for training, test otherwise");
   mode_opt->default_str("");
   app.add_option("--size", r.sampler.source_size, "Map pixels spanned by a patch")->capture_default_str();
   app.add_option("--resize", r.resize, "Output patch size in pixels (default: --size)");
@@ -54,7 +59,8 @@ int main(int argc, char** argv) {
   app.add_flag("--dry-run", dry_run, "Sample every patch but write only the manifest (with checksums)");
   return tools::runTool(app, argc, argv, common, [&] {
     const bool has_split = split_opt->count() > 0;
-    if (has_split == !r.poses.empty()) throw Error("sample", "give either --split robotcar|vigor --root DIR or --poses FILE");
+    if (has_split == !r.poses.empty())
+      throw Error("sample", "give either --split robotcar|vigor --root DIR or --poses FILE");
     if (!has_split) r.source = data::PoseSource::kPoseFile;
     if (mode_opt->count()) r.mode = mode;
     if (!unit.empty()) r.heading_radians = unit == "rad";

@@ -26,8 +26,10 @@ int main(int argc, char** argv) {
   cvml::splits::VigorSplitOptions vigor;
   auto* v = app.add_subcommand("vigor", "VIGOR same-area, cross-area and tuning splits");
   v->add_option("--root", vigor.root, "VIGOR folder (with splits/<City>/ or <City>/ inside)")->required();
-  v->add_option("-o,--output", vigor.output, "Output folder (created; refused if it exists without --overwrite)")->required();
-  v->add_option("--cities", vigor.cities, "Cities in concatenation order (default NewYork,Seattle,SanFrancisco,Chicago)")
+  v->add_option("-o,--output", vigor.output, "Output folder (created; refused if it exists without --overwrite)")
+      ->required();
+  v->add_option("--cities", vigor.cities,
+                "Cities in concatenation order (default NewYork,Seattle,SanFrancisco,Chicago)")
       ->delimiter(',');
   cvml::tools::addEnumOption(*v, "--labels", vigor.labels, cvml::splits::kLabelsNames,
                              "Label files: corrected (*__corrected.txt, per-city m/px) or original (0.114 m/px)");
@@ -35,8 +37,10 @@ int main(int argc, char** argv) {
                              "Validation algorithm: own (cvml PRNG) or seed (sklearn train_test_split, bit-exact)");
   cvml::tools::addEnumOption(*v, "--samples", vigor.samples, cvml::splits::kSampleKindsNames,
                              "Samples listed per part: positives or all (positives + semi-positives)");
-  v->add_option("--seed", vigor.seed, "Seed of the validation split (42 = the seed's random_state)")->capture_default_str();
-  v->add_option("--val-fraction", vigor.val_fraction, "Validation share of the training panoramas")->capture_default_str();
+  v->add_option("--seed", vigor.seed, "Seed of the validation split (42 = the seed's random_state)")
+      ->capture_default_str();
+  v->add_option("--val-fraction", vigor.val_fraction, "Validation share of the training panoramas")
+      ->capture_default_str();
   v->add_flag("--check-images", vigor.check_images, "Every referenced panorama and satellite image must exist");
   v->add_flag("--lenient", vigor.lenient, "Geometry violations warn instead of failing");
   v->add_flag("--overwrite", vigor.overwrite, "Replace an existing output folder");
@@ -46,7 +50,8 @@ int main(int argc, char** argv) {
   std::string rc_lists;
   auto* r = app.add_subcommand("robotcar", "RobotCar lists from traversal tracks, or statistics of existing lists");
   r->add_option("--traversals", rc.traversals, "Folder of <date>.csv tracks (timestamp_us,easting,northing,yaw_rad)");
-  r->add_option("--role", rc_roles, "DATE=training|validation|test (repeat; test roles become test1_j, test2_j, ... in order)");
+  r->add_option("--role", rc_roles,
+                "DATE=training|validation|test (repeat; test roles become test1_j, test2_j, ... in order)");
   r->add_option("--min-spacing", rc.min_spacing_m, "Minimum distance between selected poses, m")->capture_default_str();
   r->add_option("-o,--output", rc.output, "Output folder (with --traversals)");
   r->add_flag("--overwrite", rc.overwrite, "Replace an existing output folder");
@@ -62,7 +67,8 @@ int main(int argc, char** argv) {
       const auto result = cvml::splits::runVigorSplit(vigor);
       for (const auto& [setting, parts] : result.manifest["counts"].items()) {
         std::string line = setting + ":";
-        for (const auto& [part, c] : parts.items()) line += " " + part + " " + std::to_string(c["total"].get<std::size_t>());
+        for (const auto& [part, c] : parts.items())
+          line += " " + part + " " + std::to_string(c["total"].get<std::size_t>());
         cvml::log::info("{}", line);
       }
       cvml::log::info("wrote {}", (vigor.output / "manifest.json").string());
@@ -77,14 +83,15 @@ int main(int argc, char** argv) {
       const auto m = cvml::splits::runRobotCarSplit(rc);
       for (const auto& [list, travs] : m["counts"].items())
         for (const auto& [date, c] : travs.items())
-          cvml::log::info("{}: {} {} of {} poses", list, date, c["selected"].get<std::size_t>(), c["poses"].get<std::size_t>());
+          cvml::log::info("{}: {} {} of {} poses", list, date, c["selected"].get<std::size_t>(),
+                          c["poses"].get<std::size_t>());
       cvml::log::info("wrote {}", (rc.output / "manifest.json").string());
     } else if (*ver) {
       const auto report = cvml::splits::verifySplit(manifest, root_override);
       if (!report.differences.empty()) {
         for (const auto& d : report.differences) std::printf("DIFFERS %s\n", d.c_str());
-        throw cvml::Error("split", manifest + ": " + std::to_string(report.differences.size()) +
-                                       " difference(s) found");
+        throw cvml::Error("split",
+                          manifest + ": " + std::to_string(report.differences.size()) + " difference(s) found");
       }
       std::printf("OK %s: inputs, outputs and regeneration match\n", manifest.c_str());
     }

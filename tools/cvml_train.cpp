@@ -30,7 +30,8 @@ int main(int argc, char** argv) {
   int threads = -1;
   app.add_option("--config", config, "Run configuration (TOML; see README for every key)");
   app.add_option("--set", sets, "Override one key: section.key=value (repeatable)");
-  app.add_option("-o,--output", output, "Run folder (refused if it exists, unless --overwrite or --resume)")->required();
+  app.add_option("-o,--output", output, "Run folder (refused if it exists, unless --overwrite or --resume)")
+      ->required();
   app.add_flag("--resume", resume, "Continue the run in --output from its checkpoint");
   app.add_option("--device", device, "cpu or cuda (overrides train.device)")->check(CLI::IsMember({"cpu", "cuda"}));
   app.add_option("--threads", threads, "LibTorch intra-op threads (overrides train.threads; 0 = all cores)")

@@ -33,8 +33,7 @@ AtomicDirectory::AtomicDirectory(fs::path target, bool overwrite, std::string co
     if (!fs::is_directory(target_, ec))
       throw Error(component_, "output " + target_.string() + ": exists and is not a folder");
     if (!overwrite_)
-      throw Error(component_,
-                  "output " + target_.string() + ": already exists (use --overwrite to replace it)");
+      throw Error(component_, "output " + target_.string() + ": already exists (use --overwrite to replace it)");
     if (!marker.empty() && !fs::exists(target_ / marker, ec) && !fs::is_empty(target_, ec))
       throw Error(component_, "output " + target_.string() + ": exists and holds no " + marker +
                                   ", so it is not an output of this tool; refusing to replace it");
@@ -42,16 +41,14 @@ AtomicDirectory::AtomicDirectory(fs::path target, bool overwrite, std::string co
   fs::path parent = target_.parent_path();
   if (parent.empty()) parent = ".";
   if (!fs::is_directory(parent, ec))
-    throw Error(component_, "output " + target_.string() + ": folder " + parent.string() +
-                                " does not exist");
+    throw Error(component_, "output " + target_.string() + ": folder " + parent.string() + " does not exist");
   if (::access(parent.c_str(), W_OK | X_OK) != 0)
-    throw Error(component_, "output " + target_.string() + ": folder " + parent.string() +
-                                " is not writable");
+    throw Error(component_, "output " + target_.string() + ": folder " + parent.string() + " is not writable");
   temporaries::removeStale(target_);
   temp_ = sibling(target_, "tmp");
   fs::create_directory(temp_, ec);
-  if (ec) throw Error(component_, "output " + target_.string() + ": cannot create " + temp_.string() +
-                                      ": " + ec.message());
+  if (ec)
+    throw Error(component_, "output " + target_.string() + ": cannot create " + temp_.string() + ": " + ec.message());
   registration_ = temporaries::registerPath(temp_, true);
 }
 
@@ -69,11 +66,12 @@ void AtomicDirectory::commit() {
   fs::path old;
   if (fs::exists(target_, ec)) {
     if (!overwrite_)
-      throw Error(component_, "output " + target_.string() +
-                                  ": appeared while writing (use --overwrite to replace it)");
+      throw Error(component_,
+                  "output " + target_.string() + ": appeared while writing (use --overwrite to replace it)");
     old = sibling(target_, "old");
     fs::rename(target_, old, ec);
-    if (ec) throw Error(component_, "output " + target_.string() + ": cannot move the old folder aside: " + ec.message());
+    if (ec)
+      throw Error(component_, "output " + target_.string() + ": cannot move the old folder aside: " + ec.message());
   }
   fs::rename(temp_, target_, ec);
   if (ec) {

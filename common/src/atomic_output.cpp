@@ -17,7 +17,9 @@ namespace cvml {
 
 namespace {
 
-std::string errnoText() { return std::strerror(errno); }
+std::string errnoText() {
+  return std::strerror(errno);
+}
 
 void fsyncPath(const fs::path& path, bool directory) {
   const int fd = ::open(path.c_str(), directory ? (O_RDONLY | O_DIRECTORY) : O_RDONLY);
@@ -37,22 +39,19 @@ void checkOutputPath(const fs::path& target, bool overwrite, std::string_view co
   std::error_code ec;
   const auto status = fs::status(target, ec);
   if (fs::exists(status)) {
-    if (fs::is_directory(status))
-      throw Error(component, "output " + target.string() + ": is a folder");
+    if (fs::is_directory(status)) throw Error(component, "output " + target.string() + ": is a folder");
     if (!fs::is_regular_file(status))
       throw Error(component, "output " + target.string() +
                                  ": is not a regular file (a device, FIFO or socket); refusing to replace it");
     if (!overwrite)
-      throw Error(component,
-                  "output " + target.string() + ": already exists (use --overwrite to replace it)");
+      throw Error(component, "output " + target.string() + ": already exists (use --overwrite to replace it)");
   }
   const fs::path parent = parentOf(target);
   if (!fs::is_directory(parent, ec))
     throw Error(component, "output " + target.string() + ": folder " + parent.string() +
                                (fs::exists(parent, ec) ? " is not a folder" : " does not exist"));
   if (::access(parent.c_str(), W_OK | X_OK) != 0)
-    throw Error(component, "output " + target.string() + ": folder " + parent.string() +
-                               " is not writable");
+    throw Error(component, "output " + target.string() + ": folder " + parent.string() + " is not writable");
 }
 
 AtomicOutput::AtomicOutput(fs::path target, bool overwrite, std::string component)
@@ -81,16 +80,13 @@ void AtomicOutput::abandon() noexcept {
 void AtomicOutput::commit() {
   if (committed_) return;
   std::error_code ec;
-  if (!fs::is_regular_file(temp_, ec))
-    throw Error(component_, "output " + target_.string() + ": nothing was written");
+  if (!fs::is_regular_file(temp_, ec)) throw Error(component_, "output " + target_.string() + ": nothing was written");
   // Re-check: the target may have appeared while we worked.
   if (!overwrite_ && fs::exists(target_, ec))
-    throw Error(component_, "output " + target_.string() +
-                                ": appeared while writing (use --overwrite to replace it)");
+    throw Error(component_, "output " + target_.string() + ": appeared while writing (use --overwrite to replace it)");
   fsyncPath(temp_, false);
   if (::rename(temp_.c_str(), target_.c_str()) != 0)
-    throw Error(component_, "output " + target_.string() + ": cannot rename temporary: " +
-                                errnoText());
+    throw Error(component_, "output " + target_.string() + ": cannot rename temporary: " + errnoText());
   committed_ = true;
   temporaries::unregister(registration_);
   registration_ = -1;
@@ -100,8 +96,7 @@ void AtomicOutput::commit() {
 AtomicFile::AtomicFile(fs::path target, bool overwrite, std::string component)
     : out_(std::move(target), overwrite, component), component_(std::move(component)) {
   file_ = std::fopen(out_.tempPath().c_str(), "wb");
-  if (!file_)
-    throw Error(component_, "output " + out_.target().string() + ": cannot create: " + errnoText());
+  if (!file_) throw Error(component_, "output " + out_.target().string() + ": cannot create: " + errnoText());
 }
 
 AtomicFile::~AtomicFile() {
@@ -121,13 +116,12 @@ void AtomicFile::commit() {
   const bool closed = std::fclose(file_) == 0;
   file_ = nullptr;
   if (!ok || !closed)
-    throw Error(component_, "output " + out_.target().string() + ": write failed: " +
-                                (why.empty() ? errnoText() : why));
+    throw Error(component_,
+                "output " + out_.target().string() + ": write failed: " + (why.empty() ? errnoText() : why));
   out_.commit();
 }
 
-void writeFileAtomic(const fs::path& target, std::string_view content, bool overwrite,
-                     std::string_view component) {
+void writeFileAtomic(const fs::path& target, std::string_view content, bool overwrite, std::string_view component) {
   AtomicFile file(target, overwrite, std::string(component));
   file.write(content);
   file.commit();

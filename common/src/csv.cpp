@@ -6,7 +6,9 @@
 namespace cvml {
 
 namespace {
-bool blank(char c) { return c == ' ' || c == '\t'; }
+bool blank(char c) {
+  return c == ' ' || c == '\t';
+}
 }  // namespace
 
 std::vector<std::string> parseCsvRecord(std::string_view line, std::string_view component, const std::string& at) {
@@ -66,7 +68,8 @@ CsvTable CsvTable::read(const std::filesystem::path& path, std::string_view comp
   t.header_ = parseCsvRecord(lines[i], component, cvml::where(path, i + 1));
   for (std::size_t c = 0; c < t.header_.size(); ++c) {
     if (t.header_[c].empty())
-      throw Error(component, cvml::where(path, i + 1) + ": column " + std::to_string(c + 1) + " of the header has no name");
+      throw Error(component,
+                  cvml::where(path, i + 1) + ": column " + std::to_string(c + 1) + " of the header has no name");
     if (!t.column_.emplace(t.header_[c], c).second)
       throw Error(component, cvml::where(path, i + 1) + ": column '" + t.header_[c] + "' appears twice in the header");
   }
@@ -75,15 +78,17 @@ CsvTable CsvTable::read(const std::filesystem::path& path, std::string_view comp
     const std::string at = cvml::where(path, i + 1);
     auto f = parseCsvRecord(lines[i], component, at);
     if (f.size() != t.header_.size())
-      throw Error(component, at + ": " + std::to_string(f.size()) + " fields, the header has " +
-                                 std::to_string(t.header_.size()));
+      throw Error(component,
+                  at + ": " + std::to_string(f.size()) + " fields, the header has " + std::to_string(t.header_.size()));
     t.records_.push_back(std::move(f));
     t.lines_.push_back(i + 1);
   }
   return t;
 }
 
-bool CsvTable::has(std::string_view column) const { return column_.find(column) != column_.end(); }
+bool CsvTable::has(std::string_view column) const {
+  return column_.find(column) != column_.end();
+}
 
 void CsvTable::require(std::initializer_list<std::string_view> columns) const {
   std::string missing;
@@ -92,16 +97,19 @@ void CsvTable::require(std::initializer_list<std::string_view> columns) const {
   if (missing.empty()) return;
   std::string present;
   for (const auto& h : header_) present += (present.empty() ? "" : ", ") + h;
-  throw Error(component_, cvml::where(path_, header_line_) + ": the header needs column(s) " + missing + " (it has: " +
-                              present + ")");
+  throw Error(component_, cvml::where(path_, header_line_) + ": the header needs column(s) " + missing +
+                              " (it has: " + present + ")");
 }
 
-std::string CsvTable::where(std::size_t row) const { return cvml::where(path_, line(row)); }
+std::string CsvTable::where(std::size_t row) const {
+  return cvml::where(path_, line(row));
+}
 
 std::size_t CsvTable::index(std::string_view column) const {
   const auto it = column_.find(column);
   if (it == column_.end())
-    throw Error(component_, path_.string() + ": no column '" + std::string(column) + "' (internal: require() it first)");
+    throw Error(component_,
+                path_.string() + ": no column '" + std::string(column) + "' (internal: require() it first)");
   return it->second;
 }
 

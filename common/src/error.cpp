@@ -15,8 +15,6 @@ std::string joinMessage(std::string_view component, std::string_view message) {
 }  // namespace
 
 Error::Error(std::string_view component, std::string_view message)
-    : std::runtime_error(joinMessage(component, message)),
-      component_(component),
-      message_(message) {}
+    : std::runtime_error(joinMessage(component, message)), component_(component), message_(message) {}
 
 }  // namespace cvml

@@ -12,7 +12,8 @@
 namespace cvml {
 
 int parallelWorkers(std::size_t n, int threads) {
-  return static_cast<int>(std::max<std::size_t>(1, std::min<std::size_t>(n, static_cast<std::size_t>(std::max(1, threads)))));
+  return static_cast<int>(
+      std::max<std::size_t>(1, std::min<std::size_t>(n, static_cast<std::size_t>(std::max(1, threads)))));
 }
 
 void parallelFor(std::size_t n, int threads, const std::function<void(std::size_t, int)>& fn, Progress* progress) {
@@ -52,7 +53,8 @@ void parallelFor(std::size_t n, int threads, const std::function<void(std::size_
 }
 
 void parallelFor(std::size_t n, int threads, const std::function<void(std::size_t)>& fn, Progress* progress) {
-  parallelFor(n, threads, [&fn](std::size_t i, int) { fn(i); }, progress);
+  parallelFor(
+      n, threads, [&fn](std::size_t i, int) { fn(i); }, progress);
 }
 
 void parallelForRanges(std::size_t n, std::size_t chunks, int threads,

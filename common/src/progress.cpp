@@ -22,23 +22,27 @@ std::string formatDuration(double seconds) {
 }
 }  // namespace
 
-void setDefaultProgressMode(ProgressMode mode) { g_mode = mode; }
-ProgressMode defaultProgressMode() { return g_mode; }
+void setDefaultProgressMode(ProgressMode mode) {
+  g_mode = mode;
+}
+ProgressMode defaultProgressMode() {
+  return g_mode;
+}
 
-Progress::Progress(std::string label, std::uint64_t total, ProgressMode mode,
-                   double plain_interval_s)
+Progress::Progress(std::string label, std::uint64_t total, ProgressMode mode, double plain_interval_s)
     : label_(std::move(label)),
       total_(total),
       mode_(mode == ProgressMode::kAuto ? g_mode.load() : mode),
       interval_s_(plain_interval_s),
       start_(std::chrono::steady_clock::now()) {
-  if (mode_ == ProgressMode::kAuto)
-    mode_ = ::isatty(STDERR_FILENO) ? ProgressMode::kBar : ProgressMode::kLines;
+  if (mode_ == ProgressMode::kAuto) mode_ = ::isatty(STDERR_FILENO) ? ProgressMode::kBar : ProgressMode::kLines;
   const double first = mode_ == ProgressMode::kBar ? 0.1 : interval_s_;
   next_draw_ns_ = static_cast<std::int64_t>(first * 1e9);
 }
 
-Progress::~Progress() { finish(); }
+Progress::~Progress() {
+  finish();
+}
 
 void Progress::add(std::uint64_t n) {
   done_.fetch_add(n, std::memory_order_relaxed);
@@ -55,8 +59,8 @@ void Progress::finish() {
   maybeDraw(true);
 }
 
-std::string Progress::formatLine(const std::string& label, std::uint64_t done,
-                                 std::uint64_t total, double elapsed_s, bool bar) {
+std::string Progress::formatLine(const std::string& label, std::uint64_t done, std::uint64_t total, double elapsed_s,
+                                 bool bar) {
   const double rate = elapsed_s > 0 ? static_cast<double>(done) / elapsed_s : 0.0;
   char rate_buf[32];
   std::snprintf(rate_buf, sizeof rate_buf, rate >= 100 ? "%.0f/s" : "%.1f/s", rate);
@@ -64,10 +68,8 @@ std::string Progress::formatLine(const std::string& label, std::uint64_t done,
   const bool known = total > 0;
   const double fraction = known ? std::min(1.0, static_cast<double>(done) / total) : 0.0;
   const std::string eta =
-      known && rate > 0 ? formatDuration(static_cast<double>(total - std::min(done, total)) / rate)
-                        : "?";
-  const std::string counts = known ? std::to_string(done) + "/" + std::to_string(total)
-                                   : std::to_string(done);
+      known && rate > 0 ? formatDuration(static_cast<double>(total - std::min(done, total)) / rate) : "?";
+  const std::string counts = known ? std::to_string(done) + "/" + std::to_string(total) : std::to_string(done);
   if (bar) {
     out = label;
     if (known) {
@@ -91,8 +93,7 @@ std::string Progress::formatLine(const std::string& label, std::uint64_t done,
 
 void Progress::maybeDraw(bool final_draw) {
   const auto now = std::chrono::steady_clock::now();
-  const std::int64_t elapsed_ns =
-      std::chrono::duration_cast<std::chrono::nanoseconds>(now - start_).count();
+  const std::int64_t elapsed_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(now - start_).count();
   if (!final_draw && elapsed_ns < next_draw_ns_.load(std::memory_order_relaxed)) return;
   std::unique_lock<std::mutex> lock(draw_mutex_, std::defer_lock);
   if (final_draw)

@@ -70,8 +70,10 @@ void removeTreeAt(int parent_fd, const char* name, int depth) {
         const Entry* e = reinterpret_cast<const Entry*>(buf + off);
         off += e->reclen;
         if (e->name[0] == '.' && (e->name[1] == 0 || (e->name[1] == '.' && e->name[2] == 0))) continue;
-        if (e->type == DT_DIR) removeTreeAt(fd, e->name, depth + 1);
-        else if (::unlinkat(fd, e->name, 0) != 0 && errno == EISDIR) removeTreeAt(fd, e->name, depth + 1);
+        if (e->type == DT_DIR)
+          removeTreeAt(fd, e->name, depth + 1);
+        else if (::unlinkat(fd, e->name, 0) != 0 && errno == EISDIR)
+          removeTreeAt(fd, e->name, depth + 1);
         removed = true;
       }
     }
@@ -84,8 +86,10 @@ void removeTreeAt(int parent_fd, const char* name, int depth) {
 extern "C" void onTerminate(int sig) {
   for (Slot& s : g_slots) {
     if (!s.used.load(std::memory_order_acquire)) continue;
-    if (s.folder) removeTreeAt(AT_FDCWD, s.path, 0);
-    else ::unlink(s.path);
+    if (s.folder)
+      removeTreeAt(AT_FDCWD, s.path, 0);
+    else
+      ::unlink(s.path);
   }
   ::signal(sig, SIG_DFL);
   ::raise(sig);
@@ -143,8 +147,8 @@ bool ownerAlive(std::string_view tag) {
   std::int64_t pid = 0;
   if (parts.empty() || !tryParseInt(parts[0], pid) || pid <= 0) return false;
   const std::string now = startTime(static_cast<long>(pid));
-  if (now.empty()) return false;                // no such process
-  if (parts.size() < 2) return true;            // older names: the pid alone (it may be reused)
+  if (now.empty()) return false;      // no such process
+  if (parts.size() < 2) return true;  // older names: the pid alone (it may be reused)
   return now == parts[1];
 }
 

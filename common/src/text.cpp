@@ -68,16 +68,14 @@ bool tryParseInt(std::string_view s, std::int64_t& out) {
 double parseDouble(std::string_view s, std::string_view component, std::string_view what) {
   double v;
   if (!tryParseDouble(s, v))
-    throw Error(component, std::string(what) + ": expected a finite number, got '" +
-                               std::string(s) + "'");
+    throw Error(component, std::string(what) + ": expected a finite number, got '" + std::string(s) + "'");
   return v;
 }
 
 std::int64_t parseInt(std::string_view s, std::string_view component, std::string_view what) {
   std::int64_t v;
   if (!tryParseInt(s, v))
-    throw Error(component,
-                std::string(what) + ": expected an integer, got '" + std::string(s) + "'");
+    throw Error(component, std::string(what) + ": expected an integer, got '" + std::string(s) + "'");
   return v;
 }
 

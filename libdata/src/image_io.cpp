@@ -5,7 +5,6 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-
 #include <vector>
 
 #include "cvml/common/error.hpp"
@@ -27,11 +26,15 @@ bool isJpeg(const std::string& bytes) {
          static_cast<unsigned char>(bytes[1]) == 0xD8 && static_cast<unsigned char>(bytes[2]) == 0xFF;
 }
 
-bool isPng(const std::string& bytes) { return bytes.size() >= 24 && bytes.compare(0, 8, "\x89PNG\r\n\x1a\n") == 0; }
+bool isPng(const std::string& bytes) {
+  return bytes.size() >= 24 && bytes.compare(0, 8, "\x89PNG\r\n\x1a\n") == 0;
+}
 
 std::uint32_t be32(const std::string& b, std::size_t at) {
-  return (std::uint32_t(static_cast<unsigned char>(b[at])) << 24) | (std::uint32_t(static_cast<unsigned char>(b[at + 1])) << 16) |
-         (std::uint32_t(static_cast<unsigned char>(b[at + 2])) << 8) | std::uint32_t(static_cast<unsigned char>(b[at + 3]));
+  return (std::uint32_t(static_cast<unsigned char>(b[at])) << 24) |
+         (std::uint32_t(static_cast<unsigned char>(b[at + 1])) << 16) |
+         (std::uint32_t(static_cast<unsigned char>(b[at + 2])) << 8) |
+         std::uint32_t(static_cast<unsigned char>(b[at + 3]));
 }
 
 [[noreturn]] void fail(const std::string& component, const std::filesystem::path& path, const std::string& why) {
@@ -75,8 +78,8 @@ void decodeJpeg(const std::string& bytes, const std::filesystem::path& path, std
     dst = scratch.data();
   }
   if (tjDecompress2(tj.h, buf, size, dst, sw, sw * 3, sh, TJPF_RGB, TJFLAG_STOPONWARNING) != 0)
-    fail(component, path, std::string(tjGetErrorCode(tj.h) == TJERR_WARNING ? "corrupt JPEG data: " : "JPEG: ") +
-                              tjGetErrorStr2(tj.h));
+    fail(component, path,
+         std::string(tjGetErrorCode(tj.h) == TJERR_WARNING ? "corrupt JPEG data: " : "JPEG: ") + tjGetErrorStr2(tj.h));
   if (!direct) {
     cv::Mat out(height, width, CV_8UC3, rgb);
     cv::resize(cv::Mat(sh, sw, CV_8UC3, dst), out, out.size(), 0, 0, cv::INTER_AREA);

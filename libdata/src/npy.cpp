@@ -38,8 +38,7 @@ std::string_view valueOf(std::string_view header, std::string_view key) {
 std::vector<double> readNpy1D(const std::filesystem::path& path) {
   const std::string bytes = readFile(path, "npy");
   const auto* u = reinterpret_cast<const unsigned char*>(bytes.data());
-  if (bytes.size() < 10 || std::memcmp(bytes.data(), kMagic, 6) != 0)
-    fail(path, "not a NumPy .npy file (bad magic)");
+  if (bytes.size() < 10 || std::memcmp(bytes.data(), kMagic, 6) != 0) fail(path, "not a NumPy .npy file (bad magic)");
   const int major = u[6];
   std::size_t header_len = 0, header_start = 0;
   if (major == 1) {
@@ -59,8 +58,7 @@ std::vector<double> readNpy1D(const std::filesystem::path& path) {
   if (descr_v.size() < 2 || descr_v[0] != '\'') fail(path, "header has no 'descr'");
   const std::string descr(descr_v.substr(1, descr_v.find('\'', 1) - 1));
   const std::string_view order_v = valueOf(header, "fortran_order");
-  if (!startsWith(order_v, "True") && !startsWith(order_v, "False"))
-    fail(path, "header has no 'fortran_order'");
+  if (!startsWith(order_v, "True") && !startsWith(order_v, "False")) fail(path, "header has no 'fortran_order'");
   const std::string_view shape_v = valueOf(header, "shape");
   if (shape_v.empty() || shape_v[0] != '(' || shape_v.find(')') == std::string_view::npos)
     fail(path, "header has no 'shape'");
@@ -72,22 +70,22 @@ std::vector<double> readNpy1D(const std::filesystem::path& path) {
   else if (descr == "<f4")
     item = 4;
   else
-    fail(path, "dtype '" + descr + "' is not supported (need little-endian float64 '<f8' or "
-                                   "float32 '<f4')");
+    fail(path, "dtype '" + descr +
+                   "' is not supported (need little-endian float64 '<f8' or "
+                   "float32 '<f4')");
 
   std::vector<std::string_view> dims;
   for (auto d : split(shape_text, ','))
     if (!trim(d).empty()) dims.push_back(trim(d));
-  if (dims.size() != 1)
-    fail(path, "shape (" + shape_text + ") is not 1-D");
+  if (dims.size() != 1) fail(path, "shape (" + shape_text + ") is not 1-D");
   std::int64_t n = 0;
   if (!tryParseInt(dims[0], n) || n < 0) fail(path, "bad shape (" + shape_text + ")");
 
   const std::size_t payload = header_start + header_len;
   const std::size_t expected = static_cast<std::size_t>(n) * item;
   if (bytes.size() - payload != expected)
-    fail(path, "payload is " + std::to_string(bytes.size() - payload) + " bytes, expected " +
-                   std::to_string(expected) + " for " + std::to_string(n) + " values");
+    fail(path, "payload is " + std::to_string(bytes.size() - payload) + " bytes, expected " + std::to_string(expected) +
+                   " for " + std::to_string(n) + " values");
   std::vector<double> out(static_cast<std::size_t>(n));
   const char* p = bytes.data() + payload;
   // The project only targets little-endian hosts (x86-64, aarch64), checked at compile time.
@@ -105,8 +103,7 @@ std::vector<double> readNpy1D(const std::filesystem::path& path) {
 }
 
 std::vector<char> encodeNpy1D(const std::vector<double>& values) {
-  std::string header = "{'descr': '<f8', 'fortran_order': False, 'shape': (" +
-                       std::to_string(values.size()) + ",), }";
+  std::string header = "{'descr': '<f8', 'fortran_order': False, 'shape': (" + std::to_string(values.size()) + ",), }";
   // magic(6) + version(2) + len(2) + header + '\n' padded to a multiple of 64.
   const std::size_t unpadded = 10 + header.size() + 1;
   header.append((64 - unpadded % 64) % 64, ' ');
@@ -121,8 +118,7 @@ std::vector<char> encodeNpy1D(const std::vector<double>& values) {
   return std::vector<char>(out.begin(), out.end());
 }
 
-void writeNpy1D(const std::filesystem::path& path, const std::vector<double>& values,
-                bool overwrite) {
+void writeNpy1D(const std::filesystem::path& path, const std::vector<double>& values, bool overwrite) {
   const std::vector<char> bytes = encodeNpy1D(values);
   writeFileAtomic(path, std::string_view(bytes.data(), bytes.size()), overwrite, "npy");
 }

@@ -35,9 +35,12 @@ YawConvention parseYawConvention(const std::string& name) {
 double compassDegrees(double value, YawConvention convention, bool radians) {
   const double deg = radians ? value * 180.0 / kPi : value;
   switch (convention) {
-    case YawConvention::kRobotCar: return wrap360(deg - 90.0);  // west (270) at 0, clockwise
-    case YawConvention::kCompass: return wrap360(deg);
-    case YawConvention::kEnu: return wrap360(90.0 - deg);
+    case YawConvention::kRobotCar:
+      return wrap360(deg - 90.0);  // west (270) at 0, clockwise
+    case YawConvention::kCompass:
+      return wrap360(deg);
+    case YawConvention::kEnu:
+      return wrap360(90.0 - deg);
   }
   return deg;
 }
@@ -146,7 +149,8 @@ void XMLCALL gpxStart(void* user, const XML_Char* name, const XML_Char** attrs) 
       if (key != "lat" && key != "lon") continue;
       double v = 0;
       if (!tryParseDouble(trim(a[1]), v) || !std::isfinite(v))
-        return st.fail("track point " + std::to_string(p.index) + ": " + std::string(key) + "=\"" + a[1] + "\" is not a number");
+        return st.fail("track point " + std::to_string(p.index) + ": " + std::string(key) + "=\"" + a[1] +
+                       "\" is not a number");
       (key == "lat" ? p.lat : p.lon) = v;
       (key == "lat" ? has_lat : has_lon) = true;
     }
@@ -172,7 +176,8 @@ std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step
   const std::string text = readFile(gpx, "poses");
   GpxParse st;
   st.path = &gpx;
-  std::unique_ptr<std::remove_pointer_t<XML_Parser>, void (*)(XML_Parser)> parser(XML_ParserCreate(nullptr), XML_ParserFree);
+  std::unique_ptr<std::remove_pointer_t<XML_Parser>, void (*)(XML_Parser)> parser(XML_ParserCreate(nullptr),
+                                                                                  XML_ParserFree);
   if (!parser) throw Error("poses", gpx.string() + ": cannot start the XML parser (out of memory)");
   st.parser = parser.get();
   XML_SetUserData(st.parser, &st);
@@ -196,7 +201,8 @@ std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step
     while (last < st.points.size() && st.points[last].segment == st.points[first].segment) ++last;
     std::vector<GpxPoint> kept = {st.points[first]};
     for (std::size_t i = first + 1; i < last; ++i) {
-      if (geo::geodesicInverse({kept.back().lat, kept.back().lon}, {st.points[i].lat, st.points[i].lon}).distance_m >= min_step_m)
+      if (geo::geodesicInverse({kept.back().lat, kept.back().lon}, {st.points[i].lat, st.points[i].lon}).distance_m >=
+          min_step_m)
         kept.push_back(st.points[i]);
     }
     first = last;
@@ -249,8 +255,8 @@ std::vector<Pose> readRobotCarSplitPoses(const std::filesystem::path& root, cons
     const std::filesystem::path list = root / ("test" + std::to_string(k) + "_j.txt");
     if (!std::filesystem::is_regular_file(list)) throw Error("poses", list.string() + ": list file not found");
     if (yaw.size() != total)
-      throw Error("poses", yaw_path.string() + ": " + std::to_string(yaw.size()) +
-                               " yaw values for the " + std::to_string(total) + " lines of test1_j.txt, test2_j.txt, ...");
+      throw Error("poses", yaw_path.string() + ": " + std::to_string(yaw.size()) + " yaw values for the " +
+                               std::to_string(total) + " lines of test1_j.txt, test2_j.txt, ...");
     std::vector<Pose> out;
     for (std::size_t i = 0; i < mine.size(); ++i) {
       const double y = yaw[offset + i];

@@ -10,12 +10,14 @@
 namespace cvml::data {
 
 namespace {
-std::string firstComponent(std::string_view path) { return std::string(path.substr(0, path.find('/'))); }
+std::string firstComponent(std::string_view path) {
+  return std::string(path.substr(0, path.find('/')));
+}
 
 void checkPath(std::string_view p, const std::filesystem::path& file, std::size_t line) {
   if (!isSafeRelativePath(p))
-    throw Error("robotcar", where(file, line) + ": path '" + std::string(p) +
-                                "' must be relative and must not contain '..'");
+    throw Error("robotcar",
+                where(file, line) + ": path '" + std::string(p) + "' must be relative and must not contain '..'");
 }
 }  // namespace
 
@@ -28,8 +30,10 @@ std::vector<RobotCarEntry> readRobotCarList(const std::filesystem::path& path) {
     if (trim(lines[i]).empty()) continue;
     const auto f = splitWhitespace(lines[i]);
     if (f.size() != 4)
-      throw Error("robotcar", where(path, ln) + ": expected 4 fields (ground satellite easting "
-                                                "northing), got " + std::to_string(f.size()));
+      throw Error("robotcar", where(path, ln) +
+                                  ": expected 4 fields (ground satellite easting "
+                                  "northing), got " +
+                                  std::to_string(f.size()));
     checkPath(f[0], path, ln);
     checkPath(f[1], path, ln);
     RobotCarEntry e;
@@ -37,8 +41,9 @@ std::vector<RobotCarEntry> readRobotCarList(const std::filesystem::path& path) {
     e.satellite = std::string(f[1]);
     e.traversal = firstComponent(f[0]);
     if (firstComponent(f[1]) != e.traversal)
-      throw Error("robotcar", where(path, ln) + ": ground and satellite paths name different "
-                                                "traversals");
+      throw Error("robotcar", where(path, ln) +
+                                  ": ground and satellite paths name different "
+                                  "traversals");
     e.easting_m = parseDouble(f[2], "robotcar", where(path, ln) + ": easting");
     e.northing_m = parseDouble(f[3], "robotcar", where(path, ln) + ": northing");
     e.line = ln;
@@ -56,8 +61,8 @@ std::vector<RobotCarLookup> readRobotCarLookup(const std::filesystem::path& path
     if (trim(lines[i]).empty()) continue;
     const auto f = splitWhitespace(lines[i]);
     if (f.size() != 2)
-      throw Error("robotcar", where(path, ln) + ": expected 2 fields (raw image, ground image), got " +
-                                  std::to_string(f.size()));
+      throw Error("robotcar",
+                  where(path, ln) + ": expected 2 fields (raw image, ground image), got " + std::to_string(f.size()));
     checkPath(f[0], path, ln);
     checkPath(f[1], path, ln);
     RobotCarLookup l;
@@ -100,7 +105,9 @@ std::string formatRobotCarListLine(const RobotCarEntry& e) {
   return e.ground + " " + e.satellite + " " + formatDouble(e.easting_m) + " " + formatDouble(e.northing_m) + "\n";
 }
 
-std::string formatRobotCarLookupLine(const RobotCarLookup& l) { return l.raw_image + " " + l.ground + "\n"; }
+std::string formatRobotCarLookupLine(const RobotCarLookup& l) {
+  return l.raw_image + " " + l.ground + "\n";
+}
 
 std::vector<TraversalPose> readTraversalCsv(const std::filesystem::path& path) {
   const CsvTable t = CsvTable::read(path, "robotcar");

@@ -1,13 +1,11 @@
 #include "cvml/data/sample_job.hpp"
 
+#include <cmath>
+#include <cstdio>
+#include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-
-#include <cmath>
-#include <cstdio>
-
-#include <nlohmann/json.hpp>
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
@@ -63,8 +61,9 @@ SampleReport runSampleJob(const SampleJob& job) {
       Task t;
       t.pose = i;
       t.g = g;
-      t.name = g.orientation >= 0 ? std::to_string(i) + "_" + (g.orientation < 10 ? "0" : "") + std::to_string(g.orientation) + ".png"
-                                  : std::to_string(i) + ".png";
+      t.name = g.orientation >= 0
+                   ? std::to_string(i) + "_" + (g.orientation < 10 ? "0" : "") + std::to_string(g.orientation) + ".png"
+                   : std::to_string(i) + ".png";
       tasks.push_back(std::move(t));
     }
   }
@@ -115,11 +114,12 @@ SampleReport runSampleJob(const SampleJob& job) {
     const auto& m = t.g.patch_from_map;
     char sum[24];
     std::snprintf(sum, sizeof sum, "%016llx", static_cast<unsigned long long>(t.checksum));
-    csv += csvField(p.ground) + "," + t.name + "," + formatDouble(t.g.cam_patch.x) + "," + formatDouble(t.g.cam_patch.y) + "," +
-           formatDouble(t.g.heading_deg) + "," + formatDouble(t.g.mpp) + "," + formatDouble(p.x) + "," + formatDouble(p.y) +
-           "," + formatDouble(t.g.cam_map.x) + "," + formatDouble(t.g.cam_map.y) + "," + formatDouble(m.a()) + "," +
-           formatDouble(m.b()) + "," + formatDouble(m.c()) + "," + formatDouble(m.d()) + "," + formatDouble(m.e()) + "," +
-           formatDouble(m.f()) + "," + std::to_string(job.sampler.seed) + "," + sum + "\n";
+    csv += csvField(p.ground) + "," + t.name + "," + formatDouble(t.g.cam_patch.x) + "," +
+           formatDouble(t.g.cam_patch.y) + "," + formatDouble(t.g.heading_deg) + "," + formatDouble(t.g.mpp) + "," +
+           formatDouble(p.x) + "," + formatDouble(p.y) + "," + formatDouble(t.g.cam_map.x) + "," +
+           formatDouble(t.g.cam_map.y) + "," + formatDouble(m.a()) + "," + formatDouble(m.b()) + "," +
+           formatDouble(m.c()) + "," + formatDouble(m.d()) + "," + formatDouble(m.e()) + "," + formatDouble(m.f()) +
+           "," + std::to_string(job.sampler.seed) + "," + sum + "\n";
   }
   writeFileAtomic(tmp / "manifest.csv", csv, false, "sample");
   nlohmann::json rep = {{"tool", "cvml-sample"},
@@ -135,7 +135,8 @@ SampleReport runSampleJob(const SampleJob& job) {
                         {"skipped", report.skipped},
                         {"padded", report.padded}};
   // Names from the user's files need not be UTF-8: invalid bytes become U+FFFD in this report.
-  writeFileAtomic(tmp / "report.json", rep.dump(2, ' ', false, nlohmann::json::error_handler_t::replace) + "\n", false, "sample");
+  writeFileAtomic(tmp / "report.json", rep.dump(2, ' ', false, nlohmann::json::error_handler_t::replace) + "\n", false,
+                  "sample");
   out_dir.commit();
   return report;
 }
@@ -173,8 +174,8 @@ std::size_t runVigorSampleJob(const VigorSampleJob& job) {
       for (int k = 0; k < 4; ++k) {
         const auto& p = l.pairs[k];
         const geo::Vec2 cam = panoPixelInSatellite(p);
-        csv += csvField(l.panorama) + "," + csvField(p.satellite) + "," + (k == 0 ? "positive" : "semi_positive") + "," +
-               formatDouble(cam.x * s) + "," + formatDouble(cam.y * s) + "," + formatDouble(mpp / s) + "\n";
+        csv += csvField(l.panorama) + "," + csvField(p.satellite) + "," + (k == 0 ? "positive" : "semi_positive") +
+               "," + formatDouble(cam.x * s) + "," + formatDouble(cam.y * s) + "," + formatDouble(mpp / s) + "\n";
         sats.push_back(p.satellite);
         ++rows;
       }
@@ -237,8 +238,8 @@ void runSample(const SampleRequest& r) {
     job.threads = r.threads;
     job.label = "sample " + name;
     const SampleReport rep = runSampleJob(job);
-    log::info("sample: {}: {} patches from {} poses ({} skipped, {} padded)", name, rep.patches, rep.poses,
-              rep.skipped, rep.padded);
+    log::info("sample: {}: {} patches from {} poses ({} skipped, {} padded)", name, rep.patches, rep.poses, rep.skipped,
+              rep.padded);
   };
   if (r.source == PoseSource::kRobotCarSplit) {
     for (const std::string& s : r.splits) run(readRobotCarSplitPoses(r.root, s), geo::Crs::fromEpsg(kRobotCarEpsg), s);

@@ -3,15 +3,13 @@
 #include <emmintrin.h>
 #include <xxhash.h>
 
-#include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-
 #include <cmath>
 #include <cstdio>
 #include <cstring>
-
 #include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
@@ -19,9 +17,9 @@
 #include "cvml/common/log.hpp"
 #include "cvml/common/parallel.hpp"
 #include "cvml/common/prng.hpp"
-#include "cvml/geo/geodesic.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
+#include "cvml/geo/geodesic.hpp"
 
 namespace fs = std::filesystem;
 
@@ -103,8 +101,8 @@ std::vector<PatchGeometry> PatchSampler::geometries(const MapPose& mp, std::size
       Pcg32 rng = Pcg32::forKey(options_.seed, index);
       const double angle = rng.uniform(0, 2 * kPi);
       const double u = rng.uniform01();
-      const double radius = options_.max_offset_px *
-                            (options_.offset_distribution == OffsetDistribution::kDisc ? std::sqrt(u) : u);
+      const double radius =
+          options_.max_offset_px * (options_.offset_distribution == OffsetDistribution::kDisc ? std::sqrt(u) : u);
       // Offset of the camera from the patch centre in the (rotated) patch frame, source pixels;
       // the centre in the map is the camera minus that offset turned into the map frame.
       const double ox = radius * std::cos(angle), oy = radius * std::sin(angle);
@@ -176,7 +174,8 @@ void PatchSampler::prefilterWhole(const std::uint8_t* whole, std::uint8_t* dst, 
     const int r0 = static_cast<int>(band) * band_rows, r1 = std::min(H, r0 + band_rows);
     const int p0 = std::max(0, r0 - pad), p1 = std::min(H, r1 + pad);
     cv::Mat out;
-    cv::GaussianBlur(full.rowRange(p0, p1), out, cv::Size(0, 0), sigma, sigma, cv::BORDER_REPLICATE | cv::BORDER_ISOLATED);
+    cv::GaussianBlur(full.rowRange(p0, p1), out, cv::Size(0, 0), sigma, sigma,
+                     cv::BORDER_REPLICATE | cv::BORDER_ISOLATED);
     out.rowRange(r0 - p0, r1 - p0).copyTo(result.rowRange(r0, r1));
   });
 }
@@ -187,7 +186,8 @@ std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const 
   const geo::Affine2 map_from_patch = g.patch_from_map.inverse();
   // Footprint of the patch in the map, + 2 px for the bilinear taps and the prefilter.
   double x0 = 1e300, y0 = 1e300, x1 = -1e300, y1 = -1e300;
-  for (geo::Vec2 c : {geo::Vec2{0, 0}, geo::Vec2{double(S), 0}, geo::Vec2{0, double(S)}, geo::Vec2{double(S), double(S)}}) {
+  for (geo::Vec2 c :
+       {geo::Vec2{0, 0}, geo::Vec2{double(S), 0}, geo::Vec2{0, double(S)}, geo::Vec2{double(S), double(S)}}) {
     const geo::Vec2 m = map_from_patch.apply(c);
     x0 = std::min(x0, m.x);
     y0 = std::min(y0, m.y);
@@ -208,11 +208,13 @@ std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const 
   if (whole && prefilter) {
     ensurePrefiltered(whole, 1);
     src = prefiltered_->rgbx;
-    if (map_.wholeMask()) src_mask = cv::Mat(map_.height(), map_.width(), CV_8UC1, const_cast<std::uint8_t*>(map_.wholeMask()));
+    if (map_.wholeMask())
+      src_mask = cv::Mat(map_.height(), map_.width(), CV_8UC1, const_cast<std::uint8_t*>(map_.wholeMask()));
     wx0 = wy0 = 0;
   } else if (whole) {
     src = cv::Mat(map_.height(), map_.width(), CV_8UC4, const_cast<std::uint8_t*>(whole));
-    if (map_.wholeMask()) src_mask = cv::Mat(map_.height(), map_.width(), CV_8UC1, const_cast<std::uint8_t*>(map_.wholeMask()));
+    if (map_.wholeMask())
+      src_mask = cv::Mat(map_.height(), map_.width(), CV_8UC1, const_cast<std::uint8_t*>(map_.wholeMask()));
     wx0 = wy0 = 0;
   } else {
     win.resize(static_cast<std::size_t>(ww) * wh * 3);
@@ -240,7 +242,8 @@ std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const 
   const std::uint8_t* mbase = src_mask.empty() ? nullptr : src_mask.data;
   const std::size_t mstride = src_mask.empty() ? 0 : src_mask.step;
   constexpr double kOne = 4294967296.0;  // 2^32
-  const auto du = static_cast<std::int64_t>(std::llround(a * kOne)), dv = static_cast<std::int64_t>(std::llround(d * kOne));
+  const auto du = static_cast<std::int64_t>(std::llround(a * kOne)),
+             dv = static_cast<std::int64_t>(std::llround(d * kOne));
   std::size_t invalid = 0;
   // Every tap inside the source: the footprint (+ margin) lies inside it.
   const bool all_inside = x0 - wx0 >= 1 && y0 - wy0 >= 1 && x1 - wx0 + 1 < sw && y1 - wy0 + 1 < sh;
@@ -281,9 +284,11 @@ std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const 
           std::memcpy(&t11, p1 + 4, 4);
           const __m128i zero = _mm_setzero_si128();
           const __m128i top = _mm_unpacklo_epi8(
-              _mm_unpacklo_epi8(_mm_cvtsi32_si128(static_cast<int>(t00)), _mm_cvtsi32_si128(static_cast<int>(t01))), zero);
+              _mm_unpacklo_epi8(_mm_cvtsi32_si128(static_cast<int>(t00)), _mm_cvtsi32_si128(static_cast<int>(t01))),
+              zero);
           const __m128i bot = _mm_unpacklo_epi8(
-              _mm_unpacklo_epi8(_mm_cvtsi32_si128(static_cast<int>(t10)), _mm_cvtsi32_si128(static_cast<int>(t11))), zero);
+              _mm_unpacklo_epi8(_mm_cvtsi32_si128(static_cast<int>(t10)), _mm_cvtsi32_si128(static_cast<int>(t11))),
+              zero);
           const int w00 = (128 - fu) * (128 - fv), w01 = fu * (128 - fv), w10 = (128 - fu) * fv, w11 = fu * fv;
           const __m128i wt = _mm_set1_epi32((w01 << 16) | w00), wb = _mm_set1_epi32((w11 << 16) | w10);
           __m128i acc = _mm_add_epi32(_mm_madd_epi16(top, wt), _mm_madd_epi16(bot, wb));
@@ -299,6 +304,8 @@ std::size_t PatchSampler::warp(const PatchGeometry& g, std::uint8_t* rgb) const 
   return invalid;
 }
 
-std::uint64_t patchChecksum(const std::uint8_t* rgb, std::size_t bytes) { return XXH3_64bits(rgb, bytes); }
+std::uint64_t patchChecksum(const std::uint8_t* rgb, std::size_t bytes) {
+  return XXH3_64bits(rgb, bytes);
+}
 
 }  // namespace cvml::data

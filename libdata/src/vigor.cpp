@@ -11,10 +11,8 @@ namespace cvml::data {
 
 const std::array<VigorCity, 4>& vigorCities() {
   // Corrected resolutions per city (SliceMatch's corrected labels; ../shared/data/README.md).
-  static const std::array<VigorCity, 4> kCities = {{{"NewYork", 0.113248},
-                                                    {"Seattle", 0.100817},
-                                                    {"SanFrancisco", 0.118141},
-                                                    {"Chicago", 0.111262}}};
+  static const std::array<VigorCity, 4> kCities = {
+      {{"NewYork", 0.113248}, {"Seattle", 0.100817}, {"SanFrancisco", 0.118141}, {"Chicago", 0.111262}}};
   return kCities;
 }
 
@@ -30,8 +28,7 @@ std::optional<VigorPanoName> parseVigorPanoName(std::string_view name) {
   if (f.size() != 4 || f[0].empty() || f[3] != ".jpg") return std::nullopt;
   VigorPanoName out;
   out.panoid = std::string(f[0]);
-  if (!tryParseDouble(f[1], out.position.lat_deg) || !tryParseDouble(f[2], out.position.lon_deg))
-    return std::nullopt;
+  if (!tryParseDouble(f[1], out.position.lat_deg) || !tryParseDouble(f[2], out.position.lon_deg)) return std::nullopt;
   return out;
 }
 
@@ -41,17 +38,15 @@ std::optional<geo::LatLon> parseVigorSatelliteName(std::string_view name) {
   const auto body = name.substr(kPrefix.size(), name.size() - kPrefix.size() - kSuffix.size());
   const auto f = split(body, '_');
   geo::LatLon p;
-  if (f.size() != 2 || !tryParseDouble(f[0], p.lat_deg) || !tryParseDouble(f[1], p.lon_deg))
-    return std::nullopt;
+  if (f.size() != 2 || !tryParseDouble(f[0], p.lat_deg) || !tryParseDouble(f[1], p.lon_deg)) return std::nullopt;
   return p;
 }
 
 namespace {
 void checkName(std::string_view name, const std::filesystem::path& path, std::size_t ln) {
-  if (name.find('/') != std::string_view::npos || name.find('\\') != std::string_view::npos ||
-      name == "." || name == "..")
-    throw Error("vigor", where(path, ln) + ": '" + std::string(name) +
-                             "' must be a plain file name (no path)");
+  if (name.find('/') != std::string_view::npos || name.find('\\') != std::string_view::npos || name == "." ||
+      name == "..")
+    throw Error("vigor", where(path, ln) + ": '" + std::string(name) + "' must be a plain file name (no path)");
 }
 }  // namespace
 
@@ -73,10 +68,10 @@ std::vector<VigorLine> readVigorSplitFile(const std::filesystem::path& path) {
       const auto sat = f[1 + 3 * k];
       checkName(sat, path, ln);
       v.pairs[k].satellite = std::string(sat);
-      v.pairs[k].r = parseDouble(f[2 + 3 * k], "vigor",
-                                 where(path, ln) + ": field " + std::to_string(3 + 3 * k) + " (r)");
-      v.pairs[k].c = parseDouble(f[3 + 3 * k], "vigor",
-                                 where(path, ln) + ": field " + std::to_string(4 + 3 * k) + " (c)");
+      v.pairs[k].r =
+          parseDouble(f[2 + 3 * k], "vigor", where(path, ln) + ": field " + std::to_string(3 + 3 * k) + " (r)");
+      v.pairs[k].c =
+          parseDouble(f[3 + 3 * k], "vigor", where(path, ln) + ": field " + std::to_string(4 + 3 * k) + " (c)");
     }
     v.text = std::string(trim(lines[i]));
     v.line = ln;
@@ -162,8 +157,7 @@ std::vector<VigorSample> readVigorSamplesCsv(const std::filesystem::path& path) 
   return out;
 }
 
-VigorPair offsetFromNames(const geo::LatLon& pano, const geo::LatLon& satellite_centre,
-                          double metres_per_pixel) {
+VigorPair offsetFromNames(const geo::LatLon& pano, const geo::LatLon& satellite_centre, double metres_per_pixel) {
   const geo::Vec2 p = geo::mercatorFromWgs84(pano);
   const geo::Vec2 s = geo::mercatorFromWgs84(satellite_centre);
   const double k = std::cos(satellite_centre.lat_deg * geo::kDegToRad) / metres_per_pixel;

@@ -16,7 +16,9 @@ Affine2 Affine2::fromGdal(const std::array<double, 6>& gt) {
   return {gt[1], gt[2], gt[0], gt[4], gt[5], gt[3]};
 }
 
-std::array<double, 6> Affine2::toGdal() const { return {m_[2], m_[0], m_[1], m_[5], m_[3], m_[4]}; }
+std::array<double, 6> Affine2::toGdal() const {
+  return {m_[2], m_[0], m_[1], m_[5], m_[3], m_[4]};
+}
 
 Affine2 Affine2::operator*(const Affine2& r) const {
   const auto& l = m_;
@@ -35,8 +37,7 @@ Affine2 Affine2::inverse() const {
 
 std::string Affine2::toString() const {
   char buf[256];
-  std::snprintf(buf, sizeof buf, "[%.17g %.17g %.17g; %.17g %.17g %.17g]", m_[0], m_[1], m_[2],
-                m_[3], m_[4], m_[5]);
+  std::snprintf(buf, sizeof buf, "[%.17g %.17g %.17g; %.17g %.17g %.17g]", m_[0], m_[1], m_[2], m_[3], m_[4], m_[5]);
   return buf;
 }
 

@@ -10,12 +10,10 @@ namespace cvml::geo {
 
 AffineFit fitAffine(const std::vector<ControlPoint>& points) {
   const std::size_t n = points.size();
-  if (n < 3)
-    throw Error("geo", "affine fit needs at least 3 control points, got " + std::to_string(n));
+  if (n < 3) throw Error("geo", "affine fit needs at least 3 control points, got " + std::to_string(n));
   for (std::size_t i = 0; i < n; ++i) {
     const auto& p = points[i];
-    if (!std::isfinite(p.from.x) || !std::isfinite(p.from.y) || !std::isfinite(p.to.x) ||
-        !std::isfinite(p.to.y))
+    if (!std::isfinite(p.from.x) || !std::isfinite(p.from.y) || !std::isfinite(p.to.x) || !std::isfinite(p.to.y))
       throw Error("geo", "control point " + std::to_string(i) + " is not finite");
   }
   // Centre both frames: the normal equations then decouple the translation and stay well
@@ -33,8 +31,7 @@ AffineFit fitAffine(const std::vector<ControlPoint>& points) {
     for (std::size_t j = i + 1; j < n; ++j)
       if (std::hypot(points[i].from.x - points[j].from.x, points[i].from.y - points[j].from.y) <=
           1e-12 * std::max(extent, 1.0))
-        throw Error("geo", "control points " + std::to_string(i) + " and " + std::to_string(j) +
-                               " are duplicates");
+        throw Error("geo", "control points " + std::to_string(i) + " and " + std::to_string(j) + " are duplicates");
   double sxx = 0, sxy = 0, syy = 0, sxu = 0, syu = 0, sxv = 0, syv = 0;
   for (const auto& p : points) {
     const double x = p.from.x - mf.x, y = p.from.y - mf.y;

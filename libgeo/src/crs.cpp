@@ -24,8 +24,7 @@ Crs Crs::fromUserInput(std::string_view text) {
   clearGdalError();
   const std::string s(trim(text));
   if (s.empty() || srs->SetFromUserInput(s.c_str()) != OGRERR_NONE)
-    throw Error("geo", "CRS '" + s + "' is not recognised" +
-                           (lastGdalError().empty() ? "" : ": " + lastGdalError()));
+    throw Error("geo", "CRS '" + s + "' is not recognised" + (lastGdalError().empty() ? "" : ": " + lastGdalError()));
   srs->SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
   return Crs(srs);
 }
@@ -41,8 +40,7 @@ Crs Crs::fromEpsg(int code) {
 Crs Crs::fromWkt(std::string_view wkt) {
   auto srs = makeSrs();
   const std::string s(wkt);
-  if (srs->importFromWkt(s.c_str()) != OGRERR_NONE)
-    throw Error("geo", "WKT is not a valid CRS");
+  if (srs->importFromWkt(s.c_str()) != OGRERR_NONE) throw Error("geo", "WKT is not a valid CRS");
   srs->SetAxisMappingStrategy(OAMS_TRADITIONAL_GIS_ORDER);
   return Crs(srs);
 }
@@ -74,16 +72,21 @@ std::optional<int> Crs::epsg() const {
   return std::nullopt;
 }
 
-bool Crs::isGeographic() const { return srs_->IsGeographic(); }
-bool Crs::isProjected() const { return srs_->IsProjected(); }
+bool Crs::isGeographic() const {
+  return srs_->IsGeographic();
+}
+bool Crs::isProjected() const {
+  return srs_->IsProjected();
+}
 
 bool Crs::isSame(const Crs& other) const {
-  const char* options[] = {"IGNORE_DATA_AXIS_TO_SRS_AXIS_MAPPING=YES", "CRITERION=EQUIVALENT",
-                           nullptr};
+  const char* options[] = {"IGNORE_DATA_AXIS_TO_SRS_AXIS_MAPPING=YES", "CRITERION=EQUIVALENT", nullptr};
   return srs_->IsSame(other.srs_.get(), options);
 }
 
-double Crs::linearUnitMetres() const { return srs_->GetLinearUnits(nullptr); }
+double Crs::linearUnitMetres() const {
+  return srs_->GetLinearUnits(nullptr);
+}
 
 CrsTransform::CrsTransform(const Crs& source, const Crs& target) {
   initGdal();
@@ -100,8 +103,8 @@ Vec2 CrsTransform::apply(Vec2 p) const {
   double x = p.x, y = p.y;
   int ok = 0;
   if (!ct_->Transform(1, &x, &y, nullptr, &ok) || !ok || !std::isfinite(x) || !std::isfinite(y))
-    throw Error("geo", "cannot transform point (" + formatDouble(p.x) + ", " + formatDouble(p.y) +
-                           ")" + (lastGdalError().empty() ? "" : ": " + lastGdalError()));
+    throw Error("geo", "cannot transform point (" + formatDouble(p.x) + ", " + formatDouble(p.y) + ")" +
+                           (lastGdalError().empty() ? "" : ": " + lastGdalError()));
   return {x, y};
 }
 
@@ -116,8 +119,8 @@ void CrsTransform::apply(std::vector<Vec2>& points) const {
   ct_->Transform(points.size(), xs.data(), ys.data(), nullptr, ok.data());
   for (std::size_t i = 0; i < points.size(); ++i) {
     if (!ok[i] || !std::isfinite(xs[i]) || !std::isfinite(ys[i]))
-      throw Error("geo", "cannot transform point " + std::to_string(i) + " (" +
-                             formatDouble(points[i].x) + ", " + formatDouble(points[i].y) + ")");
+      throw Error("geo", "cannot transform point " + std::to_string(i) + " (" + formatDouble(points[i].x) + ", " +
+                             formatDouble(points[i].y) + ")");
     points[i] = {xs[i], ys[i]};
   }
 }

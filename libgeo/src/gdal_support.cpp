@@ -16,10 +16,16 @@ void CPL_STDCALL routeGdalError(CPLErr level, CPLErrorNum code, const char* mess
     const char* text = message ? message : "";
     switch (level) {
       case CE_None:
-      case CE_Debug: log::debug("gdal: {}", text); break;
-      case CE_Warning: log::warn("gdal: {}", text); break;
+      case CE_Debug:
+        log::debug("gdal: {}", text);
+        break;
+      case CE_Warning:
+        log::warn("gdal: {}", text);
+        break;
       case CE_Failure:
-      case CE_Fatal: log::debug("gdal: error {}: {}", static_cast<int>(code), text); break;
+      case CE_Fatal:
+        log::debug("gdal: error {}: {}", static_cast<int>(code), text);
+        break;
     }
   } catch (...) {
     // Logging must never throw through GDAL's C stack.
@@ -40,7 +46,9 @@ std::string lastGdalError() {
   return msg ? msg : "";
 }
 
-void clearGdalError() { CPLErrorReset(); }
+void clearGdalError() {
+  CPLErrorReset();
+}
 
 void throwGdalError(std::string_view component, std::string_view context) {
   std::string msg = lastGdalError();

@@ -25,8 +25,14 @@ class DeflateTiles {
  public:
   DeflateTiles(const std::string& path, int width, int height, int bands, bool mask, int threads, int level,
                const std::string& component)
-      : path_(path), component_(component), W_(width), H_(height), spp_(bands), mask_(mask),
-        threads_(std::max(1, threads)), level_(level) {
+      : path_(path),
+        component_(component),
+        W_(width),
+        H_(height),
+        spp_(bands),
+        mask_(mask),
+        threads_(std::max(1, threads)),
+        level_(level) {
     if (level < 1 || level > 12) throw Error(component, "DEFLATE level must be in 1..12");
     clearGdalError();
     tif_ = TIFFOpen(path.c_str(), "r+");
@@ -126,7 +132,8 @@ class DeflateTiles {
             for (int x = 0; x < w; ++x)
               if (m[x]) t[x >> 3] |= static_cast<std::uint8_t>(0x80u >> (x & 7));
           } else {
-            std::copy_n(rows_.data() + (static_cast<std::size_t>(y) * W_ + x0) * spp_, static_cast<std::size_t>(w) * spp_, t);
+            std::copy_n(rows_.data() + (static_cast<std::size_t>(y) * W_ + x0) * spp_,
+                        static_cast<std::size_t>(w) * spp_, t);
             if (predictor_ == 2)
               for (std::size_t i = tile_row - 1; i >= static_cast<std::size_t>(spp_); --i) t[i] -= t[i - spp_];
           }
@@ -147,7 +154,8 @@ class DeflateTiles {
     }
     clearGdalError();
     for (int tx = 0; tx < tiles_x_; ++tx) {
-      const std::uint32_t idx = TIFFComputeTile(tif_, static_cast<std::uint32_t>(tx * block_), static_cast<std::uint32_t>(by * block_), 0, 0);
+      const std::uint32_t idx =
+          TIFFComputeTile(tif_, static_cast<std::uint32_t>(tx * block_), static_cast<std::uint32_t>(by * block_), 0, 0);
       if (TIFFWriteRawTile(tif_, idx, out[tx].data(), static_cast<tmsize_t>(out[tx].size())) < 0)
         throwGdalError(component_, "output " + path_ + ": write failed");
     }
@@ -172,8 +180,7 @@ struct GeoTiffWriter::Impl {
   GDALDataset* ds = nullptr;
   std::unique_ptr<DeflateTiles> own;  // GeoTiffOptions::own_deflate
   bool own_finished = false;
-  Impl(const std::filesystem::path& p, bool overwrite, const std::string& c)
-      : component(c), out(p, overwrite, c) {}
+  Impl(const std::filesystem::path& p, bool overwrite, const std::string& c) : component(c), out(p, overwrite, c) {}
   ~Impl() {
     own.reset();
     if (ds) GDALClose(ds);
@@ -199,8 +206,8 @@ void writeFloatGeoTiff(const std::filesystem::path& path, int width, int height,
   ds->SetSpatialRef(&crs.ogr());
   GDALRasterBand* band = ds->GetRasterBand(1);
   band->SetDescription(description.c_str());
-  const CPLErr err = band->RasterIO(GF_Write, 0, 0, width, height, const_cast<float*>(values), width, height,
-                                    GDT_Float32, 0, 0);
+  const CPLErr err =
+      band->RasterIO(GF_Write, 0, 0, width, height, const_cast<float*>(values), width, height, GDT_Float32, 0, 0);
   GDALClose(ds);
   if (err != CE_None || CPLGetLastErrorType() == CE_Failure)
     throwGdalError(component, "output " + path.string() + ": write failed");
@@ -227,10 +234,11 @@ bool RasterFormat::anyNodata() const {
 }
 
 int dataTypeFromName(const std::string& name, const std::string& component) {
-  for (const GDALDataType t : {GDT_Byte, GDT_UInt16, GDT_Int16, GDT_UInt32, GDT_Int32, GDT_UInt64, GDT_Int64, GDT_Float32,
-                               GDT_Float64})
+  for (const GDALDataType t :
+       {GDT_Byte, GDT_UInt16, GDT_Int16, GDT_UInt32, GDT_Int32, GDT_UInt64, GDT_Int64, GDT_Float32, GDT_Float64})
     if (EQUAL(name.c_str(), GDALGetDataTypeName(t))) return static_cast<int>(t);
-  throw Error(component, "data type '" + name + "' is not one of Byte, UInt16, Int16, UInt32, Int32, UInt64, Int64, Float32, Float64");
+  throw Error(component, "data type '" + name +
+                             "' is not one of Byte, UInt16, Int16, UInt32, Int32, UInt64, Int64, Float32, Float64");
 }
 
 namespace {
@@ -256,17 +264,18 @@ RasterFormat byteFormat(int bands, bool alpha) {
 }  // namespace
 
 GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int height, int bands,
-                             const GeoTransform& world_from_pixel, const Crs& crs,
-                             const GeoTiffOptions& o, bool overwrite, const std::string& component)
-    : GeoTiffWriter(path, width, height,
-                    (bands == 1 || bands == 3 || bands == 4)
-                        ? byteFormat(bands, o.alpha)
-                        : throw Error(component, "output " + path.string() + ": bad band count " + std::to_string(bands)),
-                    world_from_pixel, crs, o, overwrite, component) {}
+                             const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& o,
+                             bool overwrite, const std::string& component)
+    : GeoTiffWriter(
+          path, width, height,
+          (bands == 1 || bands == 3 || bands == 4)
+              ? byteFormat(bands, o.alpha)
+              : throw Error(component, "output " + path.string() + ": bad band count " + std::to_string(bands)),
+          world_from_pixel, crs, o, overwrite, component) {}
 
 GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int height, const RasterFormat& format,
-                             const GeoTransform& world_from_pixel, const Crs& crs,
-                             const GeoTiffOptions& o, bool overwrite, const std::string& component)
+                             const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& o,
+                             bool overwrite, const std::string& component)
     : impl_(std::make_unique<Impl>(path, overwrite, component)),
       width_(width),
       height_(height),
@@ -281,10 +290,11 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
   // GeoTIFF keeps one nodata value (TIFFTAG_GDAL_NODATA) for all bands.
   for (const BandFormat& b : format.bands)
     if (!(BandFormat{b.nodata, 0, ""} == BandFormat{format.bands[0].nodata, 0, ""}))
-      throw Error(component, "output " + path.string() + ": bands with different nodata values (GeoTIFF stores one for all bands)");
+      throw Error(component, "output " + path.string() +
+                                 ": bands with different nodata values (GeoTIFF stores one for all bands)");
   const bool is_byte = type == GDT_Byte;
-  const bool rgb = is_byte && bands_ >= 3 && format.bands[0].colour == GCI_RedBand && format.bands[1].colour == GCI_GreenBand &&
-                   format.bands[2].colour == GCI_BlueBand;
+  const bool rgb = is_byte && bands_ >= 3 && format.bands[0].colour == GCI_RedBand &&
+                   format.bands[1].colour == GCI_GreenBand && format.bands[2].colour == GCI_BlueBand;
   GDALDriver* drv = GetGDALDriverManager()->GetDriverByName("GTiff");
   if (!drv) throw Error(component, "GDAL has no GTiff driver");
   CPLStringList co;
@@ -294,8 +304,10 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
   co.SetNameValue("COMPRESS", o.compress.c_str());
   if (o.compress != "JPEG" && o.compress != "WEBP" && o.compress != "NONE" && o.predictor > 1)
     co.SetNameValue("PREDICTOR", GDALDataTypeIsFloating(type) ? "3" : std::to_string(o.predictor).c_str());
-  if (rgb) co.SetNameValue("PHOTOMETRIC", o.compress == "JPEG" && bands_ == 3 ? "YCBCR" : "RGB");
-  else if (bands_ > 1) co.SetNameValue("PHOTOMETRIC", "MINISBLACK");
+  if (rgb)
+    co.SetNameValue("PHOTOMETRIC", o.compress == "JPEG" && bands_ == 3 ? "YCBCR" : "RGB");
+  else if (bands_ > 1)
+    co.SetNameValue("PHOTOMETRIC", "MINISBLACK");
   if (format.alpha_band == bands_ && bands_ > 1) co.SetNameValue("ALPHA", "YES");
   const double raw = static_cast<double>(width) * height * format.pixelBytes();
   co.SetNameValue("BIGTIFF", raw > 3.9e9 ? "YES" : "NO");
@@ -305,12 +317,13 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
                    (bands_ == 1 || bands_ == 3 || bands_ == 4) &&
                    std::all_of(o.creation_options.begin(), o.creation_options.end(),
                                [](const std::string& kv) { return kv.rfind("BIGTIFF=", 0) == 0; });
-  if (own) co.SetNameValue("SPARSE_OK", "TRUE");
-  else if (o.threads > 1) co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
+  if (own)
+    co.SetNameValue("SPARSE_OK", "TRUE");
+  else if (o.threads > 1)
+    co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
   for (const auto& kv : o.creation_options) {
     const auto eq = kv.find('=');
-    if (eq == std::string::npos || eq == 0)
-      throw Error(component, "creation option '" + kv + "' is not KEY=VALUE");
+    if (eq == std::string::npos || eq == 0) throw Error(component, "creation option '" + kv + "' is not KEY=VALUE");
     co.SetNameValue(kv.substr(0, eq).c_str(), kv.substr(eq + 1).c_str());
   }
   clearGdalError();
@@ -350,7 +363,8 @@ GeoTiffWriter::GeoTiffWriter(const std::filesystem::path& path, int width, int h
     clearGdalError();
     GDALClose(impl_->ds);
     impl_->ds = nullptr;
-    if (CPLGetLastErrorType() == CE_Failure) throwGdalError(component, "output " + path.string() + ": cannot create GeoTIFF");
+    if (CPLGetLastErrorType() == CE_Failure)
+      throwGdalError(component, "output " + path.string() + ": cannot create GeoTIFF");
     impl_->own = std::make_unique<DeflateTiles>(impl_->out.tempPath().string(), width, height, bands_, o.mask,
                                                 o.threads, o.deflate_level, component);
   }
@@ -378,11 +392,10 @@ void GeoTiffWriter::writeWindow(int x0, int y0, int w, int h, const void* pixels
   if (!impl_->ds) throw Error(impl_->component, "GeoTIFF already closed");
   clearGdalError();
   const auto sample = static_cast<GSpacing>(format_.sampleBytes());
-  const CPLErr err = impl_->ds->RasterIO(
-      GF_Write, x0, y0, w, h, const_cast<void*>(pixels), w, h, static_cast<GDALDataType>(format_.type), bands_, nullptr,
-      sample * bands_, sample * bands_ * w, sample, nullptr);
-  if (err != CE_None)
-    throwGdalError(impl_->component, "output " + impl_->out.target().string() + ": write failed");
+  const CPLErr err = impl_->ds->RasterIO(GF_Write, x0, y0, w, h, const_cast<void*>(pixels), w, h,
+                                         static_cast<GDALDataType>(format_.type), bands_, nullptr, sample * bands_,
+                                         sample * bands_ * w, sample, nullptr);
+  if (err != CE_None) throwGdalError(impl_->component, "output " + impl_->out.target().string() + ": write failed");
 }
 
 void GeoTiffWriter::buildOverviews() {
@@ -434,7 +447,7 @@ struct RasterReader::Impl {
   std::string component;
   int width = 0, height = 0, bands = 0, block_w = 256, block_h = 256;
   int colour_bands = 3;
-  int alpha_band = 0;  // 1-based, 0 = none
+  int alpha_band = 0;      // 1-based, 0 = none
   bool mask_band = false;  // a per-dataset mask band (e.g. cvml-stitch's internal mask)
   bool has_nodata = false;
   double nodata = 0;
@@ -468,7 +481,8 @@ struct RasterReader::Impl {
 
   GDALDataset* open() {
     clearGdalError();
-    auto* ds = static_cast<GDALDataset*>(GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
+    auto* ds = static_cast<GDALDataset*>(
+        GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
     if (!ds) throwGdalError(component, path.string() + ": cannot open raster");
     return ds;
   }
@@ -515,16 +529,17 @@ struct RasterReader::Impl {
     int bandmap[3] = {1, colour_bands >= 3 ? 2 : 1, colour_bands >= 3 ? 3 : 1};
     if (ds->RasterIO(GF_Read, x0, y0, b->w, b->h, b->rgb.data(), b->w, b->h, GDT_Byte, 3, bandmap, 3,
                      static_cast<GSpacing>(3) * b->w, 1, nullptr) != CE_None)
-      throwGdalError(component, path.string() + ": read failed at block (" + std::to_string(bx) + ", " +
-                                    std::to_string(by) + ")");
+      throwGdalError(component,
+                     path.string() + ": read failed at block (" + std::to_string(bx) + ", " + std::to_string(by) + ")");
     if (alpha_band) {
-      if (ds->GetRasterBand(alpha_band)->RasterIO(GF_Read, x0, y0, b->w, b->h, b->mask.data(), b->w, b->h, GDT_Byte, 1,
-                                                  b->w, nullptr) != CE_None)
+      if (ds->GetRasterBand(alpha_band)
+              ->RasterIO(GF_Read, x0, y0, b->w, b->h, b->mask.data(), b->w, b->h, GDT_Byte, 1, b->w, nullptr) !=
+          CE_None)
         throwGdalError(component, path.string() + ": alpha read failed");
       for (auto& m : b->mask) m = m ? 255 : 0;
     } else if (mask_band) {
-      if (ds->GetRasterBand(1)->GetMaskBand()->RasterIO(GF_Read, x0, y0, b->w, b->h, b->mask.data(), b->w, b->h, GDT_Byte,
-                                                        1, b->w, nullptr) != CE_None)
+      if (ds->GetRasterBand(1)->GetMaskBand()->RasterIO(GF_Read, x0, y0, b->w, b->h, b->mask.data(), b->w, b->h,
+                                                        GDT_Byte, 1, b->w, nullptr) != CE_None)
         throwGdalError(component, path.string() + ": mask read failed");
       for (auto& m : b->mask) m = m ? 255 : 0;
     } else if (has_nodata) {
@@ -571,7 +586,8 @@ RasterReader::RasterReader(const std::filesystem::path& path, const std::string&
     if (ds->GetRasterBand(b)->GetColorInterpretation() == GCI_AlphaBand) impl_->alpha_band = b;
   if (!impl_->alpha_band && impl_->bands == 2) impl_->alpha_band = 2;
   const int flags = ds->GetRasterBand(1)->GetMaskFlags();
-  impl_->mask_band = !impl_->alpha_band && (flags & GMF_PER_DATASET) && !(flags & (GMF_ALL_VALID | GMF_NODATA | GMF_ALPHA));
+  impl_->mask_band =
+      !impl_->alpha_band && (flags & GMF_PER_DATASET) && !(flags & (GMF_ALL_VALID | GMF_NODATA | GMF_ALPHA));
   int has = 0;
   impl_->nodata = ds->GetRasterBand(1)->GetNoDataValue(&has);
   impl_->has_nodata = has != 0;
@@ -592,12 +608,24 @@ RasterReader::RasterReader(const std::filesystem::path& path, const std::string&
 }
 
 RasterReader::~RasterReader() = default;
-const std::filesystem::path& RasterReader::path() const { return impl_->path; }
-int RasterReader::width() const { return impl_->width; }
-int RasterReader::height() const { return impl_->height; }
-const GeoTransform& RasterReader::geoTransform() const { return impl_->gt; }
-const Crs& RasterReader::crs() const { return *impl_->crs; }
-bool RasterReader::hasMask() const { return impl_->alpha_band || impl_->mask_band || impl_->has_nodata; }
+const std::filesystem::path& RasterReader::path() const {
+  return impl_->path;
+}
+int RasterReader::width() const {
+  return impl_->width;
+}
+int RasterReader::height() const {
+  return impl_->height;
+}
+const GeoTransform& RasterReader::geoTransform() const {
+  return impl_->gt;
+}
+const Crs& RasterReader::crs() const {
+  return *impl_->crs;
+}
+bool RasterReader::hasMask() const {
+  return impl_->alpha_band || impl_->mask_band || impl_->has_nodata;
+}
 
 namespace {
 void parallelBands(int rows, int threads, const std::function<void(int, int)>& fn) {
@@ -675,12 +703,14 @@ void RasterReader::readWindow(int x0, int y0, int w, int h, std::uint8_t* rgb, s
   if (impl_->ext_rgbx) {
     const auto n = static_cast<std::size_t>(cx1 - cx0);
     for (int y = cy0; y < cy1; ++y) {
-      const std::size_t src = static_cast<std::size_t>(y) * impl_->width + cx0;  // first pixel in the raster
+      const std::size_t src = static_cast<std::size_t>(y) * impl_->width + cx0;   // first pixel in the raster
       const std::size_t dst = static_cast<std::size_t>(y - y0) * w + (cx0 - x0);  // ... and in the window
       for (std::size_t i = 0; i < n; ++i) std::memcpy(rgb + 3 * (dst + i), impl_->ext_rgbx + 4 * (src + i), 3);
       if (mask) {
-        if (impl_->ext_mask) std::memcpy(mask + dst, impl_->ext_mask + src, n);
-        else std::memset(mask + dst, 255, n);
+        if (impl_->ext_mask)
+          std::memcpy(mask + dst, impl_->ext_mask + src, n);
+        else
+          std::memset(mask + dst, 255, n);
       }
     }
     return;

@@ -46,32 +46,38 @@ namespace detail {
 std::shared_ptr<TileData> decodeTile(const StitchTile& t, GDALDataType type) {
   Opened f;
   clearGdalError();
-  f.ds = static_cast<GDALDataset*>(GDALOpenEx(t.path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
+  f.ds = static_cast<GDALDataset*>(
+      GDALOpenEx(t.path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
   if (!f.ds) throwGdalError("stitch", "tile " + t.name + ": cannot read");
   auto d = std::make_shared<TileData>();
   d->w = t.width;
   d->h = t.height;
   d->type = type == GDT_Unknown ? t.format.type : static_cast<int>(type);
   d->bands = t.format.count();
-  if (f.ds->GetRasterCount() != d->bands) throw Error("stitch", "tile " + t.name + ": band count changed since it was listed");
+  if (f.ds->GetRasterCount() != d->bands)
+    throw Error("stitch", "tile " + t.name + ": band count changed since it was listed");
   const auto sample = static_cast<GSpacing>(GDALGetDataTypeSizeBytes(static_cast<GDALDataType>(d->type)));
   const std::size_t n = static_cast<std::size_t>(d->w) * d->h;
   d->px.resize(n * d->bands * sample);
   clearGdalError();
-  if (f.ds->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->px.data(), d->w, d->h, static_cast<GDALDataType>(d->type),
-                     d->bands, nullptr, sample * d->bands, sample * d->bands * d->w, sample, nullptr) != CE_None)
+  if (f.ds->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->px.data(), d->w, d->h,
+                     static_cast<GDALDataType>(d->type), d->bands, nullptr, sample * d->bands, sample * d->bands * d->w,
+                     sample, nullptr) != CE_None)
     throwGdalError("stitch", "tile " + t.name + ": cannot decode");
   if (t.format.alpha_band || t.mask_band) {
     // Alpha > 0 (read as Float32: any type's alpha keeps its sign), or the mask band's bytes.
     d->mask.resize(n);
-    GDALRasterBand* band = t.format.alpha_band ? f.ds->GetRasterBand(t.format.alpha_band) : f.ds->GetRasterBand(1)->GetMaskBand();
+    GDALRasterBand* band =
+        t.format.alpha_band ? f.ds->GetRasterBand(t.format.alpha_band) : f.ds->GetRasterBand(1)->GetMaskBand();
     CPLErr err;
     if (t.format.alpha_band) {
       std::vector<float> alpha(n);
-      err = band->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, alpha.data(), d->w, d->h, GDT_Float32, 0, 0, nullptr);
+      err =
+          band->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, alpha.data(), d->w, d->h, GDT_Float32, 0, 0, nullptr);
       for (std::size_t k = 0; k < n; ++k) d->mask[k] = alpha[k] > 0 ? 255 : 0;
     } else {
-      err = band->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->mask.data(), d->w, d->h, GDT_Byte, 0, 0, nullptr);
+      err =
+          band->RasterIO(GF_Read, t.crop_x, t.crop_y, d->w, d->h, d->mask.data(), d->w, d->h, GDT_Byte, 0, 0, nullptr);
     }
     if (err != CE_None) throwGdalError("stitch", "tile " + t.name + ": cannot decode its alpha or mask band");
   }
@@ -83,20 +89,36 @@ double convertedTo(double v, GDALDataType type) {
   if (std::isnan(v)) return 0;
   double lo = 0, hi = 0;
   switch (type) {
-    case GDT_Byte: lo = 0, hi = 255; break;
-    case GDT_UInt16: lo = 0, hi = 65535; break;
-    case GDT_Int16: lo = -32768, hi = 32767; break;
-    case GDT_UInt32: lo = 0, hi = 4294967295.0; break;
-    case GDT_Int32: lo = -2147483648.0, hi = 2147483647.0; break;
-    case GDT_UInt64: lo = 0, hi = 18446744073709551615.0; break;
-    case GDT_Int64: lo = -9223372036854775808.0, hi = 9223372036854775807.0; break;
-    default: return v;
+    case GDT_Byte:
+      lo = 0, hi = 255;
+      break;
+    case GDT_UInt16:
+      lo = 0, hi = 65535;
+      break;
+    case GDT_Int16:
+      lo = -32768, hi = 32767;
+      break;
+    case GDT_UInt32:
+      lo = 0, hi = 4294967295.0;
+      break;
+    case GDT_Int32:
+      lo = -2147483648.0, hi = 2147483647.0;
+      break;
+    case GDT_UInt64:
+      lo = 0, hi = 18446744073709551615.0;
+      break;
+    case GDT_Int64:
+      lo = -9223372036854775808.0, hi = 9223372036854775807.0;
+      break;
+    default:
+      return v;
   }
   return std::clamp(std::round(v), lo, hi);
 }
 
 bool representable(double v, GDALDataType type) {
-  if (GDALDataTypeIsFloating(type)) return std::isnan(v) || (std::isfinite(v) ? type == GDT_Float64 || std::abs(v) <= 3.4028234663852886e38 : true);
+  if (GDALDataTypeIsFloating(type))
+    return std::isnan(v) || (std::isfinite(v) ? type == GDT_Float64 || std::abs(v) <= 3.4028234663852886e38 : true);
   return !std::isnan(v) && convertedTo(v, type) == v;
 }
 
@@ -109,7 +131,8 @@ using detail::decodeTile;
 class TileCache {
  public:
   // Tiles decode into samples of `type` (the mosaic's).
-  TileCache(const std::vector<StitchTile>& tiles, const StitchOptions& o, GDALDataType type) : tiles_(tiles), o_(o), type_(type) {}
+  TileCache(const std::vector<StitchTile>& tiles, const StitchOptions& o, GDALDataType type)
+      : tiles_(tiles), o_(o), type_(type) {}
   // nullptr when the tile is bad and --skip-bad is on.
   std::shared_ptr<const TileData> get(std::size_t i) {
     {
@@ -208,12 +231,12 @@ class TileCache {
 // Where each tile goes on the output grid and how its pixels get there.
 struct Placement {
   enum Kind { kCopy, kShift, kWarp } kind = kCopy;
-  Vec2 origin;                         // kCopy/kShift: output px of the tile's (0,0) corner
-  int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // footprint in output px, clipped to the grid (may be empty)
-  double xscale = 0, yscale = 0;       // kWarp: the warp kernel's scale (output px per source px)
+  Vec2 origin;                                        // kCopy/kShift: output px of the tile's (0,0) corner
+  int x0 = 0, y0 = 0, x1 = 0, y1 = 0;                 // footprint in output px, clipped to the grid (may be empty)
+  double xscale = 0, yscale = 0;                      // kWarp: the warp kernel's scale (output px per source px)
   std::array<bool, 4> seams{true, true, true, true};  // kWarp: left, top, right, bottom edge has a neighbour beyond it
-  double margin = 0;                   // kWarp: source px near the tile's edge that the kernel
-                                       // would need pixels beyond it for
+  double margin = 0;                                  // kWarp: source px near the tile's edge that the kernel
+                                                      // would need pixels beyond it for
   static const char* name(Kind k) { return k == kCopy ? "copy" : k == kShift ? "shift" : "warp"; }
 };
 
@@ -221,7 +244,7 @@ struct Plan {
   std::shared_ptr<const Crs> crs;
   double x0 = 0, y0 = 0, res_x = 0, res_y = 0;  // top-left corner; pixel sizes (> 0)
   int width = 0, height = 0;
-  std::vector<char> direct;                     // tile already in crs at (res_x, res_y)
+  std::vector<char> direct;  // tile already in crs at (res_x, res_y)
   // gdalwarp's footprint and pixel size for each tile in another CRS (computed first: the grid
   // needs them); placeTiles adds them for the other tiles it warps.
   std::vector<std::optional<detail::WarpSuggestion>> suggestion;
@@ -236,7 +259,9 @@ struct Plan {
 // 0.14929107086948...) puts a tile 7000 px away 1.4e-6 px off its integer position; it is still
 // on the grid, copied, not shifted by a bilinear 1e-6 px (which left the last row and column of a
 // mosaic of such tiles empty).
-double gridTolerancePx(double px) { return 1e-6 + 1e-9 * std::abs(px); }
+double gridTolerancePx(double px) {
+  return 1e-6 + 1e-9 * std::abs(px);
+}
 
 std::string gigapixels(double px) {
   char b[32];
@@ -249,7 +274,7 @@ std::string gigapixels(double px) {
 // frame (x right, y down), where every member is an axis-aligned rectangle.
 struct SourceGrid {
   const Crs* crs = nullptr;
-  Affine2 ref;  // the first member's world_from_pixel
+  Affine2 ref;                                              // the first member's world_from_pixel
   double x0 = 1e300, y0 = 1e300, x1 = -1e300, y1 = -1e300;  // union
   std::vector<std::size_t> members;
   std::vector<std::array<double, 4>> boxes;  // per member: x0, y0, x1, y1
@@ -258,7 +283,8 @@ struct SourceGrid {
   GeoTransform gt() const { return GeoTransform(ref * Affine2::translation(x0, y0)); }
 };
 
-std::vector<SourceGrid> sourceGrids(const std::vector<StitchTile>& tiles, const std::function<bool(std::size_t)>& take) {
+std::vector<SourceGrid> sourceGrids(const std::vector<StitchTile>& tiles,
+                                    const std::function<bool(std::size_t)>& take) {
   std::vector<SourceGrid> grids;
   const auto same_linear = [](const Affine2& p, const Affine2& q) {
     const double scale = std::max({std::abs(q.a()), std::abs(q.b()), std::abs(q.d()), std::abs(q.e())});
@@ -298,8 +324,8 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
     plan.crs = tiles[0].crs;
     for (const auto& t : tiles)
       if (t.crs != tiles[0].crs)
-        throw Error("stitch", "tile " + t.name + ": CRS " + t.crs->name() + " differs from " + tiles[0].crs->name() + " of " +
-                                  tiles[0].name + ": give --dst-crs to reproject all tiles onto one grid");
+        throw Error("stitch", "tile " + t.name + ": CRS " + t.crs->name() + " differs from " + tiles[0].crs->name() +
+                                  " of " + tiles[0].name + ": give --dst-crs to reproject all tiles onto one grid");
   }
   if (!o.resample.empty()) plan.alg = detail::resampleAlgorithm(o.resample);
   const std::size_t n = tiles.size();
@@ -314,7 +340,8 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   }
   plan.suggestion.resize(n);
   for (std::size_t i = 0; i < n; ++i)
-    if (!same[i]) plan.suggestion[i] = detail::suggestWarp(tiles[i].width, tiles[i].height, tiles[i].gt, *tiles[i].crs, *plan.crs);
+    if (!same[i])
+      plan.suggestion[i] = detail::suggestWarp(tiles[i].width, tiles[i].height, tiles[i].gt, *tiles[i].crs, *plan.crs);
   // gdalwarp's suggestion for each source grid as a whole (GDALSuggestedWarpOutput2 of the uncut
   // image): the default pixel size and bounds of a reprojected mosaic, as gdalwarp would choose them.
   std::vector<detail::WarpSuggestion> whole;
@@ -341,8 +368,9 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
       if (same[i] && same[0] && o.resample.empty()) {
         const auto r0 = own(0);
         if (!sameSize(r[0], r0[0]) || !sameSize(r[1], r0[1]))
-          throw Error("stitch", "tile " + tiles[i].name + ": pixel size " + formatDouble(r[0]) + " x " + formatDouble(r[1]) +
-                                    " differs from " + formatDouble(r0[0]) + " x " + formatDouble(r0[1]) + " of " + tiles[0].name +
+          throw Error("stitch", "tile " + tiles[i].name + ": pixel size " + formatDouble(r[0]) + " x " +
+                                    formatDouble(r[1]) + " differs from " + formatDouble(r0[0]) + " x " +
+                                    formatDouble(r0[1]) + " of " + tiles[0].name +
                                     ": give --resample METHOD (and --tr) to resample onto one grid");
       }
       plan.res_x = std::min(plan.res_x, r[0]);
@@ -401,10 +429,13 @@ Plan planGrid(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   const bool te_tr = o.bbox && o.tr;
   const double w = te_tr ? std::floor(wx + 0.5) : std::ceil(wx - gridTolerancePx(wx));
   const double h = te_tr ? std::floor(hy + 0.5) : std::ceil(hy - gridTolerancePx(hy));
-  if (!(w >= 1 && h >= 1) || w > 4e9 || h > 4e9 || w > std::numeric_limits<int>::max() || h > std::numeric_limits<int>::max())
-    throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px is not possible (check --tr and --bbox)");
+  if (!(w >= 1 && h >= 1) || w > 4e9 || h > 4e9 || w > std::numeric_limits<int>::max() ||
+      h > std::numeric_limits<int>::max())
+    throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) +
+                              " px is not possible (check --tr and --bbox)");
   if (w * h > o.max_pixels)
-    throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px (" + gigapixels(w * h) + " gigapixels) is more than --max-pixels " + formatDouble(o.max_pixels) +
+    throw Error("stitch", "output grid of " + formatDouble(w) + " x " + formatDouble(h) + " px (" + gigapixels(w * h) +
+                              " gigapixels) is more than --max-pixels " + formatDouble(o.max_pixels) +
                               ": check the tiles' georeference, --dst-crs and --tr, or raise --max-pixels");
   plan.width = static_cast<int>(w);
   plan.height = static_cast<int>(h);
@@ -441,8 +472,8 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
     p.kind = Placement::kWarp;
     if (!plan.suggestion[i]) plan.suggestion[i] = detail::suggestWarp(t.width, t.height, t.gt, *t.crs, *plan.crs);
     const detail::WarpSuggestion& s = *plan.suggestion[i];
-    clip(p, (s.min_x - plan.x0) / plan.res_x - 2, (plan.y0 - s.max_y) / plan.res_y - 2, (s.max_x - plan.x0) / plan.res_x + 2,
-         (plan.y0 - s.min_y) / plan.res_y + 2);
+    clip(p, (s.min_x - plan.x0) / plan.res_x - 2, (plan.y0 - s.max_y) / plan.res_y - 2,
+         (s.max_x - plan.x0) / plan.res_x + 2, (plan.y0 - s.min_y) / plan.res_y + 2);
     // The kernel widens with down-sampling (output px larger than the tile's), as in GDAL's warper.
     const double scale = std::max({1.0, plan.res_x / s.resolution, plan.res_y / s.resolution});
     p.margin = detail::kernelRadius(plan.alg) * scale + 1.0;
@@ -453,7 +484,8 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
   // (up to 23 DN at 1.28x down-sampling). Every tile of one source grid (CRS and pixel size) gets
   // the scale gdalwarp computes for the whole of that grid instead: the output px its footprint
   // touches over its size in source px, with GDAL's rounding of near-integer reciprocals.
-  for (const SourceGrid& g : sourceGrids(tiles, [&](std::size_t i) { return plan.placed[i].kind == Placement::kWarp; })) {
+  for (const SourceGrid& g :
+       sourceGrids(tiles, [&](std::size_t i) { return plan.placed[i].kind == Placement::kWarp; })) {
     const double w = g.width(), h = g.height();
     const detail::WarpSuggestion s = detail::suggestWarp(g.width(), g.height(), g.gt(), *g.crs, *plan.crs);
     const auto rounded = [](double sc) {
@@ -466,7 +498,8 @@ void placeTiles(Plan& plan, const std::vector<StitchTile>& tiles, const std::vec
     // gdalwarp's whole-image scale: the output px the source's footprint touches (whole pixels:
     // GDAL sizes the window in them) over the source px inside the grid.
     const auto axis = [&](double lo, double hi, double origin, double res, int size, double src_px) {
-      const double a = std::clamp((lo - origin) / res, 0.0, double(size)), b = std::clamp((hi - origin) / res, 0.0, double(size));
+      const double a = std::clamp((lo - origin) / res, 0.0, double(size)),
+                   b = std::clamp((hi - origin) / res, 0.0, double(size));
       const double touched = std::ceil(b - 1e-9) - std::floor(a + 1e-9);
       const double inside = src_px * (b - a) / ((hi - lo) / res);
       return touched > 0 && inside > 0 ? rounded(touched / inside) : 0.0;
@@ -509,7 +542,7 @@ struct Mosaic {
   RasterFormat format;  // written
   GDALDataType type = GDT_Byte;
   enum Holes { kMaskBand, kAlpha, kNodata } holes = kMaskBand;
-  std::vector<double> dst_nodata;                            // per band (kNodata)
+  std::vector<double> dst_nodata;                              // per band (kNodata)
   std::vector<std::vector<std::optional<double>>> src_nodata;  // per tile, per band, in `type`
   bool palette() const { return !format.palette.empty(); }
 };
@@ -524,13 +557,15 @@ Mosaic mosaicOf(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
       return Error("stitch", "tile " + t.name + ": " + what + " " + a + " differs from " + b + " of " + t0.name +
                                  (what == "data type" ? " (give --ot TYPE to convert all tiles to one)" : ""));
     };
-    if (o.output_type.empty() && t.format.type != t0.format.type) throw differ("data type", t.format.typeName(), t0.format.typeName());
+    if (o.output_type.empty() && t.format.type != t0.format.type)
+      throw differ("data type", t.format.typeName(), t0.format.typeName());
     if (t.format.count() != t0.format.count())
       throw differ("band count", std::to_string(t.format.count()), std::to_string(t0.format.count()));
     if (t.format.alpha_band != t0.format.alpha_band)
       throw differ("alpha band", std::to_string(t.format.alpha_band), std::to_string(t0.format.alpha_band));
     if (t.format.palette != t0.format.palette)
-      throw differ("palette", t.format.palette.empty() ? "(none)" : std::to_string(t.format.palette.size()) + " entries",
+      throw differ("palette",
+                   t.format.palette.empty() ? "(none)" : std::to_string(t.format.palette.size()) + " entries",
                    t0.format.palette.empty() ? "(none)" : std::to_string(t0.format.palette.size()) + " entries");
   }
   m.format = t0.format;
@@ -540,26 +575,32 @@ Mosaic mosaicOf(const std::vector<StitchTile>& tiles, const StitchOptions& o) {
   m.src_nodata.resize(tiles.size());
   for (std::size_t i = 0; i < tiles.size(); ++i)
     for (const BandFormat& b : tiles[i].format.bands) {
-      m.src_nodata[i].push_back(b.nodata ? std::optional<double>(detail::convertedTo(*b.nodata, m.type)) : std::nullopt);
+      m.src_nodata[i].push_back(b.nodata ? std::optional<double>(detail::convertedTo(*b.nodata, m.type))
+                                         : std::nullopt);
       any_nodata = any_nodata || b.nodata.has_value();
     }
   if (m.format.alpha_band) {
     m.holes = Mosaic::kAlpha;
-    if (o.dst_nodata) throw Error("stitch", "--dst-nodata: the tiles have an alpha band, which marks what is not covered");
+    if (o.dst_nodata)
+      throw Error("stitch", "--dst-nodata: the tiles have an alpha band, which marks what is not covered");
   } else if (any_nodata || o.dst_nodata) {
     m.holes = Mosaic::kNodata;
     // --dst-nodata, else the first tile's own value as its file says it (converted by --ot).
     std::optional<double> v = o.dst_nodata;
     for (std::size_t i = 0; i < tiles.size() && !v; ++i)
       for (const BandFormat& b : tiles[i].format.bands)
-        if (!v && b.nodata) v = static_cast<GDALDataType>(tiles[i].format.type) == m.type ? *b.nodata : detail::convertedTo(*b.nodata, m.type);
+        if (!v && b.nodata)
+          v = static_cast<GDALDataType>(tiles[i].format.type) == m.type ? *b.nodata
+                                                                        : detail::convertedTo(*b.nodata, m.type);
     if (!detail::representable(*v, m.type))
       throw Error("stitch", "--dst-nodata " + formatDouble(*v) + " is not a " + m.format.typeName() + " value");
     m.dst_nodata.assign(nb, *v);
   }
-  for (int b = 0; b < nb; ++b) m.format.bands[b].nodata = m.holes == Mosaic::kNodata ? std::optional<double>(m.dst_nodata[b]) : std::nullopt;
+  for (int b = 0; b < nb; ++b)
+    m.format.bands[b].nodata = m.holes == Mosaic::kNodata ? std::optional<double>(m.dst_nodata[b]) : std::nullopt;
   if (m.palette() && o.blend == BlendMode::kFeather)
-    throw Error("stitch", "tile " + t0.name + " has a palette: its indices cannot be feathered (give --blend last or first)");
+    throw Error("stitch",
+                "tile " + t0.name + " has a palette: its indices cannot be feathered (give --blend last or first)");
   if (m.palette() && !o.resample.empty() && o.resample != "near")
     throw Error("stitch", "tile " + t0.name + " has a palette: its indices can only be resampled with --resample near");
   return m;
@@ -601,7 +642,8 @@ struct StripJob {
 // Renders strip s: px gets width*rows*bands samples of T (holes per m.holes), mask (kMaskBand)
 // width*rows bytes. Returns the pixels any band of which is covered.
 template <class T>
-std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>& px_bytes, std::vector<std::uint8_t>& mask) {
+std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>& px_bytes,
+                          std::vector<std::uint8_t>& mask) {
   // float keeps 8- and 16-bit and Float32 sums exact enough; wider types accumulate in double.
   using Acc = std::conditional_t<(sizeof(T) <= 2 || std::is_same_v<T, float>), float, double>;
   const Plan& plan = job.plan;
@@ -680,8 +722,17 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
       std::vector<double> src_nd;
       if (std::any_of(nodata.begin(), nodata.end(), [](const auto& v) { return v.has_value(); }))
         for (const auto& v : nodata) src_nd.push_back(v ? *v : std::numeric_limits<double>::quiet_NaN());
-      const detail::WarpSource ws{d->px.data(), m.type, nb, m.format.alpha_band, d->mask.empty() || m.format.alpha_band ? nullptr : d->mask.data(),
-                                  src_nd.empty() ? nullptr : src_nd.data(), t.width, t.height, t.gt, t.crs.get(), pl.seams};
+      const detail::WarpSource ws{d->px.data(),
+                                  m.type,
+                                  nb,
+                                  m.format.alpha_band,
+                                  d->mask.empty() || m.format.alpha_band ? nullptr : d->mask.data(),
+                                  src_nd.empty() ? nullptr : src_nd.data(),
+                                  t.width,
+                                  t.height,
+                                  t.gt,
+                                  t.crs.get(),
+                                  pl.seams};
       detail::warpTile(ws, win_gt, *plan.crs, ww, wh, plan.alg, o.warp_error_px, pl.xscale, pl.yscale,
                        m.holes == Mosaic::kNodata ? dst_nodata.data() : nullptr, warped, feather ? &edge : nullptr);
       const T* wpx = reinterpret_cast<const T*>(warped.px.data());
@@ -724,7 +775,10 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
         const double u = x - pl.origin.x, v = y - pl.origin.y;
         const std::size_t q = orow + x;
         // Feather weight: distance (px) of the sample to the tile's nearest edge.
-        const float wgt = feather ? static_cast<float>(std::max(0.0, std::min({u + 0.5, t.width - 0.5 - u, v + 0.5, t.height - 0.5 - v}))) : 1.f;
+        const float wgt =
+            feather
+                ? static_cast<float>(std::max(0.0, std::min({u + 0.5, t.width - 0.5 - u, v + 0.5, t.height - 0.5 - v})))
+                : 1.f;
         if (integer) {
           const int iu = static_cast<int>(u), iv = static_cast<int>(v);
           if (iu < 0 || iv < 0 || iu >= t.width || iv >= t.height) continue;
@@ -742,7 +796,8 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
           // pixel of its edge the edge pixel is repeated (a shifted tile leaves no hole row).
           if (u < -0.5 || v < -0.5 || u >= t.width - 0.5 || v >= t.height - 0.5) continue;
           const double uc = std::clamp(u, 0.0, t.width - 1.0), vc = std::clamp(v, 0.0, t.height - 1.0);
-          const int iu = std::min(static_cast<int>(uc), std::max(t.width - 2, 0)), iv = std::min(static_cast<int>(vc), std::max(t.height - 2, 0));
+          const int iu = std::min(static_cast<int>(uc), std::max(t.width - 2, 0)),
+                    iv = std::min(static_cast<int>(vc), std::max(t.height - 2, 0));
           const double fu = uc - iu, fv = vc - iv;
           const std::size_t k = static_cast<std::size_t>(iv) * t.width + iu;
           for (int b = 0; b < nb; ++b) {
@@ -758,8 +813,10 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
   }
   if (feather)
     for (std::size_t i = 0; i < acc.size(); ++i) {
-      if (verdict[i] == 2) valid[i] = 0;
-      else if (wsum[i] > 0) out[i] = sampleOf<T>(static_cast<double>(acc[i] / wsum[i]));
+      if (verdict[i] == 2)
+        valid[i] = 0;
+      else if (wsum[i] > 0)
+        out[i] = sampleOf<T>(static_cast<double>(acc[i] / wsum[i]));
     }
   // Holes, coverage, mask.
   std::uint64_t covered = 0;
@@ -768,9 +825,12 @@ std::uint64_t renderStrip(const StripJob& job, int s, std::vector<std::uint8_t>&
     bool any = false;
     for (int b = 0; b < nb; ++b) {
       const std::size_t i = q * nb + b;
-      if (valid[i]) any = true;
-      else if (!nan_seen.empty() && nan_seen[i]) out[i] = std::numeric_limits<T>::quiet_NaN();
-      else out[i] = m.holes == Mosaic::kNodata ? sampleOf<T>(m.dst_nodata[b]) : T(0);
+      if (valid[i])
+        any = true;
+      else if (!nan_seen.empty() && nan_seen[i])
+        out[i] = std::numeric_limits<T>::quiet_NaN();
+      else
+        out[i] = m.holes == Mosaic::kNodata ? sampleOf<T>(m.dst_nodata[b]) : T(0);
     }
     covered += any;
     if (m.holes == Mosaic::kMaskBand) mask[q] = any ? 255 : 0;
@@ -782,16 +842,26 @@ using RenderFn = std::uint64_t (*)(const StripJob&, int, std::vector<std::uint8_
 
 RenderFn rendererFor(GDALDataType type) {
   switch (type) {
-    case GDT_Byte: return &renderStrip<std::uint8_t>;
-    case GDT_UInt16: return &renderStrip<std::uint16_t>;
-    case GDT_Int16: return &renderStrip<std::int16_t>;
-    case GDT_UInt32: return &renderStrip<std::uint32_t>;
-    case GDT_Int32: return &renderStrip<std::int32_t>;
-    case GDT_UInt64: return &renderStrip<std::uint64_t>;
-    case GDT_Int64: return &renderStrip<std::int64_t>;
-    case GDT_Float32: return &renderStrip<float>;
-    case GDT_Float64: return &renderStrip<double>;
-    default: throw Error("stitch", std::string("data type ") + GDALGetDataTypeName(type) + " is not supported");
+    case GDT_Byte:
+      return &renderStrip<std::uint8_t>;
+    case GDT_UInt16:
+      return &renderStrip<std::uint16_t>;
+    case GDT_Int16:
+      return &renderStrip<std::int16_t>;
+    case GDT_UInt32:
+      return &renderStrip<std::uint32_t>;
+    case GDT_Int32:
+      return &renderStrip<std::int32_t>;
+    case GDT_UInt64:
+      return &renderStrip<std::uint64_t>;
+    case GDT_Int64:
+      return &renderStrip<std::int64_t>;
+    case GDT_Float32:
+      return &renderStrip<float>;
+    case GDT_Float64:
+      return &renderStrip<double>;
+    default:
+      throw Error("stitch", std::string("data type ") + GDALGetDataTypeName(type) + " is not supported");
   }
 }
 
@@ -824,7 +894,9 @@ json georeferenceFromGcps(const fs::path& path, const std::vector<StitchTile>& t
   *out_gt = GeoTransform(fit.to_from_from);
   json points = json::array(), outliers = json::array();
   for (std::size_t i = 0; i < pts.size(); ++i)
-    points.push_back({{"name", names[i]}, {"mosaic_px", {pts[i].from.x, pts[i].from.y}}, {"world", {pts[i].to.x, pts[i].to.y}},
+    points.push_back({{"name", names[i]},
+                      {"mosaic_px", {pts[i].from.x, pts[i].from.y}},
+                      {"world", {pts[i].to.x, pts[i].to.y}},
                       {"residual", fit.residuals[i]}});
   for (std::size_t i : fit.outliers) {
     log::warn("stitch: control point {} ({}): residual {} is an outlier (rms {})", names[i], path.string(),
@@ -832,26 +904,32 @@ json georeferenceFromGcps(const fs::path& path, const std::vector<StitchTile>& t
     outliers.push_back(names[i]);
   }
   const AffineDecomposition dec = decompose(fit.to_from_from);
-  return {{"file", path.string()}, {"points", points}, {"rms", fit.rms}, {"max_residual", fit.max_residual},
-          {"outliers", outliers}, {"rotation_deg", dec.rotation_deg}, {"scale", {dec.scale_x, dec.scale_y}}};
+  return {{"file", path.string()},
+          {"points", points},
+          {"rms", fit.rms},
+          {"max_residual", fit.max_residual},
+          {"outliers", outliers},
+          {"rotation_deg", dec.rotation_deg},
+          {"scale", {dec.scale_x, dec.scale_y}}};
 }
 
 // The mosaic streamed into `writer`: strips in parallel batches, written in order, each batch's
 // tiles decoded side by side first.
 struct Rendered {
-  std::uint64_t covered = 0;  // pixels any band of which is covered
-  std::size_t decodes = 0;    // tile decodes (each tile once unless evicted and needed again)
+  std::uint64_t covered = 0;     // pixels any band of which is covered
+  std::size_t decodes = 0;       // tile decodes (each tile once unless evicted and needed again)
   std::vector<std::string> bad;  // tiles skipped while rendering (--skip-bad), with the reason
 };
 
-Rendered renderMosaic(const Plan& plan, const std::vector<StitchTile>& tiles, const StitchOptions& o, const Mosaic& mosaic,
-                      GeoTiffWriter& writer, bool write_mask) {
+Rendered renderMosaic(const Plan& plan, const std::vector<StitchTile>& tiles, const StitchOptions& o,
+                      const Mosaic& mosaic, GeoTiffWriter& writer, bool write_mask) {
   const std::vector<Placement>& placed = plan.placed;
   TileCache cache(tiles, o, mosaic.type);
   // Strip height: 512 rows (one block row), halved until the strips in flight (samples, validity
   // and feather accumulators) stay near 128 MB.
-  const double px_bytes = static_cast<double>(mosaic.format.pixelBytes()) + mosaic.format.count() + 1 +
-                          (o.blend == BlendMode::kFeather ? mosaic.format.count() * (mosaic.format.sampleBytes() <= 4 ? 8.0 : 12.0) : 0.0);
+  const double px_bytes =
+      static_cast<double>(mosaic.format.pixelBytes()) + mosaic.format.count() + 1 +
+      (o.blend == BlendMode::kFeather ? mosaic.format.count() * (mosaic.format.sampleBytes() <= 4 ? 8.0 : 12.0) : 0.0);
   int strip = 512;
   while (strip > 16 && static_cast<double>(plan.width) * strip * px_bytes * std::max(1, o.threads) > 128e6) strip /= 2;
   const int strips = (plan.height + strip - 1) / strip;
@@ -881,7 +959,8 @@ Rendered renderMosaic(const Plan& plan, const std::vector<StitchTile>& tiles, co
         }
       parallelFor(need.size(), batch, [&](std::size_t k) { cache.get(need[k]); });
     }
-    parallelFor(static_cast<std::size_t>(n), n, [&](std::size_t k) { cov[k] = render(job, s0 + static_cast<int>(k), bufs[k], masks[k]); });
+    parallelFor(static_cast<std::size_t>(n), n,
+                [&](std::size_t k) { cov[k] = render(job, s0 + static_cast<int>(k), bufs[k], masks[k]); });
     for (int k = 0; k < n; ++k) {
       const int r0 = (s0 + k) * strip, rows = std::min(strip, plan.height - r0);
       writer.writeRows(r0, rows, bufs[k].data());
@@ -909,7 +988,8 @@ void writeCog(const fs::path& tiff, const StitchOptions& o) {
   co.SetNameValue("COMPRESS", o.tiff.compress.c_str());
   co.SetNameValue("BLOCKSIZE", std::to_string(o.tiff.block_size).c_str());
   co.SetNameValue("NUM_THREADS", std::to_string(o.threads).c_str());
-  if (o.tiff.compress == "DEFLATE" || o.tiff.compress == "ZSTD" || o.tiff.compress == "LZW") co.SetNameValue("PREDICTOR", "YES");
+  if (o.tiff.compress == "DEFLATE" || o.tiff.compress == "ZSTD" || o.tiff.compress == "LZW")
+    co.SetNameValue("PREDICTOR", "YES");
   co.SetNameValue("BIGTIFF", "IF_SAFER");
   clearGdalError();
   GDALDatasetUniquePtr dst(cog->CreateCopy(out.tempPath().c_str(), src.get(), FALSE, co.List(), nullptr, nullptr));
@@ -920,7 +1000,8 @@ void writeCog(const fs::path& tiff, const StitchOptions& o) {
 
 // Ground metres per pixel along x and y at the grid's centre (geodesic, WGS84); nullopt for a CRS
 // without a transformation to WGS84 (an engineering or local CRS), which the report says as null.
-std::optional<std::array<double, 2>> metresPerPixelAtCentre(const Crs& crs, const GeoTransform& gt, int width, int height) {
+std::optional<std::array<double, 2>> metresPerPixelAtCentre(const Crs& crs, const GeoTransform& gt, int width,
+                                                            int height) {
   try {
     const CrsTransform to_ll(crs, Crs::fromEpsg(4326));
     const Vec2 c{width / 2.0, height / 2.0};
@@ -942,8 +1023,10 @@ json stitch(const StitchOptions& o) {
   if (o.cog && !GetGDALDriverManager()->GetDriverByName("COG"))  // before any work
     throw Error("stitch", "--cog: this GDAL has no COG driver");
   const auto t_start = std::chrono::steady_clock::now();
-  const auto since = [&t_start] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count(); };
-  json timings = json::object();  // seconds since the start at the end of each phase
+  const auto since = [&t_start] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  };
+  json timings = json::object();                     // seconds since the start at the end of each phase
   checkOutputPath(o.output, o.overwrite, "stitch");  // fail before any work
   checkOutputPath(o.output.string() + ".json", o.overwrite, "stitch");
   std::vector<std::string> skipped;
@@ -960,7 +1043,8 @@ json stitch(const StitchOptions& o) {
   if (o.register_tiles) {
     for (std::size_t i = 0; i < tiles.size(); ++i)
       if (!plan.direct[i])
-        throw Error("stitch", "--register: tile " + tiles[i].name + " would be reprojected or resampled; register tiles in "
+        throw Error("stitch", "--register: tile " + tiles[i].name +
+                                  " would be reprojected or resampled; register tiles in "
                                   "the output CRS at their own pixel size, then reproject the mosaic");
     corr = registerTiles(tiles, o.prior_px, o.threads, &reg);
     timings["registration"] = since();
@@ -968,12 +1052,13 @@ json stitch(const StitchOptions& o) {
   }
   placeTiles(plan, tiles, corr, o, mosaic.palette());
   const std::vector<Placement>& placed = plan.placed;
-  const bool any_warp = std::any_of(placed.begin(), placed.end(), [](const Placement& p) { return p.kind == Placement::kWarp; });
+  const bool any_warp =
+      std::any_of(placed.begin(), placed.end(), [](const Placement& p) { return p.kind == Placement::kWarp; });
 
   GeoTiffOptions topt = o.tiff;
   topt.threads = std::max(topt.threads, o.threads);
   topt.mask = mosaic.holes == Mosaic::kMaskBand;  // holes: an internal 1-bit mask (cheaper than a band)
-  topt.own_deflate = !o.cog;  // our parallel DEFLATE (8-bit; the COG driver re-encodes anyway)
+  topt.own_deflate = !o.cog;                      // our parallel DEFLATE (8-bit; the COG driver re-encodes anyway)
   // Decoded tiles live in our own cache; GDAL's block cache only needs the blocks in flight.
   GDALSetCacheMax64(std::min<GIntBig>(GDALGetCacheMax64(), GIntBig{64} << 20));
   // The georeference written: the grid's, or the --gcp fit's.
@@ -983,7 +1068,8 @@ json stitch(const StitchOptions& o) {
   if (!o.gcp.empty()) {
     for (std::size_t i = 0; i < tiles.size(); ++i)
       if (placed[i].kind == Placement::kWarp)
-        throw Error("stitch", "--gcp: tile " + tiles[i].name + " would be reprojected; control points georeference a "
+        throw Error("stitch", "--gcp: tile " + tiles[i].name +
+                                  " would be reprojected; control points georeference a "
                                   "mosaic of tiles on one grid");
     if (!o.gcp_crs.empty()) out_crs = Crs::fromUserInput(o.gcp_crs);
     gcp_report = georeferenceFromGcps(o.gcp, tiles, placed, &out_gt);
@@ -991,7 +1077,8 @@ json stitch(const StitchOptions& o) {
   }
   // A COG is made by GDAL's COG driver from a finished GeoTIFF: write that beside the output first.
   const fs::path tiff_path = o.cog ? fs::path(o.output.string() + ".cvml-gtiff.tif") : o.output;
-  GeoTiffWriter writer(tiff_path, plan.width, plan.height, mosaic.format, out_gt, out_crs, topt, o.overwrite || o.cog, "stitch");
+  GeoTiffWriter writer(tiff_path, plan.width, plan.height, mosaic.format, out_gt, out_crs, topt, o.overwrite || o.cog,
+                       "stitch");
   const Rendered rendered = renderMosaic(plan, tiles, o, mosaic, writer, topt.mask);
   if (o.overviews && !o.cog) writer.buildOverviews();
   writer.close();
@@ -1011,17 +1098,24 @@ json stitch(const StitchOptions& o) {
   skipped.insert(skipped.end(), rendered.bad.begin(), rendered.bad.end());
   json inputs = json::array();
   for (std::size_t i = 0; i < tiles.size(); ++i)
-    inputs.push_back({{"tile", tiles[i].name}, {"width", tiles[i].width}, {"height", tiles[i].height},
-                      {"georeference", tiles[i].source}, {"crs", tiles[i].crs->name()},
+    inputs.push_back({{"tile", tiles[i].name},
+                      {"width", tiles[i].width},
+                      {"height", tiles[i].height},
+                      {"georeference", tiles[i].source},
+                      {"crs", tiles[i].crs->name()},
                       {"placement", Placement::name(placed[i].kind)}});
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   json report = {{"tool", "cvml-stitch"},
                  {"output", o.output.string()},
                  {"inputs", inputs},
                  {"skipped", skipped},
-                 {"grid", {{"crs", out_crs.name()}, {"epsg", out_crs.epsg() ? json(*out_crs.epsg()) : json(nullptr)}, {"width", plan.width},
-                           {"height", plan.height}, {"geotransform", out_gt.toGdal()},
-                           {"metres_per_pixel_at_centre", mpp ? json(*mpp) : json(nullptr)}}},
+                 {"grid",
+                  {{"crs", out_crs.name()},
+                   {"epsg", out_crs.epsg() ? json(*out_crs.epsg()) : json(nullptr)},
+                   {"width", plan.width},
+                   {"height", plan.height},
+                   {"geotransform", out_gt.toGdal()},
+                   {"metres_per_pixel_at_centre", mpp ? json(*mpp) : json(nullptr)}}},
                  {"resample", any_warp ? json({{"method", o.resample.empty() ? "bilinear" : o.resample},
                                                {"warp_error_px", o.warp_error_px}})
                                        : json(nullptr)},
@@ -1034,8 +1128,8 @@ json stitch(const StitchOptions& o) {
                  {"seconds", secs}};
   // Tile names and control-point names come from file systems and CSVs and need not be UTF-8; JSON
   // must be: invalid bytes become U+FFFD in this (informational) report instead of an exception.
-  writeFileAtomic(o.output.string() + ".json", report.dump(2, ' ', false, json::error_handler_t::replace) + "\n", o.overwrite,
-                  "stitch");
+  writeFileAtomic(o.output.string() + ".json", report.dump(2, ' ', false, json::error_handler_t::replace) + "\n",
+                  o.overwrite, "stitch");
   return report;
 }
 

@@ -41,6 +41,8 @@ double convertedTo(double value, GDALDataType type);
 bool representable(double value, GDALDataType type);
 
 // Pixel sizes equal to 1e-9 (relative).
-inline bool sameSize(double a, double b) { return std::abs(a - b) <= 1e-9 * std::abs(b); }
+inline bool sameSize(double a, double b) {
+  return std::abs(a - b) <= 1e-9 * std::abs(b);
+}
 
 }  // namespace cvml::geo::detail

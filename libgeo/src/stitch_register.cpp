@@ -1,13 +1,12 @@
 // cvml-stitch --register: pairwise phase correlation, one robust global least-squares solve.
-#include <opencv2/core.hpp>
-#include <opencv2/imgproc.hpp>
+#include <gdal_priv.h>
 
 #include <algorithm>
 #include <cmath>
 #include <map>
 #include <mutex>
-
-#include <gdal_priv.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
@@ -34,8 +33,8 @@ std::vector<Vec2> relativeOrigins(const std::vector<StitchTile>& tiles) {
   for (std::size_t i = 0; i < tiles.size(); ++i) {
     const auto& a = tiles[i].gt.world_from_pixel();
     if (!tiles[i].crs->isSame(*tiles[0].crs) || !sameSize(a.a(), a0.a()) || !sameSize(a.e(), a0.e()))
-      throw Error("stitch", "--register: tile " + tiles[i].name + " is not in the CRS and pixel size of " + tiles[0].name +
-                                " (register tiles of one grid, then reproject the mosaic)");
+      throw Error("stitch", "--register: tile " + tiles[i].name + " is not in the CRS and pixel size of " +
+                                tiles[0].name + " (register tiles of one grid, then reproject the mosaic)");
     const Vec2 p = tiles[i].gt.worldFromPixel({0, 0});
     org[i] = {(p.x - t0.x) / a0.a(), (p.y - t0.y) / a0.e()};
   }
@@ -49,8 +48,9 @@ cv::Mat greyOf(const StitchTile& t, const TileData& d) {
   cv::Mat raw(d.h, d.w, CV_64FC(d.bands));
   const int type = d.type;
   // GDAL converts the samples to double (exactly for every type up to 32 bits).
-  GDALCopyWords64(d.px.data(), static_cast<GDALDataType>(type), GDALGetDataTypeSizeBytes(static_cast<GDALDataType>(type)),
-                  raw.ptr<double>(), GDT_Float64, sizeof(double), static_cast<GPtrDiff_t>(d.w) * d.h * d.bands);
+  GDALCopyWords64(d.px.data(), static_cast<GDALDataType>(type),
+                  GDALGetDataTypeSizeBytes(static_cast<GDALDataType>(type)), raw.ptr<double>(), GDT_Float64,
+                  sizeof(double), static_cast<GPtrDiff_t>(d.w) * d.h * d.bands);
   std::vector<int> use;
   for (int b = 0; b < d.bands && use.size() < 3; ++b)
     if (b + 1 != t.format.alpha_band) use.push_back(b);
@@ -83,11 +83,11 @@ cv::Mat greyOf(const StitchTile& t, const TileData& d) {
 
 }  // namespace
 
-std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double prior_px, int threads,
-                                json* report, bool chain) {
+std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double prior_px, int threads, json* report,
+                                bool chain) {
   struct Pair {
     std::size_t a, b;
-    Vec2 d;          // measured c_a - c_b
+    Vec2 d;  // measured c_a - c_b
     double response;
   };
   // Candidate pairs: overlap >= 64 px both ways.
@@ -109,7 +109,8 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
       if (rp != rq) return rp < rq;
       return (rp % 2 == 0) ? org[p].x < org[q].x : org[p].x > org[q].x;
     });
-    for (std::size_t k = 1; k < order.size(); ++k) keep.push_back({std::min(order[k - 1], order[k]), std::max(order[k - 1], order[k])});
+    for (std::size_t k = 1; k < order.size(); ++k)
+      keep.push_back({std::min(order[k - 1], order[k]), std::max(order[k - 1], order[k])});
     cand = keep;
   }
   std::vector<Pair> pairs(cand.size());
@@ -147,7 +148,8 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
       cv::Mat f, out;
       g.convertTo(f, CV_32F);
       const cv::Matx23d m(1, 0, x0 - o_.x, 0, 1, y0 - o_.y);
-      cv::warpAffine(f, out, m, cv::Size(x1 - x0, y1 - y0), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_REPLICATE);
+      cv::warpAffine(f, out, m, cv::Size(x1 - x0, y1 - y0), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP,
+                     cv::BORDER_REPLICATE);
       return out;
     };
     const cv::Mat A = cut(gi, org[i]), B = cut(gj, org[j]);
@@ -217,7 +219,8 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
     solve(0);
     solve(1);
     for (std::size_t k = 0; k < good.size(); ++k) {
-      const double res = std::hypot(c[good[k].a].x - c[good[k].b].x - good[k].d.x, c[good[k].a].y - c[good[k].b].y - good[k].d.y);
+      const double res =
+          std::hypot(c[good[k].a].x - c[good[k].b].x - good[k].d.x, c[good[k].a].y - c[good[k].b].y - good[k].d.y);
       w[k] = base_w[k] * (res <= 1.0 ? 1.0 : 1.0 / res);  // Huber, delta = 1 px
     }
   }
@@ -247,8 +250,11 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
   for (std::size_t i = 0; i < n; ++i)
     if (!linked[i]) alone.push_back(tiles[i].name);
   if (!alone.empty() && n > 1)
-    log::warn("stitch: --register: {} of {} tiles overlap no neighbour by >= 64 x 64 px with enough texture (e.g. {}): they keep "
-              "their nominal position", alone.size(), n, alone.front());
+    log::warn(
+        "stitch: --register: {} of {} tiles overlap no neighbour by >= 64 x 64 px with enough texture (e.g. {}): they "
+        "keep "
+        "their nominal position",
+        alone.size(), n, alone.front());
   if (report) {
     std::vector<double> res;
     for (const auto& pr : good)

@@ -50,10 +50,14 @@ struct IndexRow {
   int zoom = 0, scale = 1;
   std::array<double, 6> geoTransform(int w, int h) const {
     switch (kind) {
-      case kCentre: return {x - 0.5 * w * resolution, resolution, 0, y + 0.5 * h * resolution, 0, -resolution};
-      case kCorner: return {x, resolution, 0, y, 0, -resolution};
-      case kStaticMap: return staticMapGeoTransform({y, x}, zoom, w / scale, h / scale, scale).toGdal();
-      default: return gt;
+      case kCentre:
+        return {x - 0.5 * w * resolution, resolution, 0, y + 0.5 * h * resolution, 0, -resolution};
+      case kCorner:
+        return {x, resolution, 0, y, 0, -resolution};
+      case kStaticMap:
+        return staticMapGeoTransform({y, x}, zoom, w / scale, h / scale, scale).toGdal();
+      default:
+        return gt;
     }
   }
 };
@@ -64,13 +68,18 @@ std::map<std::string, IndexRow> readIndex(const fs::path& p) {
     return std::all_of(names.begin(), names.end(), [&](const char* n) { return t.has(n); });
   };
   IndexRow::Kind kind;
-  if (has({"file", "crs", "gt0", "gt1", "gt2", "gt3", "gt4", "gt5"})) kind = IndexRow::kGeoTransform;
-  else if (has({"file", "crs", "cx", "cy", "resolution"})) kind = IndexRow::kCentre;
-  else if (has({"file", "crs", "x0", "y0", "resolution"})) kind = IndexRow::kCorner;
-  else if (has({"file", "lat", "lon", "zoom"})) kind = IndexRow::kStaticMap;
+  if (has({"file", "crs", "gt0", "gt1", "gt2", "gt3", "gt4", "gt5"}))
+    kind = IndexRow::kGeoTransform;
+  else if (has({"file", "crs", "cx", "cy", "resolution"}))
+    kind = IndexRow::kCentre;
+  else if (has({"file", "crs", "x0", "y0", "resolution"}))
+    kind = IndexRow::kCorner;
+  else if (has({"file", "lat", "lon", "zoom"}))
+    kind = IndexRow::kStaticMap;
   else
-    throw Error("stitch", where(p, 1) + ": index header needs file and one of: crs,gt0..gt5 | crs,cx,cy,resolution | "
-                                        "crs,x0,y0,resolution | lat,lon,zoom[,scale]");
+    throw Error("stitch", where(p, 1) +
+                              ": index header needs file and one of: crs,gt0..gt5 | crs,cx,cy,resolution | "
+                              "crs,x0,y0,resolution | lat,lon,zoom[,scale]");
   std::map<std::string, IndexRow> out;
   for (std::size_t row = 0; row < t.rows(); ++row) {
     const std::string at = t.where(row);
@@ -114,9 +123,10 @@ std::map<std::string, IndexRow> readIndex(const fs::path& p) {
 class NamePattern {
  public:
   explicit NamePattern(const std::string& spec) : text_(spec) {
-    const std::string t = spec == "utm-en" ? "{e}_{n}.{*}" : spec == "static" ? "satellite_{lat}_{lon}.{*}"
-                          : spec == "xyz"  ? "{z}/{x}/{y}.{*}"
-                                           : spec;
+    const std::string t = spec == "utm-en"   ? "{e}_{n}.{*}"
+                          : spec == "static" ? "satellite_{lat}_{lon}.{*}"
+                          : spec == "xyz"    ? "{z}/{x}/{y}.{*}"
+                                             : spec;
     if (t.find('{') == std::string::npos)
       throw Error("stitch", "--pattern " + spec + ": not a preset (utm-en, static, xyz) and no {field} in it");
     path_ = t.find('/') != std::string::npos;
@@ -145,10 +155,12 @@ class NamePattern {
       }
     }
     const auto has = [&](const char* k) { return std::find(fields_.begin(), fields_.end(), k) != fields_.end(); };
-    const int sets = (has("e") && has("n")) + (has("x0") && has("y0")) + (has("lat") && has("lon")) + (has("x") && has("y"));
+    const int sets =
+        (has("e") && has("n")) + (has("x0") && has("y0")) + (has("lat") && has("lon")) + (has("x") && has("y"));
     const std::size_t expected = has("e") || has("x0") || has("lat") ? 2 : has("z") ? 3 : 2;
     if (sets != 1 || fields_.size() != expected)
-      throw Error("stitch", "--pattern " + spec + ": needs exactly one of {e}{n}, {x0}{y0}, {lat}{lon}, {x}{y} (with optional {z})");
+      throw Error("stitch", "--pattern " + spec +
+                                ": needs exactly one of {e}{n}, {x0}{y0}, {lat}{lon}, {x}{y} (with optional {z})");
     re_ = std::regex(re);
   }
   std::optional<std::map<std::string, double>> match(const std::string& rel) const {
@@ -186,7 +198,8 @@ void StitchOptions::check() const {
   if (output.empty()) throw Error("stitch", "-o/--output is required");
   enumName(kBlendModeNames, blend);  // a value outside the enum (a cast int) is refused
   if (!pattern.empty()) NamePattern check_pattern(pattern);
-  if (crop_top < 0 || crop_bottom < 0 || crop_left < 0 || crop_right < 0) throw Error("stitch", "crops must be >= 0 px");
+  if (crop_top < 0 || crop_bottom < 0 || crop_left < 0 || crop_right < 0)
+    throw Error("stitch", "crops must be >= 0 px");
   if (scale != 1 && scale != 2) throw Error("stitch", "--scale must be 1 or 2");
   if (!(prior_px > 0)) throw Error("stitch", "--prior must be positive");
   if (threads < 1) throw Error("stitch", "threads must be >= 1");
@@ -199,7 +212,8 @@ void StitchOptions::check() const {
   if (!resample.empty()) detail::resampleAlgorithm(resample);
   if (!(warp_error_px >= 0)) throw Error("stitch", "--warp-error must be >= 0 px");
   for (const auto& [flag, file] : {std::pair<const char*, const fs::path*>{"--gcp", &gcp}, {"--index", &index}})
-    if (!file->empty() && !fs::is_regular_file(*file)) throw Error("stitch", std::string(flag) + " " + file->string() + ": no such file");
+    if (!file->empty() && !fs::is_regular_file(*file))
+      throw Error("stitch", std::string(flag) + " " + file->string() + ": no such file");
 }
 
 // The world file GDAL would read beside an image (".pgw" / ".pngw" / ".wld", any case), or "".
@@ -231,13 +245,14 @@ void checkWorldFile(const fs::path& wf) {
     double x = 0;
     if (!tryParseDouble(t, x))
       throw Error("stitch", where(wf, i + 1) + ": '" + std::string(t) + "' is not a number (a world file has six)");
-    if (!std::isfinite(x)) throw Error("stitch", where(wf, i + 1) + ": '" + std::string(t) + "' is not a finite number");
+    if (!std::isfinite(x))
+      throw Error("stitch", where(wf, i + 1) + ": '" + std::string(t) + "' is not a finite number");
     v.push_back(x);
   }
   if (v.size() != 6)
-    throw Error("stitch", wf.string() + ": " + std::to_string(v.size()) + " values; a world file has six (A D B E C F)");
-  if (v[0] == 0 || v[3] == 0)
-    throw Error("stitch", wf.string() + ": a pixel size (line 1 or 4) is zero");
+    throw Error("stitch",
+                wf.string() + ": " + std::to_string(v.size()) + " values; a world file has six (A D B E C F)");
+  if (v[0] == 0 || v[3] == 0) throw Error("stitch", wf.string() + ": a pixel size (line 1 or 4) is zero");
 }
 
 // The tile's samples as the mosaic will read them: data type (complex types refused), bands with
@@ -245,7 +260,8 @@ void checkWorldFile(const fs::path& wf) {
 // with nodata -1 -- is dropped with a warning, as it can never match), colours, descriptions,
 // palette and alpha band.
 namespace {
-RasterFormat tileFormat(GDALDataset& ds, const std::string& name, const StitchOptions& o, std::set<std::string>& warned) {
+RasterFormat tileFormat(GDALDataset& ds, const std::string& name, const StitchOptions& o,
+                        std::set<std::string>& warned) {
   RasterFormat f;
   const int nb = ds.GetRasterCount();
   if (nb < 1) throw Error("stitch", "tile " + name + ": no raster bands");
@@ -254,14 +270,15 @@ RasterFormat tileFormat(GDALDataset& ds, const std::string& name, const StitchOp
   if (GDALDataTypeIsComplex(type) || type == GDT_Unknown)
     throw Error("stitch", "tile " + name + ": " + f.typeName() + " samples are not imagery (complex or unknown type)");
   if (!o.src_nodata.empty() && o.src_nodata.size() != 1 && static_cast<int>(o.src_nodata.size()) != nb)
-    throw Error("stitch", "--src-nodata gives " + std::to_string(o.src_nodata.size()) + " values; tile " + name + " has " +
-                              std::to_string(nb) + " bands (give one value, or one per band)");
+    throw Error("stitch", "--src-nodata gives " + std::to_string(o.src_nodata.size()) + " values; tile " + name +
+                              " has " + std::to_string(nb) + " bands (give one value, or one per band)");
   f.bands.resize(nb);
   for (int b = 1; b <= nb; ++b) {
     GDALRasterBand* band = ds.GetRasterBand(b);
     if (band->GetRasterDataType() != type)
-      throw Error("stitch", "tile " + name + ": band " + std::to_string(b) + " is " + GDALGetDataTypeName(band->GetRasterDataType()) +
-                                ", band 1 " + f.typeName() + " (bands of one data type are needed)");
+      throw Error("stitch", "tile " + name + ": band " + std::to_string(b) + " is " +
+                                GDALGetDataTypeName(band->GetRasterDataType()) + ", band 1 " + f.typeName() +
+                                " (bands of one data type are needed)");
     BandFormat& bf = f.bands[b - 1];
     bf.colour = band->GetColorInterpretation();
     if (const char* d = band->GetDescription(); d && *d) bf.description = d;
@@ -269,13 +286,17 @@ RasterFormat tileFormat(GDALDataset& ds, const std::string& name, const StitchOp
     int has = 0;
     const double nd = band->GetNoDataValue(&has);
     std::optional<double> value;
-    if (!o.src_nodata.empty()) value = o.src_nodata[o.src_nodata.size() == 1 ? 0 : b - 1];
-    else if (has) value = nd;
+    if (!o.src_nodata.empty())
+      value = o.src_nodata[o.src_nodata.size() == 1 ? 0 : b - 1];
+    else if (has)
+      value = nd;
     if (value && !detail::representable(*value, type)) {
       // Once per band and value: a folder of such tiles would repeat it for each.
       if (warned.insert(std::to_string(b) + " " + formatDouble(*value)).second)
-        log::warn("stitch: tile {}: band {} nodata {} is not a {} value, so no sample can be nodata: ignored (here and in "
-                  "the other tiles)", name, b, formatDouble(*value), f.typeName());
+        log::warn(
+            "stitch: tile {}: band {} nodata {} is not a {} value, so no sample can be nodata: ignored (here and in "
+            "the other tiles)",
+            name, b, formatDouble(*value), f.typeName());
       value.reset();
     }
     if (f.alpha_band != b) bf.nodata = value;
@@ -300,7 +321,8 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
     for (auto& e : fs::directory_iterator(o.input))
       if (e.is_regular_file() && isImage(e.path())) files.push_back(e.path());
   }
-  if (!o.recursive && (o.pattern == "xyz" || o.pattern.find('/') != std::string::npos))  // z/x/y.png lives in sub-folders
+  if (!o.recursive &&
+      (o.pattern == "xyz" || o.pattern.find('/') != std::string::npos))  // z/x/y.png lives in sub-folders
     for (auto& e : fs::recursive_directory_iterator(o.input))
       if (e.is_regular_file() && isImage(e.path())) files.push_back(e.path());
   std::sort(files.begin(), files.end());
@@ -321,13 +343,14 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
     t.name = fs::relative(path, o.input).generic_string();
     Opened f;
     clearGdalError();
-    f.ds = static_cast<GDALDataset*>(GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
+    f.ds = static_cast<GDALDataset*>(
+        GDALOpenEx(path.c_str(), GDAL_OF_RASTER | GDAL_OF_READONLY, nullptr, nullptr, nullptr));
     if (!f.ds) {
       const std::string why = lastGdalError();
       std::error_code ec;
       const auto bytes = fs::file_size(path, ec);
       const std::string msg = "tile " + t.name + ": cannot read" +
-                              (!why.empty() ? " (" + why + ")"
+                              (!why.empty()        ? " (" + why + ")"
                                : !ec && bytes == 0 ? ": the file is empty (0 bytes)"
                                                    : ": not a raster GDAL can read");
       if (!o.skip_bad) throw Error("stitch", msg);
@@ -349,13 +372,16 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
     t.format = tileFormat(*f.ds, t.name, o, nodata_warned);
     {
       const int flags = f.ds->GetRasterBand(1)->GetMaskFlags();
-      t.mask_band = !t.format.alpha_band && (flags & GMF_PER_DATASET) && !(flags & (GMF_ALL_VALID | GMF_NODATA | GMF_ALPHA));
+      t.mask_band =
+          !t.format.alpha_band && (flags & GMF_PER_DATASET) && !(flags & (GMF_ALL_VALID | GMF_NODATA | GMF_ALPHA));
     }
     // A tile must fit the decoded-tile cache: refuse it from its header, before any decoding.
-    const double decoded = static_cast<double>(w) * h * (static_cast<double>(t.format.pixelBytes()) + (t.mask_band || t.format.alpha_band ? 1 : 0));
+    const double decoded = static_cast<double>(w) * h *
+                           (static_cast<double>(t.format.pixelBytes()) + (t.mask_band || t.format.alpha_band ? 1 : 0));
     if (decoded > static_cast<double>(o.max_memory)) {
-      const std::string msg = "tile " + t.name + ": " + std::to_string(w) + " x " + std::to_string(h) + " px decode to " +
-                              megabytes(decoded) + ", more than --max-memory " + megabytes(double(o.max_memory)) +
+      const std::string msg = "tile " + t.name + ": " + std::to_string(w) + " x " + std::to_string(h) +
+                              " px decode to " + megabytes(decoded) + ", more than --max-memory " +
+                              megabytes(double(o.max_memory)) +
                               " (a corrupt header or a decompression bomb; or raise --max-memory)";
       if (!o.skip_bad) throw Error("stitch", msg);
       skipped->push_back(msg);
@@ -376,9 +402,12 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       } else {
         fs::path prj = path;
         prj.replace_extension(".prj");
-        if (fs::is_regular_file(prj)) crs = std::make_unique<Crs>(Crs::fromUserInput(prj.string()));
-        else if (!o.src_crs.empty()) crs = std::make_unique<Crs>(Crs::fromUserInput(o.src_crs));
-        else throw Error("stitch", "tile " + t.name + ": world file but no CRS: add a .prj beside it or give --src-crs");
+        if (fs::is_regular_file(prj))
+          crs = std::make_unique<Crs>(Crs::fromUserInput(prj.string()));
+        else if (!o.src_crs.empty())
+          crs = std::make_unique<Crs>(Crs::fromUserInput(o.src_crs));
+        else
+          throw Error("stitch", "tile " + t.name + ": world file but no CRS: add a .prj beside it or give --src-crs");
       }
     } else if (index.count(t.name) || index.count(path.filename().string())) {
       const IndexRow& r = index.count(t.name) ? index.at(t.name) : index.at(path.filename().string());
@@ -393,12 +422,14 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       if (has("lat")) {  // Static-Maps image centred on (lat, lon)
         if (o.zoom < 0) throw Error("stitch", "--pattern " + pattern->text() + " needs --zoom");
         const double lat = fields->at("lat"), lon = fields->at("lon");
-        if (!(std::abs(lat) < kMaxLatitudeDeg)) throw Error("stitch", "tile " + t.name + ": latitude outside Web Mercator's range");
+        if (!(std::abs(lat) < kMaxLatitudeDeg))
+          throw Error("stitch", "tile " + t.name + ": latitude outside Web Mercator's range");
         g = staticMapGeoTransform({lat, lon}, o.zoom, w / o.scale, h / o.scale, o.scale).toGdal();
         crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
       } else if (has("x")) {  // slippy-map tile z/x/y
         const double zf = has("z") ? fields->at("z") : o.zoom;
-        if (zf < 0 || zf > 30 || zf != std::floor(zf) || fields->at("x") != std::floor(fields->at("x")) || fields->at("y") != std::floor(fields->at("y")))
+        if (zf < 0 || zf > 30 || zf != std::floor(zf) || fields->at("x") != std::floor(fields->at("x")) ||
+            fields->at("y") != std::floor(fields->at("y")))
           throw Error("stitch", "tile " + t.name + ": z/x/y must be integers (z in 0..30, or --zoom)");
         const int z = static_cast<int>(zf);
         const double res = mercatorMetresPerPixel(z, 1.0) * 256.0 / w;
@@ -408,7 +439,8 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
       } else {  // a point of --src-crs: the centre (e, n) or the top-left corner (x0, y0)
         const bool centre = has("e");
         const double e = fields->at(centre ? "e" : "x0"), n = fields->at(centre ? "n" : "y0");
-        if (o.src_crs.empty()) throw Error("stitch", "--pattern " + pattern->text() + " needs --src-crs (e.g. EPSG:32630)");
+        if (o.src_crs.empty())
+          throw Error("stitch", "--pattern " + pattern->text() + " needs --src-crs (e.g. EPSG:32630)");
         const Crs src = Crs::fromUserInput(o.src_crs);
         if (o.resolution > 0) {
           const double x0 = centre ? e - 0.5 * w * o.resolution : e, y0 = centre ? n + 0.5 * h * o.resolution : n;
@@ -420,18 +452,21 @@ std::vector<StitchTile> discoverTiles(const StitchOptions& o, std::vector<std::s
           g = staticMapGeoTransform(ll, o.zoom, w / o.scale, h / o.scale, o.scale).toGdal();
           crs = std::make_unique<Crs>(Crs::fromEpsg(3857));
         } else {
-          throw Error("stitch", "--pattern " + pattern->text() +
-                                    (centre ? " needs --zoom (Web Mercator images) or --resolution (north-up in --src-crs)"
-                                            : " needs --resolution (north-up in --src-crs)"));
+          throw Error("stitch",
+                      "--pattern " + pattern->text() +
+                          (centre ? " needs --zoom (Web Mercator images) or --resolution (north-up in --src-crs)"
+                                  : " needs --resolution (north-up in --src-crs)"));
         }
       }
     } else {
-      throw Error("stitch", "tile " + t.name + ": no georeference: embed one (GeoTIFF), add a world file + .prj, "
-                                               "give --index FILE, or --pattern utm-en|static|xyz");
+      throw Error("stitch", "tile " + t.name +
+                                ": no georeference: embed one (GeoTIFF), add a world file + .prj, "
+                                "give --index FILE, or --pattern utm-en|static|xyz");
     }
     // Rotation terms (g[2], g[4]) are fine: such a tile is warped onto the north-up grid.
-    if (!(std::isfinite(g[0]) && std::isfinite(g[1]) && std::isfinite(g[2]) && std::isfinite(g[3]) && std::isfinite(g[4]) &&
-          std::isfinite(g[5])) || g[1] * g[5] - g[2] * g[4] == 0)
+    if (!(std::isfinite(g[0]) && std::isfinite(g[1]) && std::isfinite(g[2]) && std::isfinite(g[3]) &&
+          std::isfinite(g[4]) && std::isfinite(g[5])) ||
+        g[1] * g[5] - g[2] * g[4] == 0)
       throw Error("stitch", "tile " + t.name + ": its geotransform is singular or not finite");
     for (const auto& c : crss)
       if (c->isSame(*crs)) t.crs = c;

@@ -43,7 +43,8 @@ DatasetPtr memDataset(int w, int h, void* data, GDALDataType type, int bands) {
   DatasetPtr ds(mem->Create("", w, h, 0, GDT_Byte, nullptr));
   if (!ds) throwGdalError("stitch", "in-memory raster");
   const long long sample = GDALGetDataTypeSizeBytes(type), stride = sample * bands;
-  for (int b = 0; b < bands; ++b) addMemBand(*ds, static_cast<std::uint8_t*>(data) + b * sample, type, stride, stride * w);
+  for (int b = 0; b < bands; ++b)
+    addMemBand(*ds, static_cast<std::uint8_t*>(data) + b * sample, type, stride, stride * w);
   return ds;
 }
 
@@ -63,26 +64,42 @@ using TransformerPtr = std::unique_ptr<void, TransformerDeleter>;
 }  // namespace
 
 GDALResampleAlg resampleAlgorithm(const std::string& name) {
-  static const std::map<std::string, GDALResampleAlg> algs = {
-      {"near", GRA_NearestNeighbour}, {"bilinear", GRA_Bilinear}, {"cubic", GRA_Cubic}, {"cubicspline", GRA_CubicSpline},
-      {"lanczos", GRA_Lanczos},       {"average", GRA_Average},   {"rms", GRA_RMS},     {"mode", GRA_Mode},
-      {"max", GRA_Max},               {"min", GRA_Min},           {"med", GRA_Med},     {"q1", GRA_Q1},
-      {"q3", GRA_Q3},                 {"sum", GRA_Sum}};
+  static const std::map<std::string, GDALResampleAlg> algs = {{"near", GRA_NearestNeighbour},
+                                                              {"bilinear", GRA_Bilinear},
+                                                              {"cubic", GRA_Cubic},
+                                                              {"cubicspline", GRA_CubicSpline},
+                                                              {"lanczos", GRA_Lanczos},
+                                                              {"average", GRA_Average},
+                                                              {"rms", GRA_RMS},
+                                                              {"mode", GRA_Mode},
+                                                              {"max", GRA_Max},
+                                                              {"min", GRA_Min},
+                                                              {"med", GRA_Med},
+                                                              {"q1", GRA_Q1},
+                                                              {"q3", GRA_Q3},
+                                                              {"sum", GRA_Sum}};
   const auto it = algs.find(name);
   if (it == algs.end())
-    throw Error("stitch", "--resample " + name +
-                              ": unknown (near, bilinear, cubic, cubicspline, lanczos, average, rms, mode, max, min, med, q1, q3, sum)");
+    throw Error(
+        "stitch",
+        "--resample " + name +
+            ": unknown (near, bilinear, cubic, cubicspline, lanczos, average, rms, mode, max, min, med, q1, q3, sum)");
   return it->second;
 }
 
 double kernelRadius(GDALResampleAlg alg) {
   switch (alg) {
-    case GRA_NearestNeighbour: return 0.5;
-    case GRA_Bilinear: return 1.0;
+    case GRA_NearestNeighbour:
+      return 0.5;
+    case GRA_Bilinear:
+      return 1.0;
     case GRA_Cubic:
-    case GRA_CubicSpline: return 2.0;
-    case GRA_Lanczos: return 3.0;
-    default: return 1.0;  // area methods: the destination pixel's footprint, at least one pixel
+    case GRA_CubicSpline:
+      return 2.0;
+    case GRA_Lanczos:
+      return 3.0;
+    default:
+      return 1.0;  // area methods: the destination pixel's footprint, at least one pixel
   }
 }
 
@@ -199,7 +216,8 @@ void warpTile(const WarpSource& s, const GeoTransform& dst_gt, const Crs& dst, i
     } else {
       const double amax = s.type == GDT_UInt16 ? 65535.0 : s.type == GDT_Int16 ? 32767.0 : 255.0;
       std::vector<double> a(n);
-      if (out->GetRasterBand(dst_alpha)->RasterIO(GF_Read, 0, 0, W, H, a.data(), W, H, GDT_Float64, 0, 0, nullptr) != CE_None)
+      if (out->GetRasterBand(dst_alpha)->RasterIO(GF_Read, 0, 0, W, H, a.data(), W, H, GDT_Float64, 0, 0, nullptr) !=
+          CE_None)
         throwGdalError("stitch", "reading the warped alpha");
       for (std::size_t k = 0; k < n; ++k) result.density[k] = static_cast<float>(std::clamp(a[k] / amax, 0.0, 1.0));
     }

@@ -5,12 +5,12 @@
 //
 // Pixel convention: GDAL's (corner (0,0) of the top-left pixel; centres at +0.5).
 
+#include <gdalwarper.h>
+
 #include <array>
 #include <cstdint>
 #include <string>
 #include <vector>
-
-#include <gdalwarper.h>
 
 #include "cvml/geo/affine.hpp"
 #include "cvml/geo/crs.hpp"
@@ -34,14 +34,14 @@ struct WarpSuggestion {
 WarpSuggestion suggestWarp(int w, int h, const GeoTransform& src_gt, const Crs& src, const Crs& dst);
 
 struct WarpSource {
-  const void* px;            // w*h*bands pixel-interleaved samples of `type`
+  const void* px;  // w*h*bands pixel-interleaved samples of `type`
   GDALDataType type;
   int bands;
   int alpha_band;            // 1-based band of px that is the tile's alpha (0 = none)
   const std::uint8_t* mask;  // w*h (0 = invalid) or nullptr: a per-pixel validity besides alpha
   const double* nodata;      // per band (NaN = none) or nullptr: source nodata, as gdalwarp takes it
   int w, h;
-  GeoTransform gt;           // world_from_pixel in crs
+  GeoTransform gt;  // world_from_pixel in crs
   const Crs* crs;
   // Which edges (left, top, right, bottom) count for edge_distance: an edge on the border of the
   // whole mosaic leaves the kernel as short as the whole image would, so it does not.

@@ -1,7 +1,6 @@
 #include "cvml/geo/utm.hpp"
 
 #include <GeographicLib/UTMUPS.hpp>
-
 #include <cctype>
 #include <cmath>
 
@@ -49,10 +48,9 @@ UtmZone parseUtmZone(std::string_view text) {
 
 namespace {
 void checkLatLon(LatLon p) {
-  if (!std::isfinite(p.lat_deg) || !std::isfinite(p.lon_deg) || std::abs(p.lat_deg) > 90 ||
-      std::abs(p.lon_deg) > 180)
-    throw Error("geo", "latitude/longitude (" + formatDouble(p.lat_deg) + ", " +
-                           formatDouble(p.lon_deg) + ") is not a valid WGS84 position");
+  if (!std::isfinite(p.lat_deg) || !std::isfinite(p.lon_deg) || std::abs(p.lat_deg) > 90 || std::abs(p.lon_deg) > 180)
+    throw Error("geo", "latitude/longitude (" + formatDouble(p.lat_deg) + ", " + formatDouble(p.lon_deg) +
+                           ") is not a valid WGS84 position");
 }
 
 UtmPoint forward(LatLon p, int setzone) {
@@ -61,8 +59,8 @@ UtmPoint forward(LatLon p, int setzone) {
   int zone = 0;
   bool northp = true;
   try {
-    GL::UTMUPS::Forward(p.lat_deg, p.lon_deg, zone, northp, out.easting_m, out.northing_m,
-                        out.convergence_deg, out.scale, setzone);
+    GL::UTMUPS::Forward(p.lat_deg, p.lon_deg, zone, northp, out.easting_m, out.northing_m, out.convergence_deg,
+                        out.scale, setzone);
   } catch (const GL::GeographicErr& e) {
     throw Error("geo", std::string("UTM projection failed: ") + e.what());
   }
@@ -76,27 +74,26 @@ UtmZone standardUtmZone(LatLon p) {
   return {GL::UTMUPS::StandardZone(p.lat_deg, p.lon_deg), p.lat_deg >= 0};
 }
 
-UtmPoint utmFromWgs84(LatLon p) { return forward(p, GL::UTMUPS::STANDARD); }
+UtmPoint utmFromWgs84(LatLon p) {
+  return forward(p, GL::UTMUPS::STANDARD);
+}
 
 UtmPoint utmFromWgs84(LatLon p, UtmZone zone) {
   if (zone.zone < 0 || zone.zone > 60)
     throw Error("geo", "UTM zone " + std::to_string(zone.zone) + " is outside 0..60");
   const bool point_north = p.lat_deg >= 0;
   if (point_north != zone.north)
-    throw Error("geo", "latitude " + formatDouble(p.lat_deg) + " is not in the hemisphere of zone " +
-                           zone.toString());
+    throw Error("geo", "latitude " + formatDouble(p.lat_deg) + " is not in the hemisphere of zone " + zone.toString());
   return forward(p, zone.zone);
 }
 
-LatLon wgs84FromUtm(UtmZone zone, double easting_m, double northing_m, double* convergence_deg,
-                    double* scale) {
+LatLon wgs84FromUtm(UtmZone zone, double easting_m, double northing_m, double* convergence_deg, double* scale) {
   if (!std::isfinite(easting_m) || !std::isfinite(northing_m))
     throw Error("geo", "UTM easting/northing must be finite");
   LatLon out;
   double gamma = 0, k = 1;
   try {
-    GL::UTMUPS::Reverse(zone.zone, zone.north, easting_m, northing_m, out.lat_deg, out.lon_deg,
-                        gamma, k);
+    GL::UTMUPS::Reverse(zone.zone, zone.north, easting_m, northing_m, out.lat_deg, out.lon_deg, gamma, k);
   } catch (const GL::GeographicErr& e) {
     throw Error("geo", "UTM zone " + zone.toString() + " point (" + formatDouble(easting_m) + ", " +
                            formatDouble(northing_m) + "): " + e.what());

@@ -75,8 +75,8 @@ TrainTestIndices sklearnTrainTestSplit(std::size_t n, double test_size, std::uin
     throw Error("split", "test size " + std::to_string(test_size) + " must be in (0, 1)");
   const auto n_test = static_cast<std::size_t>(std::ceil(test_size * static_cast<double>(n)));
   if (n == 0 || n_test >= n)
-    throw Error("split", "cannot split " + std::to_string(n) + " samples with test size " +
-                             std::to_string(test_size) + ": one side would be empty");
+    throw Error("split", "cannot split " + std::to_string(n) + " samples with test size " + std::to_string(test_size) +
+                             ": one side would be empty");
   const std::vector<std::size_t> perm = numpyPermutation(n, seed);
   TrainTestIndices out;
   out.test.assign(perm.begin(), perm.begin() + static_cast<std::ptrdiff_t>(n_test));

@@ -27,11 +27,13 @@ namespace {
 json spacingStats(std::vector<double> d, double min_spacing) {
   if (d.empty()) return json::object();
   std::sort(d.begin(), d.end());
-  const auto q = [&](double f) { return d[std::min(d.size() - 1, static_cast<std::size_t>(f * (d.size() - 1) + 0.5))]; };
+  const auto q = [&](double f) {
+    return d[std::min(d.size() - 1, static_cast<std::size_t>(f * (d.size() - 1) + 0.5))];
+  };
   const auto r3 = [](double v) { return std::round(v * 1000) / 1000; };
   const std::size_t below = static_cast<std::size_t>(std::lower_bound(d.begin(), d.end(), min_spacing) - d.begin());
-  return {{"pairs", d.size()}, {"min_m", r3(d.front())}, {"p05_m", r3(q(0.05))}, {"median_m", r3(q(0.5))},
-          {"p95_m", r3(q(0.95))}, {"max_m", r3(d.back())}, {"below_min_spacing", below}};
+  return {{"pairs", d.size()},    {"min_m", r3(d.front())}, {"p05_m", r3(q(0.05))},      {"median_m", r3(q(0.5))},
+          {"p95_m", r3(q(0.95))}, {"max_m", r3(d.back())},  {"below_min_spacing", below}};
 }
 
 const char* roleName(RobotCarRole r) {
@@ -52,8 +54,7 @@ std::pair<std::string, RobotCarRole> parseRobotCarRole(const std::string& text) 
 }
 
 void RobotCarSplitOptions::check() const {
-  if (!fs::is_directory(traversals))
-    throw Error("split", "traversals folder " + traversals.string() + " not found");
+  if (!fs::is_directory(traversals)) throw Error("split", "traversals folder " + traversals.string() + " not found");
   if (roles.empty()) throw Error("split", "no --role DATE=ROLE given");
   if (!(min_spacing_m > 0)) throw Error("split", "--min-spacing must be positive");
   std::set<std::string> dates;
@@ -83,7 +84,8 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
     const fs::path path = o.traversals / (date + ".csv");
     if (!fs::is_regular_file(path)) throw Error("split", "traversal " + date + ": " + path.string() + " not found");
     const auto track = data::readTraversalCsv(path);
-    inputs.push_back({{"path", path.filename().string()}, {"sha256", sha256HexOfFile(path, "split")}, {"rows", track.size()}});
+    inputs.push_back(
+        {{"path", path.filename().string()}, {"sha256", sha256HexOfFile(path, "split")}, {"rows", track.size()}});
     const std::string stem = role == RobotCarRole::kTraining     ? "training"
                              : role == RobotCarRole::kValidation ? "validation"
                                                                  : "test" + std::to_string(++test_index) + "_j";
@@ -104,7 +106,9 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
       l.yaw.push_back(p.yaw_rad);
       ++l.n;
     }
-    counts[stem][date] = {{"role", roleName(role)}, {"poses", track.size()}, {"selected", spacing.size() + (last ? 1 : 0)},
+    counts[stem][date] = {{"role", roleName(role)},
+                          {"poses", track.size()},
+                          {"selected", spacing.size() + (last ? 1 : 0)},
                           {"spacing", spacingStats(spacing, o.min_spacing_m)}};
   }
   const auto emit = [&](const std::string& rel, const std::string& content) {
@@ -132,11 +136,17 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
   }
   json roles = json::array();
   for (const auto& [d, r] : o.roles) roles.push_back({d, roleName(r)});
-  json manifest = {{"tool", "cvml-split"}, {"version", kVersion}, {"kind", "robotcar"},
-                   {"traversals", fs::absolute(o.traversals).lexically_normal().string()},
-                   {"settings", {{"roles", roles}, {"min_spacing_m", o.min_spacing_m}}},
-                   {"algorithm", "per traversal in time order: keep the first pose, then each pose >= min_spacing_m from the last kept"},
-                   {"counts", counts}, {"inputs", inputs}, {"outputs", outputs}};
+  json manifest = {
+      {"tool", "cvml-split"},
+      {"version", kVersion},
+      {"kind", "robotcar"},
+      {"traversals", fs::absolute(o.traversals).lexically_normal().string()},
+      {"settings", {{"roles", roles}, {"min_spacing_m", o.min_spacing_m}}},
+      {"algorithm",
+       "per traversal in time order: keep the first pose, then each pose >= min_spacing_m from the last kept"},
+      {"counts", counts},
+      {"inputs", inputs},
+      {"outputs", outputs}};
   writeManifest(tmp, manifest);
   out_dir.commit();
   return manifest;
@@ -179,13 +189,16 @@ json robotCarListStats(const fs::path& dir, double min_spacing_m) {
       if (std::all_of(es.begin(), es.end(), [&](auto* e) { return t_of.count(e->ground) > 0; })) {
         std::sort(es.begin(), es.end(), [&](auto* a, auto* b) { return t_of.at(a->ground) < t_of.at(b->ground); });
         for (std::size_t i = 1; i < es.size(); ++i)
-          spacing.push_back(std::hypot(es[i]->easting_m - es[i - 1]->easting_m, es[i]->northing_m - es[i - 1]->northing_m));
+          spacing.push_back(
+              std::hypot(es[i]->easting_m - es[i - 1]->easting_m, es[i]->northing_m - es[i - 1]->northing_m));
       } else {
         timed = false;
         for (std::size_t i = 0; i < es.size(); ++i) {  // nearest neighbour within the traversal
           double best = 1e300;
           for (std::size_t j = 0; j < es.size(); ++j)
-            if (j != i) best = std::min(best, std::hypot(es[i]->easting_m - es[j]->easting_m, es[i]->northing_m - es[j]->northing_m));
+            if (j != i)
+              best = std::min(best,
+                              std::hypot(es[i]->easting_m - es[j]->easting_m, es[i]->northing_m - es[j]->northing_m));
           if (es.size() > 1) spacing.push_back(best);
         }
       }
@@ -198,8 +211,8 @@ json robotCarListStats(const fs::path& dir, double min_spacing_m) {
   if (fs::is_regular_file(dir / "test_yaw.npy")) {
     const auto y = data::readNpy1D(dir / "test_yaw.npy");
     if (y.size() != test_total)
-      throw Error("split", (dir / "test_yaw.npy").string() + ": " + std::to_string(y.size()) +
-                               " yaw values for " + std::to_string(test_total) + " test lines");
+      throw Error("split", (dir / "test_yaw.npy").string() + ": " + std::to_string(y.size()) + " yaw values for " +
+                               std::to_string(test_total) + " test lines");
     out["test_yaw.npy"] = {{"values", y.size()}};
   }
   return out;

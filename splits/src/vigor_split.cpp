@@ -42,13 +42,13 @@ struct CityData {
   std::vector<data::VigorLine> same_train, same_test, pano_label;
 };
 
-std::string labelsSuffix(Labels l) { return l == Labels::kCorrected ? "__corrected" : ""; }
-
+std::string labelsSuffix(Labels l) {
+  return l == Labels::kCorrected ? "__corrected" : "";
+}
 
 class Reader {
  public:
-  Reader(const VigorSplitOptions& o, json& inputs, std::vector<std::string>& warnings,
-         json& geometry)
+  Reader(const VigorSplitOptions& o, json& inputs, std::vector<std::string>& warnings, json& geometry)
       : o_(o), inputs_(inputs), warnings_(warnings), geometry_(geometry) {
     split_dir_ = fs::is_directory(o.root / "splits") ? o.root / "splits" : o.root;
   }
@@ -58,8 +58,7 @@ class Reader {
   std::vector<data::VigorLine> load(const std::string& city, const std::string& stem, double mpp,
                                     const std::unordered_set<std::string>& satellites) {
     const fs::path path = cityDir(city) / (stem + labelsSuffix(o_.labels) + ".txt");
-    if (!fs::is_regular_file(path))
-      throw Error("split", "city " + city + ": " + path.string() + " not found");
+    if (!fs::is_regular_file(path)) throw Error("split", "city " + city + ": " + path.string() + " not found");
     auto lines = data::readVigorSplitFile(path);
     inputs_.push_back({{"path", fs::relative(path, o_.root).generic_string()},
                        {"sha256", sha256HexOfFile(path, "split")},
@@ -70,8 +69,7 @@ class Reader {
 
   std::unordered_set<std::string> loadSatelliteList(const std::string& city) {
     const fs::path path = cityDir(city) / "satellite_list.txt";
-    if (!fs::is_regular_file(path))
-      throw Error("split", "city " + city + ": " + path.string() + " not found");
+    if (!fs::is_regular_file(path)) throw Error("split", "city " + city + ": " + path.string() + " not found");
     const auto names = data::readVigorSatelliteList(path);
     inputs_.push_back({{"path", fs::relative(path, o_.root).generic_string()},
                        {"sha256", sha256HexOfFile(path, "split")},
@@ -86,9 +84,8 @@ class Reader {
     log::warn("{}", msg);
   }
 
-  void checkGeometry(const std::string& city, const fs::path& path,
-                     const std::vector<data::VigorLine>& lines, double mpp,
-                     const std::unordered_set<std::string>& satellites) {
+  void checkGeometry(const std::string& city, const fs::path& path, const std::vector<data::VigorLine>& lines,
+                     double mpp, const std::unordered_set<std::string>& satellites) {
     const double limit = data::vigorPositiveLimitPx(mpp) + o_.positive_slack_px;
     std::vector<double> name_err;
     name_err.reserve(lines.size() * 4);
@@ -99,23 +96,21 @@ class Reader {
       const auto pano = data::parseVigorPanoName(l.panorama);
       if (!pano) violation(at + ": panorama name '" + l.panorama + "' is not <panoid>,<lat>,<lon>,.jpg");
       if (o_.check_images && !fs::is_regular_file(image_root / "panorama" / l.panorama))
-        throw Error("split", at + ": image " + (image_root / "panorama" / l.panorama).string() +
-                                 " not found");
+        throw Error("split", at + ": image " + (image_root / "panorama" / l.panorama).string() + " not found");
       for (int k = 0; k < 4; ++k) {
         const auto& p = l.pairs[k];
         if (!satellites.count(p.satellite))
           throw Error("split", at + ": satellite " + p.satellite + " is not in " +
                                    (cityDir(city) / "satellite_list.txt").string());
         if (o_.check_images && !fs::is_regular_file(image_root / "satellite" / p.satellite))
-          throw Error("split", at + ": image " + (image_root / "satellite" / p.satellite).string() +
-                                   " not found");
+          throw Error("split", at + ": image " + (image_root / "satellite" / p.satellite).string() + " not found");
         if (k == 0) {
           const double m = std::max(std::abs(p.r), std::abs(p.c));
           max_pos = std::max(max_pos, m);
           if (m > limit)
-            violation(at + ": positive " + p.satellite + " offset (" + formatDouble(p.r) + ", " +
-                      formatDouble(p.c) + ") px is outside the central area (|r|, |c| <= " +
-                      formatDouble(std::round(limit * 100) / 100) + " px)");
+            violation(at + ": positive " + p.satellite + " offset (" + formatDouble(p.r) + ", " + formatDouble(p.c) +
+                      ") px is outside the central area (|r|, |c| <= " + formatDouble(std::round(limit * 100) / 100) +
+                      " px)");
         }
         const auto sat = data::parseVigorSatelliteName(p.satellite);
         if (!sat) {
@@ -127,10 +122,9 @@ class Reader {
         const double err = std::hypot(implied.r - p.r, implied.c - p.c);
         name_err.push_back(err);
         if (err > o_.name_tolerance_px)
-          violation(at + ": offset of " + p.satellite + " (" + formatDouble(p.r) + ", " +
-                    formatDouble(p.c) + ") disagrees with the names' lat/lon by " +
-                    formatDouble(std::round(err * 100) / 100) + " px (tolerance " +
-                    formatDouble(o_.name_tolerance_px) + ")");
+          violation(at + ": offset of " + p.satellite + " (" + formatDouble(p.r) + ", " + formatDouble(p.c) +
+                    ") disagrees with the names' lat/lon by " + formatDouble(std::round(err * 100) / 100) +
+                    " px (tolerance " + formatDouble(o_.name_tolerance_px) + ")");
       }
     }
     std::sort(name_err.begin(), name_err.end());
@@ -150,8 +144,7 @@ class Reader {
   fs::path split_dir_;
 };
 
-Part allOf(const std::vector<const CityData*>& cities,
-           std::vector<data::VigorLine> CityData::*member) {
+Part allOf(const std::vector<const CityData*>& cities, std::vector<data::VigorLine> CityData::*member) {
   Part out;
   for (const CityData* c : cities)
     for (const auto& l : c->*member) out.push_back({&l, c->name});
@@ -163,14 +156,12 @@ std::pair<Part, Part> splitTrainVal(const Part& all, const VigorSplitOptions& o)
   const std::size_t n = all.size();
   const auto n_val = static_cast<std::size_t>(std::ceil(o.val_fraction * static_cast<double>(n)));
   if (n < 2 || n_val == 0 || n_val >= n)
-    throw Error("split", "cannot take a " + formatDouble(o.val_fraction) + " validation share of " +
-                             std::to_string(n) + " training panoramas");
+    throw Error("split", "cannot take a " + formatDouble(o.val_fraction) + " validation share of " + std::to_string(n) +
+                             " training panoramas");
   Part train, val;
   if (o.algorithm == ValAlgorithm::kSeed) {
-    if (o.seed > 0xffffffffULL)
-      throw Error("split", "--compat seed needs a seed below 2^32 (NumPy's legacy seeding)");
-    const TrainTestIndices idx =
-        sklearnTrainTestSplit(n, o.val_fraction, static_cast<std::uint32_t>(o.seed));
+    if (o.seed > 0xffffffffULL) throw Error("split", "--compat seed needs a seed below 2^32 (NumPy's legacy seeding)");
+    const TrainTestIndices idx = sklearnTrainTestSplit(n, o.val_fraction, static_cast<std::uint32_t>(o.seed));
     for (std::size_t i : idx.train) train.push_back(all[i]);
     for (std::size_t i : idx.test) val.push_back(all[i]);
   } else {
@@ -191,10 +182,9 @@ void checkLeakage(const std::string& setting, const std::vector<std::pair<std::s
     for (const Sample& s : *part) {
       const auto [it, fresh] = seen.emplace(s.line->panorama, std::make_pair(name, &s));
       if (!fresh && it->second.first != name)
-        throw Error("split", setting + ": panorama " + s.line->panorama + " is in both " +
-                                 it->second.first + " (" + it->second.second->city + " line " +
-                                 std::to_string(it->second.second->line->line) + ") and " + name +
-                                 " (" + s.city + " line " + std::to_string(s.line->line) + ")");
+        throw Error("split", setting + ": panorama " + s.line->panorama + " is in both " + it->second.first + " (" +
+                                 it->second.second->city + " line " + std::to_string(it->second.second->line->line) +
+                                 ") and " + name + " (" + s.city + " line " + std::to_string(s.line->line) + ")");
     }
   }
 }
@@ -211,8 +201,7 @@ json countPart(const Part& part) {
   return by_city;
 }
 
-void writePart(const fs::path& dir, const std::string& rel, const Part& part, SampleKinds kinds,
-               json& outputs) {
+void writePart(const fs::path& dir, const std::string& rel, const Part& part, SampleKinds kinds, json& outputs) {
   std::string lines;
   std::vector<data::VigorSample> rows;
   for (const Sample& s : part) {
@@ -221,8 +210,8 @@ void writePart(const fs::path& dir, const std::string& rel, const Part& part, Sa
     const int n = kinds == SampleKinds::kAll ? 4 : 1;
     for (int k = 0; k < n; ++k) {
       const auto& p = s.line->pairs[k];
-      rows.push_back({s.line->panorama, p.satellite, k == 0 ? data::VigorKind::kPositive : data::VigorKind::kSemiPositive,
-                      p.r, p.c, s.city, 0});
+      rows.push_back({s.line->panorama, p.satellite,
+                      k == 0 ? data::VigorKind::kPositive : data::VigorKind::kSemiPositive, p.r, p.c, s.city, 0});
     }
   }
   const std::string samples = data::formatVigorSamplesCsv(rows);
@@ -231,7 +220,8 @@ void writePart(const fs::path& dir, const std::string& rel, const Part& part, Sa
   writeFileAtomic(dir / rel, lines, false, "split");
   writeFileAtomic(dir / samples_rel, samples, false, "split");
   outputs.push_back({{"path", rel}, {"sha256", sha256Hex(lines)}, {"lines", part.size()}});
-  outputs.push_back({{"path", samples_rel}, {"sha256", sha256Hex(samples)},
+  outputs.push_back({{"path", samples_rel},
+                     {"sha256", sha256Hex(samples)},
                      {"lines", std::count(samples.begin(), samples.end(), '\n') - 1}});
 }
 
@@ -268,9 +258,7 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
   std::vector<std::string> warnings;
   Reader reader(o, inputs, warnings, geometry);
 
-  const auto has = [&](const char* c) {
-    return std::find(o.cities.begin(), o.cities.end(), c) != o.cities.end();
-  };
+  const auto has = [&](const char* c) { return std::find(o.cities.begin(), o.cities.end(), c) != o.cities.end(); };
   const bool cross_area = has("NewYork") && has("Seattle") && has("SanFrancisco") && has("Chicago");
   const bool tuning = has("NewYork");
 
@@ -301,8 +289,7 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
 
   json counts = json::object();
   const fs::path tmp = out_dir.tempPath();
-  const auto emit = [&](const std::string& setting,
-                        const std::vector<std::pair<std::string, const Part*>>& parts) {
+  const auto emit = [&](const std::string& setting, const std::vector<std::pair<std::string, const Part*>>& parts) {
     checkLeakage(setting, parts);
     for (const auto& [name, part] : parts) {
       writePart(tmp, setting + "/" + name + ".txt", *part, o.samples, outputs);
@@ -345,12 +332,11 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
         {"lenient", o.lenient},
         {"positive_slack_px", o.positive_slack_px},
         {"name_tolerance_px", o.name_tolerance_px}}},
-      {"algorithm",
-       o.algorithm == ValAlgorithm::kOwn
-           ? "validation = first ceil(f*n) of 0..n-1 shuffled by cvml Pcg32(seed, stream 0x5eed5) "
-             "Fisher-Yates; input order kept"
-           : "sklearn train_test_split(lines, test_size=f, random_state=seed): NumPy legacy "
-             "MT19937 permutation; sklearn order"},
+      {"algorithm", o.algorithm == ValAlgorithm::kOwn
+                        ? "validation = first ceil(f*n) of 0..n-1 shuffled by cvml Pcg32(seed, stream 0x5eed5) "
+                          "Fisher-Yates; input order kept"
+                        : "sklearn train_test_split(lines, test_size=f, random_state=seed): NumPy legacy "
+                          "MT19937 permutation; sklearn order"},
       {"settings_written", json::array()},
       {"counts", counts},
       {"geometry", geometry},
@@ -397,7 +383,8 @@ VerifyReport verifySplit(const fs::path& manifest_path, const fs::path& root_ove
 namespace {
 VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs::path& root_override) {
   VerifyReport report;
-  if (!m.is_object()) throw Error("split", manifest_path.string() + ": not a cvml-split VIGOR manifest (not a JSON object)");
+  if (!m.is_object())
+    throw Error("split", manifest_path.string() + ": not a cvml-split VIGOR manifest (not a JSON object)");
   if (m.value("tool", "") != "cvml-split" || m.value("kind", "") != "vigor")
     throw Error("split", manifest_path.string() + ": not a cvml-split VIGOR manifest");
   const fs::path out_dir = manifest_path.parent_path().empty() ? fs::path(".") : manifest_path.parent_path();
@@ -438,8 +425,7 @@ VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs
   o.lenient = true;  // report differences rather than stopping at the first violation
   o.positive_slack_px = s.at("positive_slack_px").get<double>();
   o.name_tolerance_px = s.at("name_tolerance_px").get<double>();
-  const fs::path regen = fs::temp_directory_path() /
-                         ("cvml-split-verify-" + std::to_string(::getpid()));
+  const fs::path regen = fs::temp_directory_path() / ("cvml-split-verify-" + std::to_string(::getpid()));
   o.output = regen;
   o.overwrite = true;
   // The regenerated copy goes whatever happens below (an exception included).
@@ -458,8 +444,7 @@ VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs
       const fs::path existing = out_dir / rel;
       if (!fs::is_regular_file(fresh)) {
         report.differences.push_back("output " + rel + ": not produced when regenerating");
-      } else if (fs::is_regular_file(existing) &&
-                 readFile(fresh, "split") != readFile(existing, "split")) {
+      } else if (fs::is_regular_file(existing) && readFile(fresh, "split") != readFile(existing, "split")) {
         report.differences.push_back("output " + rel + ": regenerating gives different bytes");
       }
     }

@@ -1,20 +1,18 @@
-#include <catch2/catch.hpp>
-
 #include <signal.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <thread>
 
-#include <sys/stat.h>
-
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
-#include "cvml/common/temporaries.hpp"
 #include "cvml/common/error.hpp"
+#include "cvml/common/temporaries.hpp"
 #include "cvml/common/text.hpp"
 
 namespace fs = std::filesystem;
@@ -30,8 +28,9 @@ TEST_CASE("atomic file appears complete on commit", "[atomic]") {
   CHECK(cvml::readFile("out.txt", "test") == "hello world");
   // Only the target is left in the folder.
   int entries = 0;
-  for (auto& e : fs::directory_iterator(".")) entries += e.path().filename().string()[0] != '.' ||
-                                                          e.path().filename().string().find("cvml-tmp") != std::string::npos;
+  for (auto& e : fs::directory_iterator("."))
+    entries +=
+        e.path().filename().string()[0] != '.' || e.path().filename().string().find("cvml-tmp") != std::string::npos;
   CHECK(entries == 1);
 }
 
@@ -62,8 +61,7 @@ TEST_CASE("checkOutputPath fails early on a missing or unwritable folder", "[ato
   CHECK_THROWS_WITH(cvml::checkOutputPath("no/such/dir/out.tif", false, "stitch"),
                     "stitch: output no/such/dir/out.tif: folder no/such/dir does not exist");
   fs::create_directory("folder");
-  CHECK_THROWS_WITH(cvml::checkOutputPath("folder", true, "stitch"),
-                    "stitch: output folder: is a folder");
+  CHECK_THROWS_WITH(cvml::checkOutputPath("folder", true, "stitch"), "stitch: output folder: is a folder");
   if (::geteuid() != 0) {  // root may write anywhere
     fs::create_directory("ro");
     fs::permissions("ro", fs::perms::owner_read | fs::perms::owner_exec);
@@ -132,7 +130,8 @@ std::vector<std::string> temporariesHere() {
 bool waitForTemporaries() {
   for (int i = 0; i < 500; ++i) {
     for (auto& e : fs::directory_iterator("."))
-      if (e.path().filename().string().find("big.dat.cvml-tmp") != std::string::npos && fs::file_size(e.path()) > (1 << 20))
+      if (e.path().filename().string().find("big.dat.cvml-tmp") != std::string::npos &&
+          fs::file_size(e.path()) > (1 << 20))
         return true;
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   }
@@ -190,8 +189,9 @@ TEST_CASE("overwrite replaces only a regular file, and a marked folder only when
   REQUIRE(::mkfifo("fifo", 0644) == 0);
   CHECK_THROWS_WITH(cvml::checkOutputPath("fifo", true, "stitch"),
                     "stitch: output fifo: is not a regular file (a device, FIFO or socket); refusing to replace it");
-  CHECK_THROWS_WITH(cvml::checkOutputPath("/dev/null", true, "stitch"),
-                    "stitch: output /dev/null: is not a regular file (a device, FIFO or socket); refusing to replace it");
+  CHECK_THROWS_WITH(
+      cvml::checkOutputPath("/dev/null", true, "stitch"),
+      "stitch: output /dev/null: is not a regular file (a device, FIFO or socket); refusing to replace it");
   std::ofstream("plain") << "x";
   CHECK_THROWS_WITH(cvml::checkOutputPath("plain/out.tif", true, "stitch"),
                     "stitch: output plain/out.tif: folder plain is not a folder");

@@ -1,7 +1,6 @@
 // cvml::CsvTable / parseCsvRecord: RFC 4180 quoting, the header, strict field counts and numbers,
 // file:line in every error.
 #include <catch2/catch.hpp>
-
 #include <fstream>
 
 #include "cvml/common/csv.hpp"
@@ -25,9 +24,11 @@ TEST_CASE("parseCsvRecord: RFC 4180 quoting, trimming, strict quotes") {
     const std::string line = csvField(s) + "," + csvField("z");
     CHECK(parseCsvRecord(line, "t", "f:1") == V{std::string(csvField(s) == s ? std::string(trim(s)) : s), "z"});
   }
-  CHECK_THROWS_WITH(parseCsvRecord("a,\"open", "t", "f.csv:3"), "t: f.csv:3: the quoted field at column 3 is not closed");
+  CHECK_THROWS_WITH(parseCsvRecord("a,\"open", "t", "f.csv:3"),
+                    "t: f.csv:3: the quoted field at column 3 is not closed");
   CHECK_THROWS_WITH(parseCsvRecord("\"a\"b,c", "t", "f.csv:3"), "t: f.csv:3: text after the closing quote at column 4");
-  CHECK_THROWS_WITH(parseCsvRecord("a\"b", "t", "f.csv:3"), Catch::StartsWith("t: f.csv:3: a quote inside an unquoted field at column 2"));
+  CHECK_THROWS_WITH(parseCsvRecord("a\"b", "t", "f.csv:3"),
+                    Catch::StartsWith("t: f.csv:3: a quote inside an unquoted field at column 2"));
 }
 
 TEST_CASE("CsvTable: header-keyed columns, field counts and numbers with file:line") {
@@ -44,7 +45,8 @@ TEST_CASE("CsvTable: header-keyed columns, field counts and numbers with file:li
   CHECK(t.has("name"));
   CHECK_FALSE(t.has("y"));
   t.require({"x", "heading"});
-  CHECK_THROWS_WITH(t.require({"x", "y", "z"}), "test: t.csv:2: the header needs column(s) y, z (it has: x, name, heading)");
+  CHECK_THROWS_WITH(t.require({"x", "y", "z"}),
+                    "test: t.csv:2: the header needs column(s) y, z (it has: x, name, heading)");
   CHECK_THROWS_WITH(t.integer(0, "x"), "test: t.csv:3: x: expected an integer, got '1.5'");
   CHECK_THROWS_WITH(t.number(0, "name"), "test: t.csv:3: name: expected a finite number, got 'a,b'");
 
@@ -57,7 +59,8 @@ TEST_CASE("CsvTable: header-keyed columns, field counts and numbers with file:li
   std::ofstream("empty.csv") << "\n  \n";
   CHECK_THROWS_WITH(CsvTable::read("empty.csv", "test"), "test: empty.csv: empty file (no header line)");
   std::ofstream("nan.csv") << "v\nnan\n";
-  CHECK_THROWS_WITH(CsvTable::read("nan.csv", "test").number(0, "v"), "test: nan.csv:2: v: expected a finite number, got 'nan'");
+  CHECK_THROWS_WITH(CsvTable::read("nan.csv", "test").number(0, "v"),
+                    "test: nan.csv:2: v: expected a finite number, got 'nan'");
   // Comments, when asked for (the --gcp format).
   std::ofstream("c.csv") << "# points\ncol,row\n# one\n1,2\n";
   const CsvTable c = CsvTable::read("c.csv", "test", true);

@@ -15,7 +15,8 @@ TEST_CASE("enum names: parse and print through one table, unknown words and valu
     CHECK(std::string(cvml::enumName(kColourNames, value)) == name);
   }
   CHECK(cvml::enumChoices(kColourNames) == "red, green or blue");
-  CHECK_THROWS_WITH(cvml::parseEnum(kColourNames, "Red", "paint", "colour"), "paint: colour 'Red' is not red, green or blue");
+  CHECK_THROWS_WITH(cvml::parseEnum(kColourNames, "Red", "paint", "colour"),
+                    "paint: colour 'Red' is not red, green or blue");
   CHECK_THROWS_WITH(cvml::parseEnum(kColourNames, "", "paint", "colour"), "paint: colour '' is not red, green or blue");
   CHECK_THROWS_AS(cvml::enumName(kColourNames, Colour::kUnnamed), cvml::Error);
   constexpr cvml::EnumNames<Colour, 1> one{{{"red", Colour::kRed}}};

@@ -1,10 +1,9 @@
 // cvml::parallelFor / parallelForRanges: every index once, the caller's thread included, and the
 // one error policy -- the first exception is rethrown on the caller's thread, the rest of the work
 // is cancelled.
-#include <catch2/catch.hpp>
-
 #include <algorithm>
 #include <atomic>
+#include <catch2/catch.hpp>
 #include <mutex>
 #include <set>
 #include <stdexcept>
@@ -69,9 +68,10 @@ TEST_CASE("parallelFor: a throw in a worker reaches the caller with its type and
     CHECK(ran < n / 2);
   }
   // Other exception types pass through unchanged too (std::bad_alloc in a worker was std::terminate).
-  CHECK_THROWS_AS(parallelFor(8, 4, [](std::size_t i) {
-                    if (i == 3) throw std::bad_alloc();
-                  }),
+  CHECK_THROWS_AS(parallelFor(8, 4,
+                              [](std::size_t i) {
+                                if (i == 3) throw std::bad_alloc();
+                              }),
                   std::bad_alloc);
   // When several indices fail, one of their errors is rethrown, never a mixture.
   try {

@@ -1,5 +1,4 @@
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <cstdint>
 #include <numeric>
@@ -13,9 +12,8 @@ using cvml::SplitMix64;
 TEST_CASE("SplitMix64 matches the published reference outputs", "[prng]") {
   // Vigna's splitmix64.c; seed 1234567 values as on Rosetta Code "Pseudo-random numbers/Splitmix64".
   SplitMix64 a(1234567);
-  const std::uint64_t expected[] = {6457827717110365317ULL, 3203168211198807973ULL,
-                                    9817491932198370423ULL, 4593380528125082431ULL,
-                                    16408922859458223821ULL};
+  const std::uint64_t expected[] = {6457827717110365317ULL, 3203168211198807973ULL, 9817491932198370423ULL,
+                                    4593380528125082431ULL, 16408922859458223821ULL};
   for (auto e : expected) CHECK(a.next() == e);
   SplitMix64 z(0);
   CHECK(z.next() == 0xe220a8397b1dcdafULL);
@@ -26,8 +24,7 @@ TEST_CASE("SplitMix64 matches the published reference outputs", "[prng]") {
 TEST_CASE("Pcg32 matches pcg32-demo of the reference pcg-c-basic", "[prng]") {
   // pcg32-demo.c: pcg32_srandom_r(&rng, 42u, 54u), then six pcg32_random_r calls.
   Pcg32 rng(42, 54);
-  const std::uint32_t expected[] = {0xa15c02b7u, 0x7b47f409u, 0xba1d3330u,
-                                    0x83d2f293u, 0xbfa4784bu, 0xcbed606eu};
+  const std::uint32_t expected[] = {0xa15c02b7u, 0x7b47f409u, 0xba1d3330u, 0x83d2f293u, 0xbfa4784bu, 0xcbed606eu};
   for (auto e : expected) CHECK(rng.nextU32() == e);
 }
 

@@ -1,13 +1,11 @@
 #include <catch2/catch.hpp>
-
 #include <thread>
 #include <vector>
 
 #include "cvml/common/progress.hpp"
 
 TEST_CASE("progress lines show count, percentage, rate and ETA", "[progress]") {
-  CHECK(cvml::Progress::formatLine("stitch", 250, 1000, 10.0, false) ==
-        "stitch: 250/1000 (25%), 25.0/s, ETA 0:30");
+  CHECK(cvml::Progress::formatLine("stitch", 250, 1000, 10.0, false) == "stitch: 250/1000 (25%), 25.0/s, ETA 0:30");
   CHECK(cvml::Progress::formatLine("split", 7, 0, 2.0, false) == "split: 7, 3.5/s");
   const std::string bar = cvml::Progress::formatLine("sample", 500, 1000, 5.0, true);
   CHECK(bar == "sample [############............]  50%  500/1000  100/s  ETA 0:05");

@@ -42,10 +42,8 @@ TEST_CASE("safe relative paths", "[text]") {
 }
 
 TEST_CASE("sha256 matches the FIPS 180-2 examples", "[hash]") {
-  CHECK(cvml::sha256Hex("abc") ==
-        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
-  CHECK(cvml::sha256Hex("") ==
-        "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
+  CHECK(cvml::sha256Hex("abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+  CHECK(cvml::sha256Hex("") == "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
 }
 
 TEST_CASE("readLines drops CR and the final newline", "[text]") {
@@ -57,8 +55,7 @@ TEST_CASE("readLines drops CR and the final newline", "[text]") {
   const auto lines = cvml::readLines("l.txt", "t");
   REQUIRE(lines.size() == 2);
   CHECK(lines[0] == "a");
-  CHECK_THROWS_WITH(cvml::readLines("missing.txt", "t"),
-                    "t: missing.txt: cannot open: No such file or directory");
+  CHECK_THROWS_WITH(cvml::readLines("missing.txt", "t"), "t: missing.txt: cannot open: No such file or directory");
 }
 
 TEST_CASE("CSV fields with commas are quoted and read back", "[text]") {

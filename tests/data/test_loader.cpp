@@ -1,22 +1,20 @@
 // The shared-memory loader: determinism across worker counts, zero copy, resume, failures
 // (killed workers, a killed parent, corrupt images), and agreement with cvml-sample.
-#include <catch2/catch.hpp>
-
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <cmath>
 #include <cstring>
 #include <fstream>
 #include <map>
 #include <numeric>
-#include <set>
-#include <thread>
-
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <set>
+#include <thread>
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
@@ -239,7 +237,8 @@ TEST_CASE("loader: a killed worker is an error naming it and its sample within 2
   }
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   CHECK(s < 2.0);
-  CHECK_THAT(message, Catch::StartsWith("loader: worker 1 (pid " + std::to_string(victim) + ") was killed by signal 9"));
+  CHECK_THAT(message,
+             Catch::StartsWith("loader: worker 1 (pid " + std::to_string(victim) + ") was killed by signal 9"));
   CHECK_THAT(message, Catch::Contains("while loading sample "));
 }
 
@@ -301,7 +300,8 @@ TEST_CASE("loader: a sample that fails names its file, and skip_bad substitutes 
       } catch (const Error& e) {
         message = e.what();
       }
-      CHECK_THAT(message, Catch::Contains("images/7.jpg: cannot decode") || Catch::Contains("images/19.jpg: cannot decode"));
+      CHECK_THAT(message,
+                 Catch::Contains("images/7.jpg: cannot decode") || Catch::Contains("images/19.jpg: cannot decode"));
     }
     o.skip_bad = true;
     Loader l(ds, o);
@@ -344,8 +344,8 @@ TEST_CASE("loader: Gaussian target sums to 1 and peaks at the camera, and the no
   const std::uint8_t rgb[6] = {255, 0, 128, 10, 20, 30};
   float out[6];
   storeImage(rgb, 2, 1, {Storage::kFloat32, Normalization::kImageNet}, out);
-  CHECK(out[0] == Approx((1.0 - 0.485) / 0.229));       // R plane, pixel 0
-  CHECK(out[1] == Approx((10 / 255.0 - 0.485) / 0.229));  // R plane, pixel 1
+  CHECK(out[0] == Approx((1.0 - 0.485) / 0.229));          // R plane, pixel 0
+  CHECK(out[1] == Approx((10 / 255.0 - 0.485) / 0.229));   // R plane, pixel 1
   CHECK(out[4] == Approx((128 / 255.0 - 0.406) / 0.225));  // B plane, pixel 0
   storeImage(rgb, 2, 1, {Storage::kFloat32, Normalization::kCaffeBgr}, out);
   CHECK(out[0] == Approx(128 - 103.939));  // B first
@@ -400,12 +400,14 @@ TEST_CASE("loader: decodeInto matches OpenCV and rejects a truncated JPEG with i
   std::ofstream("bomb.png", std::ios::binary) << claim(png, 20, 16, 4);  // IHDR: width, height (big-endian)
   const std::size_t sof = bytes.find("\xFF\xC0");
   REQUIRE(sof != std::string::npos);
-  std::ofstream("bomb.jpg", std::ios::binary) << claim(bytes, sof + 5, sof + 7, 2);  // SOF0: length, precision, height, width
+  std::ofstream("bomb.jpg", std::ios::binary)
+      << claim(bytes, sof + 5, sof + 7, 2);  // SOF0: length, precision, height, width
   for (const char* name : {"bomb.png", "bomb.jpg"})
-    CHECK_THROWS_WITH(data::decodeInto(name, rgb.data(), 200, 120, "loader"),
-                      Catch::Equals(std::string("loader: ") + name + ": the header claims 60000 x 60000 px, more than the " +
-                                    formatDouble(data::kMaxDecodePixels) +
-                                    " px an image may have here (a corrupt header or a decompression bomb)"));
+    CHECK_THROWS_WITH(
+        data::decodeInto(name, rgb.data(), 200, 120, "loader"),
+        Catch::Equals(std::string("loader: ") + name + ": the header claims 60000 x 60000 px, more than the " +
+                      formatDouble(data::kMaxDecodePixels) +
+                      " px an image may have here (a corrupt header or a decompression bomb)"));
 }
 
 TEST_CASE("loader: RobotCar batches agree with cvml-sample (train and test modes) for any worker count") {
@@ -453,8 +455,10 @@ TEST_CASE("loader: RobotCar batches agree with cvml-sample (train and test modes
         }
       }
       CHECK(checked == ds->size());
-      if (w == 0) reference = got;
-      else CHECK(got == reference);
+      if (w == 0)
+        reference = got;
+      else
+        CHECK(got == reference);
     }
     if (mode == data::SampleMode::kTrain) {
       // Epoch 1 draws new offsets: the camera moves.
@@ -470,8 +474,8 @@ TEST_CASE("loader: RobotCar batches agree with cvml-sample (train and test modes
 
 TEST_CASE("loader: VIGOR batches agree with cvml-sample's manifest, and orientation shifts") {
   const fs::path root = test::synthSmall() / "vigor";
-  const auto r = test::runCommand((test::toolsDir() / "cvml-sample").string() + " --split vigor --root " + root.string() +
-                                  " --resize 256 --quiet -o vs");
+  const auto r = test::runCommand((test::toolsDir() / "cvml-sample").string() + " --split vigor --root " +
+                                  root.string() + " --resize 256 --quiet -o vs");
   REQUIRE(r.exit_code == 0);
   VigorDatasetOptions o;
   o.root = root;
@@ -542,7 +546,8 @@ TEST_CASE("loader: a corrupt panorama JPEG in a VIGOR split is an error naming t
   const auto lines = data::readVigorSplitFile(split);
   const fs::path victim = fs::path("vigor/NewYork/panorama") / lines.at(5).panorama;
   const std::string bytes = readFile(victim, "test");
-  std::ofstream(victim, std::ios::binary | std::ios::trunc).write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
+  std::ofstream(victim, std::ios::binary | std::ios::trunc)
+      .write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
   VigorDatasetOptions o;
   o.root = "vigor";
   o.split = split;

@@ -1,5 +1,4 @@
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -85,8 +84,7 @@ TEST_CASE("anything else is a clear error naming the file", "[npy]") {
   writeRaw("2d.npy", npyBytes("{'descr': '<f8', 'fortran_order': False, 'shape': (1, 1), }", eight));
   CHECK_THROWS_WITH(readNpy1D("2d.npy"), "npy: 2d.npy: shape (1, 1) is not 1-D");
   writeRaw("short.npy", npyBytes("{'descr': '<f8', 'fortran_order': False, 'shape': (2,), }", eight));
-  CHECK_THROWS_WITH(readNpy1D("short.npy"),
-                    "npy: short.npy: payload is 8 bytes, expected 16 for 2 values");
+  CHECK_THROWS_WITH(readNpy1D("short.npy"), "npy: short.npy: payload is 8 bytes, expected 16 for 2 values");
   writeRaw("junk.npy", "hello world, not numpy");
   CHECK_THROWS_WITH(readNpy1D("junk.npy"), "npy: junk.npy: not a NumPy .npy file (bad magic)");
   CHECK_THROWS_WITH(readNpy1D("missing.npy"), Catch::StartsWith("npy: missing.npy: cannot open"));

@@ -1,6 +1,5 @@
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <fstream>
 #include <map>
@@ -113,7 +112,8 @@ TEST_CASE("CSV poses: numbers are whole tokens within the quantity's range", "[r
   CHECK(q[0].ground == "pano,40.73,-73.99,.jpg");
   CHECK(q[0].x == 620000);
   std::ofstream("word.csv") << "x,y,heading\n620000,5735000,north\n";
-  CHECK_THROWS_WITH(readCsvPoses("word.csv", YawConvention::kCompass, false), Catch::StartsWith("poses: word.csv:2: heading"));
+  CHECK_THROWS_WITH(readCsvPoses("word.csv", YawConvention::kCompass, false),
+                    Catch::StartsWith("poses: word.csv:2: heading"));
 }
 
 #include <GeographicLib/Geodesic.hpp>
@@ -134,7 +134,7 @@ TEST_CASE("GPX poses: headings stay within a track segment, errors name the line
   CHECK(pts[18].heading_deg == Approx(azi2 < 0 ? azi2 + 360 : azi2).margin(1e-9));
   CHECK(pts[18].heading_deg == Approx(273).margin(2));
   g.Inverse(pts[18].y, pts[18].x, pts[19].y, pts[19].x, s12, azi1, azi2);
-  CHECK(s12 > 40e3);  // the gap between the tracks: 47 km
+  CHECK(s12 > 40e3);                                         // the gap between the tracks: 47 km
   CHECK(std::abs(pts[18].heading_deg - (azi1 + 360)) > 30);  // 234.6 deg: across the gap
   // The second track's first point heads to its own second point.
   g.Inverse(pts[19].y, pts[19].x, pts[20].y, pts[20].x, s12, azi1, azi2);
@@ -155,15 +155,16 @@ TEST_CASE("GPX poses: headings stay within a track segment, errors name the line
                               "</g:trkseg></g:trk></g:gpx>\n";
   const auto s = readGpxPoses("seg.gpx");
   REQUIRE(s.size() == 4);
-  CHECK(s[0].heading_deg == Approx(0).margin(1e-6));  // north
-  CHECK(s[1].heading_deg == Approx(0).margin(1e-6));  // arrival from the south, not east to segment 2
+  CHECK(s[0].heading_deg == Approx(0).margin(1e-6));   // north
+  CHECK(s[1].heading_deg == Approx(0).margin(1e-6));   // arrival from the south, not east to segment 2
   CHECK(s[2].heading_deg == Approx(90).margin(0.01));  // east
   CHECK(s[3].heading_deg == Approx(90).margin(0.01));
   CHECK(s[2].line == 8);
 
   // A segment of one point has no heading: left out (with a warning), the rest kept.
-  std::ofstream("one.gpx") << "<gpx><trk><trkseg><trkpt lat=\"52\" lon=\"4\"/></trkseg>\n"
-                              "<trkseg><trkpt lat=\"52\" lon=\"4.01\"/><trkpt lat=\"52\" lon=\"4.02\"/></trkseg></trk></gpx>\n";
+  std::ofstream("one.gpx")
+      << "<gpx><trk><trkseg><trkpt lat=\"52\" lon=\"4\"/></trkseg>\n"
+         "<trkseg><trkpt lat=\"52\" lon=\"4.01\"/><trkpt lat=\"52\" lon=\"4.02\"/></trkseg></trk></gpx>\n";
   CHECK(readGpxPoses("one.gpx").size() == 2);
 
   struct Bad {
@@ -172,7 +173,8 @@ TEST_CASE("GPX poses: headings stay within a track segment, errors name the line
   for (const Bad& b : std::vector<Bad>{
            {"<gpx><trk><trkseg>\n<trkpt lat=\"52\"/>\n<trkpt lat=\"52\" lon=\"4\"/></trkseg></trk></gpx>",
             "poses: bad.gpx:2: track point 1 has no lon"},
-           {"<gpx><trk><trkseg>\n<trkpt lat=\"52\" lon=\"4\"/>\n\n<trkpt lat=\"north\" lon=\"4\"/></trkseg></trk></gpx>",
+           {"<gpx><trk><trkseg>\n<trkpt lat=\"52\" lon=\"4\"/>\n\n<trkpt lat=\"north\" "
+            "lon=\"4\"/></trkseg></trk></gpx>",
             "poses: bad.gpx:4: track point 2: lat=\"north\" is not a number"},
            {"<gpx><trk><trkseg>\n<trkpt lat=\"52\" lon=\"4\"/>\n<trkpt lat=\"95\" lon=\"4\"/></trkseg></trk></gpx>",
             "poses: bad.gpx:3: track point 2 (lat 95, lon 4) is not a WGS84 position"},

@@ -1,15 +1,13 @@
 // cvml-sample's sampler: exact camera pixels, heading alignment, interpolation accuracy,
 // orientation classes, real RobotCar poses, determinism and bad input.
-#include <catch2/catch.hpp>
-
 #include <GeographicLib/Geodesic.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <fstream>
 #include <map>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/prng.hpp"
@@ -125,11 +123,12 @@ TEST_CASE("an analytic pattern is reproduced within the interpolation bound", "[
   {
     const geo::Vec2 origin = geo::mercatorFromWgs84({51.75, -1.26});
     const double res = geo::mercatorMetresPerPixel(20);
-    geo::GeoTiffWriter wr("f.tif", W, H, 3, geo::GeoTransform::northUp(origin.x, origin.y, res, res), geo::Crs::fromEpsg(3857),
-                          {}, false, "test");
+    geo::GeoTiffWriter wr("f.tif", W, H, 3, geo::GeoTransform::northUp(origin.x, origin.y, res, res),
+                          geo::Crs::fromEpsg(3857), {}, false, "test");
     std::vector<std::uint8_t> row(static_cast<std::size_t>(W) * 3);
     for (int y = 0; y < H; ++y) {
-      for (int x = 0; x < W; ++x) row[3 * x] = row[3 * x + 1] = row[3 * x + 2] = static_cast<std::uint8_t>(std::lround(f(x + 0.5, y + 0.5)));
+      for (int x = 0; x < W; ++x)
+        row[3 * x] = row[3 * x + 1] = row[3 * x + 2] = static_cast<std::uint8_t>(std::lround(f(x + 0.5, y + 0.5)));
       wr.writeRows(y, 1, row.data());
     }
     wr.close();
@@ -197,8 +196,10 @@ TEST_CASE("orientation mode: the true heading's class is the closest rotation", 
 
 TEST_CASE("real RobotCar poses: inside the seed's map, travel points up, convergence helps", "[sampler][real]") {
   // The seed's map frame: its five control points fitted as an affine UTM -> map pixel.
-  const std::vector<geo::ControlPoint> gcps = {{{619400, 5736195}, {900, 900}},     {{619400, 5734600}, {492, 18168}},
-                                               {{620795, 5736195}, {15966, 1260}},  {{620795, 5734600}, {15553, 18528}},
+  const std::vector<geo::ControlPoint> gcps = {{{619400, 5736195}, {900, 900}},
+                                               {{619400, 5734600}, {492, 18168}},
+                                               {{620795, 5736195}, {15966, 1260}},
+                                               {{620795, 5734600}, {15553, 18528}},
                                                {{620100, 5735400}, {8255, 9688}}};
   const geo::Affine2 pixel_from_utm = geo::fitAffine(gcps).to_from_from;
   fs::path dir = test::dataDir() / "oxford_split";
@@ -224,13 +225,16 @@ TEST_CASE("real RobotCar poses: inside the seed's map, travel points up, converg
   const geo::LatLon c = geo::wgs84FromUtm(geo::parseUtmZone("30U"), centre_utm.x, centre_utm.y);
   const geo::Vec2 cm = geo::mercatorFromWgs84(c);
   const double res = geo::mercatorMetresPerPixel(20);
-  sparseMap("seed3857.tif", 20000, 17000, geo::GeoTransform::northUp(cm.x - 10000 * res, cm.y + 8500 * res, res, res), 3857);
+  sparseMap("seed3857.tif", 20000, 17000, geo::GeoTransform::northUp(cm.x - 10000 * res, cm.y + 8500 * res, res, res),
+            3857);
   // And the same area as a UTM-gridded map, where the convergence must be applied explicitly.
   sparseMap("seed32630.tif", 20000, 17000, geo::GeoTransform::northUp(619000, 5736700, 0.1, 0.1), 32630);
   // test1_j (or its 300-line excerpt), in time order.
-  std::vector<Pose> t1 = test::haveSharedData() ? readRobotCarSplitPoses(dir, "test1")
-                                                : readRobotCarPoses(dir / "test1_j_head300.txt", dir / "test1_yaw_head300.npy");
-  const auto lookup = readRobotCarLookup(test::haveSharedData() ? dir / "lookup_test.txt" : dir / "lookup_test1_head300.txt");
+  std::vector<Pose> t1 = test::haveSharedData()
+                             ? readRobotCarSplitPoses(dir, "test1")
+                             : readRobotCarPoses(dir / "test1_j_head300.txt", dir / "test1_yaw_head300.npy");
+  const auto lookup =
+      readRobotCarLookup(test::haveSharedData() ? dir / "lookup_test.txt" : dir / "lookup_test1_head300.txt");
   std::map<std::string, std::int64_t> t_of;
   for (const auto& l : lookup) t_of[l.ground] = l.timestamp_us;
   std::sort(t1.begin(), t1.end(), [&](const Pose& a, const Pose& b) { return t_of.at(a.ground) < t_of.at(b.ground); });

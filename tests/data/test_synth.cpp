@@ -1,12 +1,10 @@
 // cvml-synth: determinism, truth consistency, and the datasets' own formats.
-#include <catch2/catch.hpp>
-
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <map>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <set>
 
 #include "cvml/common/text.hpp"
@@ -137,8 +135,8 @@ TEST_CASE("misregistered tiles: content shifted by the recorded offset from the 
     // Nominal position from the name: the tile centre is the UTM point <E>_<N>.
     const std::string stem = r.file.substr(0, r.file.size() - 4);
     const auto en = split(stem, '_');
-    const geo::LatLon ll = geo::wgs84FromUtm(geo::parseUtmZone("30U"), parseDouble(en[0], "t", "e"),
-                                             parseDouble(en[1], "t", "n"));
+    const geo::LatLon ll =
+        geo::wgs84FromUtm(geo::parseUtmZone("30U"), parseDouble(en[0], "t", "e"), parseDouble(en[1], "t", "n"));
     const geo::Vec2 nominal_origin = wpxFromWgs84(ll) - geo::Vec2{300, 300};
     const geo::Vec2 true_origin = wpxFromPixelOf3857(r.gt).apply({0, 0});
     CHECK(true_origin.x - nominal_origin.x == Approx(r.shift_x).margin(1e-6));
@@ -241,8 +239,8 @@ TEST_CASE("the VIGOR tree parses with the real files' rules", "[synth]") {
       for (const auto& p : l.pairs) {
         REQUIRE(sat_set.count(p.satellite));
         REQUIRE(fs::exists(root / city.name / "satellite" / p.satellite));
-        const auto implied = data::offsetFromNames(pano->position, *data::parseVigorSatelliteName(p.satellite),
-                                                   city.metres_per_pixel);
+        const auto implied =
+            data::offsetFromNames(pano->position, *data::parseVigorSatelliteName(p.satellite), city.metres_per_pixel);
         CHECK(std::hypot(implied.r - p.r, implied.c - p.c) <= 1.0);
       }
     }
@@ -269,7 +267,8 @@ TEST_CASE("the RobotCar tree parses like the real lists, yaw follows the directi
   for (const auto& l : lookup) t_of[l.ground] = l.timestamp_us;
   std::vector<std::size_t> order(test.size());
   for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
-  std::sort(order.begin(), order.end(), [&](auto a, auto b) { return t_of.at(test[a].ground) < t_of.at(test[b].ground); });
+  std::sort(order.begin(), order.end(),
+            [&](auto a, auto b) { return t_of.at(test[a].ground) < t_of.at(test[b].ground); });
   std::vector<double> err;
   for (std::size_t k = 0; k + 1 < order.size(); ++k) {
     const auto& a = test[order[k]];
@@ -281,7 +280,8 @@ TEST_CASE("the RobotCar tree parses like the real lists, yaw follows the directi
     // Travel direction (grid) + convergence = true bearing = compass(yaw).
     double gamma = 0;
     geo::wgs84FromUtm(geo::parseUtmZone("30U"), a.easting_m, a.northing_m, &gamma);
-    const double diff = std::remainder(data::compassFromRobotCarYaw(yaw[order[k]]) - grid_bearing - gamma * geo::kDegToRad, 2 * geo::kPi);
+    const double diff = std::remainder(
+        data::compassFromRobotCarYaw(yaw[order[k]]) - grid_bearing - gamma * geo::kDegToRad, 2 * geo::kPi);
     err.push_back(std::abs(diff) * geo::kRadToDeg);
   }
   REQUIRE(err.size() > 100);
@@ -291,8 +291,9 @@ TEST_CASE("the RobotCar tree parses like the real lists, yaw follows the directi
 
 TEST_CASE("cvml-synth --vigor-panoramas and --vigor-area: a learning-sized city with the same rules", "[synth]") {
   const std::string tool = (test::toolsDir() / "cvml-synth").string();
-  const auto r = test::runCommand(tool + " -o learn --parts vigor --vigor-cities Seattle --vigor-panoramas 300 "
-                                         "--vigor-area 300 --panorama-width 64 --point-sampling --threads 2 --quiet");
+  const auto r = test::runCommand(tool +
+                                  " -o learn --parts vigor --vigor-cities Seattle --vigor-panoramas 300 "
+                                  "--vigor-area 300 --panorama-width 64 --point-sampling --threads 2 --quiet");
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
   const data::VigorCity& city = *data::findVigorCity("Seattle");
@@ -310,8 +311,8 @@ TEST_CASE("cvml-synth --vigor-panoramas and --vigor-area: a learning-sized city 
     const auto pano = data::parseVigorPanoName(l.panorama);
     REQUIRE(pano);
     for (const auto& p : l.pairs) {
-      const auto implied = data::offsetFromNames(pano->position, *data::parseVigorSatelliteName(p.satellite),
-                                                 city.metres_per_pixel);
+      const auto implied =
+          data::offsetFromNames(pano->position, *data::parseVigorSatelliteName(p.satellite), city.metres_per_pixel);
       CHECK(std::hypot(implied.r - p.r, implied.c - p.c) <= 1.0);
     }
   }

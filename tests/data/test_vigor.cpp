@@ -1,6 +1,5 @@
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <fstream>
 
@@ -30,7 +29,8 @@ TEST_CASE("VIGOR names parse", "[vigor]") {
 TEST_CASE("offsets follow VIGOR's sign convention on the real files", "[vigor]") {
   // The first New York test line: pano ...,40.749783,-73.981849 against its positive
   // satellite_40.7496417954_-73.981897008.png, labelled r = -139, c = -34.
-  const auto lines = readVigorSplitFile(cvml::test::dataDir() / "vigor/splits/NewYork/same_area_balanced_test__corrected.txt");
+  const auto lines =
+      readVigorSplitFile(cvml::test::dataDir() / "vigor/splits/NewYork/same_area_balanced_test__corrected.txt");
   REQUIRE(lines.size() == 120);
   const auto& l = lines[0];
   CHECK(l.pairs[0].r == -139.0);
@@ -58,8 +58,7 @@ TEST_CASE("split lines are validated with file and line", "[vigor]") {
     std::ofstream f("s2.txt");
     f << "p,1,2,.jpg satellite_1_2.png 0 0 satellite_1_2.png 0 x satellite_1_2.png 0 0 satellite_1_2.png 0 0\n";
   }
-  CHECK_THROWS_WITH(readVigorSplitFile("s2.txt"),
-                    "vigor: s2.txt:1: field 7 (c): expected a finite number, got 'x'");
+  CHECK_THROWS_WITH(readVigorSplitFile("s2.txt"), "vigor: s2.txt:1: field 7 (c): expected a finite number, got 'x'");
   {
     std::ofstream f("s3.txt");
     f << "../p,1,2,.jpg satellite_1_2.png 0 0 satellite_1_2.png 0 0 satellite_1_2.png 0 0 satellite_1_2.png 0 0\n";
@@ -77,12 +76,15 @@ TEST_CASE("the split-line writer reproduces the real release's lines byte for by
   const auto lines = readVigorSplitFile(path);
   const auto text = cvml::readLines(path, "t");
   REQUIRE(lines.size() == text.size());
-  for (std::size_t i = 0; i < lines.size(); ++i) CHECK(formatVigorSplitLine(lines[i].panorama, lines[i].pairs) == text[i] + "\n");
-  CHECK(formatVigorSatelliteList({"satellite_1_2.png", "satellite_3_4.png"}) == "satellite_1_2.png\nsatellite_3_4.png\n");
+  for (std::size_t i = 0; i < lines.size(); ++i)
+    CHECK(formatVigorSplitLine(lines[i].panorama, lines[i].pairs) == text[i] + "\n");
+  CHECK(formatVigorSatelliteList({"satellite_1_2.png", "satellite_3_4.png"}) ==
+        "satellite_1_2.png\nsatellite_3_4.png\n");
 }
 
 TEST_CASE("samples table: written rows read back, quoted names keep their commas, bad rows name file:line", "[vigor]") {
-  const auto lines = readVigorSplitFile(cvml::test::dataDir() / "vigor/splits/NewYork/same_area_balanced_test__corrected.txt");
+  const auto lines =
+      readVigorSplitFile(cvml::test::dataDir() / "vigor/splits/NewYork/same_area_balanced_test__corrected.txt");
   std::vector<VigorSample> rows;
   for (const auto& l : lines)
     for (int k = 0; k < 4; ++k)
@@ -103,11 +105,14 @@ TEST_CASE("samples table: written rows read back, quoted names keep their commas
   }
   const std::string head = "panorama,satellite,kind,r,c,city\n";
   { std::ofstream("k.csv") << head << "\"p,1,2,.jpg\",satellite_1_2.png,negative,0,0,NewYork\n"; }
-  CHECK_THROWS_WITH(readVigorSamplesCsv("k.csv"), "vigor: k.csv:2: kind 'negative' is neither positive nor semi_positive");
+  CHECK_THROWS_WITH(readVigorSamplesCsv("k.csv"),
+                    "vigor: k.csv:2: kind 'negative' is neither positive nor semi_positive");
   { std::ofstream("c.csv") << head << "\"p,1,2,.jpg\",satellite_1_2.png,positive,0,0,Paris\n"; }
   CHECK_THROWS_WITH(readVigorSamplesCsv("c.csv"), "vigor: c.csv:2: unknown VIGOR city 'Paris'");
   { std::ofstream("n.csv") << head << "\"../p,1,2,.jpg\",satellite_1_2.png,positive,0,0,NewYork\n"; }
-  CHECK_THROWS_WITH(readVigorSamplesCsv("n.csv"), "vigor: n.csv:2: '../p,1,2,.jpg' must be a plain file name (no path)");
+  CHECK_THROWS_WITH(readVigorSamplesCsv("n.csv"),
+                    "vigor: n.csv:2: '../p,1,2,.jpg' must be a plain file name (no path)");
   { std::ofstream("m.csv") << "panorama,city\n\"p,1,2,.jpg\",NewYork\n"; }
-  CHECK_THROWS_WITH(readVigorSamplesCsv("m.csv"), Catch::StartsWith("vigor: m.csv:1: the header needs column(s) satellite, kind, r, c"));
+  CHECK_THROWS_WITH(readVigorSamplesCsv("m.csv"),
+                    Catch::StartsWith("vigor: m.csv:1: the header needs column(s) satellite, kind, r, c"));
 }

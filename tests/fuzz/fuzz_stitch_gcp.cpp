@@ -1,9 +1,8 @@
 // cvml-stitch --gcp CSV (a header naming col,row,x,y and optionally tile,name; comments allowed):
 // the control points that georeference a mosaic of one 8 x 8 tile "a.png" placed by --index.
+#include <filesystem>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
-
-#include <filesystem>
 #include <vector>
 
 #include "cvml/common/log.hpp"

@@ -1,9 +1,8 @@
 // cvml-stitch --index CSV (file + crs,gt0..gt5 | crs,cx,cy,resolution | crs,x0,y0,resolution |
 // lat,lon,zoom[,scale]) for one 8 x 8 tile "a.png".
+#include <filesystem>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
-
-#include <filesystem>
 #include <vector>
 
 #include "cvml/geo/gdal_support.hpp"

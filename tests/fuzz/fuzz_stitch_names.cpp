@@ -1,11 +1,10 @@
 // Tile names against --pattern templates (utm-en, static, xyz, "{x0}_{y0}.png", ...) and the
 // georeference they imply. The input's first line is the pattern, its second the tile's path
 // (restricted to characters a file name can hold), its third byte-flags for --zoom/--resolution.
-#include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-
 #include <cctype>
 #include <filesystem>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <vector>
 
 #include "cvml/geo/gdal_support.hpp"
@@ -36,10 +35,11 @@ extern "C" int LLVMFuzzerTestOneInput(const unsigned char* data, std::size_t siz
   const unsigned flags = b != std::string::npos && b + 1 < in.size() ? static_cast<unsigned char>(in[b + 1]) : 0;
   std::string clean;
   for (char c : name)
-    if (std::isalnum(static_cast<unsigned char>(c)) || std::string("_.,-+{}*/").find(c) != std::string::npos) clean += c;
+    if (std::isalnum(static_cast<unsigned char>(c)) || std::string("_.,-+{}*/").find(c) != std::string::npos)
+      clean += c;
   while (!clean.empty() && clean.front() == '/') clean.erase(0, 1);
-  if (clean.empty() || clean.size() > 200 || clean.find("..") != std::string::npos || clean.find("//") != std::string::npos ||
-      clean.back() == '/')
+  if (clean.empty() || clean.size() > 200 || clean.find("..") != std::string::npos ||
+      clean.find("//") != std::string::npos || clean.back() == '/')
     return 0;
   const auto dir = cvml::fuzz::scratch() / "named";
   std::filesystem::remove_all(dir);

@@ -1,5 +1,4 @@
 #include <catch2/catch.hpp>
-
 #include <cmath>
 
 #include "cvml/common/error.hpp"
@@ -12,11 +11,8 @@ namespace {
 // The seed's five control points for its RobotCar map, UTM 30U (E, N) -> map pixel (col, row)
 // (../shared/data/README.md).
 const std::vector<ControlPoint> kSeedGcps = {
-    {{619400, 5736195}, {900, 900}},
-    {{619400, 5734600}, {492, 18168}},
-    {{620795, 5736195}, {15966, 1260}},
-    {{620795, 5734600}, {15553, 18528}},
-    {{620100, 5735400}, {8255, 9688}},
+    {{619400, 5736195}, {900, 900}},     {{619400, 5734600}, {492, 18168}}, {{620795, 5736195}, {15966, 1260}},
+    {{620795, 5734600}, {15553, 18528}}, {{620100, 5735400}, {8255, 9688}},
 };
 }  // namespace
 
@@ -44,8 +40,7 @@ TEST_CASE("an exact affine is recovered from noiseless points", "[gcp]") {
   for (double x : {0.0, 100.0, 250.0})
     for (double y : {0.0, 80.0, 300.0}) pts.push_back({{x, y}, truth.apply({x, y})});
   const AffineFit fit = fitAffine(pts);
-  for (int i = 0; i < 6; ++i)
-    CHECK(fit.to_from_from.coefficients()[i] == Approx(truth.coefficients()[i]).margin(1e-9));
+  for (int i = 0; i < 6; ++i) CHECK(fit.to_from_from.coefficients()[i] == Approx(truth.coefficients()[i]).margin(1e-9));
   CHECK(fit.rms < 1e-9);
   // One gross outlier is flagged.
   pts[4].to.x += 50;

@@ -1,6 +1,5 @@
 // GeoTiffWriter's own parallel DEFLATE path against GDAL's own writer.
 #include <catch2/catch.hpp>
-
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -30,7 +29,8 @@ void write(const fs::path& p, int w, int h, int bands, bool own, int threads, in
   o.mask = true;
   o.own_deflate = own;
   o.threads = threads;
-  GeoTiffWriter wr(p, w, h, bands, GeoTransform::northUp(500000, 5700000, 0.5, 0.5), Crs::fromEpsg(32630), o, true, "test");
+  GeoTiffWriter wr(p, w, h, bands, GeoTransform::northUp(500000, 5700000, 0.5, 0.5), Crs::fromEpsg(32630), o, true,
+                   "test");
   Pcg32 rng(7, 3);
   std::vector<std::uint8_t> px, m;
   for (int r0 = 0; r0 < h; r0 += strip) {

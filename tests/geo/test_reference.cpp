@@ -1,7 +1,6 @@
 // cvml's projections against reference values from PROJ's cs2cs and GeographicLib's GeoConvert
 // (tests/data/geo/make_reference.sh made reference.csv; the commands are in that script).
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <string>
 #include <vector>
@@ -145,8 +144,7 @@ TEST_CASE("CRS metadata and axis order", "[crs]") {
   CHECK(Crs::fromEpsg(4326).isGeographic());
   CHECK(Crs::fromWkt(c.wkt()).isSame(c));
   CHECK_FALSE(c.isSame(Crs::fromEpsg(3857)));
-  CHECK_THROWS_WITH(Crs::fromUserInput("EPSG:999999"),
-                    Catch::StartsWith("geo: CRS 'EPSG:999999' is not recognised"));
+  CHECK_THROWS_WITH(Crs::fromUserInput("EPSG:999999"), Catch::StartsWith("geo: CRS 'EPSG:999999' is not recognised"));
   // EPSG:4326 is officially (lat, lon); we always take (lon, lat).
   const Vec2 m = CrsTransform(Crs::fromEpsg(4326), Crs::fromEpsg(3857)).apply({-1.2599, 51.7566});
   CHECK(m.x == Approx(-140251.426450).margin(1e-3));

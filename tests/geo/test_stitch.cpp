@@ -1,15 +1,14 @@
 // cvml-stitch: GDAL equivalence, registration, feathering, real imagery, bad input.
-#include <catch2/catch.hpp>
 #include <gdal_priv.h>
 
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <tuple>
-
-#include <nlohmann/json.hpp>
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/prng.hpp"
@@ -62,8 +61,8 @@ void cutTiles(const fs::path& src, const fs::path& dir, int n, int overlap, cons
           buf[static_cast<std::size_t>(y) * tw * 3 + x] = static_cast<std::uint8_t>(
               std::clamp(im.rgb[(static_cast<std::size_t>(y0 + y) * im.w) * 3 + x0 * 3 + x] + brightness(k), 0, 255));
       const GeoTransform gt(Affine2::fromGdal(im.gt) * Affine2::translation(x0, y0));
-      GeoTiffWriter wr(dir / ("tile_" + std::to_string(i) + "_" + std::to_string(j) + ".tif"), tw, th, 3, gt, r.crs(), {},
-                       false, "test");
+      GeoTiffWriter wr(dir / ("tile_" + std::to_string(i) + "_" + std::to_string(j) + ".tif"), tw, th, 3, gt, r.crs(),
+                       {}, false, "test");
       wr.writeRows(0, th, buf.data());
       wr.close();
     }
@@ -231,7 +230,8 @@ TEST_CASE("registration says which tiles overlap too little to be registered", "
   const auto rep = nlohmann::json::parse(readFile("r.tif.json", "t"));
   CHECK(rep["registration"]["unregistered_tiles"].size() == 9);
   CHECK(rep["registration"]["minimum_overlap_px"] == 64);
-  CHECK(runCommand((test::toolsDir() / "cvml-stitch").string() + " --help").out.find(">= 64 x 64 px") != std::string::npos);
+  CHECK(runCommand((test::toolsDir() / "cvml-stitch").string() + " --help").out.find(">= 64 x 64 px") !=
+        std::string::npos);
 }
 
 TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", "[stitch]") {
@@ -269,7 +269,8 @@ TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", 
   // p - (nominal + c) = world at p - mean (truth origin = nominal + shift): render there.
   synth::SynthOptions so;  // cvml-synth's defaults, as run above
   const synth::World world = synth::World::generate(synth::mainWorldOptions(so));
-  const synth::SatelliteRenderer sat(world, synth::Appearance::forTime(so.satellite_time), synth::satelliteSampling(so));
+  const synth::SatelliteRenderer sat(world, synth::Appearance::forTime(so.satellite_time),
+                                     synth::satelliteSampling(so));
   const auto psnr = [&](const fs::path& path, Vec2 offset) {
     const Image m = load(path);
     const Affine2 merc_from_px = Affine2::fromGdal(m.gt);
@@ -304,7 +305,8 @@ TEST_CASE("registration recovers sigma = 3 px misregistration to < 0.5 px RMS", 
   on.output = "nominal.tif";
   stitch(on);
   const double p_nominal = psnr("nominal.tif", {0, 0});
-  INFO("mosaic vs world render: PSNR " << p_reg << " dB registered, " << p_truth << " dB at the true positions, " << p_nominal << " dB unregistered");
+  INFO("mosaic vs world render: PSNR " << p_reg << " dB registered, " << p_truth << " dB at the true positions, "
+                                       << p_nominal << " dB unregistered");
   CHECK(p_reg >= 40);
 }
 
@@ -319,7 +321,8 @@ TEST_CASE("utm-en names: mosaic georeference agrees with PROJ's cs2cs within 1 c
   std::sort(names.begin(), names.end());
   const std::string stem = names[0].stem().string();
   const auto en = split(stem, '_');
-  const auto cs = runCommand("echo " + std::string(en[0]) + " " + std::string(en[1]) + " | cs2cs -f %.6f EPSG:32630 EPSG:3857");
+  const auto cs =
+      runCommand("echo " + std::string(en[0]) + " " + std::string(en[1]) + " | cs2cs -f %.6f EPSG:32630 EPSG:3857");
   REQUIRE(cs.exit_code == 0);
   const auto xy = splitWhitespace(cs.out);
   const double cx = parseDouble(xy[0], "t", "x"), cy = parseDouble(xy[1], "t", "y");
@@ -339,8 +342,8 @@ namespace {
 std::vector<fs::path> realRasters() {
   const fs::path cache = fs::path(CVML_TEST_CACHE_DIR) / "debian-rasters";
   std::vector<fs::path> out;
-  for (const auto& [pkg, inner] : std::vector<std::pair<std::string, std::string>>{{"r-cran-rgdal", "pictures/SP27GTIF.TIF"},
-                                                                                  {"r-cran-stars", "tif/L7_ETMs.tif"}}) {
+  for (const auto& [pkg, inner] : std::vector<std::pair<std::string, std::string>>{
+           {"r-cran-rgdal", "pictures/SP27GTIF.TIF"}, {"r-cran-stars", "tif/L7_ETMs.tif"}}) {
     const fs::path dst = cache / pkg;
     const fs::path file = dst / inner;
     if (!fs::exists(file)) {
@@ -398,7 +401,8 @@ TEST_CASE("real imagery tiles reprojected to EPSG:3857 match gdalwarp of the who
     for (const std::string method : {"near", "bilinear", "cubic"}) {
       INFO(sources[k].string() << ", " << method);
       const std::string ref = "ref_" + std::to_string(k) + "_" + method + ".tif";
-      REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:3857 -r " + method + " -et 0 -dstalpha " + sources[k].string() + " " + ref)
+      REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:3857 -r " + method + " -et 0 -dstalpha " + sources[k].string() + " " +
+                         ref)
                   .exit_code == 0);
       const RasterReader rr(ref, "test");
       const auto g = rr.geoTransform().toGdal();
@@ -445,7 +449,8 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:4326 -r bilinear tiles/tile_1_1.tif geo.tif").exit_code == 0);
   fs::rename("geo.tif", "tiles/tile_1_1.tif");
   REQUIRE(runCommand("gdalwarp -q -tr " + formatDouble(2 * res) + " " + formatDouble(2 * res) +
-                     " -r average tiles/tile_0_1.tif coarse.tif").exit_code == 0);
+                     " -r average tiles/tile_0_1.tif coarse.tif")
+              .exit_code == 0);
   fs::rename("coarse.tif", "tiles/tile_0_1.tif");
   StitchOptions o;
   o.input = "tiles";
@@ -467,8 +472,9 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   const auto rep = stitch(o);
   std::map<std::string, std::string> placement;
   for (const auto& in : rep["inputs"]) placement[in["tile"]] = in["placement"];
-  CHECK(placement == std::map<std::string, std::string>{
-                         {"tile_0_0.tif", "copy"}, {"tile_0_1.tif", "warp"}, {"tile_1_0.tif", "copy"}, {"tile_1_1.tif", "warp"}});
+  CHECK(placement ==
+        std::map<std::string, std::string>{
+            {"tile_0_0.tif", "copy"}, {"tile_0_1.tif", "warp"}, {"tile_1_0.tif", "copy"}, {"tile_1_1.tif", "warp"}});
   CHECK(rep["grid"]["geotransform"][1].get<double>() == Approx(res).epsilon(1e-12));
   const Image a = load("mixed.tif");
   REQUIRE(a.w == orig.w);
@@ -479,12 +485,14 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   const int tw = (orig.w + 40) / 2, th = (orig.h + 40) / 2;
   bool copied_equal = true;
   for (int y = 0; y < th; ++y)
-    for (int x = 0; x < tw * 3; ++x) copied_equal &= a.rgb[static_cast<std::size_t>(y) * orig.w * 3 + x] == orig.rgb[static_cast<std::size_t>(y) * orig.w * 3 + x];
+    for (int x = 0; x < tw * 3; ++x)
+      copied_equal &=
+          a.rgb[static_cast<std::size_t>(y) * orig.w * 3 + x] == orig.rgb[static_cast<std::size_t>(y) * orig.w * 3 + x];
   CHECK(copied_equal);
   const double x1 = orig.gt[0] + orig.w * res, y1 = orig.gt[3] - orig.h * res;
-  REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:3857 -r bilinear -et 0 -dstalpha -tr " + formatDouble(res) + " " + formatDouble(res) +
-                     " -te " + formatDouble(orig.gt[0]) + " " + formatDouble(y1) + " " + formatDouble(x1) + " " +
-                     formatDouble(orig.gt[3]) + " tiles/tile_1_1.tif ref11.tif")
+  REQUIRE(runCommand("gdalwarp -q -t_srs EPSG:3857 -r bilinear -et 0 -dstalpha -tr " + formatDouble(res) + " " +
+                     formatDouble(res) + " -te " + formatDouble(orig.gt[0]) + " " + formatDouble(y1) + " " +
+                     formatDouble(x1) + " " + formatDouble(orig.gt[3]) + " tiles/tile_1_1.tif ref11.tif")
               .exit_code == 0);
   const Image r = load("ref11.tif");
   std::size_t n = 0, close = 0;
@@ -511,9 +519,12 @@ TEST_CASE("names that are not UTF-8 still give a valid report (the stitch_gcp fu
   // JSON writer threw nlohmann's type_error (not a cvml::Error) after the mosaic was written.
   fs::create_directories("t");
   const fs::path piece = worldSubset();
-  REQUIRE(runCommand("gdal_translate -q -of PNG -srcwin 0 0 8 8 " + piece.string() + " t/a.png && rm -f t/a.png.aux.xml").exit_code == 0);
+  REQUIRE(
+      runCommand("gdal_translate -q -of PNG -srcwin 0 0 8 8 " + piece.string() + " t/a.png && rm -f t/a.png.aux.xml")
+          .exit_code == 0);
   std::ofstream("index.csv") << "file,crs,x0,y0,resolution\na.png,local,0,0,1\n";
-  std::ofstream("points.csv") << "col,row,x,y,name\n0,0,500000,5700000,n\xa4w\n8,0,500008,5700000,ne\n0,8,500000,5699992,sw\n";
+  std::ofstream("points.csv")
+      << "col,row,x,y,name\n0,0,500000,5700000,n\xa4w\n8,0,500008,5700000,ne\n0,8,500000,5699992,sw\n";
   const auto r = runCommand((test::toolsDir() / "cvml-stitch").string() +
                             " t -o g.tif --index index.csv --gcp points.csv --gcp-crs EPSG:32630 --blend last --quiet");
   CHECK(r.exit_code == 0);
@@ -561,8 +572,8 @@ TEST_CASE("control points (--gcp) georeference tiles that carry only relative po
   const auto& [tname, tc] = *std::next(corner.begin(), 7);
   const Vec2 in_tile{123.5, 456.25};
   const Vec2 w_tile{tc.x + in_tile.x * res, tc.y - in_tile.y * res};
-  gcp << "in_tile," << tname << "," << formatDouble(in_tile.x) << "," << formatDouble(in_tile.y) << "," << formatDouble(w_tile.x)
-      << "," << formatDouble(w_tile.y) << "\n";
+  gcp << "in_tile," << tname << "," << formatDouble(in_tile.x) << "," << formatDouble(in_tile.y) << ","
+      << formatDouble(w_tile.x) << "," << formatDouble(w_tile.y) << "\n";
   std::ofstream("gcp.csv") << gcp.str();
   StitchOptions o = t;
   o.index = "local.csv";
@@ -582,8 +593,9 @@ TEST_CASE("control points (--gcp) georeference tiles that carry only relative po
   CHECK(test::bytesDiffer(load("gcp.tif").rgb, load("truth.tif").rgb) == "");
   CHECK(runCommand("gdalinfo gcp.tif").out.find("Pseudo-Mercator") != std::string::npos);
   // One wrong point (30 m off): warned, listed, and the fit still close (rms reported).
-  std::ofstream("gcp.csv", std::ios::app) << "bad,," << W / 3 << "," << H / 3 << "," << formatDouble((world_from_px * Vec2{W / 3.0, H / 3.0}).x + 30)
-                                         << "," << formatDouble((world_from_px * Vec2{W / 3.0, H / 3.0}).y) << "\n";
+  std::ofstream("gcp.csv", std::ios::app)
+      << "bad,," << W / 3 << "," << H / 3 << "," << formatDouble((world_from_px * Vec2{W / 3.0, H / 3.0}).x + 30) << ","
+      << formatDouble((world_from_px * Vec2{W / 3.0, H / 3.0}).y) << "\n";
   const auto r = runCommand((test::toolsDir() / "cvml-stitch").string() + " " + tiles.string() +
                             " --index local.csv --gcp gcp.csv --gcp-crs EPSG:3857 -o gcp2.tif");
   INFO(r.err);
@@ -603,7 +615,8 @@ TEST_CASE("name templates (--pattern) with named fields give the presets' georef
   const fs::path root = test::synthSmall() / "tiles";
   const auto same = [](const nlohmann::json& a, const nlohmann::json& b) {
     for (int k = 0; k < 6; ++k)
-      CHECK(std::abs(a["grid"]["geotransform"][k].get<double>() - b["grid"]["geotransform"][k].get<double>()) <= 1e-9 * 2e7);
+      CHECK(std::abs(a["grid"]["geotransform"][k].get<double>() - b["grid"]["geotransform"][k].get<double>()) <=
+            1e-9 * 2e7);
     CHECK(a["grid"]["width"] == b["grid"]["width"]);
     CHECK(a["grid"]["height"] == b["grid"]["height"]);
   };
@@ -649,7 +662,8 @@ TEST_CASE("name templates (--pattern) with named fields give the presets' georef
     const Image im = load(e.path());
     res = im.gt[1];
     REQUIRE(runCommand("gdal_translate -q -of PNG " + e.path().string() + " corner/" + formatDouble(im.gt[0]) + "_" +
-                       formatDouble(im.gt[3]) + ".png").exit_code == 0);
+                       formatDouble(im.gt[3]) + ".png")
+                .exit_code == 0);
   }
   for (auto& e : fs::directory_iterator("corner"))
     if (e.path().extension() != ".png") fs::remove(e.path());  // .aux.xml: the names alone must do
@@ -685,13 +699,15 @@ TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch
   CHECK(r.err.find("no tiles") != std::string::npos);
   // No georeference and no pattern.
   fs::create_directories("plain");
-  fs::copy_file(test::synthSmall() / "tiles/xyz/20" / fs::directory_iterator(test::synthSmall() / "tiles/xyz/20")->path().filename() /
-                    fs::directory_iterator(*fs::directory_iterator(test::synthSmall() / "tiles/xyz/20"))->path().filename(),
-                "plain/a.png");
+  fs::copy_file(
+      test::synthSmall() / "tiles/xyz/20" /
+          fs::directory_iterator(test::synthSmall() / "tiles/xyz/20")->path().filename() /
+          fs::directory_iterator(*fs::directory_iterator(test::synthSmall() / "tiles/xyz/20"))->path().filename(),
+      "plain/a.png");
   r = runCommand(tool + " plain -o o.tif");
   CHECK(r.exit_code == 1);
-  CHECK(r.err.find("tile a.png: no georeference: embed one (GeoTIFF), add a world file + .prj, give --index FILE, or --pattern") !=
-        std::string::npos);
+  CHECK(r.err.find("tile a.png: no georeference: embed one (GeoTIFF), add a world file + .prj, give --index FILE, or "
+                   "--pattern") != std::string::npos);
   // A corrupt tile is named; --skip-bad carries on and lists it.
   const fs::path piece = worldSubset();
   cutTiles(piece, "tiles", 2, 40, [](int) { return 0; });
@@ -712,12 +728,12 @@ TEST_CASE("cvml-stitch bad input: exit code, one line, no output file", "[stitch
   CHECK(r.err.find("differs from WGS 84 / Pseudo-Mercator") != std::string::npos);
   fs::remove("tiles/tile_z.tif");
   // Bad options of the grid, the resampling and the control points: one line naming the problem.
-  for (const auto& [args, says] : std::vector<std::pair<std::string, std::string>>{
-           {"--dst-crs EPSG:99999", "CRS 'EPSG:99999' is not recognised"},
-           {"--resample bogus", "--resample bogus: unknown"},
-           {"--tr -1", "--tr must be positive"},
-           {"--gcp missing.csv", "missing.csv"},
-           {"--pattern 'x_{q}.png'", "unknown field {q}"}}) {
+  for (const auto& [args, says] :
+       std::vector<std::pair<std::string, std::string>>{{"--dst-crs EPSG:99999", "CRS 'EPSG:99999' is not recognised"},
+                                                        {"--resample bogus", "--resample bogus: unknown"},
+                                                        {"--tr -1", "--tr must be positive"},
+                                                        {"--gcp missing.csv", "missing.csv"},
+                                                        {"--pattern 'x_{q}.png'", "unknown field {q}"}}) {
     INFO(args);
     r = runCommand(tool + " tiles -o o.tif " + args);
     CHECK(r.exit_code == 1);
@@ -757,9 +773,11 @@ TEST_CASE("holes stay nodata in the mask band", "[stitch]") {
 TEST_CASE("Oxford scale: cvml-synth --size oxford tiles stitch with peak RSS <= 1 GB", "[stitch][oxford]") {
   // ~2250 tiles of 600 x 600 on a 40 m UTM grid over the seed's map area (about 21k x 24k px out).
   const std::string synth = (test::toolsDir() / "cvml-synth").string();
-  REQUIRE(runCommand(synth + " -o ox --size oxford --parts tiles --schemes utm-en --point-sampling --threads 2 --quiet").exit_code == 0);
-  const std::string stitch_cmd = (test::toolsDir() / "cvml-stitch").string() +
-                                 " ox/tiles/utm-en --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o ox.tif --threads 2 --quiet";
+  REQUIRE(runCommand(synth + " -o ox --size oxford --parts tiles --schemes utm-en --point-sampling --threads 2 --quiet")
+              .exit_code == 0);
+  const std::string stitch_cmd =
+      (test::toolsDir() / "cvml-stitch").string() +
+      " ox/tiles/utm-en --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o ox.tif --threads 2 --quiet";
   REQUIRE(runCommand(stitch_cmd).exit_code == 0);
   // The largest child so far is the stitcher (cvml-synth streams: ~100 MB).
   rusage ru{};
@@ -820,7 +838,8 @@ TEST_CASE("static-map names and the truth index give the same mosaic, and a COG 
       d.output = std::string(idx) + ".tif";
       const auto rd = stitch(d);
       for (int k = 0; k < 6; ++k)
-        CHECK(std::abs(rd["grid"]["geotransform"][k].get<double>() - rb["grid"]["geotransform"][k].get<double>()) <= 1e-6);
+        CHECK(std::abs(rd["grid"]["geotransform"][k].get<double>() - rb["grid"]["geotransform"][k].get<double>()) <=
+              1e-6);
       CHECK(test::bytesDiffer(load(d.output).rgb, (std::string(idx) == "latlon.csv" ? ia.rgb : ib.rgb)) == "");
     }
     std::ofstream("bad_index.csv") << "file,where\na.png,here\n";
@@ -872,7 +891,8 @@ TEST_CASE("cvml-stitch reads world files strictly and says what is wrong with a 
   const std::vector<Case> cases = {
       {lines[0] + "\n" + lines[1] + "\nseventy\n" + lines[3] + "\n" + lines[4] + "\n" + lines[5] + "\n",
        "png/tile_1_1.wld:3: 'seventy' is not a number (a world file has six)"},
-      {lines[0] + "\n" + lines[1] + "\n" + lines[2] + "\n", "png/tile_1_1.wld: 3 values; a world file has six (A D B E C F)"},
+      {lines[0] + "\n" + lines[1] + "\n" + lines[2] + "\n",
+       "png/tile_1_1.wld: 3 values; a world file has six (A D B E C F)"},
       {"nan\n" + lines[1] + "\n" + lines[2] + "\n" + lines[3] + "\n" + lines[4] + "\n" + lines[5] + "\n",
        "png/tile_1_1.wld:1: 'nan' is not a number"},
       {"0\n" + lines[1] + "\n" + lines[2] + "\n" + lines[3] + "\n" + lines[4] + "\n" + lines[5] + "\n",
@@ -896,7 +916,8 @@ TEST_CASE("cvml-stitch reads world files strictly and says what is wrong with a 
   std::ofstream("png/tile_2_2.png");
   r = runCommand(tool + " png -o bad.tif --src-crs EPSG:3857");
   CHECK(r.exit_code == 1);
-  CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: tile tile_2_2.png: cannot read: the file is empty (0 bytes)"));
+  CHECK_THAT(r.err,
+             Catch::StartsWith("cvml-stitch: stitch: tile tile_2_2.png: cannot read: the file is empty (0 bytes)"));
   r = runCommand(tool + " png -o skipped2.tif --src-crs EPSG:3857 --skip-bad");
   CHECK(r.exit_code == 0);
   CHECK_THAT(r.err, Catch::Contains("tile tile_2_2.png: cannot read: the file is empty (0 bytes) (skipped)"));
@@ -920,15 +941,13 @@ void writePngBomb(const fs::path& p, std::uint32_t width, std::uint32_t height) 
     }
     return c ^ 0xFFFFFFFFu;
   };
-  const auto be32 = [](std::uint32_t v) {
-    return std::string{char(v >> 24), char(v >> 16), char(v >> 8), char(v)};
-  };
+  const auto be32 = [](std::uint32_t v) { return std::string{char(v >> 24), char(v >> 16), char(v >> 8), char(v)}; };
   std::string png = "\x89PNG\r\n\x1a\n";
   const auto chunk = [&](const std::string& type, const std::string& data) {
     png += be32(static_cast<std::uint32_t>(data.size())) + type + data + be32(crc32(type + data));
   };
   chunk("IHDR", be32(width) + be32(height) + std::string{8, 2, 0, 0, 0});  // 8-bit RGB
-  chunk("IDAT", std::string("\x78\x9c\x63\x00\x00\x00\x01\x00\x01", 9));  // a zlib stream of one 0 byte
+  chunk("IDAT", std::string("\x78\x9c\x63\x00\x00\x00\x01\x00\x01", 9));   // a zlib stream of one 0 byte
   chunk("IEND", "");
   std::ofstream(p, std::ios::binary) << png;
 }
@@ -984,15 +1003,16 @@ TEST_CASE("cvml-stitch refuses a decompression bomb and a continent-wide grid fr
   INFO(r.err);
   CHECK(r.exit_code == 1);
   CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
-  CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: tile bomb.png: 60000 x 60000 px decode to 10300 MB, more than "
-                                      "--max-memory 256 MB"));
+  CHECK_THAT(r.err,
+             Catch::StartsWith("cvml-stitch: stitch: tile bomb.png: 60000 x 60000 px decode to 10300 MB, more than "
+                               "--max-memory 256 MB"));
   CHECK(r.peak_mb < 100);
   CHECK_FALSE(fs::exists("bomb.tif"));
   // --skip-bad leaves it out of the grid: the mosaic of the four good tiles.
   r = runMeasured({tool, "png", "-o", "skipped.tif", "--src-crs", "EPSG:3857", "--skip-bad"});
   CHECK(r.exit_code == 0);
-  CHECK_THAT(r.err, Catch::Contains("tile bomb.png: 60000 x 60000 px decode to 10300 MB") &&
-                        Catch::Contains("(skipped)"));
+  CHECK_THAT(r.err,
+             Catch::Contains("tile bomb.png: 60000 x 60000 px decode to 10300 MB") && Catch::Contains("(skipped)"));
   const auto skipped_report = nlohmann::json::parse(readFile("skipped.tif.json", "t"));
   CHECK(skipped_report["grid"]["width"] == good_report["grid"]["width"]);
   CHECK(skipped_report["grid"]["height"] == good_report["grid"]["height"]);
@@ -1004,9 +1024,12 @@ TEST_CASE("cvml-stitch refuses a decompression bomb and a continent-wide grid fr
   const auto lines = readLines("png/tile_1_1.wld", "t");
   REQUIRE(lines.size() == 6);
   const double px = std::stod(lines[0]), py = std::stod(lines[3]);
-  std::ofstream("png/tile_1_1.wld", std::ios::trunc)
-      << lines[0] << "\n" << lines[1] << "\n" << lines[2] << "\n" << lines[3] << "\n"
-      << formatDouble(std::stod(lines[4]) + 2e5 * px) << "\n" << formatDouble(std::stod(lines[5]) + 2e5 * py) << "\n";
+  std::ofstream("png/tile_1_1.wld", std::ios::trunc) << lines[0] << "\n"
+                                                     << lines[1] << "\n"
+                                                     << lines[2] << "\n"
+                                                     << lines[3] << "\n"
+                                                     << formatDouble(std::stod(lines[4]) + 2e5 * px) << "\n"
+                                                     << formatDouble(std::stod(lines[5]) + 2e5 * py) << "\n";
   r = runMeasured({tool, "png", "-o", "far.tif", "--src-crs", "EPSG:3857"});
   CHECK(r.exit_code == 1);
   CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
@@ -1021,7 +1044,8 @@ TEST_CASE("cvml-stitch refuses a decompression bomb and a continent-wide grid fr
     for (std::size_t i = 0; i < lines.size(); ++i) f << lines[i] << "\n";
   }
   const double area = good_report["grid"]["width"].get<double>() * good_report["grid"]["height"].get<double>();
-  r = runMeasured({tool, "png", "-o", "exact.tif", "--src-crs", "EPSG:3857", "--max-pixels", formatDouble(area), "--quiet"});
+  r = runMeasured(
+      {tool, "png", "-o", "exact.tif", "--src-crs", "EPSG:3857", "--max-pixels", formatDouble(area), "--quiet"});
   CHECK(r.exit_code == 0);
   r = runMeasured({tool, "png", "-o", "below.tif", "--src-crs", "EPSG:3857", "--max-pixels", formatDouble(area - 1)});
   CHECK(r.exit_code == 1);
@@ -1037,16 +1061,20 @@ TEST_CASE("tiles in Germany and Georgia reprojected onto one grid are refused fr
   const std::vector<std::uint8_t> px(256 * 256 * 3, 90);
   for (const auto& [name, epsg, e, n] : std::vector<std::tuple<std::string, int, double, double>>{
            {"munich.tif", 32632, 690000.0, 5334000.0}, {"tbilisi.tif", 32638, 485000.0, 4620000.0}}) {
-    GeoTiffWriter w(fs::path("far") / name, 256, 256, 3, GeoTransform::northUp(e, n, 0.15, 0.15), Crs::fromEpsg(epsg), {}, false, "t");
+    GeoTiffWriter w(fs::path("far") / name, 256, 256, 3, GeoTransform::northUp(e, n, 0.15, 0.15), Crs::fromEpsg(epsg),
+                    {}, false, "t");
     w.writeRows(0, 256, px.data());
     w.close();
   }
-  const auto r = runMeasured({(test::toolsDir() / "cvml-stitch").string(), "far", "-o", "far.tif", "--dst-crs", "EPSG:3857"});
+  const auto r =
+      runMeasured({(test::toolsDir() / "cvml-stitch").string(), "far", "-o", "far.tif", "--dst-crs", "EPSG:3857"});
   INFO(r.err);
   CHECK(r.exit_code == 1);
   CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
-  CHECK_THAT(r.err, Catch::StartsWith("cvml-stitch: stitch: output grid of ") &&
-                        Catch::Contains("gigapixels) is more than --max-pixels 4000000000: check the tiles' georeference, --dst-crs"));
+  CHECK_THAT(r.err,
+             Catch::StartsWith("cvml-stitch: stitch: output grid of ") &&
+                 Catch::Contains(
+                     "gigapixels) is more than --max-pixels 4000000000: check the tiles' georeference, --dst-crs"));
   CHECK(r.peak_mb < 100);
   CHECK_FALSE(fs::exists("far.tif"));
 }

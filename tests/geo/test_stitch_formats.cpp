@@ -9,7 +9,6 @@
 #include <gdal_priv.h>
 
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -61,8 +60,8 @@ Raster readRaster(const fs::path& p) {
                            GDT_Float64, 0, 0, nullptr) == CE_None);
   }
   r.valid.resize(static_cast<std::size_t>(r.w) * r.h);
-  REQUIRE(ds->GetRasterBand(1)->GetMaskBand()->RasterIO(GF_Read, 0, 0, r.w, r.h, r.valid.data(), r.w, r.h, GDT_Byte, 0, 0, nullptr) ==
-          CE_None);
+  REQUIRE(ds->GetRasterBand(1)->GetMaskBand()->RasterIO(GF_Read, 0, 0, r.w, r.h, r.valid.data(), r.w, r.h, GDT_Byte, 0,
+                                                        0, nullptr) == CE_None);
   const int flags = ds->GetRasterBand(1)->GetMaskFlags();
   r.mask_band = (flags & GMF_PER_DATASET) && !(flags & (GMF_ALL_VALID | GMF_NODATA | GMF_ALPHA));
   if (const GDALColorTable* ct = ds->GetRasterBand(1)->GetColorTable())
@@ -73,7 +72,9 @@ Raster readRaster(const fs::path& p) {
   return r;
 }
 
-bool sameValue(double a, double b) { return a == b || (std::isnan(a) && std::isnan(b)); }
+bool sameValue(double a, double b) {
+  return a == b || (std::isnan(a) && std::isnan(b));
+}
 // Nodata of a band of `type`: a Float32 band's nodata is a float (GDAL's VRT prints it with fewer
 // digits than a double needs, so the double read back differs beyond float precision).
 bool sameNodata(double a, double b, GDALDataType type) {
@@ -84,28 +85,37 @@ bool sameNodata(double a, double b, GDALDataType type) {
 // the alpha band of RGBA sources nodata 255 for its compositing), colour interpretation, palette
 // and every sample; else the first difference.
 std::string differ(const Raster& ours, const Raster& ref) {
-  if (ours.w != ref.w || ours.h != ref.h) return "size " + std::to_string(ours.w) + "x" + std::to_string(ours.h) + " vs " +
-                                                  std::to_string(ref.w) + "x" + std::to_string(ref.h);
-  if (ours.type != ref.type) return std::string("type ") + GDALGetDataTypeName(ours.type) + " vs " + GDALGetDataTypeName(ref.type);
-  if (ours.bands() != ref.bands()) return "bands " + std::to_string(ours.bands()) + " vs " + std::to_string(ref.bands());
+  if (ours.w != ref.w || ours.h != ref.h)
+    return "size " + std::to_string(ours.w) + "x" + std::to_string(ours.h) + " vs " + std::to_string(ref.w) + "x" +
+           std::to_string(ref.h);
+  if (ours.type != ref.type)
+    return std::string("type ") + GDALGetDataTypeName(ours.type) + " vs " + GDALGetDataTypeName(ref.type);
+  if (ours.bands() != ref.bands())
+    return "bands " + std::to_string(ours.bands()) + " vs " + std::to_string(ref.bands());
   for (int b = 0; b < ref.bands(); ++b) {
-    if (ours.colour[b] != ref.colour[b]) return "band " + std::to_string(b + 1) + " colour " + GDALGetColorInterpretationName(ours.colour[b]) +
-                                                 " vs " + GDALGetColorInterpretationName(ref.colour[b]);
-    if (ref.colour[b] != GCI_AlphaBand &&
-        (ours.nodata[b].has_value() != ref.nodata[b].has_value() || (ref.nodata[b] && !sameNodata(*ours.nodata[b], *ref.nodata[b], ref.type))))
-      return "band " + std::to_string(b + 1) + " nodata " + (ours.nodata[b] ? std::to_string(*ours.nodata[b]) : "none") + " vs " +
+    if (ours.colour[b] != ref.colour[b])
+      return "band " + std::to_string(b + 1) + " colour " + GDALGetColorInterpretationName(ours.colour[b]) + " vs " +
+             GDALGetColorInterpretationName(ref.colour[b]);
+    if (ref.colour[b] != GCI_AlphaBand && (ours.nodata[b].has_value() != ref.nodata[b].has_value() ||
+                                           (ref.nodata[b] && !sameNodata(*ours.nodata[b], *ref.nodata[b], ref.type))))
+      return "band " + std::to_string(b + 1) + " nodata " +
+             (ours.nodata[b] ? std::to_string(*ours.nodata[b]) : "none") + " vs " +
              (ref.nodata[b] ? std::to_string(*ref.nodata[b]) : "none");
   }
-  if (ours.palette != ref.palette) return "palette of " + std::to_string(ours.palette.size()) + " vs " + std::to_string(ref.palette.size()) + " entries";
+  if (ours.palette != ref.palette)
+    return "palette of " + std::to_string(ours.palette.size()) + " vs " + std::to_string(ref.palette.size()) +
+           " entries";
   for (int i = 0; i < 6; ++i)
-    if (std::abs(ours.gt[i] - ref.gt[i]) > 1e-9 * std::max(1.0, std::abs(ref.gt[i]))) return "geotransform term " + std::to_string(i);
+    if (std::abs(ours.gt[i] - ref.gt[i]) > 1e-9 * std::max(1.0, std::abs(ref.gt[i])))
+      return "geotransform term " + std::to_string(i);
   std::size_t n = 0, first = 0;
   for (std::size_t i = 0; i < ref.px.size(); ++i)
     if (!sameValue(ours.px[i], ref.px[i]) && n++ == 0) first = i;
   if (n) {
     const std::size_t plane = static_cast<std::size_t>(ref.w) * ref.h;
     return std::to_string(n) + " samples differ, first band " + std::to_string(first / plane + 1) + " pixel " +
-           std::to_string(first % plane) + ": " + std::to_string(ours.px[first]) + " vs " + std::to_string(ref.px[first]);
+           std::to_string(first % plane) + ": " + std::to_string(ours.px[first]) + " vs " +
+           std::to_string(ref.px[first]);
   }
   return "";
 }
@@ -135,15 +145,16 @@ void writeRaster(const fs::path& p, int w, int h, GDALDataType type, const std::
     if (b < colour.size()) band->SetColorInterpretation(colour[b]);
     if (b < descriptions.size()) band->SetDescription(descriptions[b].c_str());
     if (palette && b == 0) band->SetColorTable(const_cast<GDALColorTable*>(palette));
-    REQUIRE(band->RasterIO(GF_Write, 0, 0, w, h, const_cast<double*>(bands[b].data()), w, h, GDT_Float64, 0, 0, nullptr) == CE_None);
+    REQUIRE(band->RasterIO(GF_Write, 0, 0, w, h, const_cast<double*>(bands[b].data()), w, h, GDT_Float64, 0, 0,
+                           nullptr) == CE_None);
   }
 }
 
 struct Source {
   std::string name;
   fs::path file;
-  bool png_too;       // also cut into PNG + world-file tiles
-  std::string crs;    // for the PNG tiles (world file + .prj)
+  bool png_too;     // also cut into PNG + world-file tiles
+  std::string crs;  // for the PNG tiles (world file + .prj)
 };
 
 // The test rasters, made in the current folder from terra's files.
@@ -162,7 +173,9 @@ std::vector<Source> sources() {
   const std::array<double, 6> lgt{-8000, 30, 0, 6000, 0, -30};
   const std::string merc = "EPSG:3857";
   std::vector<std::vector<double>> rgb(3);
-  for (int b = 0; b < 3; ++b) rgb[b].assign(lg.px.begin() + static_cast<long>(b) * lg.w * lg.h, lg.px.begin() + static_cast<long>(b + 1) * lg.w * lg.h);
+  for (int b = 0; b < 3; ++b)
+    rgb[b].assign(lg.px.begin() + static_cast<long>(b) * lg.w * lg.h,
+                  lg.px.begin() + static_cast<long>(b + 1) * lg.w * lg.h);
   writeRaster("byte_grey.tif", lg.w, lg.h, GDT_Byte, {rgb[0]}, lgt, merc);
   out.push_back({"byte_grey", "byte_grey.tif", true, merc});
   std::vector<double> alpha(rgb[0].size()), nir(rgb[0].size()), index(rgb[0].size());
@@ -203,11 +216,12 @@ std::vector<std::string> cutGrid(const Source& s, const fs::path& dir, bool png,
   for (int i = 0; i < n; ++i)
     for (int j = 0; j < n; ++j) {
       const int x0 = std::max(0, j * r.w / n - overlap / 2), y0 = std::max(0, i * r.h / n - overlap / 2);
-      const int x1 = std::min(r.w, (j + 1) * r.w / n + overlap / 2), y1 = std::min(r.h, (i + 1) * r.h / n + overlap / 2);
+      const int x1 = std::min(r.w, (j + 1) * r.w / n + overlap / 2),
+                y1 = std::min(r.h, (i + 1) * r.h / n + overlap / 2);
       const fs::path t = dir / ("t" + std::to_string(i) + std::to_string(j) + (png ? ".png" : ".tif"));
-      REQUIRE(runCommand("gdal_translate -q " + std::string(png ? "-of PNG -co WORLDFILE=YES " : "") + "-srcwin " + std::to_string(x0) +
-                         " " + std::to_string(y0) + " " + std::to_string(x1 - x0) + " " + std::to_string(y1 - y0) + " " +
-                         s.file.string() + " " + t.string())
+      REQUIRE(runCommand("gdal_translate -q " + std::string(png ? "-of PNG -co WORLDFILE=YES " : "") + "-srcwin " +
+                         std::to_string(x0) + " " + std::to_string(y0) + " " + std::to_string(x1 - x0) + " " +
+                         std::to_string(y1 - y0) + " " + s.file.string() + " " + t.string())
                   .exit_code == 0);
       if (png) {
         fs::remove(t.string() + ".aux.xml");
@@ -226,7 +240,9 @@ std::string join(const std::vector<std::string>& v) {
   return s;
 }
 
-std::string stitchTool() { return (cvml::test::toolsDir() / "cvml-stitch").string(); }
+std::string stitchTool() {
+  return (cvml::test::toolsDir() / "cvml-stitch").string();
+}
 
 const Source& named(const std::vector<Source>& all, const std::string& name) {
   for (const Source& s : all)
@@ -248,7 +264,9 @@ TEST_CASE("mosaics of real rasters of every kind are gdalbuildvrt's: type, bands
       const std::string out = dir.string() + ".tif";
       const auto r = runCommand(stitchTool() + " " + dir.string() + " -o " + out + " --blend last --quiet");
       REQUIRE(r.exit_code == 0);
-      REQUIRE(runCommand("gdalbuildvrt -q ref.vrt" + join(tiles) + " && gdal_translate -q ref.vrt ref_" + out).exit_code == 0);
+      REQUIRE(
+          runCommand("gdalbuildvrt -q ref.vrt" + join(tiles) + " && gdal_translate -q ref.vrt ref_" + out).exit_code ==
+          0);
       const Raster ours = readRaster(out), ref = readRaster("ref_" + out);
       CHECK(differ(ours, ref) == "");
       // Nothing is left unmarked: without nodata or alpha, holes live in the mask band.
@@ -263,7 +281,8 @@ TEST_CASE("mosaics of real rasters of every kind are gdalbuildvrt's: type, bands
     }
 }
 
-TEST_CASE("nodata never blends: feathered tiles with nodata keep every nodata pixel and every value", "[stitch][formats][real]") {
+TEST_CASE("nodata never blends: feathered tiles with nodata keep every nodata pixel and every value",
+          "[stitch][formats][real]") {
   const auto all = sources();
   for (const Source& s : all) {
     if (s.name != "int16_dem" && s.name != "float32_grid") continue;
@@ -284,8 +303,10 @@ TEST_CASE("nodata never blends: feathered tiles with nodata keep every nodata pi
     for (std::size_t k = 0; k < src.px.size(); ++k) {
       const bool nd = missing(src, k);
       nodata_src += nd;
-      if (nd) nodata_kept += missing(ours, k) && (std::isnan(src.px[k]) == std::isnan(ours.px[k]));
-      else off += std::abs(ours.px[k] - src.px[k]) > (src.type == GDT_Float32 ? 1e-4 * std::abs(src.px[k]) : 0.5);
+      if (nd)
+        nodata_kept += missing(ours, k) && (std::isnan(src.px[k]) == std::isnan(ours.px[k]));
+      else
+        off += std::abs(ours.px[k] - src.px[k]) > (src.type == GDT_Float32 ? 1e-4 * std::abs(src.px[k]) : 0.5);
     }
     CHECK(nodata_src > 100);
     CHECK(nodata_kept == nodata_src);
@@ -293,14 +314,16 @@ TEST_CASE("nodata never blends: feathered tiles with nodata keep every nodata pi
   }
 }
 
-TEST_CASE("mixed data types and band counts are refused in one line, and --ot converts as gdal_translate -ot", "[stitch][formats][real]") {
+TEST_CASE("mixed data types and band counts are refused in one line, and --ot converts as gdal_translate -ot",
+          "[stitch][formats][real]") {
   const auto all = sources();
   const Source& dem = named(all, "int16_dem");
   cutGrid(dem, "mixed", false, 12);
   REQUIRE(runCommand("gdal_translate -q -ot Float32 mixed/t11.tif f.tif && mv f.tif mixed/t11.tif").exit_code == 0);
   auto r = runCommand(stitchTool() + " mixed -o m.tif --quiet");
   CHECK(r.exit_code != 0);
-  CHECK(r.err.find("tile t11.tif: data type Float32 differs from Int16 of t00.tif (give --ot TYPE") != std::string::npos);
+  CHECK(r.err.find("tile t11.tif: data type Float32 differs from Int16 of t00.tif (give --ot TYPE") !=
+        std::string::npos);
   CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
   CHECK(!fs::exists("m.tif"));
   // --ot Int16: the Float32 tile's samples come back (they are the DEM's integers).
@@ -326,12 +349,14 @@ TEST_CASE("mixed data types and band counts are refused in one line, and --ot co
   CHECK(r.err.find("has a palette: its indices cannot be feathered") != std::string::npos);
 }
 
-TEST_CASE("the tiles nodata is replaced by --src-nodata and the mosaic nodata set by --dst-nodata", "[stitch][formats][real]") {
+TEST_CASE("the tiles nodata is replaced by --src-nodata and the mosaic nodata set by --dst-nodata",
+          "[stitch][formats][real]") {
   const auto all = sources();
   const Source& grey = named(all, "byte_grey");  // the logo's red band, no nodata; white (255) background
   cutGrid(grey, "g", false, 12);
   REQUIRE(runCommand(stitchTool() + " g -o n.tif --src-nodata 255 --dst-nodata 7 --blend last --quiet").exit_code == 0);
-  REQUIRE(runCommand("gdalbuildvrt -q -srcnodata 255 -vrtnodata 7 ref.vrt g/*.tif && gdal_translate -q ref.vrt ref.tif").exit_code == 0);
+  REQUIRE(runCommand("gdalbuildvrt -q -srcnodata 255 -vrtnodata 7 ref.vrt g/*.tif && gdal_translate -q ref.vrt ref.tif")
+              .exit_code == 0);
   const Raster ours = readRaster("n.tif");
   CHECK(differ(ours, readRaster("ref.tif")) == "");
   REQUIRE(ours.nodata[0]);
@@ -349,19 +374,20 @@ struct WarpDiff {
   std::size_t footprint_diff = 0, valid = 0;
   int max_diff = 0;
 };
-WarpDiff compareWarp(const fs::path& src, const fs::path& tiles, const std::string& dst, double f, const std::string& method,
-                     bool dst_alpha) {
+WarpDiff compareWarp(const fs::path& src, const fs::path& tiles, const std::string& dst, double f,
+                     const std::string& method, bool dst_alpha) {
   REQUIRE(runCommand("gdalwarp -q -overwrite -t_srs " + dst + " " + src.string() + " suggested.tif").exit_code == 0);
   const Raster sug = readRaster("suggested.tif");
   const double res = sug.gt[1] * f;
   char te[256];
-  std::snprintf(te, sizeof te, "%.10f %.10f %.10f %.10f", sug.gt[0], sug.gt[3] + sug.gt[5] * sug.h, sug.gt[0] + sug.gt[1] * sug.w, sug.gt[3]);
+  std::snprintf(te, sizeof te, "%.10f %.10f %.10f %.10f", sug.gt[0], sug.gt[3] + sug.gt[5] * sug.h,
+                sug.gt[0] + sug.gt[1] * sug.w, sug.gt[3]);
   const std::string tr = std::to_string(res) + " " + std::to_string(res);
-  REQUIRE(runCommand("gdalwarp -q -overwrite -t_srs " + dst + " -te " + te + " -tr " + tr + " -r " + method + " -et 0 " +
-                     (dst_alpha ? "-dstalpha " : "") + src.string() + " ref_warp.tif")
+  REQUIRE(runCommand("gdalwarp -q -overwrite -t_srs " + dst + " -te " + te + " -tr " + tr + " -r " + method +
+                     " -et 0 " + (dst_alpha ? "-dstalpha " : "") + src.string() + " ref_warp.tif")
               .exit_code == 0);
-  const auto r = runCommand(stitchTool() + " " + tiles.string() + " -o warp.tif --overwrite --quiet --dst-crs " + dst + " --bbox " + te +
-                            " --tr " + tr + " --resample " + method + " --warp-error 0");
+  const auto r = runCommand(stitchTool() + " " + tiles.string() + " -o warp.tif --overwrite --quiet --dst-crs " + dst +
+                            " --bbox " + te + " --tr " + tr + " --resample " + method + " --warp-error 0");
   REQUIRE(r.exit_code == 0);
   const Raster ours = readRaster("warp.tif"), ref = readRaster("ref_warp.tif");
   REQUIRE(ours.w == ref.w);
@@ -399,7 +425,8 @@ TEST_CASE("tiles with and without nodata reproject as gdalwarp of the uncut imag
   // The same DEM as 8-bit: with nodata 0 (the issue's case: nodata bled up to 125 DN at its edges)
   // and with the 0s as data (no nodata: holes in the mask; gdalwarp -dstalpha).
   std::vector<double> bytes(d.px.size());
-  for (std::size_t k = 0; k < bytes.size(); ++k) bytes[k] = d.px[k] == -32768 ? 0 : std::clamp(std::round((d.px[k] - 100) / 2), 1.0, 255.0);
+  for (std::size_t k = 0; k < bytes.size(); ++k)
+    bytes[k] = d.px[k] == -32768 ? 0 : std::clamp(std::round((d.px[k] - 100) / 2), 1.0, 255.0);
   writeRaster("byte_nodata.tif", d.w, d.h, GDT_Byte, {bytes}, d.gt, "EPSG:4326", 0.0);
   writeRaster("byte_data.tif", d.w, d.h, GDT_Byte, {bytes}, d.gt, "EPSG:4326");
   const std::vector<std::pair<Source, bool>> cases = {{dem, false},
@@ -437,7 +464,8 @@ TEST_CASE("a reprojected mosaic's default grid is gdalwarp's for the uncut image
     const Source& s = named(all, name);
     INFO(name);
     cutGrid(s, name + "_t", false, 16);
-    REQUIRE(runCommand(stitchTool() + " " + name + "_t -o d.tif --overwrite --quiet --dst-crs EPSG:32631").exit_code == 0);
+    REQUIRE(runCommand(stitchTool() + " " + name + "_t -o d.tif --overwrite --quiet --dst-crs EPSG:32631").exit_code ==
+            0);
     REQUIRE(runCommand("gdalwarp -q -overwrite -t_srs EPSG:32631 " + s.file.string() + " gw.tif").exit_code == 0);
     const Raster ours = readRaster("d.tif"), ref = readRaster("gw.tif");
     CHECK(ours.w == ref.w);
@@ -446,13 +474,15 @@ TEST_CASE("a reprojected mosaic's default grid is gdalwarp's for the uncut image
   }
 }
 
-TEST_CASE("tiles with a rotated geotransform reproject through the warper as gdalwarp does", "[stitch][formats][warp][real]") {
+TEST_CASE("tiles with a rotated geotransform reproject through the warper as gdalwarp does",
+          "[stitch][formats][warp][real]") {
   // terra's DEM given a geotransform rotated by 12 degrees (as a scanned map or an aerial frame
   // carries it), cut into tiles (gdal_translate keeps the rotation), stitched into EPSG:3857.
   const auto all = sources();
   const Raster d = readRaster(named(all, "int16_dem").file);
   const double r = d.gt[1], th = 12 * M_PI / 180;
-  const std::array<double, 6> rot{d.gt[0], r * std::cos(th), r * std::sin(th), d.gt[3], r * std::sin(th), -r * std::cos(th)};
+  const std::array<double, 6> rot{d.gt[0], r * std::cos(th), r * std::sin(th),
+                                  d.gt[3], r * std::sin(th), -r * std::cos(th)};
   writeRaster("rotated.tif", d.w, d.h, GDT_Int16, {d.px}, rot, "EPSG:4326", -32768.0);
   const Source s{"rotated", "rotated.tif", false, ""};
   cutGrid(s, "rot_tiles", false, 30);
@@ -485,7 +515,8 @@ TEST_CASE("tiles with a rotated geotransform reproject through the warper as gda
   }
 }
 
-TEST_CASE("a warped tile's nodata never erases a copied tile's data where they overlap", "[stitch][formats][warp][real]") {
+TEST_CASE("a warped tile's nodata never erases a copied tile's data where they overlap",
+          "[stitch][formats][warp][real]") {
   // Tile a: the DEM's left part on the output grid (copied). Tile b: its right part, overlapping a
   // by 30 columns, reprojected to Web Mercator first (so it has nodata corners of its own) and
   // warped back. Feathered, a sample that a copies must stay data even where b's kernel says nodata.
@@ -493,7 +524,8 @@ TEST_CASE("a warped tile's nodata never erases a copied tile's data where they o
   const Source& dem = named(all, "int16_dem");
   fs::create_directories("mix");
   REQUIRE(runCommand("gdal_translate -q -srcwin 0 0 60 90 " + dem.file.string() + " mix/a.tif").exit_code == 0);
-  REQUIRE(runCommand("gdal_translate -q -srcwin 30 0 65 90 " + dem.file.string() + " b4326.tif && gdalwarp -q -t_srs EPSG:3857 b4326.tif mix/b.tif")
+  REQUIRE(runCommand("gdal_translate -q -srcwin 30 0 65 90 " + dem.file.string() +
+                     " b4326.tif && gdalwarp -q -t_srs EPSG:3857 b4326.tif mix/b.tif")
               .exit_code == 0);
   REQUIRE(runCommand(stitchTool() + " mix -o mix.tif --quiet --dst-crs EPSG:4326").exit_code == 0);
   const Raster ours = readRaster("mix.tif"), a = readRaster("mix/a.tif");

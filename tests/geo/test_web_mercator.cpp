@@ -1,5 +1,4 @@
 #include <catch2/catch.hpp>
-
 #include <cmath>
 
 #include "cvml/common/prng.hpp"
@@ -42,8 +41,7 @@ TEST_CASE("global pixels: closed forms at zoom 0 and slippy tiles", "[mercator]"
   const Vec2 px = globalPixelFromWgs84({lat, lon}, 20);
   const double n = std::ldexp(1.0, 20);
   CHECK(px.x / 256 == Approx((lon + 180) / 360 * n).epsilon(1e-14));
-  CHECK(px.y / 256 ==
-        Approx((1 - std::asinh(std::tan(lat * kDegToRad)) / kPi) / 2 * n).epsilon(1e-14));
+  CHECK(px.y / 256 == Approx((1 - std::asinh(std::tan(lat * kDegToRad)) / kPi) / 2 * n).epsilon(1e-14));
 }
 
 TEST_CASE("static map geotransform: centre at the image centre, exact pixel size", "[mercator]") {

@@ -1,6 +1,5 @@
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -52,7 +51,7 @@ TEST_CASE("synthetic traversals: min-spacing selection reproduces cvml-synth's l
   o.traversals = rc / "traversals";
   o.output = "out";
   o.roles = {{d[0], RobotCarRole::kTraining}, {d[1], RobotCarRole::kTraining}, {d[2], RobotCarRole::kValidation},
-             {d[3], RobotCarRole::kTest}, {d[4], RobotCarRole::kTest}, {d[5], RobotCarRole::kTest}};
+             {d[3], RobotCarRole::kTest},     {d[4], RobotCarRole::kTest},     {d[5], RobotCarRole::kTest}};
   const auto m = runRobotCarSplit(o);
   for (const char* list : {"training.txt", "validation.txt", "test1_j.txt", "test2_j.txt", "test3_j.txt"}) {
     INFO(list);
@@ -91,7 +90,10 @@ TEST_CASE("robotcar split refuses leakage and bad tracks", "[robotcar_split]") {
   CHECK_THROWS_WITH(runRobotCarSplit(o), "robotcar: t/a.csv:3: yaw_rad: expected a finite number, got 'nan'");
   std::ofstream("t/b.csv") << "time,x,y\n";
   o.roles = {{"b", RobotCarRole::kTraining}};
-  CHECK_THROWS_WITH(runRobotCarSplit(o), Catch::Contains("t/b.csv:1: the header needs column(s) timestamp_us, easting, northing, yaw_rad (it has: time, x, y)"));
+  CHECK_THROWS_WITH(
+      runRobotCarSplit(o),
+      Catch::Contains(
+          "t/b.csv:1: the header needs column(s) timestamp_us, easting, northing, yaw_rad (it has: time, x, y)"));
   o.roles = {{"missing", RobotCarRole::kTraining}};
   CHECK_THROWS_WITH(runRobotCarSplit(o), "split: traversal missing: t/missing.csv not found");
   CHECK_FALSE(fs::exists("out"));

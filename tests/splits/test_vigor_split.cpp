@@ -1,11 +1,9 @@
-#include <catch2/catch.hpp>
+#include <unistd.h>
 
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
-
-#include <unistd.h>
-
 #include <nlohmann/json.hpp>
 
 #include "cvml/common/error.hpp"
@@ -182,8 +180,9 @@ TEST_CASE("bad inputs: clear errors with file and line, nothing written", "[vigo
   }
   SECTION("a ../ path") {
     replaceInFile(f, 3, "../" + lines[3]);
-    CHECK_THROWS_WITH(runVigorSplit(excerptOptions(root, "out")),
-                      Catch::StartsWith("vigor: " + where + "'../") && Catch::EndsWith("must be a plain file name (no path)"));
+    CHECK_THROWS_WITH(
+        runVigorSplit(excerptOptions(root, "out")),
+        Catch::StartsWith("vigor: " + where + "'../") && Catch::EndsWith("must be a plain file name (no path)"));
   }
   SECTION("a missing city") {
     fs::remove_all(root / "splits/Chicago");
@@ -198,10 +197,11 @@ TEST_CASE("bad inputs: clear errors with file and line, nothing written", "[vigo
   SECTION("a positive outside the central area") {
     auto t = cvml::splitWhitespace(lines[3]);
     std::string l;
-    for (std::size_t i = 0; i < t.size(); ++i) l += (i ? " " : "") + (i == 2 ? std::string("200.0") : std::string(t[i]));
+    for (std::size_t i = 0; i < t.size(); ++i)
+      l += (i ? " " : "") + (i == 2 ? std::string("200.0") : std::string(t[i]));
     replaceInFile(f, 3, l);
-    CHECK_THROWS_WITH(runVigorSplit(excerptOptions(root, "out")),
-                      Catch::StartsWith("split: " + where + "positive ") && Catch::Contains("outside the central area"));
+    CHECK_THROWS_WITH(runVigorSplit(excerptOptions(root, "out")), Catch::StartsWith("split: " + where + "positive ") &&
+                                                                      Catch::Contains("outside the central area"));
     auto lenient = excerptOptions(root, "lenient_out");
     lenient.lenient = true;
     const auto r = runVigorSplit(lenient);
@@ -212,7 +212,8 @@ TEST_CASE("bad inputs: clear errors with file and line, nothing written", "[vigo
     auto t = cvml::splitWhitespace(lines[3]);
     std::string l;
     const double c = cvml::parseDouble(t[9], "t", "c") + 12;
-    for (std::size_t i = 0; i < t.size(); ++i) l += (i ? " " : "") + (i == 9 ? cvml::formatDouble(c) : std::string(t[i]));
+    for (std::size_t i = 0; i < t.size(); ++i)
+      l += (i ? " " : "") + (i == 9 ? cvml::formatDouble(c) : std::string(t[i]));
     replaceInFile(f, 3, l);
     CHECK_THROWS_WITH(runVigorSplit(excerptOptions(root, "out")),
                       Catch::Contains(":4: offset of ") && Catch::Contains("disagrees with the names"));
@@ -264,12 +265,15 @@ TEST_CASE("synthetic VIGOR tree: every setting with consistent counts", "[vigor_
   std::size_t all[4] = {0, 0, 0, 0};
   int k = 0;
   for (const auto& city : cvml::data::vigorCities()) {
-    const auto tr = cvml::data::readVigorSplitFile(root / "splits" / city.name / "same_area_balanced_train__corrected.txt");
-    const auto te = cvml::data::readVigorSplitFile(root / "splits" / city.name / "same_area_balanced_test__corrected.txt");
+    const auto tr =
+        cvml::data::readVigorSplitFile(root / "splits" / city.name / "same_area_balanced_train__corrected.txt");
+    const auto te =
+        cvml::data::readVigorSplitFile(root / "splits" / city.name / "same_area_balanced_test__corrected.txt");
     same_train += tr.size();
     same_test += te.size();
     if (std::string(city.name) == "NewYork") ny_train = tr.size();
-    all[k++] = cvml::data::readVigorSplitFile(root / "splits" / city.name / "pano_label_balanced__corrected.txt").size();
+    all[k++] =
+        cvml::data::readVigorSplitFile(root / "splits" / city.name / "pano_label_balanced__corrected.txt").size();
   }
   const auto ceil20 = [](std::size_t n) { return static_cast<std::size_t>(std::ceil(0.2 * n)); };
   CHECK(c["same_area"]["val"]["total"] == ceil20(same_train));
@@ -288,9 +292,11 @@ TEST_CASE("synthetic VIGOR tree: every setting with consistent counts", "[vigor_
   CHECK(r.warnings == 0);
 }
 
-TEST_CASE("synthetic VIGOR tree: a planted duplicate panorama across train and test is caught", "[vigor_split][synth]") {
+TEST_CASE("synthetic VIGOR tree: a planted duplicate panorama across train and test is caught",
+          "[vigor_split][synth]") {
   fs::create_directories("vigor");
-  fs::copy(cvml::test::synthSmall() / "vigor/splits", "vigor/splits", fs::copy_options::recursive | fs::copy_options::create_hard_links);
+  fs::copy(cvml::test::synthSmall() / "vigor/splits", "vigor/splits",
+           fs::copy_options::recursive | fs::copy_options::create_hard_links);
   // Hard links would share edits with the cache: replace the one file we change by a copy.
   const fs::path train = "vigor/splits/Chicago/same_area_balanced_train__corrected.txt";
   const std::string text = cvml::readFile(train, "t");
@@ -300,7 +306,8 @@ TEST_CASE("synthetic VIGOR tree: a planted duplicate panorama across train and t
   VigorSplitOptions o;
   o.root = "vigor";
   o.output = "out";
-  CHECK_THROWS_WITH(runVigorSplit(o), Catch::Contains("same_area: panorama " + field(test_lines[2], 0) + " is in both"));
+  CHECK_THROWS_WITH(runVigorSplit(o),
+                    Catch::Contains("same_area: panorama " + field(test_lines[2], 0) + " is in both"));
   CHECK_FALSE(fs::exists("out"));
 }
 
@@ -320,7 +327,8 @@ TEST_CASE("verify: a manifest with a missing key or a wrong type is one error na
   auto wrong_type = m;
   wrong_type["tool"] = 3;
   write("out/wrong.json", wrong_type);
-  CHECK_THROWS_WITH(verifySplit("out/wrong.json"), Catch::StartsWith("split: out/wrong.json: not a cvml-split VIGOR manifest"));
+  CHECK_THROWS_WITH(verifySplit("out/wrong.json"),
+                    Catch::StartsWith("split: out/wrong.json: not a cvml-split VIGOR manifest"));
   // A setting's name outside its table was read as the default ("corrected", "own", "positives")
   // and the regeneration compared against the wrong split: now it is an error naming the key.
   auto unknown = m;

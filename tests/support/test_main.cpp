@@ -2,11 +2,10 @@
 // fresh temporary directory (the current directory while it runs), removed afterwards unless
 // CVML_KEEP_TEST_DIRS is set.
 #define CATCH_CONFIG_MAIN
-#include <catch2/catch.hpp>
-
 #include <unistd.h>
 
 #include <atomic>
+#include <catch2/catch.hpp>
 #include <cstdlib>
 #include <filesystem>
 #include <random>

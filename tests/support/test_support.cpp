@@ -54,8 +54,7 @@ const std::filesystem::path& synthSmall() {
     if (std::ifstream in(stamp_file); in) std::getline(in, old_stamp);
     if (!std::filesystem::exists(target / "manifest.json") || old_stamp != stamp) {
       std::filesystem::remove_all(target);
-      const auto r = runCommand(tool.string() + " -o " + target.string() +
-                                " --seed 1 --threads 2 --quiet");
+      const auto r = runCommand(tool.string() + " -o " + target.string() + " --seed 1 --threads 2 --quiet");
       if (r.exit_code != 0) {
         ::close(fd);
         throw std::runtime_error("cvml-synth failed: " + r.err);
@@ -77,8 +76,9 @@ std::filesystem::path debianFile(const std::string& package, const std::string& 
     // a half-extracted package.
     const fs::path tmp = root.string() + ".tmp-" + std::to_string(::getpid());
     fs::create_directories(tmp);
-    const auto r = runCommand("cd '" + tmp.string() + "' && apt-get download " + package + " >/dev/null 2>&1 && dpkg-deb -x " +
-                              package + "_*.deb x 2>&1 && rm -f " + package + "_*.deb");
+    const auto r =
+        runCommand("cd '" + tmp.string() + "' && apt-get download " + package + " >/dev/null 2>&1 && dpkg-deb -x " +
+                   package + "_*.deb x 2>&1 && rm -f " + package + "_*.deb");
     std::error_code ec;
     if (r.exit_code == 0) fs::rename(tmp, root, ec);
     fs::remove_all(tmp, ec);
@@ -86,7 +86,8 @@ std::filesystem::path debianFile(const std::string& package, const std::string& 
   }
   for (const auto& e : fs::recursive_directory_iterator(root)) {
     const std::string s = e.path().generic_string();
-    if (s.size() >= path_suffix.size() && s.compare(s.size() - path_suffix.size(), path_suffix.size(), path_suffix) == 0)
+    if (s.size() >= path_suffix.size() &&
+        s.compare(s.size() - path_suffix.size(), path_suffix.size(), path_suffix) == 0)
       return e.path();
   }
   skip("Debian package " + package + " has no file " + path_suffix);
@@ -100,8 +101,8 @@ std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<st
       if (n++ == 0) first = i;
     }
   if (n == 0) return "";
-  return std::to_string(n) + " of " + std::to_string(a.size()) + " bytes differ, the first at " + std::to_string(first) +
-         " (" + std::to_string(a[first]) + " vs " + std::to_string(b[first]) + ")";
+  return std::to_string(n) + " of " + std::to_string(a.size()) + " bytes differ, the first at " +
+         std::to_string(first) + " (" + std::to_string(a[first]) + " vs " + std::to_string(b[first]) + ")";
 }
 
 [[noreturn]] void skip(const std::string& reason) {

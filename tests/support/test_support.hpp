@@ -11,14 +11,18 @@
 namespace cvml::test {
 
 // tests/data in the source tree (committed fixtures).
-inline std::filesystem::path dataDir() { return CVML_TEST_DATA_DIR; }
+inline std::filesystem::path dataDir() {
+  return CVML_TEST_DATA_DIR;
+}
 // ../shared/data beside the checkout (real seed files; the environment variable
 // CVML_SHARED_DATA_DIR points elsewhere); may be absent for users.
 inline std::filesystem::path sharedDataDir() {
   const char* env = std::getenv("CVML_SHARED_DATA_DIR");
   return env && *env ? std::filesystem::path(env) : std::filesystem::path(CVML_SHARED_DATA_DIR);
 }
-inline bool haveSharedData() { return std::filesystem::is_directory(sharedDataDir()); }
+inline bool haveSharedData() {
+  return std::filesystem::is_directory(sharedDataDir());
+}
 
 // Ends the current test case as SKIPPED (the process exits with 77, ctest's SKIP_RETURN_CODE for
 // every cvml test, so ctest lists it under "not run" with the reason printed) -- except under
@@ -28,7 +32,9 @@ inline bool haveSharedData() { return std::filesystem::is_directory(sharedDataDi
 // skip() unless ../shared/data is present.
 void requireSharedData();
 // The build's tools folder (cvml-* executables).
-inline std::filesystem::path toolsDir() { return CVML_TOOLS_DIR; }
+inline std::filesystem::path toolsDir() {
+  return CVML_TOOLS_DIR;
+}
 
 // A cvml-synth --size small tree (seed 1, all parts), made once per build by the cvml-synth tool
 // under build/test-cache/ and shared by every test that only reads it (guarded by a file lock).

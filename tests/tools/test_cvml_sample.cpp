@@ -1,22 +1,26 @@
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 
 #include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
-#include <nlohmann/json.hpp>
-
 #include "test_support.hpp"
 
 namespace fs = std::filesystem;
 using cvml::test::runCommand;
 
 namespace {
-std::string tool() { return (cvml::test::toolsDir() / "cvml-sample").string(); }
-fs::path mapPath() { return cvml::test::synthSmall() / "world/satellite.tif"; }
-int lines(const std::string& s) { return static_cast<int>(std::count(s.begin(), s.end(), '\n')); }
+std::string tool() {
+  return (cvml::test::toolsDir() / "cvml-sample").string();
+}
+fs::path mapPath() {
+  return cvml::test::synthSmall() / "world/satellite.tif";
+}
+int lines(const std::string& s) {
+  return static_cast<int>(std::count(s.begin(), s.end(), '\n'));
+}
 // The synthetic RobotCar lists and yaw files (no images) in ./rc.
 void copyLists() {
   fs::remove_all("rc");
@@ -24,14 +28,17 @@ void copyLists() {
   for (auto& e : fs::directory_iterator(cvml::test::synthSmall() / "robotcar"))
     if (e.is_regular_file()) fs::copy_file(e.path(), fs::path("rc") / e.path().filename());
 }
-std::string base() { return tool() + " --split robotcar --root rc --map " + mapPath().string() + " --quiet"; }
+std::string base() {
+  return tool() + " --split robotcar --root rc --map " + mapPath().string() + " --quiet";
+}
 }  // namespace
 
 TEST_CASE("cvml-sample: same seed, byte-identical manifests and patches whatever --threads", "[cvml-sample]") {
   copyLists();
   REQUIRE(runCommand(base() + " --splits training,test1 --resize 256 --threads 1 -o a").exit_code == 0);
   REQUIRE(runCommand(base() + " --splits training,test1 --resize 256 --threads 2 -o b").exit_code == 0);
-  for (const char* f : {"training/manifest.csv", "test1/manifest.csv", "training/0.png", "training/17.png", "test1/5.png"})
+  for (const char* f :
+       {"training/manifest.csv", "test1/manifest.csv", "training/0.png", "training/17.png", "test1/5.png"})
     CHECK(cvml::readFile(fs::path("a") / f, "t") == cvml::readFile(fs::path("b") / f, "t"));
   REQUIRE(runCommand(base() + " --splits training --resize 256 --seed 7 -o c").exit_code == 0);
   CHECK(cvml::readFile("a/training/manifest.csv", "t") != cvml::readFile("c/training/manifest.csv", "t"));
@@ -109,7 +116,8 @@ TEST_CASE("cvml-sample bad input: exit 1, one line naming file and line, nothing
     copyLists();
     const auto r = runCommand(tool() + " --poses rc/validation.txt --map " + mapPath().string() + " -o out");
     CHECK(r.exit_code == 1);
-    CHECK(r.err == "cvml-sample: sample: rc/validation.txt: pose files must be .csv or .gpx (use --split robotcar for lists)\n");
+    CHECK(r.err ==
+          "cvml-sample: sample: rc/validation.txt: pose files must be .csv or .gpx (use --split robotcar for lists)\n");
     const auto help = runCommand(tool() + " --help");
     CHECK_THAT(help.out, Catch::Contains(".gpx (RobotCar lists: --split robotcar --root)"));
     CHECK_THAT(help.out, !Catch::Contains("or a RobotCar list"));
@@ -135,8 +143,7 @@ TEST_CASE("cvml-sample bad input: exit 1, one line naming file and line, nothing
   }
   CHECK(lines(runCommand("true").err) == 0);
   CHECK_FALSE(fs::exists("out"));
-  for (auto& e : fs::directory_iterator("."))
-    CHECK(e.path().filename().string().find("cvml-tmp") == std::string::npos);
+  for (auto& e : fs::directory_iterator(".")) CHECK(e.path().filename().string().find("cvml-tmp") == std::string::npos);
 }
 
 TEST_CASE("cvml-sample: GPX and CSV poses", "[cvml-sample]") {
@@ -148,10 +155,12 @@ TEST_CASE("cvml-sample: GPX and CSV poses", "[cvml-sample]") {
   g << "<?xml version=\"1.0\"?>\n<gpx version=\"1.1\"><trk><trkseg>\n";
   for (int i = 0; i < 20; ++i)
     g << "<trkpt lat=\"" << cvml::formatDouble(0.5 * (lat0 + lat1)) << "\" lon=\""
-      << cvml::formatDouble(lon0 + (0.3 + 0.02 * i) * (lon1 - lon0)) << "\"><time>2020-01-01T00:00:" << 10 + i << "Z</time></trkpt>\n";
+      << cvml::formatDouble(lon0 + (0.3 + 0.02 * i) * (lon1 - lon0)) << "\"><time>2020-01-01T00:00:" << 10 + i
+      << "Z</time></trkpt>\n";
   g << "</trkseg></trk></gpx>\n";
   g.close();
-  const auto r = runCommand(tool() + " --poses t.gpx --map " + mapPath().string() + " --mode test --resize 128 -o g --quiet");
+  const auto r =
+      runCommand(tool() + " --poses t.gpx --map " + mapPath().string() + " --mode test --resize 128 -o g --quiet");
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
   const auto m = cvml::readLines("g/t/manifest.csv", "t");
@@ -167,7 +176,8 @@ TEST_CASE("cvml-sample: GPX and CSV poses", "[cvml-sample]") {
 
 TEST_CASE("cvml-sample --split vigor: per-city manifests, camera pixels, resized images", "[cvml-sample]") {
   const fs::path root = cvml::test::synthSmall() / "vigor";
-  const auto r = runCommand(tool() + " --split vigor --root " + root.string() + " --resize 320 --cities NewYork,Chicago -o v --quiet");
+  const auto r = runCommand(tool() + " --split vigor --root " + root.string() +
+                            " --resize 320 --cities NewYork,Chicago -o v --quiet");
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
   const auto lines = cvml::readLines("v/NewYork/manifest.csv", "t");

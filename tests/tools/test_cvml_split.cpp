@@ -1,6 +1,5 @@
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <filesystem>
 #include <fstream>
 
@@ -10,9 +9,15 @@ namespace fs = std::filesystem;
 using cvml::test::runCommand;
 
 namespace {
-std::string tool() { return (cvml::test::toolsDir() / "cvml-split").string(); }
-std::string excerpt() { return (cvml::test::dataDir() / "vigor").string(); }
-int lines(const std::string& s) { return static_cast<int>(std::count(s.begin(), s.end(), '\n')); }
+std::string tool() {
+  return (cvml::test::toolsDir() / "cvml-split").string();
+}
+std::string excerpt() {
+  return (cvml::test::dataDir() / "vigor").string();
+}
+int lines(const std::string& s) {
+  return static_cast<int>(std::count(s.begin(), s.end(), '\n'));
+}
 }  // namespace
 
 TEST_CASE("cvml-split --help shows examples and exits 0", "[cvml-split]") {
@@ -52,7 +57,8 @@ TEST_CASE("cvml-split bad input: exit 1, one line, no output left", "[cvml-split
   const auto r = runCommand(tool() + " vigor --root v --cities Seattle -o out");
   CHECK(r.exit_code == 1);
   CHECK(lines(r.err) == 1);
-  CHECK(r.err.find("v/splits/Seattle/same_area_balanced_test__corrected.txt:121: expected 13 fields") != std::string::npos);
+  CHECK(r.err.find("v/splits/Seattle/same_area_balanced_test__corrected.txt:121: expected 13 fields") !=
+        std::string::npos);
   CHECK_FALSE(fs::exists("out"));
   // Only the copied input is in the folder: no temporary was left behind.
   int entries = 0;

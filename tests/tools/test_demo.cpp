@@ -1,11 +1,10 @@
 // README's first command: demo.sh's whole pipeline at its smallest size (--size tiny), its reuse
 // of unchanged stages, and a kill in the middle of training followed by a run that resumes.
-#include <catch2/catch.hpp>
-
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <filesystem>
 #include <map>
@@ -19,11 +18,13 @@ using namespace cvml;
 
 namespace {
 
-fs::path repo() { return fs::path(CVML_TEST_DATA_DIR).parent_path().parent_path(); }
+fs::path repo() {
+  return fs::path(CVML_TEST_DATA_DIR).parent_path().parent_path();
+}
 
 std::string demo(const fs::path& out, const std::string& extra = "") {
-  return "CVML_BIN='" + test::toolsDir().string() + "' bash '" + (repo() / "demo.sh").string() + "' --size tiny --out '" +
-         fs::absolute(out).string() + "' " + extra;
+  return "CVML_BIN='" + test::toolsDir().string() + "' bash '" + (repo() / "demo.sh").string() +
+         "' --size tiny --out '" + fs::absolute(out).string() + "' " + extra;
 }
 
 // split|method|metric -> value of the "positives" rows.
@@ -55,7 +56,8 @@ TEST_CASE("demo: the tiny pipeline runs end to end, reuses its stages and resume
     CHECK_THAT(r.out, Catch::Contains(v.at(std::string("splits|") + m + "|median_m_mean")));
     CHECK_THAT(r.out, Catch::Contains(v.at(std::string("splits|") + m + "|mean_m_mean")));
   }
-  CHECK_THAT(r.out, Catch::Contains("ours is closer than centre-only on " + v.at("test1|ours|wins_vs_centre") + " of "));
+  CHECK_THAT(r.out,
+             Catch::Contains("ours is closer than centre-only on " + v.at("test1|ours|wins_vs_centre") + " of "));
   CHECK_THAT(r.out, Catch::Contains("re-run alone: "));
   for (const char* split : {"test1", "test2", "test3"}) CHECK(v.at(std::string(split) + "|ours|samples") == "16");
   std::size_t geotiffs = 0;

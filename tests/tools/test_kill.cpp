@@ -4,19 +4,17 @@
 // verifies) -- and never a torn mixture; a complete target from an earlier run survives a killed
 // --overwrite. The run after the last kill finishes and leaves no temporary behind (the stale ones
 // of the killed processes are removed by it).
-#include <catch2/catch.hpp>
-
 #include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <filesystem>
 #include <map>
-#include <thread>
-
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "cvml/common/prng.hpp"
 #include "cvml/common/text.hpp"
@@ -80,7 +78,7 @@ void campaign(const std::string& name, std::vector<std::string> argv, const fs::
   const double run_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const auto expected = contents(reference);
   REQUIRE(!expected.empty());
-  Pcg32 rng = Pcg32::forKey(20261215, std::hash<std::string>{}(name) & 0xFFFF);
+  Pcg32 rng = Pcg32::forKey(20261215, std::hash<std::string>{}(name)&0xFFFF);
   int absent = 0, complete = 0;
   for (int k = 0; k < 20; ++k) {
     const double delay = rng.uniform01() * 1.2 * run_s;
@@ -124,15 +122,18 @@ TEST_CASE("kill campaign: cvml-stitch, cvml-sample, cvml-split leave a complete 
   SECTION("cvml-sample") {
     campaign("sample",
              {(tools / "cvml-sample").string(), "--split", "robotcar", "--root", (synth / "robotcar").string(), "--map",
-              (synth / "world/satellite.tif").string(), "--splits", "training", "test1", "--resize", "128", "--threads", "2",
-              "--quiet", "--overwrite", "-o", "p"},
+              (synth / "world/satellite.tif").string(), "--splits", "training", "test1", "--resize", "128", "--threads",
+              "2", "--quiet", "--overwrite", "-o", "p"},
              "p", "ref_p", [](const fs::path& p) { CHECK(fs::is_regular_file(p / "training/manifest.csv")); });
   }
   SECTION("cvml-split") {
     const fs::path split = tools / "cvml-split";
-    campaign("split", {split.string(), "--quiet", "vigor", "--root", (synth / "vigor").string(), "--overwrite", "-o", "s"},
-             "s", "ref_s", [&](const fs::path& p) {
-               CHECK(test::runCommand(split.string() + " --quiet verify '" + (p / "manifest.json").string() + "'").exit_code == 0);
-             });
+    campaign(
+        "split", {split.string(), "--quiet", "vigor", "--root", (synth / "vigor").string(), "--overwrite", "-o", "s"},
+        "s", "ref_s", [&](const fs::path& p) {
+          CHECK(
+              test::runCommand(split.string() + " --quiet verify '" + (p / "manifest.json").string() + "'").exit_code ==
+              0);
+        });
   }
 }

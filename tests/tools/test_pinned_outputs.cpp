@@ -4,9 +4,8 @@
 // unchanged; a change meant to alter outputs updates
 // the hash here and says why in its commit. (Debian 12's GDAL, libdeflate, libpng, OpenCV, x86-64
 // without -march: the bytes are those of any such machine.)
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -18,8 +17,12 @@ namespace fs = std::filesystem;
 using cvml::test::runCommand;
 
 namespace {
-std::string tool(const char* name) { return (cvml::test::toolsDir() / name).string(); }
-std::string sha(const fs::path& p) { return cvml::sha256HexOfFile(p, "test"); }
+std::string tool(const char* name) {
+  return (cvml::test::toolsDir() / name).string();
+}
+std::string sha(const fs::path& p) {
+  return cvml::sha256HexOfFile(p, "test");
+}
 }  // namespace
 
 TEST_CASE("pinned: cvml-synth, cvml-stitch, cvml-sample and cvml-split write the bytes they wrote before", "[pinned]") {
@@ -29,15 +32,19 @@ TEST_CASE("pinned: cvml-synth, cvml-stitch, cvml-sample and cvml-split write the
 
   // The seed-style tiles, feathered (the default) and registered, as the demo stitches them.
   REQUIRE(runCommand(tool("cvml-stitch") + " " + (synth / "tiles/utm-en").string() +
-                     " --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o m.tif --threads 2 --quiet").exit_code == 0);
+                     " --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o m.tif --threads 2 --quiet")
+              .exit_code == 0);
   CHECK(sha("m.tif") == "e651b9125950d4b4d2d8fe1ce0a905809ecafdfdaa3160655dac7d58bca240fb");
-  REQUIRE(runCommand(tool("cvml-stitch") + " " + (synth / "tiles/utm-en").string() +
-                     " --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o r.tif --register --blend last --threads 2 --quiet").exit_code == 0);
+  REQUIRE(runCommand(
+              tool("cvml-stitch") + " " + (synth / "tiles/utm-en").string() +
+              " --pattern utm-en --src-crs EPSG:32630 --zoom 20 -o r.tif --register --blend last --threads 2 --quiet")
+              .exit_code == 0);
   CHECK(sha("r.tif") == "615d84cf2b1b710d68505aa06c344abdb3f9eb4526ce57e2670412ca639287bf");
 
   REQUIRE(runCommand(tool("cvml-sample") + " --split robotcar --root " + (synth / "robotcar").string() + " --map " +
                      (synth / "world/satellite.tif").string() +
-                     " --splits training,test1 --resize 128 --dry-run --threads 2 -o s --quiet").exit_code == 0);
+                     " --splits training,test1 --resize 128 --dry-run --threads 2 -o s --quiet")
+              .exit_code == 0);
   CHECK(sha("s/training/manifest.csv") == "0b24aa8861b32e2e5acc3aa6fe560c898877b1f55b34c62454dbdac8056b10da");
   CHECK(sha("s/test1/manifest.csv") == "a4c73e2aecf4f1b77002399d174660e17b1f4b71302b6476e014d56e27f4723c");
 
@@ -47,11 +54,13 @@ TEST_CASE("pinned: cvml-synth, cvml-stitch, cvml-sample and cvml-split write the
   REQUIRE(dates.size() >= 3);
   REQUIRE(runCommand(tool("cvml-split") + " robotcar --traversals " + (synth / "robotcar/traversals").string() +
                      " --role " + dates[0] + "=training --role " + dates[1] + "=validation --role " + dates[2] +
-                     "=test -o rc --quiet").exit_code == 0);
+                     "=test -o rc --quiet")
+              .exit_code == 0);
   CHECK(sha("rc/training.txt") == "b92f4cd81f119d8b7aba0b800a7f469b4b31872956ae81e1fe56f405be02211b");
   CHECK(sha("rc/lookup_test.txt") == "24f383975d7a37a7e48d40c05fabac792908b695c47c151f06de1771069cdefc");
-  REQUIRE(runCommand(tool("cvml-split") + " vigor --root " + (synth / "vigor").string() +
-                     " --samples all -o vs --quiet").exit_code == 0);
+  REQUIRE(
+      runCommand(tool("cvml-split") + " vigor --root " + (synth / "vigor").string() + " --samples all -o vs --quiet")
+          .exit_code == 0);
   CHECK(sha("vs/same_area/train.txt") == "57fbb09548b41ab47e5489304f0bb5afe55dcee21a7863569b45e17031bdc5cf");
   CHECK(sha("vs/same_area/train.samples.csv") == "2229d03cc0d612e1f57f5a1b901d2c1608515f00fe665c2c31b3404619e8c89b");
 }

@@ -1,15 +1,13 @@
 // cvml-eval: the statistics on hand-made values with known answers, and the tool end to end on a
 // tiny synthetic run (report files, figures, numbers that agree, bad input).
-#include "torch_catch.hpp"
-
 #include <gdal_priv.h>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/core.hpp>
 
 #include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <regex>
 
 #include "cvml/common/error.hpp"
@@ -21,6 +19,7 @@
 #include "cvml/train/eval_stats.hpp"
 #include "cvml/train/metrics.hpp"
 #include "test_support.hpp"
+#include "torch_catch.hpp"
 
 namespace fs = std::filesystem;
 using namespace cvml;
@@ -135,8 +134,8 @@ TEST_CASE("eval: heat-map metrics on a Gaussian map of known sigma and a two-mod
   at::Tensor two = at::zeros({1, L, L}, at::kDouble);
   two[0][3][4] = 0.6;
   two[0][28][30] = 0.4;
-  const LocalizationMetrics t = localizationMetrics(two, at::tensor({30.5, 28.5}, at::kDouble).reshape({1, 2}),
-                                                    at::tensor({1.0}, at::kDouble));
+  const LocalizationMetrics t =
+      localizationMetrics(two, at::tensor({30.5, 28.5}, at::kDouble).reshape({1, 2}), at::tensor({1.0}, at::kDouble));
   CHECK(t.error_m[0] == Approx(std::hypot(26.0, 25.0)));
   CHECK(t.prob_at_gt[0] == Approx(0.4));
 }
@@ -186,7 +185,8 @@ void writeConfig(const fs::path& path, const fs::path& root, const std::string& 
                       << "train = \"" << (v / "splits/NewYork/pano_label_balanced__corrected.txt").string() << "\"\n"
                       << "val = \"" << (v / "splits/NewYork/same_area_balanced_test__corrected.txt").string() << "\"\n"
                       << "city = \"NewYork\"\nground_width = 128\nground_height = 64\nworkers = 1\n"
-                      << "[model]\narch = \"" << arch << "\"\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
+                      << "[model]\narch = \"" << arch
+                      << "\"\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
                       << "[train]\nepochs = 2\nbatch_size = 4\nlr = 1e-4\nseed = 7\nthreads = 1\n";
 }
 
@@ -225,8 +225,7 @@ struct Runs {
     r = test::runCommand(tool("cvml-train", "--config cvr.toml -o cvr"));
     REQUIRE(r.exit_code == 0);
   }
-  const fs::path test_split =
-      test::synthSmall() / "vigor" / "splits/NewYork/same_area_balanced_test__corrected.txt";
+  const fs::path test_split = test::synthSmall() / "vigor" / "splits/NewYork/same_area_balanced_test__corrected.txt";
 };
 
 }  // namespace
@@ -238,7 +237,8 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
                                                         "--workers 1 --threads 1 -o report"));
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
-  for (const char* f : {"report.md", "metrics.csv", "per_sample.csv"}) CHECK(fs::is_regular_file(fs::path("report") / f));
+  for (const char* f : {"report.md", "metrics.csv", "per_sample.csv"})
+    CHECK(fs::is_regular_file(fs::path("report") / f));
 
   // metrics.csv: split,subset,method,metric,value.
   std::map<std::string, std::string> metric;
@@ -262,8 +262,8 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
 
   // report.md's tables hold exactly those strings.
   const std::string md = readFile("report/report.md", "test");
-  for (const auto& [title, method] : std::vector<std::pair<std::string, std::string>>{
-           {"ours", "ours"}, {"CVR", "cvr"}, {"centre-only", "centre"}}) {
+  for (const auto& [title, method] :
+       std::vector<std::pair<std::string, std::string>>{{"ours", "ours"}, {"CVR", "cvr"}, {"centre-only", "centre"}}) {
     const auto cells = mdRow(md, "### Positives", title);
     REQUIRE(cells.size() == 4);
     CHECK(cells[0] == m("positives", method, "mean_m"));
@@ -294,14 +294,17 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
   CHECK(sum / lines.size() == Approx(std::stod(m("positives", "ours", "mean_m"))).epsilon(1e-5));
 
   // Figures: valid PNGs of the expected size with more than a blank page in them.
-  const std::map<std::string, cv::Size> expected = {
-      {"errors_", {1200, 480}}, {"ranking_", {720, 480}}, {"orientation_", {720, 480}},
-      {"noise_", {720, 480}}, {"heatmap_", {1500, 640}}};
+  const std::map<std::string, cv::Size> expected = {{"errors_", {1200, 480}},
+                                                    {"ranking_", {720, 480}},
+                                                    {"orientation_", {720, 480}},
+                                                    {"noise_", {720, 480}},
+                                                    {"heatmap_", {1500, 640}}};
   std::map<std::string, int> seen;
   for (const auto& e : fs::directory_iterator("report/figures")) {
     if (e.path().extension() != ".png") continue;
     const std::string name = e.path().filename().string();
-    const auto kind = std::find_if(expected.begin(), expected.end(), [&](const auto& k) { return startsWith(name, k.first); });
+    const auto kind =
+        std::find_if(expected.begin(), expected.end(), [&](const auto& k) { return startsWith(name, k.first); });
     REQUIRE(kind != expected.end());
     ++seen[kind->first];
     const cv::Mat img = cv::imread(e.path().string(), cv::IMREAD_COLOR);
@@ -340,11 +343,13 @@ TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool
     std::string args, message;
   };
   const std::vector<Case> cases = {
-      {"fresh --split " + split + " -o r1", "cvml-eval: eval: fresh: no best_weights.pt (the run has not finished an epoch"},
+      {"fresh --split " + split + " -o r1",
+       "cvml-eval: eval: fresh: no best_weights.pt (the run has not finished an epoch"},
       {"nowhere --split " + split + " -o r2", "cvml-eval: eval: nowhere: no such run folder"},
       {"ours --split test1 -o r3", "cvml-eval: eval: test1: not a split of this run's dataset (vigor): "},
       {"ours --split " + split + " --cvr ours -o r4", "cvml-eval: eval: ours: --cvr needs a CVR run"},
-      {"ours --split " + split + " --geotiff -o r5", "cvml-eval: eval: --geotiff needs samples cut from a georeferenced mosaic"},
+      {"ours --split " + split + " --geotiff -o r5",
+       "cvml-eval: eval: --geotiff needs samples cut from a georeferenced mosaic"},
   };
   for (const auto& c : cases) {
     const auto r = test::runCommand(tool("cvml-eval", c.args));
@@ -359,7 +364,8 @@ TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool
   const auto lines = data::readVigorSplitFile(runs.test_split);
   const fs::path victim = fs::path("vigor/NewYork/panorama") / lines.at(3).panorama;
   const std::string bytes = readFile(victim, "test");
-  std::ofstream(victim, std::ios::binary | std::ios::trunc).write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 3));
+  std::ofstream(victim, std::ios::binary | std::ios::trunc)
+      .write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 3));
   const auto r = test::runCommand(tool("cvml-eval", "ours --split " + split + " --workers 1 -o r6"));
   CHECK(r.exit_code == 1);
   CHECK_THAT(r.err, Catch::Contains(victim.filename().string() + ": cannot decode"));
@@ -373,24 +379,29 @@ TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool
 TEST_CASE("eval: a RobotCar run over several traversals, with heat maps as GeoTIFFs on the patches' georeference",
           "[eval][tool]") {
   const fs::path s = test::synthSmall();
-  std::ofstream("rc.toml") << "[data]\ndataset = \"robotcar\"\nroot = \"" << (s / "robotcar").string() << "\"\n"
-                           << "train = \"training\"\nval = \"validation\"\nmap = \"" << (s / "world/satellite.tif").string()
-                           << "\"\nground_width = 96\nground_height = 64\nworkers = 1\n"
-                           << "[model]\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
-                           << "[train]\nepochs = 1\nsteps_per_epoch = 4\nval_batches = 1\nbatch_size = 4\nlr = 1e-4\nthreads = 1\n";
+  std::ofstream("rc.toml")
+      << "[data]\ndataset = \"robotcar\"\nroot = \"" << (s / "robotcar").string() << "\"\n"
+      << "train = \"training\"\nval = \"validation\"\nmap = \"" << (s / "world/satellite.tif").string()
+      << "\"\nground_width = 96\nground_height = 64\nworkers = 1\n"
+      << "[model]\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
+      << "[train]\nepochs = 1\nsteps_per_epoch = 4\nval_batches = 1\nbatch_size = 4\nlr = 1e-4\nthreads = 1\n";
   REQUIRE(test::runCommand(tool("cvml-train", "--config rc.toml -o rc")).exit_code == 0);
-  const auto r = test::runCommand(tool("cvml-eval", "rc --split test1 --split test2 --max-samples 12 --geotiff "
-                                                    "--orientation --workers 1 --threads 1 -o rcr"));
+  const auto r = test::runCommand(tool("cvml-eval",
+                                       "rc --split test1 --split test2 --max-samples 12 --geotiff "
+                                       "--orientation --workers 1 --threads 1 -o rcr"));
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
   const std::string md = readFile("rcr/report.md", "test");
   // Per-traversal tables and their mean +- std (the paper's Table 2 layout).
-  CHECK_THAT(md, Catch::Contains("## test1") && Catch::Contains("## test2") && Catch::Contains("## Across the 2 splits"));
+  CHECK_THAT(md,
+             Catch::Contains("## test1") && Catch::Contains("## test2") && Catch::Contains("## Across the 2 splits"));
   std::map<std::string, double> v;
   for (const auto& row : readCsv("rcr/metrics.csv"))
     if (row.size() == 5 && row[1] == "positives") v[row[0] + "|" + row[2] + "|" + row[3]] = std::atof(row[4].c_str());
-  CHECK(v.at("splits|ours|median_m_mean") == Approx((v.at("test1|ours|median_m") + v.at("test2|ours|median_m")) / 2).epsilon(1e-5));
-  CHECK(v.at("splits|ours|median_m_std") == Approx(std::fabs(v.at("test1|ours|median_m") - v.at("test2|ours|median_m")) / 2).epsilon(1e-4));
+  CHECK(v.at("splits|ours|median_m_mean") ==
+        Approx((v.at("test1|ours|median_m") + v.at("test2|ours|median_m")) / 2).epsilon(1e-5));
+  CHECK(v.at("splits|ours|median_m_std") ==
+        Approx(std::fabs(v.at("test1|ours|median_m") - v.at("test2|ours|median_m")) / 2).epsilon(1e-4));
   // The GeoTIFFs: the true camera pixel of each case, through the file's geotransform, is the
   // pose's UTM position projected into the mosaic's CRS (PROJ, independently of the sampler).
   std::map<std::string, data::Pose> poses;
@@ -398,7 +409,8 @@ TEST_CASE("eval: a RobotCar run over several traversals, with heat maps as GeoTI
     for (const auto& p : data::readRobotCarSplitPoses(s / "robotcar", split)) poses[p.ground] = p;
   std::map<std::string, std::pair<double, double>> truth;  // name -> true pixel (first case of that name)
   for (const auto& row : readCsv("rcr/per_sample.csv"))
-    if (row.size() > 4 && row[0] != "split") truth.emplace(row[0] + "|" + row[2], std::make_pair(std::stod(row[3]), std::stod(row[4])));
+    if (row.size() > 4 && row[0] != "split")
+      truth.emplace(row[0] + "|" + row[2], std::make_pair(std::stod(row[3]), std::stod(row[4])));
   int checked = 0;
   GDALAllRegister();
   for (const auto& e : fs::directory_iterator("rcr/geotiff")) {

@@ -1,5 +1,4 @@
 #include <catch2/catch.hpp>
-
 #include <cmath>
 
 #include "cvml/common/error.hpp"
@@ -30,8 +29,7 @@ TEST_CASE("probability at ground truth reads the containing cell", "[metrics]") 
   maps[0][1][2] = 0.75;
   maps[0][3][3] = 0.25;
   const LocalizationMetrics m =
-      localizationMetrics(maps, at::tensor({2.99, 1.01}, at::kDouble).reshape({1, 2}),
-                          at::tensor({1.0}, at::kDouble));
+      localizationMetrics(maps, at::tensor({2.99, 1.01}, at::kDouble).reshape({1, 2}), at::tensor({1.0}, at::kDouble));
   CHECK(m.prob_at_gt[0] == 0.75);
   CHECK(m.error_m[0] == Approx(std::hypot(2.5 - 2.99, 1.5 - 1.01)));
 }

@@ -1,7 +1,5 @@
 // The paper's network and the CVR baseline: parameter count, shapes of every variant, the losses
 // against finite differences and hand-made targets.
-#include "torch_catch.hpp"
-
 #include <cmath>
 #include <functional>
 
@@ -9,6 +7,7 @@
 #include "cvml/loader/datasets.hpp"
 #include "cvml/train/losses.hpp"
 #include "cvml/train/model.hpp"
+#include "torch_catch.hpp"
 
 using namespace cvml;
 using namespace cvml::train;
@@ -63,7 +62,8 @@ TEST_CASE("model: output shapes for every N and fusion variant") {
   CHECK(cvr->forward(ground, torch::randn({2, 3, 256, 256})).sizes().vec() == std::vector<std::int64_t>{2, 2});
   CHECK_THROWS_WITH(CrossViewNet(small(256, 3, Fusion::kSM)), Catch::StartsWith("train: cells (N) must be"));
   CrossViewNet net(small(256, 8, Fusion::kSM));
-  CHECK_THROWS_WITH(net->forward(ground, torch::randn({2, 3, 128, 128})), Catch::StartsWith("train: input sizes differ"));
+  CHECK_THROWS_WITH(net->forward(ground, torch::randn({2, 3, 128, 128})),
+                    Catch::StartsWith("train: input sizes differ"));
 }
 
 namespace {
@@ -85,8 +85,7 @@ void checkGradient(const std::function<torch::Tensor(const torch::Tensor&)>& f, 
 
 torch::Tensor gaussianTargets(int B, int L, double sigma) {
   torch::Tensor t = torch::empty({B, L, L}, torch::kFloat);
-  for (int b = 0; b < B; ++b)
-    cvml::loader::gaussianTarget(t[b].data_ptr<float>(), L, 3.3 + 5 * b, 9.7 - 2 * b, sigma);
+  for (int b = 0; b < B; ++b) cvml::loader::gaussianTarget(t[b].data_ptr<float>(), L, 3.3 + 5 * b, 9.7 - 2 * b, sigma);
   return t.to(torch::kDouble);
 }
 }  // namespace

@@ -1,11 +1,10 @@
 // The loader's LibTorch adapter: tensors view the shared slots (zero copy), keep them leased, and
 // the trainer-side normalisation equals the workers' float32 storage.
-#include "torch_catch.hpp"
-
 #include "cvml/common/error.hpp"
 #include "cvml/loader/datasets.hpp"
 #include "cvml/loader/loader.hpp"
 #include "cvml/train/torch_batch.hpp"
+#include "torch_catch.hpp"
 
 using namespace cvml;
 using namespace cvml::loader;

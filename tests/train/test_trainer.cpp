@@ -1,8 +1,6 @@
 // cvml-train end to end on a cvml-synth VIGOR tree: the loss falls, a killed run resumes bit for
 // bit, bad input is one line before any training; weights in (torchvision VGG16) and out (checked
 // against an independent PyTorch implementation of the network).
-#include "torch_catch.hpp"
-
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -18,6 +16,7 @@
 #include "cvml/train/model.hpp"
 #include "cvml/train/weights.hpp"
 #include "test_support.hpp"
+#include "torch_catch.hpp"
 
 namespace fs = std::filesystem;
 using namespace cvml;
@@ -25,7 +24,9 @@ using namespace cvml::train;
 
 namespace {
 
-std::string quote(const fs::path& p) { return "'" + p.string() + "'"; }
+std::string quote(const fs::path& p) {
+  return "'" + p.string() + "'";
+}
 
 // A CPU-sized run on the synthetic New York panoramas (24 lines, all used for training; the 12
 // same-area test lines for validation).
@@ -49,7 +50,8 @@ c10::Dict<std::string, at::Tensor> readWeights(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
   const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   c10::Dict<std::string, at::Tensor> out;
-  for (const auto& kv : torch::pickle_load(bytes).toGenericDict()) out.insert(kv.key().toStringRef(), kv.value().toTensor());
+  for (const auto& kv : torch::pickle_load(bytes).toGenericDict())
+    out.insert(kv.key().toStringRef(), kv.value().toTensor());
   return out;
 }
 
@@ -137,7 +139,8 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
       {"--config run.toml --set data.train=missing.txt -o r2", "cvml-train: train: split file "},
       {"--config run.toml --set model.weights=junk.pt -o r3", "cvml-train: train: "},
       {"--config run.toml --set train.lr=-1 -o r4", "cvml-train: train: train.lr must be > 0"},
-      {"--config run.toml --set train.epochs=\"two\" -o r5", "cvml-train: train: run.toml: train.epochs must be an integer"},
+      {"--config run.toml --set train.epochs=\"two\" -o r5",
+       "cvml-train: train: run.toml: train.epochs must be an integer"},
       {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
       {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
       {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},
@@ -150,9 +153,10 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
     CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
   }
   // A weights file of the wrong shape names the key and both shapes.
-  CHECK(test::runCommand("/usr/bin/python3 -c \"import torch; torch.save({'features.0.weight': torch.zeros(64, 3, 3, 3), "
-                         "'features.0.bias': torch.zeros(64)}, 'wide.pt')\"")
-            .exit_code == 0);
+  CHECK(
+      test::runCommand("/usr/bin/python3 -c \"import torch; torch.save({'features.0.weight': torch.zeros(64, 3, 3, 3), "
+                       "'features.0.bias': torch.zeros(64)}, 'wide.pt')\"")
+          .exit_code == 0);
   const auto r = test::runCommand(trainCmd("--config run.toml --set model.weights=wide.pt -o r6"));
   CHECK(r.exit_code == 1);
   CHECK_THAT(r.err, Catch::Contains("features.0.weight has shape [64, 3, 3, 3], the model expects [4, 3, 3, 3]"));
@@ -209,8 +213,8 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
     torch::NoGradGuard ng;
     const NetOutput out = net->forward(ground, sat);
     const torch::Tensor heat = torch::softmax(out.logits.flatten(1), 1).view(out.logits.sizes());
-    const auto r = test::runCommand("/usr/bin/python3 " + quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" /
-                                                                "reference_net.py") +
+    const auto r = test::runCommand("/usr/bin/python3 " +
+                                    quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" / "reference_net.py") +
                                     " w.pt in.pt out.pt 128 4 8 " + fusionName(f));
     INFO(r.err);
     REQUIRE(r.exit_code == 0);

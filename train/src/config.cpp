@@ -1,8 +1,8 @@
 #include "cvml/train/config.hpp"
 
-#include <cmath>
 #include <toml++/toml.h>
 
+#include <cmath>
 #include <set>
 #include <sstream>
 
@@ -36,11 +36,10 @@ class Binder {
         return void(out = static_cast<T>(*v));
       }
     }
-    fail(section + "." + key, std::string("must be ") +
-                                  (std::is_same_v<T, bool>          ? "true or false"
-                                   : std::is_same_v<T, std::string> ? "a string"
-                                   : std::is_floating_point_v<T>    ? "a number"
-                                                                    : "an integer"));
+    fail(section + "." + key, std::string("must be ") + (std::is_same_v<T, bool>          ? "true or false"
+                                                         : std::is_same_v<T, std::string> ? "a string"
+                                                         : std::is_floating_point_v<T>    ? "a number"
+                                                                                          : "an integer"));
   }
 
   // Every key of the table must have been bound.
@@ -98,8 +97,8 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
     try {
       t = toml::parse_file(path.string());
     } catch (const toml::parse_error& e) {
-      throw Error("train", path.string() + ":" + std::to_string(e.source().begin.line) + ": " +
-                               std::string(e.description()));
+      throw Error("train",
+                  path.string() + ":" + std::to_string(e.source().begin.line) + ": " + std::string(e.description()));
     }
   }
   for (const auto& kv : overrides) applyOverride(t, kv);
@@ -165,7 +164,8 @@ void TrainConfig::check() const {
       if (!p->empty() && !fs::is_regular_file(*p)) bad("split file " + *p + " not found");
   }
   if (!data.root.empty() && !fs::is_directory(data.root)) bad("data.root " + data.root + " is not a folder");
-  if (!model.weights.empty() && !fs::is_regular_file(model.weights)) bad("model.weights " + model.weights + " not found");
+  if (!model.weights.empty() && !fs::is_regular_file(model.weights))
+    bad("model.weights " + model.weights + " not found");
   if (data.workers < 0 || data.workers > 64) bad("data.workers must be within 0 .. 64");
   if (data.edge != "error" && data.edge != "pad") bad("data.edge must be error or pad");
   if (model.arch != "cvml" && model.arch != "cvr") bad("model.arch must be cvml or cvr");
@@ -182,44 +182,43 @@ void TrainConfig::check() const {
 }
 
 std::string TrainConfig::toToml() const {
-  toml::table t{
-      {"data", toml::table{{"dataset", data.dataset},
-                           {"root", data.root},
-                           {"train", data.train},
-                           {"val", data.val},
-                           {"city", data.city},
-                           {"map", data.map},
-                           {"semi_positives", data.semi_positives},
-                           {"orientation_noise_deg", data.orientation_noise_deg},
-                           {"ground_width", data.ground_width},
-                           {"ground_height", data.ground_height},
-                           {"storage", data.storage},
-                           {"normalization", data.normalization},
-                           {"edge", data.edge},
-                           {"workers", data.workers},
-                           {"prefetch", data.prefetch}}},
-      {"model", toml::table{{"arch", model.arch},
-                            {"satellite_size", model.satellite_size},
-                            {"cells", model.cells},
-                            {"fusion", model.fusion},
-                            {"width", model.width},
-                            {"decoder_floor", model.decoder_floor},
-                            {"heads", model.heads},
-                            {"keep_prob", model.keep_prob},
-                            {"weights", model.weights}}},
-      {"train", toml::table{{"epochs", train.epochs},
-                            {"batch_size", train.batch_size},
-                            {"lr", train.lr},
-                            {"beta", train.beta},
-                            {"temperature", train.temperature},
-                            {"seed", static_cast<std::int64_t>(train.seed)},
-                            {"steps_per_epoch", train.steps_per_epoch},
-                            {"val_batches", train.val_batches},
-                            {"early_stop", train.early_stop},
-                            {"checkpoint_every", train.checkpoint_every},
-                            {"time_limit_s", train.time_limit_s},
-                            {"threads", train.threads},
-                            {"device", train.device}}}};
+  toml::table t{{"data", toml::table{{"dataset", data.dataset},
+                                     {"root", data.root},
+                                     {"train", data.train},
+                                     {"val", data.val},
+                                     {"city", data.city},
+                                     {"map", data.map},
+                                     {"semi_positives", data.semi_positives},
+                                     {"orientation_noise_deg", data.orientation_noise_deg},
+                                     {"ground_width", data.ground_width},
+                                     {"ground_height", data.ground_height},
+                                     {"storage", data.storage},
+                                     {"normalization", data.normalization},
+                                     {"edge", data.edge},
+                                     {"workers", data.workers},
+                                     {"prefetch", data.prefetch}}},
+                {"model", toml::table{{"arch", model.arch},
+                                      {"satellite_size", model.satellite_size},
+                                      {"cells", model.cells},
+                                      {"fusion", model.fusion},
+                                      {"width", model.width},
+                                      {"decoder_floor", model.decoder_floor},
+                                      {"heads", model.heads},
+                                      {"keep_prob", model.keep_prob},
+                                      {"weights", model.weights}}},
+                {"train", toml::table{{"epochs", train.epochs},
+                                      {"batch_size", train.batch_size},
+                                      {"lr", train.lr},
+                                      {"beta", train.beta},
+                                      {"temperature", train.temperature},
+                                      {"seed", static_cast<std::int64_t>(train.seed)},
+                                      {"steps_per_epoch", train.steps_per_epoch},
+                                      {"val_batches", train.val_batches},
+                                      {"early_stop", train.early_stop},
+                                      {"checkpoint_every", train.checkpoint_every},
+                                      {"time_limit_s", train.time_limit_s},
+                                      {"threads", train.threads},
+                                      {"device", train.device}}}};
   std::ostringstream out;
   out << t << "\n";
   return out.str();

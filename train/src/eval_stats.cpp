@@ -36,7 +36,8 @@ std::vector<RankingPoint> rankingCurve(const std::vector<double>& errors, const 
                             std::to_string(confidence.size()) + " confidences");
   std::vector<std::size_t> order(errors.size());
   std::iota(order.begin(), order.end(), std::size_t{0});
-  std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return confidence[a] > confidence[b]; });
+  std::stable_sort(order.begin(), order.end(),
+                   [&](std::size_t a, std::size_t b) { return confidence[a] > confidence[b]; });
   std::vector<RankingPoint> out;
   for (double p : percents) {
     if (!(p > 0 && p <= 100)) throw Error("eval", "ranking: percent " + formatDouble(p) + " is outside (0, 100]");
@@ -50,12 +51,17 @@ std::vector<RankingPoint> rankingCurve(const std::vector<double>& errors, const 
 }
 
 namespace {
-double phi(double z) { return 0.5 * std::erfc(-z / std::sqrt(2.0)); }
-double mass1d(double lo, double hi, double mu, double sigma) { return phi((hi - mu) / sigma) - phi((lo - mu) / sigma); }
+double phi(double z) {
+  return 0.5 * std::erfc(-z / std::sqrt(2.0));
+}
+double mass1d(double lo, double hi, double mu, double sigma) {
+  return phi((hi - mu) / sigma) - phi((lo - mu) / sigma);
+}
 }  // namespace
 
 double gaussianCellProbability(double mx, double my, double sigma, double tx, double ty, int size) {
-  if (!(sigma > 0) || !std::isfinite(sigma)) throw Error("eval", "Gaussian sigma must be finite and > 0, got " + formatDouble(sigma));
+  if (!(sigma > 0) || !std::isfinite(sigma))
+    throw Error("eval", "Gaussian sigma must be finite and > 0, got " + formatDouble(sigma));
   if (size < 1) throw Error("eval", "map size must be >= 1");
   if (!(tx >= 0 && tx < size && ty >= 0 && ty < size)) return 0.0;  // no cell holds it
   const double cx = std::floor(tx), cy = std::floor(ty);

@@ -118,8 +118,9 @@ void checkSameInputs(const TrainConfig& a, const TrainConfig& b, const fs::path&
                     a.data.ground_width == b.data.ground_width && a.data.ground_height == b.data.ground_height &&
                     a.data.normalization == b.data.normalization;
   if (!same)
-    throw Error("eval", b_run.string() + ": the CVR run's inputs (dataset, satellite size, ground size, "
-                                         "normalisation) differ from the evaluated run's");
+    throw Error("eval", b_run.string() +
+                            ": the CVR run's inputs (dataset, satellite size, ground size, "
+                            "normalisation) differ from the evaluated run's");
 }
 
 // ------------------------------------------------------------------ per-sample results
@@ -211,7 +212,8 @@ std::vector<Sample> localize(Nets nets, const EvalOptions& o, const DatasetReque
         r.oy = mode[i][1].item<double>();
         // A semi-positive's camera may lie a few pixels outside its image: no cell, probability 0.
         const bool inside = r.tx >= 0 && r.tx < L && r.ty >= 0 && r.ty < L;
-        r.prob = inside ? maps[i][static_cast<std::int64_t>(r.ty)][static_cast<std::int64_t>(r.tx)].item<double>() : 0.0;
+        r.prob =
+            inside ? maps[i][static_cast<std::int64_t>(r.ty)][static_cast<std::int64_t>(r.tx)].item<double>() : 0.0;
         r.peak = peak[i].item<double>();
       }
     }
@@ -235,7 +237,8 @@ struct Orientation {
 
 // The 16-orientation test: one batch per line (VIGOR) or pose (RobotCar), one softmax over all 16
 // maps, the class of the highest cell; the truth is the aligned one (heading closest to 0).
-Orientation orientationTest(RunModel& ours, const EvalOptions& o, const std::string& split, const std::string& split_label) {
+Orientation orientationTest(RunModel& ours, const EvalOptions& o, const std::string& split,
+                            const std::string& split_label) {
   const TrainConfig& c = ours.config;
   DatasetRequest req;
   req.split = split;
@@ -249,7 +252,8 @@ Orientation orientationTest(RunModel& ours, const EvalOptions& o, const std::str
   torch::NoGradGuard no_grad;
   const std::int64_t L = c.model.satellite_size;
   while (auto batch = ld.next()) {
-    if (batch->size != 16) throw Error("eval", "orientation test: a batch of " + std::to_string(batch->size) + " samples, not 16");
+    if (batch->size != 16)
+      throw Error("eval", "orientation test: a batch of " + std::to_string(batch->size) + " samples, not 16");
     const TorchBatch tb = toTorch(*batch);
     const torch::Tensor lg = ours.logits(normaliseImages(tb["ground"], norm), normaliseImages(tb["satellite"], norm));
     const std::int64_t flat = lg.flatten().argmax().item<std::int64_t>();
@@ -382,7 +386,8 @@ void addLocalization(Table& t, const std::string& split, const std::string& subs
 std::string splitLabel(const std::string& split, const TrainConfig& c) {
   if (c.data.dataset != "vigor") return split;
   const fs::path p(split);
-  return p.parent_path().filename().empty() ? p.stem().string() : p.parent_path().filename().string() + "/" + p.stem().string();
+  return p.parent_path().filename().empty() ? p.stem().string()
+                                            : p.parent_path().filename().string() + "/" + p.stem().string();
 }
 
 std::string slug(std::string s) {
@@ -414,7 +419,8 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
   for (const auto& p : picks) idx.push_back(static_cast<std::size_t>(samples[p.second].index));
   const auto base = makeDataset(c, req);
   const auto* robotcar = dynamic_cast<const loader::RobotCarDataset*>(base.get());
-  if (o.geotiff && !robotcar) throw Error("eval", "--geotiff needs samples cut from a georeferenced mosaic (RobotCar runs)");
+  if (o.geotiff && !robotcar)
+    throw Error("eval", "--geotiff needs samples cut from a georeferenced mosaic (RobotCar runs)");
   auto subset = std::make_shared<loader::SubsetDataset>(base, idx);
   EvalOptions one = o;
   one.workers = 0;
@@ -439,7 +445,8 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
     hc.true_y = s.ty;
     if (nets.ours) {
       const torch::Tensor lg = nets.ours->logits(normaliseImages(graw, norm), normaliseImages(sraw, norm));
-      const torch::Tensor lp = (torch::log_softmax(lg.flatten(1).to(torch::kDouble), 1) / std::log(10.0)).to(torch::kFloat).contiguous();
+      const torch::Tensor lp =
+          (torch::log_softmax(lg.flatten(1).to(torch::kDouble), 1) / std::log(10.0)).to(torch::kFloat).contiguous();
       hc.log10_prob.assign(lp.data_ptr<float>(), lp.data_ptr<float>() + lp.numel());
       hc.ours_x = s.ox;
       hc.ours_y = s.oy;
@@ -447,9 +454,11 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
         // The heat map on the patch's georeference: world <- map pixels <- patch pixels (the heat
         // map's cells are the patch's pixels).
         const data::PatchGeometry g = robotcar->geometry(static_cast<std::size_t>(s.index), 0);
-        const geo::Affine2 world_from_patch = robotcar->map().geoTransform().world_from_pixel() * g.patch_from_map.inverse();
+        const geo::Affine2 world_from_patch =
+            robotcar->map().geoTransform().world_from_pixel() * g.patch_from_map.inverse();
         const torch::Tensor prob = torch::softmax(lg.flatten(1).to(torch::kDouble), 1).to(torch::kFloat).contiguous();
-        const std::string tif = "heatmap_" + split_slug + "_" + p.first + "_" + std::to_string(count[p.first] + 1) + ".tif";
+        const std::string tif =
+            "heatmap_" + split_slug + "_" + p.first + "_" + std::to_string(count[p.first] + 1) + ".tif";
         fs::create_directories(geotiff_dir);
         geo::writeFloatGeoTiff(geotiff_dir / tif, L, L, prob.data_ptr<float>(), geo::GeoTransform(world_from_patch),
                                robotcar->map().crs(), "probability of the camera position (cvml-eval heat map)", false,
@@ -479,7 +488,8 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
 EvalSummary runEvaluation(const EvalOptions& o) {
   o.check();
   const torch::Device device = o.device == "cuda" ? torch::kCUDA : torch::kCPU;
-  if (o.device == "cuda" && !torch::cuda::is_available()) throw Error("eval", "--device cuda, but this LibTorch has no usable CUDA");
+  if (o.device == "cuda" && !torch::cuda::is_available())
+    throw Error("eval", "--device cuda, but this LibTorch has no usable CUDA");
   if (o.figures && !figures::gnuplotAvailable())
     throw Error("eval", "gnuplot is not installed (apt-get install gnuplot-nox), or use --no-figures");
   if (o.threads > 0) at::set_num_threads(o.threads);
@@ -500,7 +510,8 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   if (!vigor && (o.semi_positives || !o.heading_noise.empty()))
     throw Error("eval", "--semi-positives and --heading-noise are VIGOR tests (this run is RobotCar)");
   if (o.orientation && !nets.ours) throw Error("eval", "the orientation test needs a heat-map run (this one is CVR)");
-  if (o.geotiff && vigor) throw Error("eval", "--geotiff needs samples cut from a georeferenced mosaic (RobotCar runs)");
+  if (o.geotiff && vigor)
+    throw Error("eval", "--geotiff needs samples cut from a georeferenced mosaic (RobotCar runs)");
   // Every split must open as the run's dataset before any work (a VIGOR split file given to a
   // RobotCar run, or the reverse, fails here with the file named).
   for (const auto& s : o.splits) {
@@ -516,8 +527,9 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   fs::create_directories(fig_dir);
   Table table;
   std::vector<std::string> figure_list;
-  std::string per_sample = "split,index,name,true_x,true_y,mpp,ours_x,ours_y,ours_error_m,ours_prob_gt,ours_peak,"
-                           "cvr_x,cvr_y,cvr_error_m,cvr_prob_gt,centre_error_m,centre_prob_gt\n";
+  std::string per_sample =
+      "split,index,name,true_x,true_y,mpp,ours_x,ours_y,ours_error_m,ours_prob_gt,ours_peak,"
+      "cvr_x,cvr_y,cvr_error_m,cvr_prob_gt,centre_error_m,centre_prob_gt\n";
   std::vector<std::string> labels, geotiffs;
   std::map<std::string, std::vector<std::string>> split_figures;
   std::vector<double> pooled_main, pooled_centre;
@@ -538,8 +550,8 @@ EvalSummary runEvaluation(const EvalOptions& o) {
       std::size_t m = 0;
       per_sample += "," + (nets.ours ? num(ms[m].error_m[i]) + "," + num(ms[m].prob[i]) + "," + num(r.peak) : ",,");
       if (nets.ours) ++m;
-      per_sample += "," + num(r.cx) + "," + num(r.cy) + "," +
-                    (nets.cvr ? num(ms[m].error_m[i]) + "," + num(ms[m].prob[i]) : ",");
+      per_sample +=
+          "," + num(r.cx) + "," + num(r.cy) + "," + (nets.cvr ? num(ms[m].error_m[i]) + "," + num(ms[m].prob[i]) : ",");
       if (nets.cvr) ++m;
       per_sample += "," + num(ms[m].error_m[i]) + "," + num(ms[m].prob[i]) + "\n";
     }
@@ -548,8 +560,8 @@ EvalSummary runEvaluation(const EvalOptions& o) {
     if (o.figures) {
       std::vector<figures::Series> series;
       for (const auto& m : ms) series.push_back({methodTitle(m.method), m.error_m});
-      figures::errorFigure(fig_dir / ("errors_" + sl + ".png"), "localization errors, " + label + " (" +
-                                                                   std::to_string(s.size()) + " samples)", series);
+      figures::errorFigure(fig_dir / ("errors_" + sl + ".png"),
+                           "localization errors, " + label + " (" + std::to_string(s.size()) + " samples)", series);
       figs.push_back("errors_" + sl + ".png");
       if (nets.ours) {
         std::vector<double> means, medians;
@@ -559,8 +571,9 @@ EvalSummary runEvaluation(const EvalOptions& o) {
           means.push_back(pt.errors.mean);
           medians.push_back(pt.errors.median);
         }
-        figures::rankingFigure(fig_dir / ("ranking_" + sl + ".png"), "error of the most confident predictions, " + label,
-                               kRankPercents, means, medians, summarize(ms.front().error_m).median);
+        figures::rankingFigure(fig_dir / ("ranking_" + sl + ".png"),
+                               "error of the most confident predictions, " + label, kRankPercents, means, medians,
+                               summarize(ms.front().error_m).median);
         figs.push_back("ranking_" + sl + ".png");
       }
     }
@@ -643,33 +656,39 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   std::string md = "# cvml-eval report\n\n";
   md += "- run: `" + fs::absolute(o.run).string() + "` (" + (first.cvr ? "CVR" : "the paper's network") +
         ", weights `" + first.weights_file.filename().string() + "`)\n";
-  if (second) md += "- CVR baseline: `" + fs::absolute(o.cvr_run).string() + "` (Gaussian sigma " + num(second->sigma_px) + " px)\n";
+  if (second)
+    md += "- CVR baseline: `" + fs::absolute(o.cvr_run).string() + "` (Gaussian sigma " + num(second->sigma_px) +
+          " px)\n";
   if (first.cvr) md += "- CVR's Gaussian sigma: " + num(first.sigma_px) + " px (its validation errors)\n";
   md += "- dataset: " + c.data.dataset + ", satellite " + std::to_string(L) + " px, ground " +
         std::to_string(c.data.ground_width) + " x " + std::to_string(c.data.ground_height) + " px\n";
-  md += "- errors: metres between the true camera position and the prediction (our heat map's most probable cell); "
-        "prob@GT: the probability of the cell holding the camera; centre-only predicts the patch centre (its Gaussian's "
-        "sigma fitted on the evaluated samples themselves); uniform = 1/L^2\n\n";
+  md +=
+      "- errors: metres between the true camera position and the prediction (our heat map's most probable cell); "
+      "prob@GT: the probability of the cell holding the camera; centre-only predicts the patch centre (its Gaussian's "
+      "sigma fitted on the evaluated samples themselves); uniform = 1/L^2\n\n";
   const auto locTable = [&](const std::string& label, const std::string& subset, const std::string& heading) {
     md += "### " + heading + " (" + table.get(label, subset, methods.front(), "samples") + " samples)\n\n";
     md += "| method | mean error (m) | median error (m) | mean prob@GT | median prob@GT |\n|---|---|---|---|---|\n";
     for (const auto& m : methods)
-      md += "| " + methodTitle(m) + " | " + table.get(label, subset, m, "mean_m") + " | " + table.get(label, subset, m, "median_m") +
-            " | " + table.get(label, subset, m, "mean_prob_gt") + " | " + table.get(label, subset, m, "median_prob_gt") + " |\n";
+      md += "| " + methodTitle(m) + " | " + table.get(label, subset, m, "mean_m") + " | " +
+            table.get(label, subset, m, "median_m") + " | " + table.get(label, subset, m, "mean_prob_gt") + " | " +
+            table.get(label, subset, m, "median_prob_gt") + " |\n";
     md += "| uniform | | | " + table.get(label, subset, "uniform", "prob_gt") + " | " +
           table.get(label, subset, "uniform", "prob_gt") + " |\n\n";
     for (const auto& m : methods)
       if (m != "centre")
-        md += "- " + methodTitle(m) + " is closer than centre-only on " + table.get(label, subset, m, "wins_vs_centre") +
-              " of " + table.get(label, subset, m, "pairs_vs_centre") + " samples (ties dropped); one-sided sign test p = " +
-              table.get(label, subset, m, "sign_test_p") + "\n";
+        md += "- " + methodTitle(m) + " is closer than centre-only on " +
+              table.get(label, subset, m, "wins_vs_centre") + " of " + table.get(label, subset, m, "pairs_vs_centre") +
+              " samples (ties dropped); one-sided sign test p = " + table.get(label, subset, m, "sign_test_p") + "\n";
     md += "\n";
   };
   for (const auto& label : labels) {
     md += "## " + label + "\n\n";
     locTable(label, "positives", vigor ? "Positives" : "Test grid");
     if (nets.ours) {
-      md += "### Confidence ranking (ours: the x % of samples with the highest peak probability)\n\n| top x % | mean error (m) | median error (m) |\n|---|---|---|\n";
+      md +=
+          "### Confidence ranking (ours: the x % of samples with the highest peak probability)\n\n| top x % | mean "
+          "error (m) | median error (m) |\n|---|---|---|\n";
       for (double p : kRankPercents)
         md += "| " + num(p) + " | " + table.get(label, "positives", "ours", "top" + num(p) + "_mean_m") + " | " +
               table.get(label, "positives", "ours", "top" + num(p) + "_median_m") + " |\n";
@@ -691,13 +710,16 @@ EvalSummary runEvaluation(const EvalOptions& o) {
     }
     if (o.orientation) {
       md += "### Orientation (16 classes of 22.5 deg, one softmax over the 16 maps)\n\n";
-      md += "| samples | accuracy | mean error (deg) | median error (deg) | joint mean error (m) | joint median error (m) |\n"
-            "|---|---|---|---|---|---|\n| " +
-            table.get(label, "orientation", "ours", "samples") + " | " + table.get(label, "orientation", "ours", "accuracy") +
-            " | " + table.get(label, "orientation", "ours", "mean_error_deg") + " | " +
-            table.get(label, "orientation", "ours", "median_error_deg") + " | " +
-            table.get(label, "orientation", "ours", "joint_mean_m") + " | " +
-            table.get(label, "orientation", "ours", "joint_median_m") + " |\n\n";
+      md +=
+          "| samples | accuracy | mean error (deg) | median error (deg) | joint mean error (m) | joint median error "
+          "(m) |\n"
+          "|---|---|---|---|---|---|\n| " +
+          table.get(label, "orientation", "ours", "samples") + " | " +
+          table.get(label, "orientation", "ours", "accuracy") + " | " +
+          table.get(label, "orientation", "ours", "mean_error_deg") + " | " +
+          table.get(label, "orientation", "ours", "median_error_deg") + " | " +
+          table.get(label, "orientation", "ours", "joint_mean_m") + " | " +
+          table.get(label, "orientation", "ours", "joint_median_m") + " |\n\n";
     }
     for (const auto& f : split_figures[label]) md += "![" + f + "](figures/" + f + ")\n\n";
   }
@@ -714,7 +736,9 @@ EvalSummary runEvaluation(const EvalOptions& o) {
     md += "\n";
   }
   if (!geotiffs.empty()) {
-    md += "## Heat maps as GeoTIFFs\n\nOn each patch's georeference in the mosaic's CRS (float32 probabilities; open them in QGIS over the mosaic):\n\n";
+    md +=
+        "## Heat maps as GeoTIFFs\n\nOn each patch's georeference in the mosaic's CRS (float32 probabilities; open "
+        "them in QGIS over the mosaic):\n\n";
     for (const auto& g : geotiffs) md += "- [geotiff/" + g + "](geotiff/" + g + ")\n";
     md += "\n";
   }

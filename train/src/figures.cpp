@@ -1,12 +1,12 @@
 #include "figures.hpp"
 
+#include <fcntl.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <fcntl.h>
 #include <fstream>
 
 #include "cvml/common/error.hpp"
@@ -80,7 +80,8 @@ bool gnuplotAvailable() {
 
 void runGnuplot(const fs::path& script_path, const fs::path& cwd) {
   const fs::path script = fs::absolute(script_path);
-  if (!gnuplotAvailable()) throw Error("eval", "gnuplot is not installed (apt-get install gnuplot-nox), or use --no-figures");
+  if (!gnuplotAvailable())
+    throw Error("eval", "gnuplot is not installed (apt-get install gnuplot-nox), or use --no-figures");
   const fs::path err = script.string() + ".stderr";
   const pid_t pid = ::fork();
   if (pid < 0) throw Error("eval", "cannot start gnuplot");
@@ -134,7 +135,9 @@ void errorFigure(const fs::path& png, const std::string& title, const std::vecto
   for (std::size_t i = 0; i < errors.size(); ++i)
     script += std::string(i ? ", " : "") + q(dataPath(png, "_hist.dat")) + " using 1:" + std::to_string(i + 2) +
               " with histeps lw 2 lc rgb '" + kColours[i % 6] + "' title " + q(errors[i].name);
-  script += "\nset ylabel 'fraction of samples'\nset title 'cumulative distribution'\nset yrange [0:1]\nset key bottom right\nplot ";
+  script +=
+      "\nset ylabel 'fraction of samples'\nset title 'cumulative distribution'\nset yrange [0:1]\nset key bottom "
+      "right\nplot ";
   for (std::size_t i = 0; i < errors.size(); ++i) {
     std::vector<double> v;
     for (double x : errors[i].values)
@@ -214,8 +217,8 @@ void heatmapFigure(const fs::path& png, const HeatmapCase& c) {
   std::string script = header(png, 1500, 640) + "set multiplot title " + t(c.title) + "\nunset grid\n";
   // Ground image, left, at its own aspect ratio.
   script += "set origin 0,0.05\nset size 0.5,0.85\nset size ratio " + formatDouble(aspect) +
-            "\nset title 'ground image'\nunset key\nset xrange [0:" + std::to_string(c.ground_width) + "]\nset yrange [" +
-            std::to_string(c.ground_height) + ":0]\nset xlabel 'x (px)'\nset ylabel 'y (px)'\n";
+            "\nset title 'ground image'\nunset key\nset xrange [0:" + std::to_string(c.ground_width) +
+            "]\nset yrange [" + std::to_string(c.ground_height) + ":0]\nset xlabel 'x (px)'\nset ylabel 'y (px)'\n";
   script += "plot " + q("src/" + stem + "_ground.rgb") + " binary array=(" + std::to_string(c.ground_width) + "," +
             std::to_string(c.ground_height) + ") format='%uchar' origin=(0.5,0.5) with rgbimage\n";
   // Satellite patch over the log-probability map, right.
@@ -226,8 +229,7 @@ void heatmapFigure(const fs::path& png, const HeatmapCase& c) {
     writeBin("_log10p.f32", c.log10_prob.data(), c.log10_prob.size() * sizeof(float));
     const float top = *std::max_element(c.log10_prob.begin(), c.log10_prob.end());
     script += "set palette defined (0 '#000004', 1 '#51127c', 2 '#b73779', 3 '#fc8961', 4 '#fcfdbf')\nset cbrange [" +
-              formatDouble(std::floor(top) - 4) + ":" + formatDouble(std::ceil(top)) +
-              "]\nset cblabel 'log_{10} p'\n";
+              formatDouble(std::floor(top) - 4) + ":" + formatDouble(std::ceil(top)) + "]\nset cblabel 'log_{10} p'\n";
     plots += q("src/" + stem + "_log10p.f32") + " binary array=(" + L + "," + L +
              ") format='%float' origin=(0.5,0.5) with image notitle, ";
   }
@@ -239,7 +241,8 @@ void heatmapFigure(const fs::path& png, const HeatmapCase& c) {
   if (c.cvr_x >= 0) points += formatDouble(c.cvr_x) + " " + formatDouble(c.cvr_y) + " 2\n";
   points += "EOD\n";
   plots += ", $points using 1:($3==0?$2:NaN) with points pt 6 ps 3 lw 3 lc rgb '#00ff00' title 'true position'";
-  if (c.ours_x >= 0) plots += ", $points using 1:($3==1?$2:NaN) with points pt 2 ps 3 lw 3 lc rgb '#00ffff' title 'ours (argmax)'";
+  if (c.ours_x >= 0)
+    plots += ", $points using 1:($3==1?$2:NaN) with points pt 2 ps 3 lw 3 lc rgb '#00ffff' title 'ours (argmax)'";
   if (c.cvr_x >= 0) plots += ", $points using 1:($3==2?$2:NaN) with points pt 8 ps 3 lw 3 lc rgb '#ff8c00' title 'CVR'";
   script = points + script + "plot " + plots + "\nunset multiplot\n";
   draw(png, script);

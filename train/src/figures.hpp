@@ -25,7 +25,8 @@ void errorFigure(const std::filesystem::path& png, const std::string& title, con
 void rankingFigure(const std::filesystem::path& png, const std::string& title, const std::vector<double>& percents,
                    const std::vector<double>& mean_m, const std::vector<double>& median_m, double overall_median_m);
 // Orientation error histogram, 22.5 deg classes (counts for 0, 22.5, ..., 180 deg).
-void orientationFigure(const std::filesystem::path& png, const std::string& title, const std::vector<std::size_t>& counts);
+void orientationFigure(const std::filesystem::path& png, const std::string& title,
+                       const std::vector<std::size_t>& counts);
 // Median error against heading noise (deg), one line per method.
 void noiseFigure(const std::filesystem::path& png, const std::string& title, const std::vector<double>& noise_deg,
                  const std::vector<Series>& median_m);

@@ -23,7 +23,8 @@ torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, do
   return w / sum;
 }
 
-torch::Tensor infoNceLoss(const torch::Tensor& matching, const torch::Tensor& target, double temperature, double floor) {
+torch::Tensor infoNceLoss(const torch::Tensor& matching, const torch::Tensor& target, double temperature,
+                          double floor) {
   if (matching.dim() != 3 || matching.size(1) != matching.size(2))
     throw Error("train", "infoNceLoss: matching must be [B, N, N]");
   const torch::Tensor w = infoNceWeights(target, matching.size(1), floor).detach();

@@ -24,8 +24,7 @@ double median(std::vector<double> v) {
 }  // namespace
 
 at::Tensor heatmapMode(const at::Tensor& heatmaps) {
-  if (heatmaps.dim() != 3)
-    throw Error("metrics", "heat maps must be B x H x W, got " + shapeOf(heatmaps));
+  if (heatmaps.dim() != 3) throw Error("metrics", "heat maps must be B x H x W, got " + shapeOf(heatmaps));
   const int64_t b = heatmaps.size(0), w = heatmaps.size(2);
   const at::Tensor flat_index = heatmaps.reshape({b, -1}).argmax(1).to(at::kDouble);
   const at::Tensor col = at::floor(flat_index / static_cast<double>(w));
@@ -36,8 +35,7 @@ at::Tensor heatmapMode(const at::Tensor& heatmaps) {
 
 LocalizationMetrics localizationMetrics(const at::Tensor& heatmaps, const at::Tensor& gt_xy,
                                         const at::Tensor& metres_per_cell) {
-  if (heatmaps.dim() != 3)
-    throw Error("metrics", "heat maps must be B x H x W, got " + shapeOf(heatmaps));
+  if (heatmaps.dim() != 3) throw Error("metrics", "heat maps must be B x H x W, got " + shapeOf(heatmaps));
   const int64_t b = heatmaps.size(0), h = heatmaps.size(1), w = heatmaps.size(2);
   if (gt_xy.dim() != 2 || gt_xy.size(0) != b || gt_xy.size(1) != 2)
     throw Error("metrics", "ground truth must be " + std::to_string(b) + " x 2, got " + shapeOf(gt_xy));
@@ -62,9 +60,9 @@ LocalizationMetrics localizationMetrics(const at::Tensor& heatmaps, const at::Te
   for (int64_t i = 0; i < b; ++i) {
     const double gx = gt_a[i][0], gy = gt_a[i][1];
     if (!(gx >= 0 && gx < w && gy >= 0 && gy < h))
-      throw Error("metrics", "ground truth (" + std::to_string(gx) + ", " + std::to_string(gy) +
-                                 ") of sample " + std::to_string(i) + " is outside its " +
-                                 std::to_string(w) + " x " + std::to_string(h) + " map");
+      throw Error("metrics", "ground truth (" + std::to_string(gx) + ", " + std::to_string(gy) + ") of sample " +
+                                 std::to_string(i) + " is outside its " + std::to_string(w) + " x " +
+                                 std::to_string(h) + " map");
     out.error_m[i] = err_a[i];
     out.prob_at_gt[i] = maps_a[i][static_cast<int64_t>(gy)][static_cast<int64_t>(gx)];
   }
@@ -81,8 +79,8 @@ LocalizationMetrics localizationMetrics(const at::Tensor& heatmaps, const at::Te
 
 double orientationAccuracy(const at::Tensor& logits, const at::Tensor& labels) {
   if (logits.dim() != 2 || labels.dim() != 1 || labels.size(0) != logits.size(0))
-    throw Error("metrics", "orientation logits must be B x K and labels B, got " + shapeOf(logits) +
-                               " and " + shapeOf(labels));
+    throw Error("metrics",
+                "orientation logits must be B x K and labels B, got " + shapeOf(logits) + " and " + shapeOf(labels));
   if (logits.size(0) == 0) return 0.0;
   const at::Tensor lab = labels.to(at::kLong);
   if (lab.min().item<int64_t>() < 0 || lab.max().item<int64_t>() >= logits.size(1))

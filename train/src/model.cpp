@@ -20,17 +20,25 @@ Fusion parseFusion(const std::string& s) {
 }
 std::string fusionName(Fusion f) {
   switch (f) {
-    case Fusion::kSM: return "S+M";
-    case Fusion::kM: return "M";
-    case Fusion::kSG: return "S+G";
-    case Fusion::kSMG: return "S+M+G";
+    case Fusion::kSM:
+      return "S+M";
+    case Fusion::kM:
+      return "M";
+    case Fusion::kSG:
+      return "S+G";
+    case Fusion::kSMG:
+      return "S+M+G";
   }
   return "?";
 }
 
 namespace {
-bool powerOfTwo(int v) { return v > 0 && (v & (v - 1)) == 0; }
-int scaled(int w, double m) { return std::max(1, static_cast<int>(std::lround(w * m))); }
+bool powerOfTwo(int v) {
+  return v > 0 && (v & (v - 1)) == 0;
+}
+int scaled(int w, double m) {
+  return std::max(1, static_cast<int>(std::lround(w * m)));
+}
 }  // namespace
 
 void ModelOptions::check() const {
@@ -102,11 +110,11 @@ torch::Tensor SafaImpl::forward(const torch::Tensor& x) {
   const auto B = x.size(0), C = x.size(1);
   const torch::Tensor flat = x.flatten(2);  // [B, C, hw]
   if (flat.size(2) != positions_)
-    throw Error("train", "SAFA built for " + std::to_string(positions_) + " positions got " +
-                             std::to_string(flat.size(2)));
+    throw Error("train",
+                "SAFA built for " + std::to_string(positions_) + " positions got " + std::to_string(flat.size(2)));
   const torch::Tensor stat = pool_ == Pool::kMean ? flat.mean(1) : std::get<0>(flat.max(1));  // [B, hw]
-  const torch::Tensor a1 = torch::einsum("bp,kqp->bkq", {stat, w1}) + b1;                      // [B, H, hw/2]
-  const torch::Tensor a2 = torch::einsum("bkq,kpq->bkp", {a1, w2}) + b2;                       // [B, H, hw]
+  const torch::Tensor a1 = torch::einsum("bp,kqp->bkq", {stat, w1}) + b1;                     // [B, H, hw/2]
+  const torch::Tensor a2 = torch::einsum("bkq,kpq->bkp", {a1, w2}) + b2;                      // [B, H, hw]
   return torch::einsum("bcp,bkp->bkc", {flat, a2}).reshape({B, heads_ * C});
 }
 
@@ -124,28 +132,38 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
   safa_sat = register_module("safa_sat", Safa(cell * cell, o_.heads, SafaImpl::Pool::kMean));
   int in = 0;
   switch (o_.fusion) {
-    case Fusion::kSM: in = D + 1; break;
-    case Fusion::kM: in = 1; break;
-    case Fusion::kSG: in = 2 * D; break;
-    case Fusion::kSMG: in = 2 * D + 1; break;
+    case Fusion::kSM:
+      in = D + 1;
+      break;
+    case Fusion::kM:
+      in = 1;
+      break;
+    case Fusion::kSG:
+      in = 2 * D;
+      break;
+    case Fusion::kSMG:
+      in = 2 * D + 1;
+      break;
   }
   const int n_stages = static_cast<int>(std::lround(std::log2(o_.satellite_size / o_.cells)));
   const auto dec = [&](int v) { return std::max(o_.decoder_floor, scaled(v, o_.width)); };
   for (int s = 0; s < n_stages; ++s) {
     const int level = n_stages - 1 - s;  // the stage's output is L / 2^level per side
     int a, b, c;
-    if (level >= 5) a = dec(1024), b = c = dec(512);
-    else a = b = c = dec(16 << level);
+    if (level >= 5)
+      a = dec(1024), b = c = dec(512);
+    else
+      a = b = c = dec(16 << level);
     Stage st;
     st.skip = level <= 4 ? level : -1;
     const int skip_ch = st.skip >= 0 ? w[static_cast<std::size_t>(st.skip)] : 0;
     if (level == 0) c = 1;
     const std::string name = "stage" + std::to_string(s);
-    st.up = register_module(name + "_up", torch::nn::ConvTranspose2d(torch::nn::ConvTranspose2dOptions(in, a, 3)
-                                                                          .stride(2)
-                                                                          .padding(1)
-                                                                          .output_padding(1)));
-    st.conv1 = register_module(name + "_conv1", torch::nn::Conv2d(torch::nn::Conv2dOptions(a + skip_ch, b, 3).padding(1)));
+    st.up = register_module(
+        name + "_up",
+        torch::nn::ConvTranspose2d(torch::nn::ConvTranspose2dOptions(in, a, 3).stride(2).padding(1).output_padding(1)));
+    st.conv1 =
+        register_module(name + "_conv1", torch::nn::Conv2d(torch::nn::Conv2dOptions(a + skip_ch, b, 3).padding(1)));
     st.conv2 = register_module(name + "_conv2", torch::nn::Conv2d(torch::nn::Conv2dOptions(b, c, 3).padding(1)));
     stages.push_back(st);
     in = c;
@@ -173,10 +191,11 @@ void CrossViewNetImpl::initialise() {
 
 NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
   const auto B = satellite.size(0);
-  if (ground.size(2) != o_.ground_height || ground.size(3) != o_.ground_width || satellite.size(2) != o_.satellite_size ||
-      satellite.size(3) != o_.satellite_size)
+  if (ground.size(2) != o_.ground_height || ground.size(3) != o_.ground_width ||
+      satellite.size(2) != o_.satellite_size || satellite.size(3) != o_.satellite_size)
     throw Error("train", "input sizes differ from the model's (ground " + std::to_string(o_.ground_height) + " x " +
-                             std::to_string(o_.ground_width) + ", satellite " + std::to_string(o_.satellite_size) + ")");
+                             std::to_string(o_.ground_width) + ", satellite " + std::to_string(o_.satellite_size) +
+                             ")");
   const Vgg16Features g = vgg_ground->forward(ground);
   const Vgg16Features s = vgg_sat->forward(satellite);
   const torch::Tensor gd = F::normalize(safa_ground->forward(F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2))),
@@ -213,10 +232,10 @@ CvrNetImpl::CvrNetImpl(const ModelOptions& options) : o_(options) {
   vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob));
   vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob));
   const int D = o_.heads * vgg_sat->widths()[4];
-  safa_ground = register_module(
-      "safa_ground", Safa((o_.ground_height / 32) * (o_.ground_width / 32), o_.heads, SafaImpl::Pool::kMax));
-  safa_sat = register_module("safa_sat", Safa((o_.satellite_size / 32) * (o_.satellite_size / 32), o_.heads,
-                                              SafaImpl::Pool::kMax));
+  safa_ground = register_module("safa_ground",
+                                Safa((o_.ground_height / 32) * (o_.ground_width / 32), o_.heads, SafaImpl::Pool::kMax));
+  safa_sat = register_module("safa_sat",
+                             Safa((o_.satellite_size / 32) * (o_.satellite_size / 32), o_.heads, SafaImpl::Pool::kMax));
   fc1 = register_module("fc1", torch::nn::Linear(2 * D, std::max(o_.decoder_floor, scaled(512, o_.width))));
   fc2 = register_module("fc2", torch::nn::Linear(std::max(o_.decoder_floor, scaled(512, o_.width)), 2));
   initialise();

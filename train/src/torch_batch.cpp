@@ -16,9 +16,12 @@ const at::Tensor& TorchBatch::operator[](const std::string& name) const {
 namespace {
 at::ScalarType scalarType(loader::DType t) {
   switch (t) {
-    case loader::DType::kUInt8: return at::kByte;
-    case loader::DType::kFloat32: return at::kFloat;
-    case loader::DType::kInt64: return at::kLong;
+    case loader::DType::kUInt8:
+      return at::kByte;
+    case loader::DType::kFloat32:
+      return at::kFloat;
+    case loader::DType::kInt64:
+      return at::kLong;
   }
   throw Error("train", "unknown loader dtype");
 }
@@ -42,7 +45,8 @@ TorchBatch toTorch(const loader::Batch& batch) {
 
 at::Tensor normaliseImages(const at::Tensor& images, loader::Normalization n) {
   if (images.scalar_type() == at::kFloat) {
-    if (images.dim() != 4 || images.size(1) != 3) throw Error("train", "normaliseImages: expected float32 [B, 3, H, W] images");
+    if (images.dim() != 4 || images.size(1) != 3)
+      throw Error("train", "normaliseImages: expected float32 [B, 3, H, W] images");
     return images;
   }
   if (images.scalar_type() != at::kByte || images.dim() != 4 || images.size(3) != 3)

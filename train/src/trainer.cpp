@@ -31,19 +31,25 @@ namespace cvml::train {
 namespace {
 
 std::atomic<int> g_stop_signal{0};
-extern "C" void onStopSignal(int sig) { g_stop_signal.store(sig); }
+extern "C" void onStopSignal(int sig) {
+  g_stop_signal.store(sig);
+}
 
 using Clock = std::chrono::steady_clock;
-double since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+double since(Clock::time_point t) {
+  return std::chrono::duration<double>(Clock::now() - t).count();
+}
 
 struct Checkpoint {
   std::int64_t epoch = 0, batch = 0, step = 0, best_epoch = -1, bad_epochs = 0;
   double best = std::numeric_limits<double>::infinity();
-  double loss_sum = 0;      // this epoch's losses so far (its mean goes to metrics_epochs.csv)
+  double loss_sum = 0;  // this epoch's losses so far (its mean goes to metrics_epochs.csv)
   std::int64_t loss_n = 0;
 };
 
-at::Generator cpuGenerator() { return at::detail::getDefaultCPUGenerator(); }
+at::Generator cpuGenerator() {
+  return at::detail::getDefaultCPUGenerator();
+}
 
 void saveCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim::Optimizer& opt, const Checkpoint& c) {
   torch::serialize::OutputArchive archive, m, o;
@@ -145,16 +151,17 @@ TrainResult runTraining(const TrainOptions& opt) {
   const fs::path& dir = opt.run_dir;
   const fs::path ckpt_path = dir / "checkpoint.pt";
   if (opt.resume) {
-    if (!fs::is_regular_file(ckpt_path))
-      throw Error("train", dir.string() + ": no checkpoint.pt to resume from");
+    if (!fs::is_regular_file(ckpt_path)) throw Error("train", dir.string() + ": no checkpoint.pt to resume from");
   } else if (fs::exists(dir)) {
-    if (!opt.overwrite) throw Error("train", dir.string() + " exists (use --overwrite to replace it or --resume to continue)");
+    if (!opt.overwrite)
+      throw Error("train", dir.string() + " exists (use --overwrite to replace it or --resume to continue)");
     if (!fs::is_regular_file(dir / "config.toml"))
       throw Error("train", dir.string() + " exists and is not a cvml-train run folder; refusing to replace it");
     fs::remove_all(dir);
   }
   const bool cuda = c.train.device == "cuda";
-  if (cuda && !torch::cuda::is_available()) throw Error("train", "train.device = cuda, but this LibTorch has no usable CUDA");
+  if (cuda && !torch::cuda::is_available())
+    throw Error("train", "train.device = cuda, but this LibTorch has no usable CUDA");
 
   // Data first: the loaders fork their workers before LibTorch starts any thread.
   const bool cvr = c.model.arch == "cvr";
@@ -190,8 +197,10 @@ TrainResult runTraining(const TrainOptions& opt) {
     model = net.ptr();
   }
   if (!c.model.weights.empty()) {
-    if (cvr) loadImageNetVgg16(c.model.weights, cvr_net->vgg_ground, cvr_net->vgg_sat);
-    else loadImageNetVgg16(c.model.weights, net->vgg_ground, net->vgg_sat);
+    if (cvr)
+      loadImageNetVgg16(c.model.weights, cvr_net->vgg_ground, cvr_net->vgg_sat);
+    else
+      loadImageNetVgg16(c.model.weights, net->vgg_ground, net->vgg_sat);
   }
   model->to(device);
   torch::optim::Adam adam(model->parameters(), torch::optim::AdamOptions(c.train.lr));
@@ -209,9 +218,11 @@ TrainResult runTraining(const TrainOptions& opt) {
     if (fresh) f << header << "\n" << std::flush;
     return f;
   };
-  std::ofstream steps_csv = openCsv(dir / "metrics_steps.csv", "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall");
-  std::ofstream epochs_csv = openCsv(dir / "metrics_epochs.csv",
-                                     "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds");
+  std::ofstream steps_csv =
+      openCsv(dir / "metrics_steps.csv", "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall");
+  std::ofstream epochs_csv =
+      openCsv(dir / "metrics_epochs.csv",
+              "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds");
   out.info("train: {} ({} parameters), {} training samples in {} batches of {}{}", cvr ? "CVR" : "the paper's network",
            parameterCount(*model), train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size),
            train_loader.batchesPerEpoch(), lo.batch_size, val_loader ? "" : ", no validation split");

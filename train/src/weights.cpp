@@ -41,8 +41,8 @@ c10::Dict<std::string, at::Tensor> readDict(const fs::path& path) {
 
 void copyInto(const at::Tensor& dst, const at::Tensor& src, const fs::path& path, const std::string& key) {
   if (dst.sizes() != src.sizes())
-    throw Error("train", path.string() + ": " + key + " has shape " + shapeText(src) + ", the model expects " +
-                             shapeText(dst));
+    throw Error("train",
+                path.string() + ": " + key + " has shape " + shapeText(src) + ", the model expects " + shapeText(dst));
   torch::NoGradGuard ng;
   dst.copy_(src);
 }
@@ -55,7 +55,8 @@ void loadImageNetVgg16(const fs::path& pth, Vgg16& ground, Vgg16& satellite) {
   for (std::size_t i = 0; i < idx.size(); ++i)
     for (const char* part : {"weight", "bias"}) {
       const std::string key = "features." + std::to_string(idx[i]) + "." + part;
-      if (!dict.contains(key)) throw Error("train", pth.string() + ": no " + key + " (not a torchvision VGG16 state dict)");
+      if (!dict.contains(key))
+        throw Error("train", pth.string() + ": no " + key + " (not a torchvision VGG16 state dict)");
       const at::Tensor src = dict.at(key);
       for (Vgg16* v : {&ground, &satellite}) {
         auto& conv = (*v)->convs[i];
@@ -76,7 +77,8 @@ void loadStateDict(torch::nn::Module& module, const fs::path& path) {
   const auto dict = readDict(path);
   std::size_t used = 0;
   for (auto& p : module.named_parameters()) {
-    if (!dict.contains(p.key())) throw Error("train", path.string() + ": no " + p.key() + " (weights of another model?)");
+    if (!dict.contains(p.key()))
+      throw Error("train", path.string() + ": no " + p.key() + " (weights of another model?)");
     copyInto(p.value(), dict.at(p.key()), path, p.key());
     ++used;
   }

@@ -1,9 +1,8 @@
 #include "cvml/loader/datasets.hpp"
 
-#include <opencv2/core.hpp>
-
 #include <cmath>
 #include <cstring>
+#include <opencv2/core.hpp>
 #include <thread>
 #include <unordered_map>
 
@@ -53,7 +52,9 @@ std::vector<std::int64_t> imageShape(int width, int height, const ImageFormat& f
   if (fmt.storage == Storage::kUInt8) return {height, width, 3};
   return {3, height, width};
 }
-DType imageDType(const ImageFormat& fmt) { return fmt.storage == Storage::kUInt8 ? DType::kUInt8 : DType::kFloat32; }
+DType imageDType(const ImageFormat& fmt) {
+  return fmt.storage == Storage::kUInt8 ? DType::kUInt8 : DType::kFloat32;
+}
 
 void storeImage(const std::uint8_t* rgb, int width, int height, const ImageFormat& fmt, void* out) {
   const std::size_t n = static_cast<std::size_t>(width) * height;
@@ -87,7 +88,8 @@ void gaussianTarget(float* out, int size, double x, double y, double sigma_px) {
                               std::to_string(size) + " px target");
   const double norm = 1.0 / (sx * sy);
   for (int i = 0; i < size; ++i)
-    for (int j = 0; j < size; ++j) out[static_cast<std::size_t>(i) * size + j] = static_cast<float>(gy[i] * gx[j] * norm);
+    for (int j = 0; j < size; ++j)
+      out[static_cast<std::size_t>(i) * size + j] = static_cast<float>(gy[i] * gx[j] * norm);
 }
 
 namespace {
@@ -104,8 +106,8 @@ std::vector<FieldSpec> commonFields(int ground_w, int ground_h, int sat, const I
 }
 enum Field { kGround, kSatellite, kTarget, kCam, kHeading, kMpp, kOrientation, kIndex };
 
-void storeScalars(const SampleOut& out, double cam_x, double cam_y, double heading, double mpp, std::int64_t orientation,
-                  std::int64_t index) {
+void storeScalars(const SampleOut& out, double cam_x, double cam_y, double heading, double mpp,
+                  std::int64_t orientation, std::int64_t index) {
   out.as<float>(kCam)[0] = static_cast<float>(cam_x);
   out.as<float>(kCam)[1] = static_cast<float>(cam_y);
   out.as<float>(kHeading)[0] = static_cast<float>(heading);
@@ -146,7 +148,9 @@ struct RobotCarBlobHeader {
   double gt[6] = {};
   std::uint64_t wkt_off = 0, wkt_bytes = 0, poses_off = 0, poses = 0, rgbx_off = 0, mask_off = 0, pref_off = 0;
 };
-std::size_t align64(std::size_t v) { return (v + 63) / 64 * 64; }
+std::size_t align64(std::size_t v) {
+  return (v + 63) / 64 * 64;
+}
 }  // namespace
 
 struct RobotCarDataset::Attached {
@@ -213,7 +217,12 @@ void RobotCarDataset::prepare(SharedBlob& shared) {
   const int threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   map.decodeWholeInto(blob + h.rgbx_off, h.mask_off ? blob + h.mask_off : nullptr, threads);
   if (h.pref_off) {
-    geo::RasterReader::InMemory view{o_.map, h.width, h.height, map.geoTransform(), wkt, blob + h.rgbx_off,
+    geo::RasterReader::InMemory view{o_.map,
+                                     h.width,
+                                     h.height,
+                                     map.geoTransform(),
+                                     wkt,
+                                     blob + h.rgbx_off,
                                      h.mask_off ? blob + h.mask_off : nullptr};
     const geo::RasterReader mem(view);
     const data::PatchSampler s(mem, pose_crs, o_.sampler);
@@ -275,7 +284,8 @@ void RobotCarDataset::sample(const SampleContext& ctx, const SampleOut& out) {
   data::decodeInto(o_.root / p.ground, ground.data(), o_.ground_width, o_.ground_height, "loader");
   storeImage(ground.data(), o_.ground_width, o_.ground_height, o_.format, out.field[kGround]);
   gaussianTarget(out.as<float>(kTarget), S, g.cam_patch.x, g.cam_patch.y, o_.target_sigma_px);
-  storeScalars(out, g.cam_patch.x, g.cam_patch.y, g.heading_deg, g.mpp, g.orientation, static_cast<std::int64_t>(ctx.index));
+  storeScalars(out, g.cam_patch.x, g.cam_patch.y, g.heading_deg, g.mpp, g.orientation,
+               static_cast<std::int64_t>(ctx.index));
 }
 
 // ---------------------------------------------------------------- VIGOR
@@ -288,7 +298,8 @@ void VigorDatasetOptions::check() const {
     throw Error("loader", "VIGOR: orientation noise must be within 0 .. 180 deg");
   if (target_sigma_px < 0) throw Error("loader", "target sigma must be >= 0 px");
   if (all_pairs && semi_positives)
-    throw Error("loader", "VIGOR: all_pairs (every pair in turn) and semi_positives (one at random) exclude each other");
+    throw Error("loader",
+                "VIGOR: all_pairs (every pair in turn) and semi_positives (one at random) exclude each other");
 }
 
 VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
@@ -347,8 +358,10 @@ void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
   Pcg32 rng = ctx.rng();
   const int pair = o_.all_pairs ? w.pair : o_.semi_positives ? static_cast<int>(rng.uniformInt(4)) : 0;
   double angle = 0;  // circular shift of the panorama, degrees (content moves right for > 0)
-  if (k >= 0) angle = k * 22.5;
-  else if (o_.orientation_noise_deg > 0) angle = rng.uniform(-o_.orientation_noise_deg, o_.orientation_noise_deg);
+  if (k >= 0)
+    angle = k * 22.5;
+  else if (o_.orientation_noise_deg > 0)
+    angle = rng.uniform(-o_.orientation_noise_deg, o_.orientation_noise_deg);
   const int W = o_.pano_width, H = o_.pano_height, S = o_.satellite_size;
   const int shift = static_cast<int>(std::lround(angle / 360.0 * W));
   const fs::path city_dir = o_.root / e.city;

@@ -30,17 +30,23 @@ namespace cvml::loader {
 
 std::size_t dtypeBytes(DType t) {
   switch (t) {
-    case DType::kUInt8: return 1;
-    case DType::kFloat32: return 4;
-    case DType::kInt64: return 8;
+    case DType::kUInt8:
+      return 1;
+    case DType::kFloat32:
+      return 4;
+    case DType::kInt64:
+      return 8;
   }
   return 0;
 }
 const char* dtypeName(DType t) {
   switch (t) {
-    case DType::kUInt8: return "uint8";
-    case DType::kFloat32: return "float32";
-    case DType::kInt64: return "int64";
+    case DType::kUInt8:
+      return "uint8";
+    case DType::kFloat32:
+      return "float32";
+    case DType::kInt64:
+      return "int64";
   }
   return "?";
 }
@@ -58,7 +64,9 @@ SubsetDataset::SubsetDataset(std::shared_ptr<Dataset> base, std::vector<std::siz
   if (!base_) throw Error("loader", "subset of no dataset");
   const std::size_t n = base_->size();
   for (std::size_t i : indices_)
-    if (i >= n) throw Error("loader", "subset index " + std::to_string(i) + " is outside the dataset's " + std::to_string(n) + " samples");
+    if (i >= n)
+      throw Error("loader",
+                  "subset index " + std::to_string(i) + " is outside the dataset's " + std::to_string(n) + " samples");
 }
 
 void SubsetDataset::sample(const SampleContext& ctx, const SampleOut& out) {
@@ -102,7 +110,9 @@ std::size_t batchesFor(std::size_t n, const LoaderOptions& o) {
   return o.drop_last ? per_rank / b : (per_rank + b - 1) / b;
 }
 
-std::size_t roundUp(std::size_t v, std::size_t a) { return (v + a - 1) / a * a; }
+std::size_t roundUp(std::size_t v, std::size_t a) {
+  return (v + a - 1) / a * a;
+}
 
 std::string mib(std::size_t bytes) {
   char buf[32];
@@ -298,7 +308,7 @@ struct Loader::Impl {
   Position pos;
   // Batches are numbered globally, g = epoch * batches + batch, so that dispatch runs on into the
   // next epoch while the caller finishes this one (no pipeline drain at every epoch boundary).
-  std::uint64_t next_dispatch = 0;  // global number of the next batch to hand to a worker
+  std::uint64_t next_dispatch = 0;                            // global number of the next batch to hand to a worker
   std::map<std::uint64_t, std::vector<std::int64_t>> orders;  // epoch -> its sample order (at most 2 kept)
   struct Ready {
     int slot = -1;
@@ -388,7 +398,8 @@ struct Loader::Impl {
       const std::uint8_t* shared = nullptr;
       if (c.batch) {
         void* p = mmap(nullptr, c.batch, PROT_READ, MAP_SHARED, blob.fd, 0);
-        if (p == MAP_FAILED) throw Error("loader", std::string("mmap of the shared data failed: ") + std::strerror(errno));
+        if (p == MAP_FAILED)
+          throw Error("loader", std::string("mmap of the shared data failed: ") + std::strerror(errno));
         shared = static_cast<const std::uint8_t*>(p);
       }
       dataset->attach(shared, c.batch);
@@ -429,7 +440,8 @@ struct Loader::Impl {
     if (threads.size() > 1) {
       std::string names;
       for (const auto& t : threads) names += (names.empty() ? "" : ", ") + t;
-      log::debug("loader: forking {} workers while this process runs {} threads ({})", o.workers, threads.size(), names);
+      log::debug("loader: forking {} workers while this process runs {} threads ({})", o.workers, threads.size(),
+                 names);
     }
     std::vector<int> parent_fds;  // every fd a later child must close
     for (int w = 0; w < o.workers; ++w) {
@@ -518,8 +530,9 @@ struct Loader::Impl {
         const Worker& w = workers[wi];
         if (o.worker_timeout_s > 0 && w.in_flight > 0 &&
             std::chrono::duration<double>(now - w.last_heard).count() > o.worker_timeout_s)
-          throw Error("loader", "worker " + std::to_string(wi) + " (pid " + std::to_string(w.pid) + ") sent nothing for " +
-                                    std::to_string(static_cast<int>(o.worker_timeout_s)) + " s while loading sample " +
+          throw Error("loader", "worker " + std::to_string(wi) + " (pid " + std::to_string(w.pid) +
+                                    ") sent nothing for " + std::to_string(static_cast<int>(o.worker_timeout_s)) +
+                                    " s while loading sample " +
                                     std::to_string(pool->current(static_cast<int>(wi))->load()));
       }
       return;
@@ -533,7 +546,8 @@ struct Loader::Impl {
       if (r.payload && !readAll(w.res_fd, payload.data(), r.payload)) workerDied(static_cast<int>(wi));
       w.last_heard = now;
       if (r.type == kResError)
-        throw Error("loader", "worker " + std::to_string(wi) + ": " + payload.substr(payload.rfind("loader: ", 0) == 0 ? 8 : 0));
+        throw Error("loader",
+                    "worker " + std::to_string(wi) + ": " + payload.substr(payload.rfind("loader: ", 0) == 0 ? 8 : 0));
       if (r.type != kResOk) throw Error("loader", "worker " + std::to_string(wi) + " sent an unexpected message");
       --w.in_flight;
       in_flight.erase(global(r.epoch, r.batch));
@@ -552,7 +566,8 @@ struct Loader::Impl {
       // a slower one; which worker computes a batch never changes its bytes).
       int wi = -1;
       for (std::size_t i = 0; i < workers.size(); ++i)
-        if (workers[i].in_flight < o.prefetch && (wi < 0 || workers[i].in_flight < workers[static_cast<std::size_t>(wi)].in_flight))
+        if (workers[i].in_flight < o.prefetch &&
+            (wi < 0 || workers[i].in_flight < workers[static_cast<std::size_t>(wi)].in_flight))
           wi = static_cast<int>(i);
       if (wi < 0) return;
       Worker& w = workers[static_cast<std::size_t>(wi)];
@@ -657,15 +672,31 @@ Loader::Loader(std::shared_ptr<Dataset> dataset, const LoaderOptions& options) :
   }
 }
 
-Loader::~Loader() { impl_->stopWorkers(); }
+Loader::~Loader() {
+  impl_->stopWorkers();
+}
 
-std::size_t Loader::batchesPerEpoch() const { return impl_->batches; }
-const std::vector<FieldSpec>& Loader::fields() const { return impl_->fields; }
-const LoaderOptions& Loader::options() const { return impl_->o; }
-Position Loader::position() const { return impl_->pos; }
-LoaderStats Loader::stats() const { return impl_->stats; }
-const std::uint8_t* Loader::regionBegin() const { return impl_->pool->mem.map; }
-const std::uint8_t* Loader::regionEnd() const { return impl_->pool->mem.map + impl_->pool->mem.bytes; }
+std::size_t Loader::batchesPerEpoch() const {
+  return impl_->batches;
+}
+const std::vector<FieldSpec>& Loader::fields() const {
+  return impl_->fields;
+}
+const LoaderOptions& Loader::options() const {
+  return impl_->o;
+}
+Position Loader::position() const {
+  return impl_->pos;
+}
+LoaderStats Loader::stats() const {
+  return impl_->stats;
+}
+const std::uint8_t* Loader::regionBegin() const {
+  return impl_->pool->mem.map;
+}
+const std::uint8_t* Loader::regionEnd() const {
+  return impl_->pool->mem.map + impl_->pool->mem.bytes;
+}
 std::vector<int> Loader::workerPids() const {
   std::vector<int> out;
   for (const Worker& w : impl_->workers) out.push_back(w.pid);

@@ -49,16 +49,18 @@ struct Preset {
 
 Preset presetFor(SynthSize size) {
   switch (size) {
-    case SynthSize::kSmall: return {360, 360, 40, 560, 6, 320, 384, 288, 80, 200, 24, 1024};
-    case SynthSize::kMedium: return {1000, 1000, 20, 560, 6, 1500, 512, 384, 80, 400, 150, 2048};
-    case SynthSize::kOxford: return {0, 0, 40, 560, 6, 3000, 512, 384, 80, 400, 150, 2048};
+    case SynthSize::kSmall:
+      return {360, 360, 40, 560, 6, 320, 384, 288, 80, 200, 24, 1024};
+    case SynthSize::kMedium:
+      return {1000, 1000, 20, 560, 6, 1500, 512, 384, 80, 400, 150, 2048};
+    case SynthSize::kOxford:
+      return {0, 0, 40, 560, 6, 3000, 512, 384, 80, 400, 150, 2048};
   }
   throw Error("synth", "unknown --size");
 }
 
 // The seed's RobotCar map area (all real poses of ../shared/data lie inside), UTM 30U.
-constexpr double kOxfordEmin = 619200, kOxfordEmax = 621000, kOxfordNmin = 5734400,
-                 kOxfordNmax = 5736400;
+constexpr double kOxfordEmin = 619200, kOxfordEmax = 621000, kOxfordNmin = 5734400, kOxfordNmax = 5736400;
 
 double mercRes() {
   return geo::mercatorMetresPerPixel(kWorldZoom, 1.0);
@@ -98,8 +100,7 @@ void drawLogo(cv::Mat& img, int rows) {
   img(cv::Rect(0, y0, img.cols, rows)).setTo(cv::Scalar(236, 236, 236));
   for (int k = 0; k < 8; ++k) {
     const int x = 8 + k * (rows + 6);
-    cv::rectangle(img, cv::Rect(x, y0 + rows / 4, rows * 3 / 4, rows / 2), cv::Scalar(90, 90, 96),
-                  cv::FILLED);
+    cv::rectangle(img, cv::Rect(x, y0 + rows / 4, rows * 3 / 4, rows / 2), cv::Scalar(90, 90, 96), cv::FILLED);
   }
 }
 
@@ -122,8 +123,7 @@ struct Pose {
 
 class Writer {
  public:
-  Writer(const SynthOptions& o, const fs::path& root)
-      : o_(o), root_(root), preset_(presetFor(o.size)) {
+  Writer(const SynthOptions& o, const fs::path& root) : o_(o), root_(root), preset_(presetFor(o.size)) {
     if (o.pinhole_width > 0) preset_.pin_w = o.pinhole_width;
     if (o.pinhole_height > 0) preset_.pin_h = o.pinhole_height;
     if (o.hfov_deg > 0) preset_.hfov_deg = o.hfov_deg;
@@ -140,11 +140,9 @@ class Writer {
 
   SynthSummary run() {
     const World world = World::generate(mainWorldOptions(o_));
-    log::info("synth: world of {} buildings, {} trees, {} surfaces", world.buildings().size(),
-              world.trees().size(), world.surfaces().size());
-    const auto want = [&](const char* p) {
-      return std::find(o_.parts.begin(), o_.parts.end(), p) != o_.parts.end();
-    };
+    log::info("synth: world of {} buildings, {} trees, {} surfaces", world.buildings().size(), world.trees().size(),
+              world.surfaces().size());
+    const auto want = [&](const char* p) { return std::find(o_.parts.begin(), o_.parts.end(), p) != o_.parts.end(); };
     const SatelliteRenderer sat(world, Appearance::forTime(o_.satellite_time), satelliteSampling(o_));
     if (want("world")) writeWorld(world, sat);
     if (want("tiles")) writeTiles(world, sat);
@@ -169,15 +167,14 @@ class Writer {
     const int h = static_cast<int>(world.hi().y - world.lo().y);
     const geo::GeoTransform gt = geo::GeoTransform::fromGdal(mercGtOfOrigin(world.lo(), 1.0));
     geo::GeoTiffOptions opts;
-    geo::GeoTiffWriter out(root_ / "world/satellite.tif", w, h, 3, gt, geo::Crs::fromEpsg(3857),
-                           opts, false, "synth");
+    geo::GeoTiffWriter out(root_ / "world/satellite.tif", w, h, 3, gt, geo::Crs::fromEpsg(3857), opts, false, "synth");
     const int band = 512;
     Progress progress("synth world", static_cast<std::uint64_t>((h + band - 1) / band));
     std::vector<std::uint8_t> buf(static_cast<std::size_t>(w) * band * 3);
     for (int y0 = 0; y0 < h; y0 += band) {
       const int rows = std::min(band, h - y0);
-      sat.renderInto(geo::Affine2::translation(world.lo().x, world.lo().y + y0), w, rows,
-                     buf.data(), static_cast<std::size_t>(w) * 3, o_.threads);
+      sat.renderInto(geo::Affine2::translation(world.lo().x, world.lo().y + y0), w, rows, buf.data(),
+                     static_cast<std::size_t>(w) * 3, o_.threads);
       out.writeRows(y0, rows, buf.data());
       progress.add();
     }
@@ -195,8 +192,7 @@ class Writer {
   // The world's corners in UTM: {emin, emax, nmin, nmax}, metres.
   static std::array<double, 4> utmBox(const World& world, const geo::UtmZone& zone) {
     std::array<double, 4> b = {1e300, -1e300, 1e300, -1e300};
-    for (Vec2 c : {world.lo(), world.hi(), Vec2{world.lo().x, world.hi().y},
-                   Vec2{world.hi().x, world.lo().y}}) {
+    for (Vec2 c : {world.lo(), world.hi(), Vec2{world.lo().x, world.hi().y}, Vec2{world.hi().x, world.lo().y}}) {
       const auto u = geo::utmFromWgs84(wgs84FromWpx(c), zone);
       b = {std::min(b[0], u.easting_m), std::max(b[1], u.easting_m), std::min(b[2], u.northing_m),
            std::max(b[3], u.northing_m)};
@@ -211,8 +207,7 @@ class Writer {
     // UTM box inside the world, 30 m from its edges (a 600 px tile spans ~55 m).
     const auto [emin, emax, nmin, nmax] = utmBox(world, zone);
     const double margin = 32;
-    const double e0 = std::ceil((emin + margin) / step) * step,
-                 n0 = std::floor((nmax - margin) / step) * step;
+    const double e0 = std::ceil((emin + margin) / step) * step, n0 = std::floor((nmax - margin) / step) * step;
     for (double n = n0; n >= nmin + margin; n -= step)
       for (double e = e0; e <= emax - margin; e += step) {
         const Vec2 centre = wpxFromWgs84(geo::wgs84FromUtm(zone, e, n));
@@ -287,22 +282,18 @@ class Writer {
     const int px = static_cast<int>(std::lround(size_m / res));
     const auto [emin, emax, nmin, nmax] = utmBox(world, zone);
     for (double n = std::floor((nmax - 10) / size_m) * size_m; n - size_m >= nmin + 10; n -= size_m)
-      for (double e = std::ceil((emin + 10) / size_m) * size_m; e + size_m <= emax - 10;
-           e += size_m) {
+      for (double e = std::ceil((emin + 10) / size_m) * size_m; e + size_m <= emax - 10; e += size_m) {
         const Vec2 shift = shiftDraw(rng);
         const double ex = e + shift.x * res, ny = n - shift.y * res;
         // UTM pixel -> wpx is smooth; over 50 m an affine through three corners is exact to
         // well below a micrometre.
-        const auto wpxOf = [&](double ee, double nn) {
-          return wpxFromWgs84(geo::wgs84FromUtm(zone, ee, nn));
-        };
-        const Vec2 p00 = wpxOf(ex, ny), p10 = wpxOf(ex + px * res, ny),
-                   p01 = wpxOf(ex, ny - px * res);
+        const auto wpxOf = [&](double ee, double nn) { return wpxFromWgs84(geo::wgs84FromUtm(zone, ee, nn)); };
+        const Vec2 p00 = wpxOf(ex, ny), p10 = wpxOf(ex + px * res, ny), p01 = wpxOf(ex, ny - px * res);
         TileJob t;
         t.rel = "tiles/geotiff/" + formatDouble(e) + "_" + formatDouble(n) + ".tif";
         t.width = t.height = px;
-        t.wpx_from_pixel = geo::Affine2((p10.x - p00.x) / px, (p01.x - p00.x) / px, p00.x,
-                                        (p10.y - p00.y) / px, (p01.y - p00.y) / px, p00.y);
+        t.wpx_from_pixel = geo::Affine2((p10.x - p00.x) / px, (p01.x - p00.x) / px, p00.x, (p10.y - p00.y) / px,
+                                        (p01.y - p00.y) / px, p00.y);
         t.epsg = zone.epsg();
         t.crs = "EPSG:" + std::to_string(t.epsg);
         t.gt = {ex, res, 0, ny, 0, -res};
@@ -337,9 +328,8 @@ class Writer {
             if (t.geotiff) {
               geo::GeoTiffOptions go;
               go.block_size = 256;
-              geo::GeoTiffWriter w(root_ / t.rel, t.width, t.height, 3,
-                                   geo::GeoTransform::fromGdal(t.gt), geo::Crs::fromEpsg(t.epsg),
-                                   go, false, "synth");
+              geo::GeoTiffWriter w(root_ / t.rel, t.width, t.height, 3, geo::GeoTransform::fromGdal(t.gt),
+                                   geo::Crs::fromEpsg(t.epsg), go, false, "synth");
               w.writeRows(0, t.height, img.data);
               w.close();
             } else {
@@ -347,14 +337,12 @@ class Writer {
             }
           },
           &progress);
-      std::string csv =
-          "file,crs,width,height,gt0,gt1,gt2,gt3,gt4,gt5,shift_x_px,shift_y_px,logo_px\n";
+      std::string csv = "file,crs,width,height,gt0,gt1,gt2,gt3,gt4,gt5,shift_x_px,shift_y_px,logo_px\n";
       for (const TileJob& t : jobs) {
-        csv += t.rel.substr(("tiles/" + scheme + "/").size()) + "," + t.crs + "," +
-               std::to_string(t.width) + "," + std::to_string(t.height);
+        csv += t.rel.substr(("tiles/" + scheme + "/").size()) + "," + t.crs + "," + std::to_string(t.width) + "," +
+               std::to_string(t.height);
         for (double g : t.gt) csv += "," + formatDouble(g);
-        csv += "," + formatDouble(t.shift.x) + "," + formatDouble(t.shift.y) + "," +
-               std::to_string(t.logo_px) + "\n";
+        csv += "," + formatDouble(t.shift.x) + "," + formatDouble(t.shift.y) + "," + std::to_string(t.logo_px) + "\n";
       }
       writeFileAtomic(root_ / "tiles" / scheme / "truth.csv", csv, false, "synth");
       summary_.tiles += jobs.size();
@@ -371,8 +359,8 @@ class Writer {
   static double routeMarginWpx(const World& world) {
     const data::SamplerOptions so;
     const double test_reach = std::sqrt(2.0) * so.source_size / 4.0;
-    return so.source_size / 2.0 * std::sqrt(2.0) + std::max(so.max_offset_px, test_reach) +
-           2.5 / world.metresPerWpx() + 2.0;
+    return so.source_size / 2.0 * std::sqrt(2.0) + std::max(so.max_offset_px, test_reach) + 2.5 / world.metresPerWpx() +
+           2.0;
   }
 
   std::vector<Vec2> route(const World& world, double length_m) const {
@@ -421,15 +409,15 @@ class Writer {
   }
 
   // Samples a polyline every `step` wpx with corners rounded (radius r wpx), offset to the left.
-  static std::vector<std::pair<Vec2, Vec2>> sampleRoute(const std::vector<Vec2>& pts, double step,
-                                                        double radius, double left) {
+  static std::vector<std::pair<Vec2, Vec2>> sampleRoute(const std::vector<Vec2>& pts, double step, double radius,
+                                                        double left) {
     std::vector<Vec2> dense;
     const auto unitv = [](Vec2 v) { return (1.0 / std::hypot(v.x, v.y)) * v; };
     dense.push_back(pts[0]);
     for (std::size_t i = 1; i + 1 < pts.size(); ++i) {
       const Vec2 a = pts[i - 1], b = pts[i], c = pts[i + 1];
-      const double r = std::min({radius, 0.45 * std::hypot(b.x - a.x, b.y - a.y),
-                                 0.45 * std::hypot(c.x - b.x, c.y - b.y)});
+      const double r =
+          std::min({radius, 0.45 * std::hypot(b.x - a.x, b.y - a.y), 0.45 * std::hypot(c.x - b.x, c.y - b.y)});
       const Vec2 p0 = b - r * unitv(b - a), p1 = b + r * unitv(c - b);
       for (int k = 0; k <= 16; ++k) {  // quadratic Bezier through the corner
         const double t = k / 16.0;
@@ -474,27 +462,22 @@ class Writer {
     for (int k = 0; k < n_trav; ++k) {
       Traversal& tv = travs[k];
       day += 3 + rng.uniformInt(20);
-      const int hour = 8 + static_cast<int>(rng.uniformInt(10)),
-                minute = static_cast<int>(rng.uniformInt(60)),
+      const int hour = 8 + static_cast<int>(rng.uniformInt(10)), minute = static_cast<int>(rng.uniformInt(60)),
                 sec = static_cast<int>(rng.uniformInt(60));
       // Civil date of `day` for the name.
       const std::int64_t z = day + 719468, era = (z >= 0 ? z : z - 146096) / 146097;
-      const std::int64_t doe = z - era * 146097,
-                         yoe = (doe - doe / 1460 + doe / 36524 - doe / 146096) / 365;
+      const std::int64_t doe = z - era * 146097, yoe = (doe - doe / 1460 + doe / 36524 - doe / 146096) / 365;
       const std::int64_t doy = doe - (365 * yoe + yoe / 4 - yoe / 100), mp = (5 * doy + 2) / 153;
-      const int dd = static_cast<int>(doy - (153 * mp + 2) / 5 + 1),
-                mm = static_cast<int>(mp < 10 ? mp + 3 : mp - 9);
+      const int dd = static_cast<int>(doy - (153 * mp + 2) / 5 + 1), mm = static_cast<int>(mp < 10 ? mp + 3 : mp - 9);
       const int yy = static_cast<int>(yoe + era * 400 + (mm <= 2));
       char name[32];
-      std::snprintf(name, sizeof name, "%04d-%02d-%02d-%02d-%02d-%02d", yy, mm, dd, hour, minute,
-                    sec);
+      std::snprintf(name, sizeof name, "%04d-%02d-%02d-%02d-%02d-%02d", yy, mm, dd, hour, minute, sec);
       tv.date = name;
       tv.role = k < 6 ? roles[k] : "training";
       tv.look = Appearance::forTime(static_cast<int>(rng.uniformInt(4)));
       const double lateral = (2.0 + rng.uniform(-0.4, 0.4)) * m;
       const auto samples = sampleRoute(centreline, 1.0 * m, 9.0 * m, lateral);
-      std::int64_t t =
-          (day * 86400 + hour * 3600 + minute * 60 + sec) * 1000000LL + rng.uniformInt(1000000);
+      std::int64_t t = (day * 86400 + hour * 3600 + minute * 60 + sec) * 1000000LL + rng.uniformInt(1000000);
       const double v_base = rng.uniform(6, 10), phase = rng.uniform(0, 6.28);
       for (std::size_t i = 0; i < samples.size(); ++i) {
         const auto& [p, u] = samples[i];
@@ -574,9 +557,7 @@ class Writer {
       writeFileAtomic(root_ / "robotcar" / (name + ".txt"), list, false, "synth");
       if (name == "training" || name == "validation") {
         writeFileAtomic(root_ / "robotcar" / ("lookup_" + name + ".txt"), lookup, false, "synth");
-        data::writeNpy1D(
-            root_ / "robotcar" / (name == "training" ? "train_yaw.npy" : "val_yaw.npy"), yaw,
-            false);
+        data::writeNpy1D(root_ / "robotcar" / (name == "training" ? "train_yaw.npy" : "val_yaw.npy"), yaw, false);
         summary_.files += 3;
       } else {
         lookup_test += lookup;
@@ -616,11 +597,10 @@ class Writer {
 
   void writeVigorCity(const std::string& city) {
     const data::VigorCity* info = data::findVigorCity(city);
-    static const std::map<std::string, geo::LatLon> kCentres = {
-        {"NewYork", {40.7496, -73.9819}},
-        {"Seattle", {47.6140, -122.3350}},
-        {"SanFrancisco", {37.7749, -122.4194}},
-        {"Chicago", {41.8827, -87.6233}}};
+    static const std::map<std::string, geo::LatLon> kCentres = {{"NewYork", {40.7496, -73.9819}},
+                                                                {"Seattle", {47.6140, -122.3350}},
+                                                                {"SanFrancisco", {37.7749, -122.4194}},
+                                                                {"Chicago", {41.8827, -87.6233}}};
     WorldOptions wo;
     wo.anchor = kCentres.at(city);
     wo.width_m = wo.height_m = preset_.vigor_area_m;
@@ -637,15 +617,12 @@ class Writer {
       geo::LatLon ll;
     };
     std::vector<Sat> sats;
-    const int gx =
-        static_cast<int>(std::floor((world.hi().x - world.lo().x - 640) / stride_wpx)) + 1;
-    const int gy =
-        static_cast<int>(std::floor((world.hi().y - world.lo().y - 640) / stride_wpx)) + 1;
+    const int gx = static_cast<int>(std::floor((world.hi().x - world.lo().x - 640) / stride_wpx)) + 1;
+    const int gy = static_cast<int>(std::floor((world.hi().y - world.lo().y - 640) / stride_wpx)) + 1;
     if (gx < 3 || gy < 3) throw Error("synth", "VIGOR city area too small for its satellite grid");
     for (int j = 0; j < gy; ++j)
       for (int i = 0; i < gx; ++i) {
-        const geo::LatLon c =
-            wgs84FromWpx(world.lo() + Vec2{320 + i * stride_wpx, 320 + j * stride_wpx});
+        const geo::LatLon c = wgs84FromWpx(world.lo() + Vec2{320 + i * stride_wpx, 320 + j * stride_wpx});
         const std::string lat = fixed(c.lat_deg, 10), lon = fixed(c.lon_deg, 10);
         const geo::LatLon rounded{std::stod(lat), std::stod(lon)};
         sats.push_back({"satellite_" + lat + "_" + lon + ".png", wpxFromWgs84(rounded), rounded});
@@ -662,15 +639,13 @@ class Writer {
     std::vector<Pano> panos;
     const Vec2 glo = sats.front().centre + Vec2{0.55 * stride_wpx, 0.55 * stride_wpx};
     const Vec2 ghi = sats.back().centre - Vec2{0.55 * stride_wpx, 0.55 * stride_wpx};
-    static const char kAlphabet[] =
-        "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-";
+    static const char kAlphabet[] = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-";
     const int max_tries = std::max(100000, 1000 * preset_.panos_per_city);
     int tries = 0;
     for (; static_cast<int>(panos.size()) < preset_.panos_per_city && tries < max_tries; ++tries) {
       const Vec2 p{rng.uniform(glo.x, ghi.x), rng.uniform(glo.y, ghi.y)};
       const TopSample s = world.topAt(p);
-      if (s.material != Material::kRoad && s.material != Material::kPavement &&
-          s.material != Material::kMarking)
+      if (s.material != Material::kRoad && s.material != Material::kPavement && s.material != Material::kMarking)
         continue;
       const geo::LatLon ll = wgs84FromWpx(p);
       const std::string lat = fixed(ll.lat_deg, 6), lon = fixed(ll.lon_deg, 6);
@@ -740,22 +715,16 @@ class Writer {
     // The labels are exact at the city's corrected resolution, so the same text is also written
     // under the corrected names (cvml-split's default --labels corrected reads those).
     for (const char* suffix : {"", "__corrected"}) {
-      writeFileAtomic(sp / ("same_area_balanced_train" + std::string(suffix) + ".txt"), train,
-                      false, "synth");
-      writeFileAtomic(sp / ("same_area_balanced_test" + std::string(suffix) + ".txt"), test, false,
-                      "synth");
-      writeFileAtomic(sp / ("pano_label_balanced" + std::string(suffix) + ".txt"), all, false,
-                      "synth");
+      writeFileAtomic(sp / ("same_area_balanced_train" + std::string(suffix) + ".txt"), train, false, "synth");
+      writeFileAtomic(sp / ("same_area_balanced_test" + std::string(suffix) + ".txt"), test, false, "synth");
+      writeFileAtomic(sp / ("pano_label_balanced" + std::string(suffix) + ".txt"), all, false, "synth");
     }
     writeFileAtomic(sp / "satellite_list.txt", list, false, "synth");
     json truth = world.toJson();
     truth["metres_per_pixel"] = mpp;
     json pj = json::array();
     for (const Pano& p : panos)
-      pj.push_back({{"name", p.name},
-                    {"wpx", {p.wpx.x, p.wpx.y}},
-                    {"lat", p.ll.lat_deg},
-                    {"lon", p.ll.lon_deg}});
+      pj.push_back({{"name", p.name}, {"wpx", {p.wpx.x, p.wpx.y}}, {"lat", p.ll.lat_deg}, {"lon", p.ll.lon_deg}});
     truth["panoramas"] = pj;
     writeFileAtomic(root_ / "vigor/truth" / (city + ".json"), truth.dump(1) + "\n", false, "synth");
     summary_.files += 8;
@@ -766,8 +735,7 @@ class Writer {
         sats.size(), o_.threads,
         [&](std::size_t i) {
           const Sat& s = sats[i];
-          const double k =
-              mpp / geo::groundResolution(s.ll.lat_deg, kWorldZoom, 1.0);  // wpx per image px
+          const double k = mpp / geo::groundResolution(s.ll.lat_deg, kWorldZoom, 1.0);  // wpx per image px
           const geo::Affine2 a(k, 0, s.centre.x - 320 * k, 0, k, s.centre.y - 320 * k);
           writeImage((root_ / base / "satellite" / s.name).string(), sat.render(a, 640, 640));
         },
@@ -782,8 +750,7 @@ class Writer {
           cam.height_m = 2.5;
           cam.width = preset_.pano_w;
           cam.height = preset_.pano_w / 2;
-          writeImage((root_ / base / "panorama" / panos[i].name).string(),
-                     ground.renderPanorama(cam));
+          writeImage((root_ / base / "panorama" / panos[i].name).string(), ground.renderPanorama(cam));
         },
         &pp);
     summary_.panoramas += panos.size();
@@ -799,7 +766,9 @@ class Writer {
 
 }  // namespace
 
-Sampling satelliteSampling(const SynthOptions& o) { return o.point_sampling ? Sampling::kPoint : Sampling::kSensor; }
+Sampling satelliteSampling(const SynthOptions& o) {
+  return o.point_sampling ? Sampling::kPoint : Sampling::kSensor;
+}
 
 WorldOptions mainWorldOptions(const SynthOptions& o) {
   const Preset preset = presetFor(o.size);
@@ -836,12 +805,10 @@ void SynthOptions::check() const {
       throw Error("synth", "unknown part '" + p + "' (parts: world, tiles, robotcar, vigor)");
   for (const auto& s : schemes)
     if (std::find(kSchemes.begin(), kSchemes.end(), s) == kSchemes.end())
-      throw Error("synth",
-                  "unknown tile scheme '" + s + "' (schemes: utm-en, static, xyz, geotiff)");
+      throw Error("synth", "unknown tile scheme '" + s + "' (schemes: utm-en, static, xyz, geotiff)");
   for (const auto& c : vigor_cities)
     if (!data::findVigorCity(c)) throw Error("synth", "unknown VIGOR city '" + c + "'");
-  if (!(misregister_px >= 0 && misregister_px <= 200))
-    throw Error("synth", "--misregister must be in [0, 200] px");
+  if (!(misregister_px >= 0 && misregister_px <= 200)) throw Error("synth", "--misregister must be in [0, 200] px");
   if (utm_step_m < 0) throw Error("synth", "--utm-step must be positive");
   if (static_scale != 1 && static_scale != 2) throw Error("synth", "--static-scale must be 1 or 2");
   if (logo_px < 0 || logo_px > 200) throw Error("synth", "--logo-px must be in [0, 200]");
@@ -872,8 +839,7 @@ SynthSummary writeSynthDataset(const SynthOptions& options) {
   std::vector<std::string> digests(files.size());
   parallelFor(
       files.size(), options.threads,
-      [&](std::size_t i) { digests[i] = sha256HexOfFile(out.tempPath() / files[i], "synth"); },
-      &progress);
+      [&](std::size_t i) { digests[i] = sha256HexOfFile(out.tempPath() / files[i], "synth"); }, &progress);
   for (std::size_t i = 0; i < files.size(); ++i) hashes[files[i].generic_string()] = digests[i];
   json manifest = {{"tool", "cvml-synth"},
                    {"seed", options.seed},

@@ -19,8 +19,7 @@ double cross(Vec2 a, Vec2 b) {
 }
 
 std::vector<Vec2> convexHull(std::vector<Vec2> p) {
-  std::sort(p.begin(), p.end(),
-            [](Vec2 a, Vec2 b) { return a.x < b.x || (a.x == b.x && a.y < b.y); });
+  std::sort(p.begin(), p.end(), [](Vec2 a, Vec2 b) { return a.x < b.x || (a.x == b.x && a.y < b.y); });
   if (p.size() < 3) return p;
   std::vector<Vec2> h(2 * p.size());
   std::size_t k = 0;
@@ -115,8 +114,7 @@ struct SatelliteRenderer::Shadows {
   Shadows(const World& w, const Appearance& a) {
     const double az = a.sun_azimuth_deg * geo::kDegToRad;
     const double tan_el = std::tan(std::clamp(a.sun_elevation_deg, 5.0, 90.0) * geo::kDegToRad);
-    const Vec2 away{-std::sin(az),
-                    std::cos(az)};  // wpx direction the shadows fall (away from the sun)
+    const Vec2 away{-std::sin(az), std::cos(az)};  // wpx direction the shadows fall (away from the sun)
     const double m = 1.0 / w.metresPerWpx();
     for (std::size_t b = 0; b < w.buildings().size(); ++b) {
       const Building& bd = w.buildings()[b];
@@ -160,8 +158,7 @@ struct SatelliteRenderer::Shadows {
       const int c1 = std::min(cols - 1, static_cast<int>((pl.hi.x - lo.x) / kCell));
       const int r1 = std::min(rows - 1, static_cast<int>((pl.hi.y - lo.y) / kCell));
       for (int r = r0; r <= r1; ++r)
-        for (int c = c0; c <= c1; ++c)
-          cells[static_cast<std::size_t>(r) * cols + c].push_back(static_cast<int>(i));
+        for (int c = c0; c <= c1; ++c) cells[static_cast<std::size_t>(r) * cols + c].push_back(static_cast<int>(i));
     }
   }
 
@@ -215,9 +212,9 @@ Rgb SatelliteRenderer::shade(Vec2 p) const {
       break;
   }
   const auto salt = static_cast<std::uint64_t>(s.material) * 7919u + world_.seed() * 104729u;
-  const float n = static_cast<float>(appearance_.noise) *
-                  (0.55f * valueNoise(p, 6.0, salt) + 0.3f * valueNoise(p, 1.5, salt + 1) +
-                   0.35f * valueNoise(p, 48.0, salt + 2));
+  const float n =
+      static_cast<float>(appearance_.noise) *
+      (0.55f * valueNoise(p, 6.0, salt) + 0.3f * valueNoise(p, 1.5, salt + 1) + 0.35f * valueNoise(p, 48.0, salt + 2));
   float k = static_cast<float>(appearance_.brightness) * (1.0f + amp * n);
   const bool shadow = shadows_->shadowed(p, s);
   if (shadow) k *= static_cast<float>(appearance_.shadow_darkness);
@@ -239,8 +236,8 @@ Rgb taps(const Rgb* s, std::size_t step) {
 }
 }  // namespace
 
-void SatelliteRenderer::renderInto(const geo::Affine2& wpx_from_pixel, int width, int height,
-                                   std::uint8_t* rgb, std::size_t stride, int threads) const {
+void SatelliteRenderer::renderInto(const geo::Affine2& wpx_from_pixel, int width, int height, std::uint8_t* rgb,
+                                   std::size_t stride, int threads) const {
   const auto store = [](std::uint8_t* px, const Rgb& v) {
     px[0] = toByte(v.r);
     px[1] = toByte(v.g);
@@ -284,21 +281,18 @@ void SatelliteRenderer::renderInto(const geo::Affine2& wpx_from_pixel, int width
   });
 }
 
-cv::Mat SatelliteRenderer::render(const geo::Affine2& wpx_from_pixel, int width, int height,
-                                  int threads) const {
+cv::Mat SatelliteRenderer::render(const geo::Affine2& wpx_from_pixel, int width, int height, int threads) const {
   cv::Mat img(height, width, CV_8UC3);
   renderInto(wpx_from_pixel, width, height, img.data, img.step, threads);
   return img;
 }
 
-GroundRenderer::GroundRenderer(const World& world, const Appearance& appearance,
-                               double max_distance_m)
+GroundRenderer::GroundRenderer(const World& world, const Appearance& appearance, double max_distance_m)
     : world_(world), appearance_(appearance), max_distance_m_(max_distance_m) {}
 
 template <typename RowOf, typename HeightOf>
-void GroundRenderer::renderColumn(Vec2 origin, Vec2 dir_wpx, double cam_h, double dist_scale,
-                                  RowOf row_of, HeightOf height_of, int rows, cv::Mat& img,
-                                  int col) const {
+void GroundRenderer::renderColumn(Vec2 origin, Vec2 dir_wpx, double cam_h, double dist_scale, RowOf row_of,
+                                  HeightOf height_of, int rows, cv::Mat& img, int col) const {
   // March outwards; each row of the column is painted by the first (nearest) surface that covers
   // it, which is exact occlusion for a 2.5-D world. dist_scale converts the ray's horizontal
   // distance into the depth used by the projection (cos of the off-axis angle for a pinhole).
@@ -319,8 +313,7 @@ void GroundRenderer::renderColumn(Vec2 origin, Vec2 dir_wpx, double cam_h, doubl
       if (facade) {
         // Windows: floors every 3.2 m, bays every 3 m along the facade.
         const double z = height_of(r + 0.5, d);
-        const double fz = std::fmod(z, 3.2),
-                     along = std::fmod(std::abs(p.x + p.y) * mpw * 0.7071, 3.0);
+        const double fz = std::fmod(z, 3.2), along = std::fmod(std::abs(p.x + p.y) * mpw * 0.7071, 3.0);
         if (z > 0.6 && fz > 1.0 && fz < 2.4 && along > 0.8 && along < 2.2)
           v = {v.r * 0.42f + 22, v.g * 0.42f + 30, v.b * 0.42f + 44};
       }
@@ -340,10 +333,8 @@ void GroundRenderer::renderColumn(Vec2 origin, Vec2 dir_wpx, double cam_h, doubl
       const Span& s = spans[i];
       // Near face at this distance.
       paint(row_of(s.top_m, depth), row_of(s.bottom_m, depth), s.side, d, s.building >= 0, p);
-      if (s.top_m < cam_h)
-        paint(row_of(s.top_m, depth), row_of(s.top_m, prev_depth), s.top, d, false, p);
-      if (s.bottom_m > cam_h)
-        paint(row_of(s.bottom_m, prev_depth), row_of(s.bottom_m, depth), s.side, d, false, p);
+      if (s.top_m < cam_h) paint(row_of(s.top_m, depth), row_of(s.top_m, prev_depth), s.top, d, false, p);
+      if (s.bottom_m > cam_h) paint(row_of(s.bottom_m, prev_depth), row_of(s.bottom_m, depth), s.side, d, false, p);
     }
     const Rgb g = world_.groundAt(p);
     paint(row_of(0.0, depth), row_of(0.0, prev_depth), g, d, false, p);
@@ -368,37 +359,30 @@ cv::Mat GroundRenderer::renderPanorama(const PanoramaCamera& cam) const {
   if (cam.width <= 0 || cam.height <= 0) throw Error("synth", "panorama size must be positive");
   cv::Mat img(cam.height, cam.width, CV_8UC3);
   const double H = cam.height, hc = cam.height_m;
-  const auto row_of = [&](double z, double d) {
-    return (0.5 - std::atan2(z - hc, std::max(d, 1e-6)) / geo::kPi) * H;
-  };
-  const auto height_of = [&](double row, double d) {
-    return hc + d * std::tan((0.5 - row / H) * geo::kPi);
-  };
+  const auto row_of = [&](double z, double d) { return (0.5 - std::atan2(z - hc, std::max(d, 1e-6)) / geo::kPi) * H; };
+  const auto height_of = [&](double row, double d) { return hc + d * std::tan((0.5 - row / H) * geo::kPi); };
   for (int c = 0; c < cam.width; ++c) {
     const double bearing = ((c + 0.5) / cam.width * 360.0 - 180.0) * geo::kDegToRad;
-    renderColumn(cam.position_wpx, {std::sin(bearing), -std::cos(bearing)}, hc, 1.0, row_of,
-                 height_of, cam.height, img, c);
+    renderColumn(cam.position_wpx, {std::sin(bearing), -std::cos(bearing)}, hc, 1.0, row_of, height_of, cam.height, img,
+                 c);
   }
   return img;
 }
 
 cv::Mat GroundRenderer::renderPinhole(const PinholeCamera& cam) const {
   if (cam.width <= 0 || cam.height <= 0 || !(cam.hfov_deg > 1 && cam.hfov_deg < 170))
-    throw Error("synth",
-                "pinhole camera size must be positive and its field of view in (1, 170) deg");
+    throw Error("synth", "pinhole camera size must be positive and its field of view in (1, 170) deg");
   cv::Mat img(cam.height, cam.width, CV_8UC3);
   const double f = 0.5 * cam.width / std::tan(0.5 * cam.hfov_deg * geo::kDegToRad);
   const double cx = 0.5 * cam.width, cy = 0.5 * cam.height, hc = cam.height_m;
   for (int c = 0; c < cam.width; ++c) {
     const double alpha = std::atan((c + 0.5 - cx) / f);
     const double bearing = cam.heading_deg * geo::kDegToRad + alpha;
-    const auto row_of = [&](double z, double depth) {
-      return cy - f * (z - hc) / std::max(depth, 1e-6);
-    };
+    const auto row_of = [&](double z, double depth) { return cy - f * (z - hc) / std::max(depth, 1e-6); };
     const double ca = std::cos(alpha);
     const auto height_of = [&](double row, double d) { return hc + (cy - row) * d * ca / f; };
-    renderColumn(cam.position_wpx, {std::sin(bearing), -std::cos(bearing)}, hc, ca, row_of,
-                 height_of, cam.height, img, c);
+    renderColumn(cam.position_wpx, {std::sin(bearing), -std::cos(bearing)}, hc, ca, row_of, height_of, cam.height, img,
+                 c);
   }
   return img;
 }
@@ -407,8 +391,7 @@ void writeImage(const std::string& path, const cv::Mat& rgb) {
   cv::Mat bgr;
   cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
   std::vector<int> params;
-  if (path.size() > 4 &&
-      (path.substr(path.size() - 4) == ".jpg" || path.substr(path.size() - 5) == ".jpeg"))
+  if (path.size() > 4 && (path.substr(path.size() - 4) == ".jpg" || path.substr(path.size() - 5) == ".jpeg"))
     params = {cv::IMWRITE_JPEG_QUALITY, 92};
   else
     params = {cv::IMWRITE_PNG_COMPRESSION, 3};

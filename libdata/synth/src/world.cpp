@@ -56,8 +56,7 @@ ConvexPolygon ngon(Vec2 c, double rx, double ry, int n, double phase = 0.0) {
 
 // Separating-axis test for two convex polygons (touching counts as overlap).
 bool overlaps(const ConvexPolygon& a, const ConvexPolygon& b, double margin = 0.0) {
-  if (a.hi.x + margin < b.lo.x || b.hi.x + margin < a.lo.x || a.hi.y + margin < b.lo.y ||
-      b.hi.y + margin < a.lo.y)
+  if (a.hi.x + margin < b.lo.x || b.hi.x + margin < a.lo.x || a.hi.y + margin < b.lo.y || b.hi.y + margin < a.lo.y)
     return false;
   for (const ConvexPolygon* p : {&a, &b}) {
     const std::size_t n = p->pts.size();
@@ -93,19 +92,17 @@ Vec2 intersect(Vec2 p, Vec2 u, Vec2 q, Vec2 v) {
 
 Rgb jitter(Rgb c, Pcg32& rng, float amount) {
   const float k = static_cast<float>(1.0 + amount * (rng.uniform01() * 2 - 1));
-  return {std::clamp(c.r * k, 0.f, 255.f), std::clamp(c.g * k, 0.f, 255.f),
-          std::clamp(c.b * k, 0.f, 255.f)};
+  return {std::clamp(c.r * k, 0.f, 255.f), std::clamp(c.g * k, 0.f, 255.f), std::clamp(c.b * k, 0.f, 255.f)};
 }
 
 const Rgb kRoofPalette[] = {{168, 84, 64},   {120, 116, 112}, {80, 82, 88},   {196, 180, 150},
                             {110, 140, 120}, {220, 218, 210}, {150, 100, 80}, {60, 60, 66}};
 const Rgb kWallPalette[] = {{170, 96, 70},   {205, 195, 175}, {235, 232, 224},
                             {120, 140, 160}, {150, 140, 128}, {190, 160, 120}};
-const Rgb kCarPalette[] = {{200, 30, 30}, {240, 240, 240}, {20, 20, 24},
-                           {40, 70, 160}, {160, 160, 165}, {90, 110, 60}};
+const Rgb kCarPalette[] = {{200, 30, 30}, {240, 240, 240}, {20, 20, 24}, {40, 70, 160}, {160, 160, 165}, {90, 110, 60}};
 constexpr Rgb kAsphalt{78, 80, 84}, kPavementColour{168, 166, 160}, kMarkingColour{235, 235, 228},
-    kGrassColour{84, 128, 62}, kCourtyardColour{178, 170, 152}, kParkingColour{92, 92, 96},
-    kWaterColour{52, 86, 118}, kGroundColour{120, 118, 88}, kTrunk{90, 66, 44};
+    kGrassColour{84, 128, 62}, kCourtyardColour{178, 170, 152}, kParkingColour{92, 92, 96}, kWaterColour{52, 86, 118},
+    kGroundColour{120, 118, 88}, kTrunk{90, 66, 44};
 
 struct Generator {
   const WorldOptions& o;
@@ -120,8 +117,7 @@ struct Generator {
   std::vector<std::pair<Vec2, Vec2>> curved;  // curved-road segments
   double curved_half = 0;
 
-  Generator(const WorldOptions& opts, double wpx_per_m)
-      : o(opts), rng(opts.seed, 0xc17e), m(wpx_per_m) {}
+  Generator(const WorldOptions& opts, double wpx_per_m) : o(opts), rng(opts.seed, 0xc17e), m(wpx_per_m) {}
 
   void addSurface(ConvexPolygon p, Material mat, Rgb c, int layer) {
     surfaces.push_back({std::move(p), mat, c, layer});
@@ -143,8 +139,7 @@ struct Generator {
 
   void roadEdge(Vec2 a, Vec2 b, double width_m, int lanes, double trim_a_m, double trim_b_m) {
     const double hw = 0.5 * width_m * m, pav = 2.5 * m;
-    addSurface(segmentQuad(a, b, hw + pav, pav), Material::kPavement,
-               jitter(kPavementColour, rng, 0.04f), 1);
+    addSurface(segmentQuad(a, b, hw + pav, pav), Material::kPavement, jitter(kPavementColour, rng, 0.04f), 1);
     addSurface(segmentQuad(a, b, hw, hw), Material::kRoad, jitter(kAsphalt, rng, 0.05f), 2);
     const Vec2 u = unit(b - a), v = perp(u);
     const double len = norm(b - a);
@@ -163,8 +158,8 @@ struct Generator {
     for (double side : {-1.0, 1.0}) {
       const Vec2 off = (side * (hw - 0.35 * m)) * v;
       if (stop > start)
-        addSurface(segmentQuad(a + start * u + off, a + stop * u + off, 0.06 * m),
-                   Material::kMarking, kMarkingColour, 3);
+        addSurface(segmentQuad(a + start * u + off, a + stop * u + off, 0.06 * m), Material::kMarking, kMarkingColour,
+                   3);
     }
   }
 
@@ -181,11 +176,9 @@ struct Generator {
   void grid() {
     std::vector<double> xs, ys;
     const auto spacing = [&] { return rng.uniform(o.block_min_m, o.block_max_m) * m; };
-    for (double x = lo.x - rng.uniform(0.3, 0.8) * o.block_max_m * m; x < hi.x + o.block_max_m * m;
-         x += spacing())
+    for (double x = lo.x - rng.uniform(0.3, 0.8) * o.block_max_m * m; x < hi.x + o.block_max_m * m; x += spacing())
       xs.push_back(x);
-    for (double y = lo.y - rng.uniform(0.3, 0.8) * o.block_max_m * m; y < hi.y + o.block_max_m * m;
-         y += spacing())
+    for (double y = lo.y - rng.uniform(0.3, 0.8) * o.block_max_m * m; y < hi.y + o.block_max_m * m; y += spacing())
       ys.push_back(y);
     const int nx = static_cast<int>(xs.size()), ny = static_cast<int>(ys.size());
     std::vector<double> colw(nx), roww(ny);
@@ -200,28 +193,24 @@ struct Generator {
     }
     const auto id = [&](int i, int j) { return j * nx + i; };
     for (int j = 0; j < ny; ++j)
-      for (int i = 0; i < nx; ++i)
-        nodes.push_back({{xs[i] + rng.uniform(-5, 5) * m, ys[j] + rng.uniform(-5, 5) * m}});
+      for (int i = 0; i < nx; ++i) nodes.push_back({{xs[i] + rng.uniform(-5, 5) * m, ys[j] + rng.uniform(-5, 5) * m}});
     // Junction discs, then the edges.
     for (int j = 0; j < ny; ++j)
       for (int i = 0; i < nx; ++i) {
         const double w = std::max(colw[i], roww[j]);
-        addSurface(ngon(nodes[id(i, j)].p, (0.5 * w + 2.5) * m, (0.5 * w + 2.5) * m, 20),
-                   Material::kPavement, kPavementColour, 1);
-        addSurface(ngon(nodes[id(i, j)].p, 0.5 * w * m, 0.5 * w * m, 20), Material::kRoad, kAsphalt,
-                   2);
+        addSurface(ngon(nodes[id(i, j)].p, (0.5 * w + 2.5) * m, (0.5 * w + 2.5) * m, 20), Material::kPavement,
+                   kPavementColour, 1);
+        addSurface(ngon(nodes[id(i, j)].p, 0.5 * w * m, 0.5 * w * m, 20), Material::kRoad, kAsphalt, 2);
       }
     for (int j = 0; j < ny; ++j)
       for (int i = 0; i + 1 < nx; ++i) {
         edges.push_back({id(i, j), id(i + 1, j), roww[j], rowl[j]});
-        roadEdge(nodes[id(i, j)].p, nodes[id(i + 1, j)].p, roww[j], rowl[j], 0.5 * colw[i] + 2,
-                 0.5 * colw[i + 1] + 2);
+        roadEdge(nodes[id(i, j)].p, nodes[id(i + 1, j)].p, roww[j], rowl[j], 0.5 * colw[i] + 2, 0.5 * colw[i + 1] + 2);
       }
     for (int i = 0; i < nx; ++i)
       for (int j = 0; j + 1 < ny; ++j) {
         edges.push_back({id(i, j), id(i, j + 1), colw[i], coll[i]});
-        roadEdge(nodes[id(i, j)].p, nodes[id(i, j + 1)].p, colw[i], coll[i], 0.5 * roww[j] + 2,
-                 0.5 * roww[j + 1] + 2);
+        roadEdge(nodes[id(i, j)].p, nodes[id(i, j + 1)].p, colw[i], coll[i], 0.5 * roww[j] + 2, 0.5 * roww[j + 1] + 2);
       }
     // Zebra crossings at some junctions: the same pattern repeats across the city.
     for (int j = 0; j < ny; ++j)
@@ -258,8 +247,7 @@ struct Generator {
       const Vec2 p{x, yc + amp * std::sin(2 * geo::kPi * (x - lo.x) / lambda + phase)};
       if (have) {
         curved.push_back({prev, p});
-        addSurface(segmentQuad(prev, p, (0.5 * width + 2.0) * m, 0.5 * m), Material::kPavement,
-                   kPavementColour, 1);
+        addSurface(segmentQuad(prev, p, (0.5 * width + 2.0) * m, 0.5 * m), Material::kPavement, kPavementColour, 1);
         addSurface(segmentQuad(prev, p, 0.5 * width * m, 0.6 * m), Material::kRoad, kAsphalt, 2);
       }
       prev = p;
@@ -268,8 +256,7 @@ struct Generator {
     // Centre dashes every other segment.
     for (std::size_t k = 0; k < curved.size(); k += 2) {
       const auto& [a, b] = curved[k];
-      addSurface(segmentQuad(a + 0.1 * (b - a), a + 0.9 * (b - a), 0.075 * m), Material::kMarking,
-                 kMarkingColour, 3);
+      addSurface(segmentQuad(a + 0.1 * (b - a), a + 0.9 * (b - a), 0.075 * m), Material::kMarking, kMarkingColour, 3);
     }
   }
 
@@ -309,10 +296,9 @@ struct Generator {
     const Vec2 uAB = unit(B - A), uBC = unit(C - B), uCD = unit(D - C), uDA = unit(A - D);
     // A (north-west), B, C, D go clockwise on screen (x right, y down); the inside of each directed
     // edge is then along +perp(u) = (-u.y, u.x).
-    const Vec2 pAB = A + tA * perp(uAB), pBC = B + tB * perp(uBC), pCD = C + tC * perp(uCD),
-               pDA = D + tD * perp(uDA);
-    const Vec2 a = intersect(pDA, uDA, pAB, uAB), b = intersect(pAB, uAB, pBC, uBC),
-               c = intersect(pBC, uBC, pCD, uCD), d = intersect(pCD, uCD, pDA, uDA);
+    const Vec2 pAB = A + tA * perp(uAB), pBC = B + tB * perp(uBC), pCD = C + tC * perp(uCD), pDA = D + tD * perp(uDA);
+    const Vec2 a = intersect(pDA, uDA, pAB, uAB), b = intersect(pAB, uAB, pBC, uBC), c = intersect(pBC, uBC, pCD, uCD),
+               d = intersect(pCD, uCD, pDA, uDA);
     ConvexPolygon inner = poly({a, b, c, d});
     if (norm(b - a) < 25 * m || norm(d - a) < 25 * m) return;
     const double roll = rng.uniform01();
@@ -349,8 +335,7 @@ struct Generator {
         bd.parts.push_back(rect(centre, u, 0.5 * w, 0.5 * dpt));
         if (rng.uniform01() < 0.2) {
           const double w2 = 0.5 * w, d2 = rng.uniform(6, 12) * m;
-          const Vec2 c2 = centre + (rng.uniform(-0.25, 0.25) * w) * u +
-                          (0.5 * dpt + 0.5 * d2 - 0.2 * m) * inward;
+          const Vec2 c2 = centre + (rng.uniform(-0.25, 0.25) * w) * u + (0.5 * dpt + 0.5 * d2 - 0.2 * m) * inward;
           bd.parts.push_back(rect(c2, u, 0.5 * w2, 0.5 * d2));
         }
         bool ok = true;
@@ -379,8 +364,7 @@ struct Generator {
       const ConvexPolygon disc = ngon(t.centre, t.radius_m * m, t.radius_m * m, 8);
       bool inside = true;
       for (const Vec2& p : disc.pts) inside = inside && inner.contains(p);
-      if (inside && !hitsBuilding(disc, first) && !hitsTree(t.centre, t.radius_m * m) &&
-          clearOfCurved(disc, 0))
+      if (inside && !hitsBuilding(disc, first) && !hitsTree(t.centre, t.radius_m * m) && clearOfCurved(disc, 0))
         trees.push_back(t);
     }
   }
@@ -392,9 +376,8 @@ struct Generator {
     Vec2 c{0, 0};
     for (const Vec2& p : q) c = c + 0.25 * p;
     if (rng.uniform01() < 0.35) {
-      const ConvexPolygon pond =
-          ngon(c + Vec2{rng.uniform(-8, 8) * m, rng.uniform(-8, 8) * m}, rng.uniform(8, 16) * m,
-               rng.uniform(6, 12) * m, 28, rng.uniform(0, 1));
+      const ConvexPolygon pond = ngon(c + Vec2{rng.uniform(-8, 8) * m, rng.uniform(-8, 8) * m}, rng.uniform(8, 16) * m,
+                                      rng.uniform(6, 12) * m, 28, rng.uniform(0, 1));
       bool inside = true;
       for (const Vec2& p : pond.pts) inside = inside && inner.contains(p);
       if (inside) {
@@ -415,8 +398,7 @@ struct Generator {
       bool ok = true;
       for (const Vec2& p : disc.pts) ok = ok && inner.contains(p);
       for (const auto& ko : keep_out) ok = ok && !overlaps(ko, disc);
-      if (ok && !hitsTree(t.centre, t.radius_m * m * 0.8) && clearOfCurved(disc, 0))
-        trees.push_back(t);
+      if (ok && !hitsTree(t.centre, t.radius_m * m * 0.8) && clearOfCurved(disc, 0)) trees.push_back(t);
     }
   }
 
@@ -424,20 +406,17 @@ struct Generator {
     const Vec2 u = unit(q[1] - q[0]), v = perp(u);
     const double len = norm(q[1] - q[0]), depth = norm(q[3] - q[0]);
     const double stall_w = 2.5 * m, stall_l = 5.0 * m, aisle = 6.5 * m;
-    for (double row = 1.0 * m; row + 2 * stall_l + aisle < depth;
-         row += 2 * stall_l + aisle + 1.0 * m)
+    for (double row = 1.0 * m; row + 2 * stall_l + aisle < depth; row += 2 * stall_l + aisle + 1.0 * m)
       for (int side = 0; side < 2; ++side) {
         const double r0 = row + side * (stall_l + aisle);
         for (double s = 1.5 * m; s + stall_w < len - 1.5 * m; s += stall_w) {
           const Vec2 base = q[0] + s * u + r0 * v;
           if (!inner.contains(base) || !inner.contains(base + stall_l * v + stall_w * u)) continue;
-          addSurface(segmentQuad(base, base + stall_l * v, 0.06 * m), Material::kMarking,
-                     kMarkingColour, 1);
+          addSurface(segmentQuad(base, base + stall_l * v, 0.06 * m), Material::kMarking, kMarkingColour, 1);
           if (rng.uniform01() < 0.65) {
             Building car;
             car.car = true;
-            car.parts.push_back(
-                rect(base + (0.5 * stall_w) * u + (0.5 * stall_l) * v, v, 2.2 * m, 0.9 * m));
+            car.parts.push_back(rect(base + (0.5 * stall_w) * u + (0.5 * stall_l) * v, v, 2.2 * m, 0.9 * m));
             car.height_m = rng.uniform(1.4, 1.7);
             car.roof = jitter(kCarPalette[rng.uniformInt(6)], rng, 0.1f);
             car.wall = car.roof;
@@ -521,8 +500,7 @@ void WorldOptions::check() const {
     throw Error("synth", "world size must be within 50 m .. 20 km on each side");
   if (!(block_min_m >= 40 && block_max_m >= block_min_m))
     throw Error("synth", "road grid spacing must be >= 40 m and max >= min");
-  if (!(building_fraction >= 0 && building_fraction <= 1))
-    throw Error("synth", "building fraction must be in [0, 1]");
+  if (!(building_fraction >= 0 && building_fraction <= 1)) throw Error("synth", "building fraction must be in [0, 1]");
   geo::mercatorFromWgs84(anchor);  // throws beyond the Web Mercator limits
 }
 
@@ -556,8 +534,8 @@ World World::generate(const WorldOptions& o) {
   return w;
 }
 
-World::World(geo::LatLon anchor, Vec2 lo, Vec2 hi, std::vector<Surface> surfaces,
-             std::vector<Building> buildings, std::vector<Tree> trees)
+World::World(geo::LatLon anchor, Vec2 lo, Vec2 hi, std::vector<Surface> surfaces, std::vector<Building> buildings,
+             std::vector<Tree> trees)
     : anchor_(anchor),
       lo_(lo),
       hi_(hi),
@@ -601,8 +579,7 @@ void World::buildIndex() {
       for (int c = c0; c <= c1; ++c) fn(cells_[static_cast<std::size_t>(r) * cols_ + c]);
   };
   for (std::size_t i = 0; i < surfaces_.size(); ++i)
-    each(surfaces_[i].poly.lo, surfaces_[i].poly.hi,
-         [&](Cell& c) { c.surfaces.push_back(static_cast<int>(i)); });
+    each(surfaces_[i].poly.lo, surfaces_[i].poly.hi, [&](Cell& c) { c.surfaces.push_back(static_cast<int>(i)); });
   for (std::size_t i = 0; i < buildings_.size(); ++i)
     for (const auto& p : buildings_[i].parts)
       each(p.lo, p.hi, [&](Cell& c) {
@@ -701,8 +678,7 @@ int World::spansAt(Vec2 p, Span* out, int max_spans) const {
     const Tree& tr = trees_[t];
     const double rho = std::hypot(p.x - tr.centre.x, p.y - tr.centre.y) / m;
     if (rho >= tr.radius_m) continue;
-    const double hc = 0.5 * (tr.crown_base_m + tr.height_m),
-                 a = 0.5 * (tr.height_m - tr.crown_base_m);
+    const double hc = 0.5 * (tr.crown_base_m + tr.height_m), a = 0.5 * (tr.height_m - tr.crown_base_m);
     const double dz = a * std::sqrt(1.0 - (rho / tr.radius_m) * (rho / tr.radius_m));
     const float shade = static_cast<float>(0.75 + 0.25 * (1.0 - rho / tr.radius_m));
     const Rgb c{tr.colour.r * shade, tr.colour.g * shade, tr.colour.b * shade};
@@ -718,14 +694,11 @@ nlohmann::json World::toJson() const {
     const geo::LatLon q = wgs84FromWpx(p);
     return json::array({q.lat_deg, q.lon_deg});
   };
-  const auto rgb = [](Rgb c) {
-    return json::array({std::lround(c.r), std::lround(c.g), std::lround(c.b)});
-  };
+  const auto rgb = [](Rgb c) { return json::array({std::lround(c.r), std::lround(c.g), std::lround(c.b)}); };
   json j;
   j["anchor"] = {{"lat", anchor_.lat_deg}, {"lon", anchor_.lon_deg}};
   j["seed"] = seed_;
-  j["frame"] =
-      "Web Mercator zoom-20 global pixels (x east, y south); EPSG:3857 metres = wpx * res - pi*R";
+  j["frame"] = "Web Mercator zoom-20 global pixels (x east, y south); EPSG:3857 metres = wpx * res - pi*R";
   j["crs"] = "EPSG:3857";
   j["zoom"] = kWorldZoom;
   j["mercator_metres_per_wpx"] = geo::mercatorMetresPerPixel(kWorldZoom, 1.0);
@@ -760,11 +733,9 @@ nlohmann::json World::toJson() const {
   for (const auto& n : nodes_) nodes.push_back({n.p.x, n.p.y});
   j["road_nodes_wpx"] = nodes;
   json edges = json::array();
-  for (const auto& e : edges_)
-    edges.push_back({{"a", e.a}, {"b", e.b}, {"width_m", e.width_m}, {"lanes", e.lanes}});
+  for (const auto& e : edges_) edges.push_back({{"a", e.a}, {"b", e.b}, {"width_m", e.width_m}, {"lanes", e.lanes}});
   j["road_edges"] = edges;
-  j["counts"] = {
-      {"surfaces", surfaces_.size()}, {"buildings", buildings_.size()}, {"trees", trees_.size()}};
+  j["counts"] = {{"surfaces", surfaces_.size()}, {"buildings", buildings_.size()}, {"trees", trees_.size()}};
   return j;
 }
 

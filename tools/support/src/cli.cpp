@@ -1,7 +1,5 @@
 #include "cvml/tools/cli.hpp"
 
-#include "cvml/common/temporaries.hpp"
-
 #include <cstdio>
 #include <exception>
 #include <thread>
@@ -9,6 +7,7 @@
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/progress.hpp"
+#include "cvml/common/temporaries.hpp"
 
 namespace cvml::tools {
 
@@ -21,7 +20,8 @@ unsigned CommonOptions::threadCount() const {
 void addCommonOptions(CLI::App& app, CommonOptions& o, unsigned flags) {
   app.add_flag("-v,--verbose", o.verbose, "Print debug messages");
   app.add_flag("-q,--quiet", o.quiet, "Print only warnings and errors, no progress");
-  app.add_option("--progress", o.progress, "Progress display: auto (bar on a terminal, lines otherwise), bar, lines, off")
+  app.add_option("--progress", o.progress,
+                 "Progress display: auto (bar on a terminal, lines otherwise), bar, lines, off")
       ->check(CLI::IsMember({"auto", "bar", "lines", "off"}))
       ->capture_default_str();
   if (flags & kWithThreads)
@@ -33,8 +33,7 @@ void addCommonOptions(CLI::App& app, CommonOptions& o, unsigned flags) {
     app.add_option("--seed", o.seed, "Seed of all randomness (same seed, same bytes)")->capture_default_str();
 }
 
-int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& o,
-            const std::function<void()>& body) {
+int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& o, const std::function<void()>& body) {
   const std::string name = app.get_name();
   try {
     app.parse(argc, argv);
@@ -52,9 +51,12 @@ int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& o,
   }
   setLogLevel(o.verbose ? LogLevel::kDebug : o.quiet ? LogLevel::kWarning : LogLevel::kInfo);
   ProgressMode mode = ProgressMode::kAuto;
-  if (o.quiet || o.progress == "off") mode = ProgressMode::kOff;
-  else if (o.progress == "bar") mode = ProgressMode::kBar;
-  else if (o.progress == "lines") mode = ProgressMode::kLines;
+  if (o.quiet || o.progress == "off")
+    mode = ProgressMode::kOff;
+  else if (o.progress == "bar")
+    mode = ProgressMode::kBar;
+  else if (o.progress == "lines")
+    mode = ProgressMode::kLines;
   setDefaultProgressMode(mode);
   // Ctrl-C / kill: the temporaries of unfinished outputs go with the process.
   temporaries::installSignalCleanup();

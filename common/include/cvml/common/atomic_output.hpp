@@ -20,8 +20,7 @@ namespace cvml {
 // `overwrite`, must be a regular file if it exists (never a folder, device, FIFO or socket), and
 // its parent folder must exist and be writable. Call this
 // before doing any long work so a bad -o fails at once.
-void checkOutputPath(const std::filesystem::path& target, bool overwrite,
-                     std::string_view component);
+void checkOutputPath(const std::filesystem::path& target, bool overwrite, std::string_view component);
 
 // A temporary path beside `target` for a writer that is not ours (GDAL, OpenCV, OIIO): write
 // the whole file at tempPath(), then commit(). The temporary keeps the target's extension, so

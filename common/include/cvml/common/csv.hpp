@@ -39,7 +39,7 @@ class CsvTable {
 
   std::size_t rows() const { return records_.size(); }
   std::size_t line(std::size_t row) const { return lines_.at(row); }  // 1-based line in the file
-  std::string where(std::size_t row) const;                          // "file:line"
+  std::string where(std::size_t row) const;                           // "file:line"
   // The field of `column` in `row` (the column must exist: require() it first, or check has()).
   const std::string& text(std::size_t row, std::string_view column) const;
   // The field as a finite double / integer; errors name file:line and the column.

@@ -45,8 +45,8 @@ class Progress {
   void finish();
 
   // The text of one report, for tests: elapsed seconds and count given.
-  static std::string formatLine(const std::string& label, std::uint64_t done,
-                                std::uint64_t total, double elapsed_s, bool bar);
+  static std::string formatLine(const std::string& label, std::uint64_t done, std::uint64_t total, double elapsed_s,
+                                bool bar);
 
  private:
   void maybeDraw(bool final_draw);

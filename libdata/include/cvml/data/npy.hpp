@@ -13,8 +13,7 @@
 namespace cvml::data {
 
 std::vector<double> readNpy1D(const std::filesystem::path& path);
-void writeNpy1D(const std::filesystem::path& path, const std::vector<double>& values,
-                bool overwrite);
+void writeNpy1D(const std::filesystem::path& path, const std::vector<double>& values, bool overwrite);
 
 // The exact bytes writeNpy1D writes (for hashing and tests).
 std::vector<char> encodeNpy1D(const std::vector<double>& values);

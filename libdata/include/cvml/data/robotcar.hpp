@@ -26,7 +26,7 @@ struct RobotCarEntry {
   std::string traversal;   // <date>, the first path component
   double easting_m = 0.0;  // UTM 30U
   double northing_m = 0.0;
-  std::size_t line = 0;    // 1-based line number in the list file
+  std::size_t line = 0;  // 1-based line number in the list file
 };
 
 // Reads a list file; every line is validated (4 fields, safe relative paths under one <date>,
@@ -34,8 +34,8 @@ struct RobotCarEntry {
 std::vector<RobotCarEntry> readRobotCarList(const std::filesystem::path& path);
 
 struct RobotCarLookup {
-  std::string raw_image;      // <date>/stereo/centre/<timestamp>.png
-  std::string ground;         // <date>/ground/<E>_<N>.png
+  std::string raw_image;  // <date>/stereo/centre/<timestamp>.png
+  std::string ground;     // <date>/ground/<E>_<N>.png
   std::int64_t timestamp_us = 0;
 };
 std::vector<RobotCarLookup> readRobotCarLookup(const std::filesystem::path& path);

@@ -50,11 +50,11 @@ inline constexpr const char* kManifestHeader =
 // pixel (city m/px / s). With resize > 0 and images, the resized satellite images are written to
 // OUT/<City>/satellite/ (INTER_AREA).
 struct VigorSampleJob {
-  std::filesystem::path root;       // VIGOR folder (<City>/satellite/, splits/<City>/)
+  std::filesystem::path root;  // VIGOR folder (<City>/satellite/, splits/<City>/)
   std::filesystem::path output_dir;
-  std::vector<std::string> cities;  // default: all four
+  std::vector<std::string> cities;               // default: all four
   VigorLabels labels = VigorLabels::kCorrected;  // *__corrected.txt (per-city m/px) or the original (0.114)
-  int resize = 0;                   // 0 = keep 640 px
+  int resize = 0;                                // 0 = keep 640 px
   bool write_images = false;
   bool overwrite = false;
   int threads = 1;
@@ -90,7 +90,7 @@ struct SampleRequest {
   VigorLabels labels = VigorLabels::kCorrected;
   // The patch options; sampler.patch_size is set from `resize`.
   SamplerOptions sampler;
-  int resize = 0;  // output patch size, px; 0 = unresized (sampler.source_size; VIGOR: 640)
+  int resize = 0;            // output patch size, px; 0 = unresized (sampler.source_size; VIGOR: 640)
   bool write_images = true;  // false: --dry-run
   bool overwrite = false;
   int threads = 1;

@@ -26,8 +26,8 @@
 #include <string>
 #include <vector>
 
-#include "cvml/data/poses.hpp"
 #include "cvml/common/enum_names.hpp"
+#include "cvml/data/poses.hpp"
 #include "cvml/geo/affine.hpp"
 #include "cvml/geo/crs.hpp"
 #include "cvml/geo/raster.hpp"
@@ -35,11 +35,11 @@
 namespace cvml::data {
 
 enum class SampleMode {
-  kTrain,         // centre = camera - random offset (see SamplerOptions), turned to the heading
-  kTest,          // north-up windows of source_size px centred at map pixels (i, j) * source_size / 2,
-                  // i, j >= 1 (50 % overlap); the closest centre to the camera, turned to the heading
-                  // about itself (the seed's rule: the camera lies in the patch's central half)
-  kOrientations   // centred on the camera, 16 patches with up at k * 22.5 deg clockwise from map-up
+  kTrain,        // centre = camera - random offset (see SamplerOptions), turned to the heading
+  kTest,         // north-up windows of source_size px centred at map pixels (i, j) * source_size / 2,
+                 // i, j >= 1 (50 % overlap); the closest centre to the camera, turned to the heading
+                 // about itself (the seed's rule: the camera lies in the patch's central half)
+  kOrientations  // centred on the camera, 16 patches with up at k * 22.5 deg clockwise from map-up
 };
 enum class EdgePolicy { kError, kSkip, kPad };
 enum class OffsetDistribution { kSeed, kDisc };
@@ -53,8 +53,8 @@ inline constexpr EnumNames<OffsetDistribution, 2> kOffsetDistributionNames{
     {{"seed", OffsetDistribution::kSeed}, {"disc", OffsetDistribution::kDisc}}};
 
 struct SamplerOptions {
-  int source_size = 800;         // map pixels the patch spans (800 = 73.92 m at Oxford, zoom 20)
-  int patch_size = 800;          // output pixels (e.g. 512: resized in the same interpolation)
+  int source_size = 800;  // map pixels the patch spans (800 = 73.92 m at Oxford, zoom 20)
+  int patch_size = 800;   // output pixels (e.g. 512: resized in the same interpolation)
   SampleMode mode = SampleMode::kTrain;
   // Train mode: camera offset from the patch centre, in SOURCE pixels: angle ~ U(0, 2 pi) and
   // radius ~ U(0, max_offset_px) (the seed's), or uniform over the disc of that radius.
@@ -68,13 +68,13 @@ struct SamplerOptions {
 // One patch's geometry.
 struct PatchGeometry {
   geo::Affine2 patch_from_map;
-  geo::Vec2 cam_map;        // camera in map pixels
-  geo::Vec2 cam_patch;      // camera in patch pixels
-  double heading_deg = 0;   // camera heading in the patch, clockwise from up, (-180, 180]
-  double theta_deg = 0;     // patch up in the map, clockwise from map-up
-  double mpp = 0;           // metres per patch pixel at the camera
-  int orientation = -1;     // orientations mode: k (patch rotated by k * 22.5 deg), else -1
-  int heading_class = -1;   // orientations mode: round(camera heading in the map / 22.5) mod 16
+  geo::Vec2 cam_map;       // camera in map pixels
+  geo::Vec2 cam_patch;     // camera in patch pixels
+  double heading_deg = 0;  // camera heading in the patch, clockwise from up, (-180, 180]
+  double theta_deg = 0;    // patch up in the map, clockwise from map-up
+  double mpp = 0;          // metres per patch pixel at the camera
+  int orientation = -1;    // orientations mode: k (patch rotated by k * 22.5 deg), else -1
+  int heading_class = -1;  // orientations mode: round(camera heading in the map / 22.5) mod 16
 };
 
 class PatchSampler {

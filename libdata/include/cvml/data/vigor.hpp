@@ -109,8 +109,7 @@ inline geo::Vec2 panoPixelInSatellite(const VigorPair& p) {
 // The (r, c) offsets implied by the names: local east/north ground metres between the image centre
 // and the panorama (Web Mercator difference times cos(latitude of the image centre)) over
 // `metres_per_pixel`.
-VigorPair offsetFromNames(const geo::LatLon& pano, const geo::LatLon& satellite_centre,
-                          double metres_per_pixel);
+VigorPair offsetFromNames(const geo::LatLon& pano, const geo::LatLon& satellite_centre, double metres_per_pixel);
 // The bound on |r| and |c| of a positive at a city's resolution: 160 * 0.114 / m_per_px.
 inline double vigorPositiveLimitPx(double metres_per_pixel) {
   return kVigorPositiveHalfWidthPx * kVigorOriginalMetresPerPixel / metres_per_pixel;

@@ -23,9 +23,15 @@ struct Vec2 {
   double y = 0.0;
 };
 
-inline Vec2 operator+(Vec2 p, Vec2 q) { return {p.x + q.x, p.y + q.y}; }
-inline Vec2 operator-(Vec2 p, Vec2 q) { return {p.x - q.x, p.y - q.y}; }
-inline Vec2 operator*(double s, Vec2 p) { return {s * p.x, s * p.y}; }
+inline Vec2 operator+(Vec2 p, Vec2 q) {
+  return {p.x + q.x, p.y + q.y};
+}
+inline Vec2 operator-(Vec2 p, Vec2 q) {
+  return {p.x - q.x, p.y - q.y};
+}
+inline Vec2 operator*(double s, Vec2 p) {
+  return {s * p.x, s * p.y};
+}
 
 class Affine2 {
  public:
@@ -73,9 +79,7 @@ class GeoTransform {
  public:
   GeoTransform() = default;
   explicit GeoTransform(const Affine2& world_from_pixel);
-  static GeoTransform fromGdal(const std::array<double, 6>& gt) {
-    return GeoTransform(Affine2::fromGdal(gt));
-  }
+  static GeoTransform fromGdal(const std::array<double, 6>& gt) { return GeoTransform(Affine2::fromGdal(gt)); }
   // North-up raster: top-left corner (x0, y0), pixel size (dx > 0, dy > 0 in world units), rows
   // going towards smaller y (gt = {x0, dx, 0, y0, 0, -dy}).
   static GeoTransform northUp(double x0, double y0, double dx, double dy) {

@@ -15,9 +15,9 @@ struct ControlPoint {
 };
 
 struct AffineFit {
-  Affine2 to_from_from;            // least-squares target_from_source
-  std::vector<double> residuals;   // |to_from_from * from_i - to_i|, target units, per point
-  double rms = 0.0;                // sqrt(mean(residual^2)), target units
+  Affine2 to_from_from;           // least-squares target_from_source
+  std::vector<double> residuals;  // |to_from_from * from_i - to_i|, target units, per point
+  double rms = 0.0;               // sqrt(mean(residual^2)), target units
   double max_residual = 0.0;
   // Points whose residual exceeds max(3 * median residual, 1e-9 * scale) -- for a warning; the fit
   // itself is plain least squares over all points.

@@ -33,14 +33,14 @@ struct BandFormat {
 // include): GDT_Byte = 1 ... GDT_Float64 = 7, GDT_UInt64 = 12, GDT_Int64 = 13; complex types are
 // not imagery and are refused where a RasterFormat is built.
 struct RasterFormat {
-  int type = 1;                                // GDT_Byte
-  std::vector<BandFormat> bands{3};            // in file order
-  std::vector<std::array<short, 4>> palette;   // band 1's colour table (RGBA entries); empty = none
-  int alpha_band = 0;                          // 1-based index of the alpha band (GCI_AlphaBand), 0 = none
+  int type = 1;                               // GDT_Byte
+  std::vector<BandFormat> bands{3};           // in file order
+  std::vector<std::array<short, 4>> palette;  // band 1's colour table (RGBA entries); empty = none
+  int alpha_band = 0;                         // 1-based index of the alpha band (GCI_AlphaBand), 0 = none
   int count() const { return static_cast<int>(bands.size()); }
-  std::size_t sampleBytes() const;             // bytes of one sample of `type`
+  std::size_t sampleBytes() const;  // bytes of one sample of `type`
   std::size_t pixelBytes() const { return sampleBytes() * bands.size(); }
-  std::string typeName() const;                // GDAL's name: "Byte", "Int16", "Float32", ...
+  std::string typeName() const;  // GDAL's name: "Byte", "Int16", "Float32", ...
   bool anyNodata() const;
 };
 
@@ -49,20 +49,20 @@ struct RasterFormat {
 int dataTypeFromName(const std::string& name, const std::string& component);
 
 struct GeoTiffOptions {
-  int block_size = 512;               // internal tile size, px (multiple of 16)
-  std::string compress = "DEFLATE";   // DEFLATE | ZSTD | LZW | JPEG | WEBP | NONE
-  int predictor = 2;                  // horizontal differencing for DEFLATE/ZSTD/LZW (1 = none)
-  bool alpha = false;                 // last band is alpha (EXTRASAMPLES=unassociated alpha)
-  bool mask = false;                  // an internal per-dataset mask band (1 bit, deflated)
+  int block_size = 512;                       // internal tile size, px (multiple of 16)
+  std::string compress = "DEFLATE";           // DEFLATE | ZSTD | LZW | JPEG | WEBP | NONE
+  int predictor = 2;                          // horizontal differencing for DEFLATE/ZSTD/LZW (1 = none)
+  bool alpha = false;                         // last band is alpha (EXTRASAMPLES=unassociated alpha)
+  bool mask = false;                          // an internal per-dataset mask band (1 bit, deflated)
   std::vector<std::string> creation_options;  // extra GDAL KEY=VALUE options, applied last
-  int threads = 1;                    // GDAL's NUM_THREADS for compression
+  int threads = 1;                            // GDAL's NUM_THREADS for compression
   // DEFLATE written by cvml itself (libdeflate at level 6 -- zlib level 6's ratio; through
   // libtiff, GDAL's default ZLEVEL=6 runs libdeflate at level 7: ~2.5 % smaller files for twice
   // the CPU), `threads` tiles at a time, raw tile writes into the GeoTIFF that GDAL laid out.
   // Applies to COMPRESS=DEFLATE with no creation_options but BIGTIFF=; then rows must come in order, full
   // width (writeRows), and the file is byte-identical for any thread count.
   bool own_deflate = false;
-  int deflate_level = 6;              // own_deflate: libdeflate level, 1..12
+  int deflate_level = 6;  // own_deflate: libdeflate level, 1..12
 };
 
 // One band of float32 values (row-major, width * height) as a DEFLATE GeoTIFF on `world_from_pixel`
@@ -76,14 +76,14 @@ class GeoTiffWriter {
  public:
   // 8-bit, bands: 1, 3 or 4. BigTIFF is chosen when the uncompressed size could exceed 4 GB.
   GeoTiffWriter(const std::filesystem::path& path, int width, int height, int bands,
-                const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& options,
-                bool overwrite, const std::string& component);
+                const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& options, bool overwrite,
+                const std::string& component);
   // Any RasterFormat: its type, bands (nodata, colour interpretation, descriptions; an alpha band
   // as EXTRASAMPLES=unassociated alpha) and palette are written. own_deflate applies to 8-bit only;
   // the PREDICTOR of floating-point data is 3 (floating-point differencing) where 2 is asked.
   GeoTiffWriter(const std::filesystem::path& path, int width, int height, const RasterFormat& format,
-                const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& options,
-                bool overwrite, const std::string& component);
+                const GeoTransform& world_from_pixel, const Crs& crs, const GeoTiffOptions& options, bool overwrite,
+                const std::string& component);
   ~GeoTiffWriter();
   GeoTiffWriter(const GeoTiffWriter&) = delete;
   GeoTiffWriter& operator=(const GeoTiffWriter&) = delete;

@@ -79,11 +79,10 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "cvml/common/enum_names.hpp"
 #include "cvml/geo/affine.hpp"
@@ -98,49 +97,49 @@ inline constexpr EnumNames<BlendMode, 3> kBlendModeNames{
     {{"last", BlendMode::kLast}, {"first", BlendMode::kFirst}, {"feather", BlendMode::kFeather}}};
 
 struct StitchOptions {
-  std::filesystem::path input;   // folder of tiles
+  std::filesystem::path input;  // folder of tiles
   bool recursive = false;
   std::filesystem::path output;  // .tif
   bool overwrite = false;
-  std::string pattern;           // "", "utm-en", "static", "xyz" or a {field} template
-  std::string src_crs;           // CRS of names / world files without .prj
-  double resolution = 0.0;       // utm-en with a north-up image in src_crs: pixel size, CRS units
-  int zoom = -1;                 // static / utm-en Web Mercator images: zoom level
-  int scale = 1;                 // Static-Maps scale (1 or 2)
-  std::filesystem::path index;   // sidecar CSV
+  std::string pattern;          // "", "utm-en", "static", "xyz" or a {field} template
+  std::string src_crs;          // CRS of names / world files without .prj
+  double resolution = 0.0;      // utm-en with a north-up image in src_crs: pixel size, CRS units
+  int zoom = -1;                // static / utm-en Web Mercator images: zoom level
+  int scale = 1;                // Static-Maps scale (1 or 2)
+  std::filesystem::path index;  // sidecar CSV
   int crop_top = 0, crop_bottom = 0, crop_left = 0, crop_right = 0;  // px removed from each tile
-  std::optional<std::array<double, 4>> bbox;  // xmin, ymin, xmax, ymax in the output CRS
-  std::string dst_crs;           // output CRS ("" = the tiles' common one)
-  std::optional<std::array<double, 2>> tr;    // output pixel size x, y (> 0, output CRS units)
+  std::optional<std::array<double, 4>> bbox;                         // xmin, ymin, xmax, ymax in the output CRS
+  std::string dst_crs;                                               // output CRS ("" = the tiles' common one)
+  std::optional<std::array<double, 2>> tr;                           // output pixel size x, y (> 0, output CRS units)
   std::string resample;          // "" = none needed (reprojection defaults to bilinear)
   double warp_error_px = 0.125;  // approximation of the reprojection, px (gdalwarp's -et; 0 = exact)
   bool register_tiles = false;
-  double prior_px = 10.0;        // registration prior: std. dev. of a tile's offset, px
+  double prior_px = 10.0;  // registration prior: std. dev. of a tile's offset, px
   BlendMode blend = BlendMode::kFeather;
   GeoTiffOptions tiff;
   bool overviews = false;
   bool cog = false;
   std::size_t max_memory = std::size_t{256} << 20;  // decoded-tile cache, bytes (also a tile's limit)
-  double max_pixels = 4e9;       // output grid limit, px (width x height)
+  double max_pixels = 4e9;                          // output grid limit, px (width x height)
   int threads = 1;
   bool skip_bad = false;
-  std::filesystem::path gcp;     // control points CSV (see above)
-  std::string gcp_crs;           // CRS of their world coordinates ("" = the tiles')
-  std::vector<double> src_nodata;  // replaces the tiles' own nodata: one value for all bands or one per band
+  std::filesystem::path gcp;         // control points CSV (see above)
+  std::string gcp_crs;               // CRS of their world coordinates ("" = the tiles')
+  std::vector<double> src_nodata;    // replaces the tiles' own nodata: one value for all bands or one per band
   std::optional<double> dst_nodata;  // the mosaic's nodata (default: the tiles')
-  std::string output_type;       // --ot: the mosaic's data type ("" = the tiles'; GDAL's names)
-  void check() const;  // throws cvml::Error("stitch", ...)
+  std::string output_type;           // --ot: the mosaic's data type ("" = the tiles'; GDAL's names)
+  void check() const;                // throws cvml::Error("stitch", ...)
 };
 
 struct StitchTile {
   std::filesystem::path path;
-  std::string name;       // relative to the input folder
-  int width = 0, height = 0;  // after cropping
-  int crop_x = 0, crop_y = 0; // first file column/row kept
-  GeoTransform gt;        // world_from_pixel of the cropped tile, in crs
+  std::string name;                // relative to the input folder
+  int width = 0, height = 0;       // after cropping
+  int crop_x = 0, crop_y = 0;      // first file column/row kept
+  GeoTransform gt;                 // world_from_pixel of the cropped tile, in crs
   std::shared_ptr<const Crs> crs;  // tiles in one CRS share the object
-  std::string source;     // "embedded", "index", "pattern:<name>"
-  Vec2 correction;        // registration, output px
+  std::string source;              // "embedded", "index", "pattern:<name>"
+  Vec2 correction;                 // registration, output px
   // Data type, bands (nodata after --src-nodata; a nodata value no sample of the type can hold is
   // dropped with a warning), palette, alpha band; mask_band: a per-dataset mask band that is not
   // the alpha band or nodata (e.g. a cvml-stitch mosaic's).
@@ -152,9 +151,9 @@ struct StitchTile {
 std::vector<StitchTile> discoverTiles(const StitchOptions& options, std::vector<std::string>* skipped);
 
 // Pairwise phase correlation + global robust least squares. Returns per-tile corrections (output
-// px, to add to the nominal position; every tile in the first tile's CRS at its pixel size) and fills `report` (optional) with pair and solve
-// statistics. chain = true uses only consecutive tiles of a serpentine order, as the seed did
-// (for comparison).
+// px, to add to the nominal position; every tile in the first tile's CRS at its pixel size) and fills `report`
+// (optional) with pair and solve statistics. chain = true uses only consecutive tiles of a serpentine order, as the
+// seed did (for comparison).
 std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double prior_px, int threads,
                                 nlohmann::json* report, bool chain = false);
 

@@ -56,8 +56,8 @@ UtmPoint utmFromWgs84(LatLon p);
 UtmPoint utmFromWgs84(LatLon p, UtmZone zone);
 
 // Inverse. Fills convergence and scale at the point when asked.
-LatLon wgs84FromUtm(UtmZone zone, double easting_m, double northing_m,
-                    double* convergence_deg = nullptr, double* scale = nullptr);
+LatLon wgs84FromUtm(UtmZone zone, double easting_m, double northing_m, double* convergence_deg = nullptr,
+                    double* scale = nullptr);
 
 inline double gridHeadingFromTrueHeading(double true_heading_deg, double convergence_deg) {
   return true_heading_deg - convergence_deg;

@@ -18,10 +18,9 @@
 #include <cstdint>
 #include <filesystem>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "cvml/common/enum_names.hpp"
 #include "cvml/data/vigor.hpp"
@@ -33,7 +32,8 @@ enum class ValAlgorithm { kOwn, kSeed };
 enum class SampleKinds { kPositives, kAll };
 // Their names on the command line and in manifest.json's settings.
 inline constexpr const EnumNames<Labels, 2>& kLabelsNames = data::kVigorLabelsNames;
-inline constexpr EnumNames<ValAlgorithm, 2> kValAlgorithmNames{{{"own", ValAlgorithm::kOwn}, {"seed", ValAlgorithm::kSeed}}};
+inline constexpr EnumNames<ValAlgorithm, 2> kValAlgorithmNames{
+    {{"own", ValAlgorithm::kOwn}, {"seed", ValAlgorithm::kSeed}}};
 inline constexpr EnumNames<SampleKinds, 2> kSampleKindsNames{
     {{"positives", SampleKinds::kPositives}, {"all", SampleKinds::kAll}}};
 
@@ -45,12 +45,12 @@ struct VigorSplitOptions {
   ValAlgorithm algorithm = ValAlgorithm::kOwn;
   SampleKinds samples = SampleKinds::kPositives;  // what samples.csv lists and the counts report
   std::uint64_t seed = 42;
-  double val_fraction = 0.2;           // validation share of the training panoramas, (0, 1)
-  bool check_images = false;           // every referenced panorama/satellite image must exist
-  bool lenient = false;                // geometry violations warn instead of failing
+  double val_fraction = 0.2;  // validation share of the training panoramas, (0, 1)
+  bool check_images = false;  // every referenced panorama/satellite image must exist
+  bool lenient = false;       // geometry violations warn instead of failing
   bool overwrite = false;
-  double positive_slack_px = 3.0;      // positives: |r|,|c| <= 160*0.114/mpp + this
-  double name_tolerance_px = 8.0;      // |offset - offset implied by the names| <= this
+  double positive_slack_px = 3.0;  // positives: |r|,|c| <= 160*0.114/mpp + this
+  double name_tolerance_px = 8.0;  // |offset - offset implied by the names| <= this
 
   // Throws cvml::Error("split", ...) naming the violated constraint.
   void check() const;
@@ -74,7 +74,6 @@ struct VerifyReport {
 // ("split"), as JSON cannot hold it and verifySplit could not match it.
 void writeManifest(const std::filesystem::path& dir, const nlohmann::json& manifest);
 
-VerifyReport verifySplit(const std::filesystem::path& manifest_path,
-                         const std::filesystem::path& root_override = {});
+VerifyReport verifySplit(const std::filesystem::path& manifest_path, const std::filesystem::path& root_override = {});
 
 }  // namespace cvml::splits

@@ -12,12 +12,12 @@
 namespace cvml::train {
 
 struct DatasetRequest {
-  std::string split;          // VIGOR: a split file; RobotCar: a split name (training, test1, ...)
-  bool training = false;      // random offsets / semi-positives / orientation noise as configured
-  bool all_pairs = false;     // VIGOR evaluation: positives and semi-positives, 4 samples per line
-  bool orientations = false;  // the 16-orientation test (VIGOR: panorama shifts; RobotCar: patch rotations)
+  std::string split;             // VIGOR: a split file; RobotCar: a split name (training, test1, ...)
+  bool training = false;         // random offsets / semi-positives / orientation noise as configured
+  bool all_pairs = false;        // VIGOR evaluation: positives and semi-positives, 4 samples per line
+  bool orientations = false;     // the 16-orientation test (VIGOR: panorama shifts; RobotCar: patch rotations)
   double heading_noise_deg = 0;  // VIGOR evaluation: panorama shifted by U(-x, x) deg
-  bool uint8 = false;         // raw RGB storage (for figures; the network input is normalised by the caller)
+  bool uint8 = false;            // raw RGB storage (for figures; the network input is normalised by the caller)
 };
 
 std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& config, const DatasetRequest& request);

@@ -34,10 +34,10 @@
 namespace cvml::train {
 
 struct EvalOptions {
-  std::filesystem::path run;            // a cvml-train run folder (arch cvml or cvr)
-  std::string weights = "best";         // best | last | a state-dict file
-  std::filesystem::path cvr_run;        // optional: a CVR run evaluated beside it
-  std::vector<std::string> splits;      // VIGOR split files, or RobotCar split names (test1 ...)
+  std::filesystem::path run;        // a cvml-train run folder (arch cvml or cvr)
+  std::string weights = "best";     // best | last | a state-dict file
+  std::filesystem::path cvr_run;    // optional: a CVR run evaluated beside it
+  std::vector<std::string> splits;  // VIGOR split files, or RobotCar split names (test1 ...)
   std::filesystem::path output;
   bool overwrite = false;
   bool semi_positives = false;          // VIGOR: also positives + semi-positives
@@ -49,16 +49,16 @@ struct EvalOptions {
   std::size_t max_samples = 0;          // per split and subset, the first n samples (0 = all)
   std::size_t orientation_samples = 0;  // the orientation test's lines / poses (0 = as max_samples)
   int batch_size = 8, workers = 2;
-  int threads = 0;                      // LibTorch threads (0 = all cores)
+  int threads = 0;  // LibTorch threads (0 = all cores)
   std::string device = "cpu";
   void check() const;
 };
 
 struct EvalSummary {
-  std::size_t samples = 0;              // of the main subset, all splits
-  double median_m = 0, mean_m = 0;      // the evaluated run's, main subset, all splits pooled
+  std::size_t samples = 0;          // of the main subset, all splits
+  double median_m = 0, mean_m = 0;  // the evaluated run's, main subset, all splits pooled
   double centre_median_m = 0;
-  double sign_test_p = 1;               // one-sided sign test: the run's errors < centre-only's
+  double sign_test_p = 1;  // one-sided sign test: the run's errors < centre-only's
 };
 
 EvalSummary runEvaluation(const EvalOptions& options);

@@ -22,10 +22,10 @@
 namespace cvml::train {
 
 struct LocalizationMetrics {
-  std::vector<double> error_m;      // per sample
-  std::vector<double> prob_at_gt;   // per sample
+  std::vector<double> error_m;     // per sample
+  std::vector<double> prob_at_gt;  // per sample
   double mean_error_m = 0.0;
-  double median_error_m = 0.0;      // mean of the two middle values for even counts
+  double median_error_m = 0.0;  // mean of the two middle values for even counts
   double mean_prob_at_gt = 0.0;
 };
 

@@ -48,11 +48,11 @@ struct ModelOptions {
   int ground_height = 320;   // ground input, px (multiples of 32)
   int ground_width = 640;
   Fusion fusion = Fusion::kSM;
-  double width = 1.0;        // multiplier of every VGG and decoder width (CPU runs: e.g. 0.125)
-  int decoder_floor = 16;    // minimum decoder width after the multiplier (the output conv stays 1)
-  int heads = 8;             // SAFA heads
-  double keep_prob = 0.8;    // dropout keep probability on the conv4 / conv5 block outputs (training)
-  void check() const;        // throws cvml::Error("train", ...) naming the violated constraint
+  double width = 1.0;      // multiplier of every VGG and decoder width (CPU runs: e.g. 0.125)
+  int decoder_floor = 16;  // minimum decoder width after the multiplier (the output conv stays 1)
+  int heads = 8;           // SAFA heads
+  double keep_prob = 0.8;  // dropout keep probability on the conv4 / conv5 block outputs (training)
+  void check() const;      // throws cvml::Error("train", ...) naming the violated constraint
 };
 
 // VGG16's convolutional part up to conv5_3 (+ ReLU), returning every block's last feature map.

@@ -37,12 +37,12 @@ struct TrainOptions {
 };
 
 struct TrainResult {
-  int epochs = 0;              // epochs completed (in all sessions)
-  std::int64_t steps = 0;      // optimiser steps (in all sessions)
+  int epochs = 0;          // epochs completed (in all sessions)
+  std::int64_t steps = 0;  // optimiser steps (in all sessions)
   int best_epoch = -1;
   double best_val_mean_m = 0;  // (NaN without validation)
   double last_train_loss = 0;
-  double stall_fraction = 0;   // time waiting for the loader / training time, this session
+  double stall_fraction = 0;  // time waiting for the loader / training time, this session
 };
 
 TrainResult runTraining(const TrainOptions& options);

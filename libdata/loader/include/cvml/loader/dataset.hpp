@@ -46,9 +46,9 @@ struct SampleOut {
 
 // What sample() may depend on besides its dataset.
 struct SampleContext {
-  std::size_t index = 0;     // sample index in [0, size())
+  std::size_t index = 0;  // sample index in [0, size())
   std::uint64_t epoch = 0;
-  std::uint64_t seed = 0;    // the loader's seed
+  std::uint64_t seed = 0;  // the loader's seed
   // Pcg32::forKey(mix(seed, epoch), index): the sample's own random stream.
   Pcg32 rng() const;
 };

@@ -62,14 +62,16 @@ DType imageDType(const ImageFormat& fmt);
 
 // The Gaussian target on an S x S grid around (x, y) (pixel-corner frame), sum 1.
 void gaussianTarget(float* out, int size, double x, double y, double sigma_px);
-inline double defaultTargetSigma(int size) { return 4.0 * size / 512.0; }
+inline double defaultTargetSigma(int size) {
+  return 4.0 * size / 512.0;
+}
 
 // ---------------------------------------------------------------- RobotCar
 
 struct RobotCarDatasetOptions {
-  std::filesystem::path root;       // an Oxford_split-style folder (lists, yaw .npy, <date>/ground/ images)
-  std::string split = "training";   // training | validation | test1 | test2 | test3
-  std::filesystem::path map;        // the satellite mosaic (GeoTIFF), read once into shared memory
+  std::filesystem::path root;      // an Oxford_split-style folder (lists, yaw .npy, <date>/ground/ images)
+  std::string split = "training";  // training | validation | test1 | test2 | test3
+  std::filesystem::path map;       // the satellite mosaic (GeoTIFF), read once into shared memory
   // Patch geometry, as cvml-sample: mode kTrain gives a new random offset every epoch (epoch 0's
   // equal cvml-sample --mode train --seed sampler.seed), kTest the fixed 50 %-overlap grid,
   // kOrientations 16 samples per pose (k * 22.5 deg). source 800 px -> patch_size network pixels.
@@ -115,18 +117,18 @@ struct VigorDatasetOptions {
   // The city of every line: from <split stem>.samples.csv beside the file (cvml-split writes it)
   // when present, else this one city for all lines.
   std::string city;
-  bool corrected = true;        // corrected labels' per-city m/px (else VIGOR's original 0.114)
-  bool semi_positives = false;  // training: the positive or one of the 3 semi-positives at random
+  bool corrected = true;             // corrected labels' per-city m/px (else VIGOR's original 0.114)
+  bool semi_positives = false;       // training: the positive or one of the 3 semi-positives at random
   double orientation_noise_deg = 0;  // circular shift of the panorama by U(-x, x) degrees
-  bool orientations = false;    // the orientation test: 16 samples per line, shifted by k * 22.5 deg
+  bool orientations = false;         // the orientation test: 16 samples per line, shifted by k * 22.5 deg
   // Evaluation on positives + semi-positives: 4 samples per line (its positive, then its three
   // semi-positives in the file's order) instead of the positive alone. Sample index =
   // (line * 4 + pair) * (orientations ? 16 : 1) + k.
   bool all_pairs = false;
   int pano_width = 640, pano_height = 320;
-  int satellite_size = 512;     // the satellite image, resized from 640 px
+  int satellite_size = 512;  // the satellite image, resized from 640 px
   ImageFormat format;
-  double target_sigma_px = 0;   // 0 = defaultTargetSigma(satellite_size)
+  double target_sigma_px = 0;  // 0 = defaultTargetSigma(satellite_size)
   void check() const;
 };
 

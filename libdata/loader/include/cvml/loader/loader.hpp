@@ -49,9 +49,9 @@ struct LoaderOptions {
   std::uint64_t seed = 42;  // order and per-sample randomness
   int rank = 0;             // distributed training: this process's rank in [0, world_size)
   int world_size = 1;
-  bool skip_bad = false;    // a sample that throws is replaced (the next index that loads), counted
+  bool skip_bad = false;          // a sample that throws is replaced (the next index that loads), counted
   double worker_timeout_s = 300;  // a worker silent this long with work in flight is an error (0 = wait forever)
-  void check() const;       // throws cvml::Error("loader", ...) naming the violated constraint
+  void check() const;             // throws cvml::Error("loader", ...) naming the violated constraint
 };
 
 // Where a stream stands: the next batch next() returns. Saved in checkpoints; a Loader resumed at
@@ -69,9 +69,9 @@ class Batch {
   std::uint64_t epoch = 0, index = 0;  // which batch of which epoch
   int size = 0;                        // samples (== batch_size unless the last without drop_last)
   const std::vector<FieldSpec>* fields = nullptr;
-  std::vector<void*> data;             // per field
-  std::vector<std::int64_t> samples;   // the dataset indices, in batch order
-  std::shared_ptr<void> lease;         // the slot returns to the loader when the last copy dies
+  std::vector<void*> data;            // per field
+  std::vector<std::int64_t> samples;  // the dataset indices, in batch order
+  std::shared_ptr<void> lease;        // the slot returns to the loader when the last copy dies
 
   std::size_t fieldIndex(const std::string& name) const;  // throws for an unknown name
   template <typename T>
@@ -81,10 +81,10 @@ class Batch {
 };
 
 struct LoaderStats {
-  std::size_t skipped = 0;        // samples replaced under skip_bad (so far, all epochs)
-  double wait_seconds = 0;        // time next() spent waiting for workers
-  std::size_t batches = 0;        // batches returned
-  std::size_t shared_bytes = 0;   // slots + the dataset's shared blob
+  std::size_t skipped = 0;       // samples replaced under skip_bad (so far, all epochs)
+  double wait_seconds = 0;       // time next() spent waiting for workers
+  std::size_t batches = 0;       // batches returned
+  std::size_t shared_bytes = 0;  // slots + the dataset's shared blob
 };
 
 class Loader {

@@ -49,15 +49,15 @@ struct SynthOptions {
   geo::LatLon anchor{51.7566, -1.2599};  // world centre (ignored by --size oxford)
   std::vector<std::string> parts = {"world", "tiles", "robotcar", "vigor"};
   std::vector<std::string> schemes = {"utm-en", "static", "xyz", "geotiff"};
-  double misregister_px = 0.0;  // sigma of each tile's content shift, px (0 = none)
-  double utm_step_m = 0.0;      // utm-en grid step, m (0 = the size's default)
-  int static_scale = 1;         // 1 or 2 (scale=2 doubles the pixels, same ground)
-  int logo_px = 22;             // height of the provider logo strip at the bottom of static tiles
-  int satellite_time = 0;       // Appearance::forTime index of satellite renders
-  bool point_sampling = false;  // satellite renders: Sampling::kPoint (fast, aliased) instead of kSensor
+  double misregister_px = 0.0;                // sigma of each tile's content shift, px (0 = none)
+  double utm_step_m = 0.0;                    // utm-en grid step, m (0 = the size's default)
+  int static_scale = 1;                       // 1 or 2 (scale=2 doubles the pixels, same ground)
+  int logo_px = 22;                           // height of the provider logo strip at the bottom of static tiles
+  int satellite_time = 0;                     // Appearance::forTime index of satellite renders
+  bool point_sampling = false;                // satellite renders: Sampling::kPoint (fast, aliased) instead of kSensor
   int pinhole_width = 0, pinhole_height = 0;  // RobotCar ground images, px (0 = the size's default)
-  double hfov_deg = 0.0;      // their horizontal field of view, deg (0 = default, 80)
-  int panorama_width = 0;     // VIGOR panoramas, px; height = width / 2 (0 = default)
+  double hfov_deg = 0.0;                      // their horizontal field of view, deg (0 = default, 80)
+  int panorama_width = 0;                     // VIGOR panoramas, px; height = width / 2 (0 = default)
   std::vector<std::string> vigor_cities = {"NewYork", "Seattle", "SanFrancisco", "Chicago"};
   int vigor_panoramas = 0;    // panoramas per VIGOR city (0 = the size's default: 24 small, 150 otherwise)
   double vigor_area_m = 0.0;  // side of each VIGOR city's square world, m (0 = the size's default:

@@ -51,8 +51,8 @@ class SatelliteRenderer {
   // row+0.5) (see Sampling; the lattice offsets are in this grid's pixels).
   cv::Mat render(const geo::Affine2& wpx_from_pixel, int width, int height, int threads = 1) const;
   // Into an existing RGB buffer (row stride in bytes).
-  void renderInto(const geo::Affine2& wpx_from_pixel, int width, int height, std::uint8_t* rgb,
-                  std::size_t stride, int threads = 1) const;
+  void renderInto(const geo::Affine2& wpx_from_pixel, int width, int height, std::uint8_t* rgb, std::size_t stride,
+                  int threads = 1) const;
 
   const World& world() const { return world_; }
 
@@ -88,8 +88,8 @@ class GroundRenderer {
 
  private:
   template <typename RowOf, typename HeightOf>
-  void renderColumn(Vec2 origin, Vec2 dir_wpx, double cam_h, double dist_scale, RowOf row_of,
-                    HeightOf height_of, int rows, cv::Mat& img, int col) const;
+  void renderColumn(Vec2 origin, Vec2 dir_wpx, double cam_h, double dist_scale, RowOf row_of, HeightOf height_of,
+                    int rows, cv::Mat& img, int col) const;
   const World& world_;
   Appearance appearance_;
   double max_distance_m_;

@@ -46,9 +46,8 @@ const char* materialName(Material m);
 // A convex polygon in wpx (vertices in order, either orientation).
 struct ConvexPolygon {
   std::vector<Vec2> pts;
-  Vec2 lo, hi;  // bounding box
-  void
-  finish();  // computes the bounding box and normalises to counter-clockwise (in x-right, y-down)
+  Vec2 lo, hi;    // bounding box
+  void finish();  // computes the bounding box and normalises to counter-clockwise (in x-right, y-down)
   bool contains(Vec2 p) const;
 };
 
@@ -116,8 +115,8 @@ class World {
  public:
   static World generate(const WorldOptions& options);
   // A world from explicit objects (tests). Bounds in wpx.
-  World(geo::LatLon anchor, Vec2 lo, Vec2 hi, std::vector<Surface> surfaces,
-        std::vector<Building> buildings, std::vector<Tree> trees);
+  World(geo::LatLon anchor, Vec2 lo, Vec2 hi, std::vector<Surface> surfaces, std::vector<Building> buildings,
+        std::vector<Tree> trees);
 
   const geo::LatLon& anchor() const { return anchor_; }
   Vec2 lo() const { return lo_; }  // bounds, wpx (north-west corner)

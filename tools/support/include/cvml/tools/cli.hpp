@@ -6,7 +6,6 @@
 //   2  a usage error (bad or missing options): CLI11's message and a pointer to --help
 
 #include <CLI/CLI.hpp>
-
 #include <cstdint>
 #include <functional>
 #include <string>
@@ -16,12 +15,12 @@
 namespace cvml::tools {
 
 struct CommonOptions {
-  bool verbose = false;         // --verbose: debug logging
-  bool quiet = false;           // --quiet: warnings and errors only, no progress
+  bool verbose = false;           // --verbose: debug logging
+  bool quiet = false;             // --quiet: warnings and errors only, no progress
   std::string progress = "auto";  // --progress auto|bar|lines|off
-  unsigned threads = 0;         // --threads: worker threads, 0 = all cores
-  bool overwrite = false;       // --overwrite: replace existing outputs
-  std::uint64_t seed = 42;      // --seed: the one seed of all randomness
+  unsigned threads = 0;           // --threads: worker threads, 0 = all cores
+  bool overwrite = false;         // --overwrite: replace existing outputs
+  std::uint64_t seed = 42;        // --seed: the one seed of all randomness
 
   // --threads resolved (>= 1).
   unsigned threadCount() const;
@@ -55,7 +54,6 @@ CLI::Option* addEnumOption(CLI::App& app, const std::string& name, E& variable, 
 }
 
 // Parses, applies logging/progress settings, runs `body`, maps the outcome to an exit code.
-int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& options,
-            const std::function<void()>& body);
+int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& options, const std::function<void()>& body);
 
 }  // namespace cvml::tools
