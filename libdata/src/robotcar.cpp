@@ -81,7 +81,7 @@ std::string robotCarImageStem(double easting_m, double northing_m) {
 }
 
 RobotCarEntry robotCarEntry(const std::string& date, double easting_m, double northing_m) {
-  if (!isSafeRelativePath(date) || date.find('/') != std::string::npos)
+  if (date.empty() || !isSafeRelativePath(date) || date.find('/') != std::string::npos)
     throw Error("robotcar", "traversal name '" + date + "' must be a plain name");
   const std::string name = robotCarImageStem(easting_m, northing_m) + ".png";
   RobotCarEntry e;

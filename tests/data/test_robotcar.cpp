@@ -215,6 +215,8 @@ TEST_CASE("list and lookup writers reproduce the real release's lines byte for b
     CHECK(formatRobotCarLookupLine(robotCarLookup(e, lookup[i].timestamp_us)) == lookup_text[i] + "\n");
   }
   CHECK_THROWS_WITH(robotCarEntry("../x", 1, 2), "robotcar: traversal name '../x' must be a plain name");
+  CHECK_THROWS_WITH(robotCarEntry("", 1, 2), "robotcar: traversal name '' must be a plain name");
+  CHECK_THROWS_WITH(robotCarEntry("a/b", 1, 2), "robotcar: traversal name 'a/b' must be a plain name");
 }
 
 TEST_CASE("traversal CSV: the writer's text reads back to the same poses, bad rows name file:line", "[robotcar]") {
