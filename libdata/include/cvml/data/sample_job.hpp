@@ -68,6 +68,7 @@ enum class PoseSource {
   kVigorSplit,     // VIGOR's split files under `root` (runVigorSampleJob; no map)
   kPoseFile,       // `poses`: .csv or .gpx (readPoseFile)
 };
+// The values of `--split` only: kPoseFile has no name (it is chosen by giving --poses).
 inline constexpr EnumNames<PoseSource, 2> kPoseSplitNames{
     {{"robotcar", PoseSource::kRobotCarSplit}, {"vigor", PoseSource::kVigorSplit}}};
 struct SampleRequest {
