@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.25)
-project(cvml VERSION 0.1.0 LANGUAGES CXX)
+project(cvml VERSION 0.2.0 LANGUAGES CXX)
 
 # Release unless the user says otherwise.
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)

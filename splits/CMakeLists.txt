@@ -3,4 +3,3 @@ cvml_library(splits splits SOURCES
   src/robotcar_split.cpp
   src/vigor_split.cpp)
 target_link_libraries(cvml_splits PUBLIC cvml::data)
-target_compile_definitions(cvml_splits PUBLIC CVML_VERSION_STRING="${PROJECT_VERSION}")

@@ -2,7 +2,7 @@
 
 add_library(cvml_test_support STATIC support/test_main.cpp support/test_support.cpp)
 target_include_directories(cvml_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
-target_link_libraries(cvml_test_support PUBLIC Catch2::Catch2)
+target_link_libraries(cvml_test_support PUBLIC Catch2::Catch2 cvml::common)
 get_filename_component(CVML_SHARED_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/data" ABSOLUTE)
 target_compile_definitions(cvml_test_support PUBLIC
   CVML_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/data"

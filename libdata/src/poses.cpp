@@ -235,6 +235,16 @@ std::vector<Pose> readGpxPoses(const std::filesystem::path& gpx, double min_step
 }  // namespace cvml::data
 
 namespace cvml::data {
+std::vector<std::filesystem::path> robotCarSplitFiles(const std::filesystem::path& root, const std::string& split) {
+  if (split == "training") return {root / "training.txt", root / "train_yaw.npy"};
+  if (split == "validation") return {root / "validation.txt", root / "val_yaw.npy"};
+  std::vector<std::filesystem::path> files;  // test<k>: every test list (the yaw file spans them all)
+  for (int i = 1; std::filesystem::is_regular_file(root / ("test" + std::to_string(i) + "_j.txt")); ++i)
+    files.push_back(root / ("test" + std::to_string(i) + "_j.txt"));
+  files.push_back(root / "test_yaw.npy");
+  return files;
+}
+
 std::vector<Pose> readRobotCarSplitPoses(const std::filesystem::path& root, const std::string& split) {
   if (split == "training") return readRobotCarPoses(root / "training.txt", root / "train_yaw.npy");
   if (split == "validation") return readRobotCarPoses(root / "validation.txt", root / "val_yaw.npy");

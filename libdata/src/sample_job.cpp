@@ -2,7 +2,6 @@
 
 #include <cmath>
 #include <cstdio>
-#include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -10,9 +9,11 @@
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
+#include "cvml/common/hash.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/parallel.hpp"
 #include "cvml/common/progress.hpp"
+#include "cvml/common/report.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/robotcar.hpp"
 #include "cvml/data/vigor.hpp"
@@ -23,6 +24,7 @@ namespace cvml::data {
 
 SampleReport runSampleJob(const SampleJob& job) {
   job.sampler.check();
+  RunReport rep("cvml-sample");  // starts the clock of its timings
   // cvml parallelises over patches itself; OpenCV's own pool would oversubscribe the cores.
   cv::setNumThreads(1);
   AtomicDirectory out_dir(job.output_dir, job.overwrite, "sample");
@@ -67,6 +69,7 @@ SampleReport runSampleJob(const SampleJob& job) {
       tasks.push_back(std::move(t));
     }
   }
+  rep.phase("poses_placed");
   const int S = job.sampler.patch_size;
   const fs::path tmp = out_dir.tempPath();
   Progress progress(job.label, tasks.size());
@@ -122,21 +125,31 @@ SampleReport runSampleJob(const SampleJob& job) {
            "," + std::to_string(job.sampler.seed) + "," + sum + "\n";
   }
   writeFileAtomic(tmp / "manifest.csv", csv, false, "sample");
-  nlohmann::json rep = {{"tool", "cvml-sample"},
-                        {"map", fs::absolute(job.map).lexically_normal().string()},
-                        {"mode", enumName(kSampleModeNames, job.sampler.mode)},
-                        {"edge", enumName(kEdgePolicyNames, job.sampler.edge)},
-                        {"source_size_px", job.sampler.source_size},
-                        {"patch_size_px", job.sampler.patch_size},
-                        {"seed", job.sampler.seed},
-                        {"images", job.write_images},
-                        {"poses", report.poses},
-                        {"patches", report.patches},
-                        {"skipped", report.skipped},
-                        {"padded", report.padded}};
+  const std::string map_name = fs::absolute(job.map).lexically_normal().string();
+  std::error_code ec;
+  const auto map_bytes = fs::file_size(job.map, ec);
+  if (ec) throw Error("sample", job.map.string() + ": " + ec.message());
+  if (job.map_sha256.empty())
+    rep.addInput(map_name, job.map, {{"role", "map"}});
+  else
+    rep.addInputHashed(map_name, job.map_sha256, map_bytes, {{"role", "map"}});
+  for (const fs::path& f : job.pose_files) rep.addInput(f.string(), f, {{"role", "poses"}});
+  rep.addOutputBytes("manifest.csv", csv, {{"rows", report.patches}});
+  rep.options() = {{"mode", enumName(kSampleModeNames, job.sampler.mode)},
+                   {"edge", enumName(kEdgePolicyNames, job.sampler.edge)},
+                   {"offset_distribution", enumName(kOffsetDistributionNames, job.sampler.offset_distribution)},
+                   {"max_offset_px", job.sampler.max_offset_px},
+                   {"source_size_px", job.sampler.source_size},
+                   {"patch_size_px", job.sampler.patch_size},
+                   {"seed", job.sampler.seed},
+                   {"images", job.write_images}};
+  rep["poses"] = report.poses;
+  rep["patches"] = report.patches;
+  rep["skipped"] = report.skipped;
+  rep["padded"] = report.padded;
+  rep.phase("patches_written");
   // Names from the user's files need not be UTF-8: invalid bytes become U+FFFD in this report.
-  writeFileAtomic(tmp / "report.json", rep.dump(2, ' ', false, nlohmann::json::error_handler_t::replace) + "\n", false,
-                  "sample");
+  rep.write(tmp / "report.json", false, "sample", ReportUtf8::kReplace);
   out_dir.commit();
   return report;
 }
@@ -149,6 +162,8 @@ std::size_t runVigorSampleJob(const VigorSampleJob& job) {
   const fs::path splits = fs::is_directory(job.root / "splits") ? job.root / "splits" : job.root;
   AtomicDirectory out(job.output_dir, job.overwrite, "sample");
   cv::setNumThreads(1);
+  RunReport rep("cvml-sample");  // OUT/report.json
+  const auto relToRoot = [&](const fs::path& p) { return fs::relative(p, job.root).generic_string(); };
   const std::string suffix = job.labels == VigorLabels::kCorrected ? "__corrected" : "";
   std::size_t rows = 0;
   for (const std::string& city : cities) {
@@ -159,11 +174,13 @@ std::size_t runVigorSampleJob(const VigorSampleJob& job) {
     const fs::path all = splits / city / ("pano_label_balanced" + suffix + ".txt");
     if (fs::is_regular_file(all)) {
       lines = readVigorSplitFile(all);
+      rep.addInput(relToRoot(all), all, {{"lines", lines.size()}});
     } else {
       for (const char* part : {"same_area_balanced_train", "same_area_balanced_test"}) {
         const fs::path p = splits / city / (std::string(part) + suffix + ".txt");
         if (!fs::is_regular_file(p)) throw Error("sample", "city " + city + ": " + p.string() + " not found");
         const auto l = readVigorSplitFile(p);
+        rep.addInput(relToRoot(p), p, {{"lines", l.size()}});
         lines.insert(lines.end(), l.begin(), l.end());
       }
     }
@@ -181,6 +198,7 @@ std::size_t runVigorSampleJob(const VigorSampleJob& job) {
       }
     fs::create_directories(out.tempPath() / city);
     writeFileAtomic(out.tempPath() / city / "manifest.csv", csv, false, "sample");
+    rep.addOutputBytes(city + "/manifest.csv", csv, {{"rows", 4 * lines.size()}});
     if (job.write_images && job.resize > 0) {
       std::sort(sats.begin(), sats.end());
       sats.erase(std::unique(sats.begin(), sats.end()), sats.end());
@@ -198,8 +216,18 @@ std::size_t runVigorSampleJob(const VigorSampleJob& job) {
               throw Error("sample", (job.output_dir / city / "satellite" / sats[i]).string() + ": cannot write");
           },
           &progress);
+      rep["resized_satellite_images"][city] = sats.size();
     }
   }
+  rep.phase("written");
+  rep.options() = {{"cities", cities},
+                   {"labels", enumName(kVigorLabelsNames, job.labels)},
+                   {"resize", job.resize},
+                   {"images", job.write_images}};
+  rep["kind"] = "vigor";
+  rep["root"] = fs::absolute(job.root).lexically_normal().string();  // inputs' paths are relative to it
+  rep["pairs"] = rows;
+  rep.write(out.tempPath() / "report.json", false, "sample", ReportUtf8::kReplace);
   out.commit();
   return rows;
 }
@@ -226,9 +254,14 @@ void runSample(const SampleRequest& r) {
   if (r.map.empty()) throw Error("sample", "--map is required");
   if (r.source == PoseSource::kRobotCarSplit && r.root.empty()) throw Error("sample", "--split robotcar needs --root");
   AtomicDirectory out(r.output, r.overwrite, "sample");
-  const auto run = [&](std::vector<Pose> poses, const geo::Crs& crs, const std::string& name) {
+  std::string map_sha256;  // hashed once for the reports of all splits
+  const auto run = [&](std::vector<Pose> poses, std::vector<fs::path> files, const geo::Crs& crs,
+                       const std::string& name) {
+    if (map_sha256.empty()) map_sha256 = sha256HexOfFile(r.map, "sample");
     SampleJob job;
     job.poses = std::move(poses);
+    job.pose_files = std::move(files);
+    job.map_sha256 = map_sha256;
     job.pose_crs = crs;
     job.map = r.map;
     job.output_dir = out.tempPath() / name;
@@ -242,10 +275,11 @@ void runSample(const SampleRequest& r) {
               rep.padded);
   };
   if (r.source == PoseSource::kRobotCarSplit) {
-    for (const std::string& s : r.splits) run(readRobotCarSplitPoses(r.root, s), geo::Crs::fromEpsg(kRobotCarEpsg), s);
+    for (const std::string& s : r.splits)
+      run(readRobotCarSplitPoses(r.root, s), robotCarSplitFiles(r.root, s), geo::Crs::fromEpsg(kRobotCarEpsg), s);
   } else {
     PoseFile file = readPoseFile(r.poses, r.pose_crs, r.yaw_convention, r.heading_radians);
-    run(std::move(file.poses), geo::Crs::fromUserInput(file.crs), r.poses.stem().string());
+    run(std::move(file.poses), {r.poses}, geo::Crs::fromUserInput(file.crs), r.poses.stem().string());
   }
   out.commit();
 }

@@ -23,6 +23,7 @@
 #include "cvml/common/log.hpp"
 #include "cvml/common/parallel.hpp"
 #include "cvml/common/progress.hpp"
+#include "cvml/common/report.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/geo/control_points.hpp"
 #include "cvml/geo/crs.hpp"
@@ -1015,6 +1016,40 @@ std::optional<std::array<double, 2>> metresPerPixelAtCentre(const Crs& crs, cons
   }
 }
 
+// The settings that shape the mosaic, as the report's "options" (not threads or memory limits).
+json stitchOptionsJson(const StitchOptions& o, bool any_warp) {
+  const auto opt = [](const auto& v) { return v ? json(*v) : json(nullptr); };
+  return {{"input", o.input.string()},
+          {"recursive", o.recursive},
+          {"pattern", o.pattern},
+          {"src_crs", o.src_crs},
+          {"resolution", o.resolution},
+          {"zoom", o.zoom},
+          {"scale", o.scale},
+          {"crop", {{"top", o.crop_top}, {"bottom", o.crop_bottom}, {"left", o.crop_left}, {"right", o.crop_right}}},
+          {"bbox", opt(o.bbox)},
+          {"dst_crs", o.dst_crs},
+          {"tr", opt(o.tr)},
+          // The method used: bilinear when tiles were warped without --resample.
+          {"resample", any_warp ? json(o.resample.empty() ? "bilinear" : o.resample) : json(o.resample)},
+          {"warp_error_px", o.warp_error_px},
+          {"register", o.register_tiles},
+          {"prior_px", o.prior_px},
+          {"blend", enumName(kBlendModeNames, o.blend)},
+          {"tiff",
+           {{"block_size", o.tiff.block_size},
+            {"compress", o.tiff.compress},
+            {"predictor", o.tiff.predictor},
+            {"creation_options", o.tiff.creation_options}}},
+          {"overviews", o.overviews},
+          {"cog", o.cog},
+          {"skip_bad", o.skip_bad},
+          {"gcp_crs", o.gcp_crs},
+          {"src_nodata", o.src_nodata},
+          {"dst_nodata", opt(o.dst_nodata)},
+          {"output_type", o.output_type}};
+}
+
 }  // namespace
 
 json stitch(const StitchOptions& o) {
@@ -1022,11 +1057,7 @@ json stitch(const StitchOptions& o) {
   initGdal();
   if (o.cog && !GetGDALDriverManager()->GetDriverByName("COG"))  // before any work
     throw Error("stitch", "--cog: this GDAL has no COG driver");
-  const auto t_start = std::chrono::steady_clock::now();
-  const auto since = [&t_start] {
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
-  };
-  json timings = json::object();                     // seconds since the start at the end of each phase
+  RunReport report("cvml-stitch");                   // starts the clock of its timings
   checkOutputPath(o.output, o.overwrite, "stitch");  // fail before any work
   checkOutputPath(o.output.string() + ".json", o.overwrite, "stitch");
   std::vector<std::string> skipped;
@@ -1034,7 +1065,7 @@ json stitch(const StitchOptions& o) {
   const Mosaic mosaic = mosaicOf(tiles, o);
   Plan plan = planGrid(tiles, o);
   if (mosaic.palette()) plan.alg = GRA_NearestNeighbour;  // indices: near only (mosaicOf checked --resample)
-  timings["discovery_and_grid"] = since();
+  report.phase("discovery_and_grid");
   const Crs& crs = *plan.crs;
   log::info("stitch: {} tiles -> {} x {} px, {}", tiles.size(), plan.width, plan.height, crs.name());
 
@@ -1047,7 +1078,7 @@ json stitch(const StitchOptions& o) {
                                   " would be reprojected or resampled; register tiles in "
                                   "the output CRS at their own pixel size, then reproject the mosaic");
     corr = registerTiles(tiles, o.prior_px, o.threads, &reg);
-    timings["registration"] = since();
+    report.phase("registration");
     for (std::size_t i = 0; i < tiles.size(); ++i) tiles[i].correction = corr[i];
   }
   placeTiles(plan, tiles, corr, o, mosaic.palette());
@@ -1082,7 +1113,7 @@ json stitch(const StitchOptions& o) {
   const Rendered rendered = renderMosaic(plan, tiles, o, mosaic, writer, topt.mask);
   if (o.overviews && !o.cog) writer.buildOverviews();
   writer.close();
-  timings["mosaic_written"] = since();
+  report.phase("mosaic_written");
   if (o.cog) {
     struct Remove {  // the intermediate GeoTIFF goes whatever happens
       fs::path p;
@@ -1092,45 +1123,42 @@ json stitch(const StitchOptions& o) {
       }
     } cleanup{tiff_path};
     writeCog(tiff_path, o);
-    timings["cog_written"] = since();
+    report.phase("cog_written");
   }
   const auto mpp = metresPerPixelAtCentre(out_crs, out_gt, plan.width, plan.height);
   skipped.insert(skipped.end(), rendered.bad.begin(), rendered.bad.end());
-  json inputs = json::array();
+  // Inputs: every tile (its own file; world files and .prj sidecars GDAL reads are not listed) and
+  // the CSVs that placed or georeferenced them.
+  std::vector<RunReport::File> inputs;
   for (std::size_t i = 0; i < tiles.size(); ++i)
-    inputs.push_back({{"tile", tiles[i].name},
-                      {"width", tiles[i].width},
-                      {"height", tiles[i].height},
-                      {"georeference", tiles[i].source},
-                      {"crs", tiles[i].crs->name()},
-                      {"placement", Placement::name(placed[i].kind)}});
-  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
-  json report = {{"tool", "cvml-stitch"},
-                 {"output", o.output.string()},
-                 {"inputs", inputs},
-                 {"skipped", skipped},
-                 {"grid",
-                  {{"crs", out_crs.name()},
-                   {"epsg", out_crs.epsg() ? json(*out_crs.epsg()) : json(nullptr)},
-                   {"width", plan.width},
-                   {"height", plan.height},
-                   {"geotransform", out_gt.toGdal()},
-                   {"metres_per_pixel_at_centre", mpp ? json(*mpp) : json(nullptr)}}},
-                 {"resample", any_warp ? json({{"method", o.resample.empty() ? "bilinear" : o.resample},
-                                               {"warp_error_px", o.warp_error_px}})
-                                       : json(nullptr)},
-                 {"blend", enumName(kBlendModeNames, o.blend)},
-                 {"registration", reg},
-                 {"gcp", gcp_report},
-                 {"coverage", static_cast<double>(rendered.covered) / (static_cast<double>(plan.width) * plan.height)},
-                 {"tile_decodes", rendered.decodes},
-                 {"timings_s", timings},
-                 {"seconds", secs}};
+    inputs.push_back({tiles[i].name,
+                      tiles[i].path,
+                      {{"width", tiles[i].width},
+                       {"height", tiles[i].height},
+                       {"georeference", tiles[i].source},
+                       {"crs", tiles[i].crs->name()},
+                       {"placement", Placement::name(placed[i].kind)}}});
+  if (!o.index.empty()) inputs.push_back({o.index.string(), o.index, {{"role", "index"}}});
+  if (!o.gcp.empty()) inputs.push_back({o.gcp.string(), o.gcp, {{"role", "gcp"}}});
+  report.addInputs(inputs, o.threads);
+  report.addOutput(o.output.filename().string(), o.output, {{"role", "mosaic"}});
+  report.phase("hashed");
+  report.options() = stitchOptionsJson(o, any_warp);
+  report["skipped"] = skipped;
+  report["grid"] = {{"crs", out_crs.name()},
+                    {"epsg", out_crs.epsg() ? json(*out_crs.epsg()) : json(nullptr)},
+                    {"width", plan.width},
+                    {"height", plan.height},
+                    {"geotransform", out_gt.toGdal()},
+                    {"metres_per_pixel_at_centre", mpp ? json(*mpp) : json(nullptr)}};
+  report["registration"] = reg;
+  report["gcp"] = gcp_report;
+  report["coverage"] = static_cast<double>(rendered.covered) / (static_cast<double>(plan.width) * plan.height);
+  report["tile_decodes"] = rendered.decodes;
   // Tile names and control-point names come from file systems and CSVs and need not be UTF-8; JSON
   // must be: invalid bytes become U+FFFD in this (informational) report instead of an exception.
-  writeFileAtomic(o.output.string() + ".json", report.dump(2, ' ', false, json::error_handler_t::replace) + "\n",
-                  o.overwrite, "stitch");
-  return report;
+  report.write(o.output.string() + ".json", o.overwrite, "stitch", ReportUtf8::kReplace);
+  return report.toJson();
 }
 
 }  // namespace cvml::geo

@@ -9,13 +9,11 @@
 #include "cvml/common/atomic_dir.hpp"
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
-#include "cvml/common/hash.hpp"
 #include "cvml/common/log.hpp"
+#include "cvml/common/report.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
 #include "cvml/data/robotcar.hpp"
-#include "cvml/splits/version.hpp"
-#include "cvml/splits/vigor_split.hpp"  // writeManifest, beside its reader verifySplit
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -77,15 +75,15 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
   };
   std::map<std::string, ListOut> lists;  // file stem -> content
   std::vector<std::string> order;        // output list stems in order
-  json inputs = json::array(), outputs = json::array(), counts = json::object();
+  RunReport report("cvml-split");
+  json counts = json::object();
   int test_index = 0;
   std::set<std::string> grounds;
   for (const auto& [date, role] : o.roles) {
     const fs::path path = o.traversals / (date + ".csv");
     if (!fs::is_regular_file(path)) throw Error("split", "traversal " + date + ": " + path.string() + " not found");
     const auto track = data::readTraversalCsv(path);
-    inputs.push_back(
-        {{"path", path.filename().string()}, {"sha256", sha256HexOfFile(path, "split")}, {"rows", track.size()}});
+    report.addInput(path.filename().string(), path, {{"rows", track.size()}});
     const std::string stem = role == RobotCarRole::kTraining     ? "training"
                              : role == RobotCarRole::kValidation ? "validation"
                                                                  : "test" + std::to_string(++test_index) + "_j";
@@ -113,7 +111,7 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
   }
   const auto emit = [&](const std::string& rel, const std::string& content) {
     writeFileAtomic(tmp / rel, content, false, "split");
-    outputs.push_back({{"path", rel}, {"sha256", sha256Hex(content)}});
+    report.addOutputBytes(rel, content);
   };
   std::string lookup_test;
   std::vector<double> yaw_test;
@@ -136,20 +134,16 @@ json runRobotCarSplit(const RobotCarSplitOptions& o) {
   }
   json roles = json::array();
   for (const auto& [d, r] : o.roles) roles.push_back({d, roleName(r)});
-  json manifest = {
-      {"tool", "cvml-split"},
-      {"version", kVersion},
-      {"kind", "robotcar"},
-      {"traversals", fs::absolute(o.traversals).lexically_normal().string()},
-      {"settings", {{"roles", roles}, {"min_spacing_m", o.min_spacing_m}}},
-      {"algorithm",
-       "per traversal in time order: keep the first pose, then each pose >= min_spacing_m from the last kept"},
-      {"counts", counts},
-      {"inputs", inputs},
-      {"outputs", outputs}};
-  writeManifest(tmp, manifest);
+  report.options() = {{"roles", roles}, {"min_spacing_m", o.min_spacing_m}};
+  report["kind"] = "robotcar";
+  report["traversals"] = fs::absolute(o.traversals).lexically_normal().string();  // inputs' paths are under it
+  report["algorithm"] =
+      "per traversal in time order: keep the first pose, then each pose >= min_spacing_m from the last kept";
+  report["counts"] = counts;
+  report.phase("lists_written");
+  report.write(tmp / "manifest.json", false, "split", ReportUtf8::kStrict);
   out_dir.commit();
-  return manifest;
+  return report.toJson();
 }
 
 json robotCarListStats(const fs::path& dir, double min_spacing_m) {

@@ -16,10 +16,10 @@
 #include "cvml/common/hash.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/prng.hpp"
+#include "cvml/common/report.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/vigor.hpp"
 #include "cvml/splits/numpy_random.hpp"
-#include "cvml/splits/version.hpp"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -48,8 +48,8 @@ std::string labelsSuffix(Labels l) {
 
 class Reader {
  public:
-  Reader(const VigorSplitOptions& o, json& inputs, std::vector<std::string>& warnings, json& geometry)
-      : o_(o), inputs_(inputs), warnings_(warnings), geometry_(geometry) {
+  Reader(const VigorSplitOptions& o, RunReport& report, std::vector<std::string>& warnings, json& geometry)
+      : o_(o), report_(report), warnings_(warnings), geometry_(geometry) {
     split_dir_ = fs::is_directory(o.root / "splits") ? o.root / "splits" : o.root;
   }
 
@@ -60,9 +60,7 @@ class Reader {
     const fs::path path = cityDir(city) / (stem + labelsSuffix(o_.labels) + ".txt");
     if (!fs::is_regular_file(path)) throw Error("split", "city " + city + ": " + path.string() + " not found");
     auto lines = data::readVigorSplitFile(path);
-    inputs_.push_back({{"path", fs::relative(path, o_.root).generic_string()},
-                       {"sha256", sha256HexOfFile(path, "split")},
-                       {"lines", lines.size()}});
+    report_.addInput(fs::relative(path, o_.root).generic_string(), path, {{"lines", lines.size()}});
     checkGeometry(city, path, lines, mpp, satellites);
     return lines;
   }
@@ -71,9 +69,7 @@ class Reader {
     const fs::path path = cityDir(city) / "satellite_list.txt";
     if (!fs::is_regular_file(path)) throw Error("split", "city " + city + ": " + path.string() + " not found");
     const auto names = data::readVigorSatelliteList(path);
-    inputs_.push_back({{"path", fs::relative(path, o_.root).generic_string()},
-                       {"sha256", sha256HexOfFile(path, "split")},
-                       {"lines", names.size()}});
+    report_.addInput(fs::relative(path, o_.root).generic_string(), path, {{"lines", names.size()}});
     return {names.begin(), names.end()};
   }
 
@@ -138,7 +134,7 @@ class Reader {
   }
 
   const VigorSplitOptions& o_;
-  json& inputs_;
+  RunReport& report_;
   std::vector<std::string>& warnings_;
   json& geometry_;
   fs::path split_dir_;
@@ -201,7 +197,7 @@ json countPart(const Part& part) {
   return by_city;
 }
 
-void writePart(const fs::path& dir, const std::string& rel, const Part& part, SampleKinds kinds, json& outputs) {
+void writePart(const fs::path& dir, const std::string& rel, const Part& part, SampleKinds kinds, RunReport& report) {
   std::string lines;
   std::vector<data::VigorSample> rows;
   for (const Sample& s : part) {
@@ -219,10 +215,8 @@ void writePart(const fs::path& dir, const std::string& rel, const Part& part, Sa
   fs::create_directories((dir / rel).parent_path());
   writeFileAtomic(dir / rel, lines, false, "split");
   writeFileAtomic(dir / samples_rel, samples, false, "split");
-  outputs.push_back({{"path", rel}, {"sha256", sha256Hex(lines)}, {"lines", part.size()}});
-  outputs.push_back({{"path", samples_rel},
-                     {"sha256", sha256Hex(samples)},
-                     {"lines", std::count(samples.begin(), samples.end(), '\n') - 1}});
+  report.addOutputBytes(rel, lines, {{"lines", part.size()}});
+  report.addOutputBytes(samples_rel, samples, {{"lines", std::count(samples.begin(), samples.end(), '\n') - 1}});
 }
 
 }  // namespace
@@ -254,9 +248,10 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
 
   AtomicDirectory out_dir(o.output, o.overwrite, "split", "manifest.json");  // fails early on a bad -o
 
-  json inputs = json::array(), outputs = json::array(), geometry = json::object();
+  RunReport report("cvml-split");
+  json geometry = json::object();
   std::vector<std::string> warnings;
-  Reader reader(o, inputs, warnings, geometry);
+  Reader reader(o, report, warnings, geometry);
 
   const auto has = [&](const char* c) { return std::find(o.cities.begin(), o.cities.end(), c) != o.cities.end(); };
   const bool cross_area = has("NewYork") && has("Seattle") && has("SanFrancisco") && has("Chicago");
@@ -292,7 +287,7 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
   const auto emit = [&](const std::string& setting, const std::vector<std::pair<std::string, const Part*>>& parts) {
     checkLeakage(setting, parts);
     for (const auto& [name, part] : parts) {
-      writePart(tmp, setting + "/" + name + ".txt", *part, o.samples, outputs);
+      writePart(tmp, setting + "/" + name + ".txt", *part, o.samples, report);
       counts[setting][name] = countPart(*part);
       counts[setting][name]["total"] = part->size();
     }
@@ -316,53 +311,40 @@ VigorSplitResult runVigorSplit(const VigorSplitOptions& opts) {
     emit("tuning", {{"train", &train}, {"val", &val}});
   }
 
-  json manifest = {
-      {"tool", "cvml-split"},
-      {"version", kVersion},
-      {"kind", "vigor"},
-      {"root", absolute_root.string()},
-      {"settings",
-       {{"cities", o.cities},
-        {"labels", enumName(kLabelsNames, o.labels)},
-        {"compat", enumName(kValAlgorithmNames, o.algorithm)},
-        {"seed", o.seed},
-        {"val_fraction", o.val_fraction},
-        {"samples", enumName(kSampleKindsNames, o.samples)},
-        {"check_images", o.check_images},
-        {"lenient", o.lenient},
-        {"positive_slack_px", o.positive_slack_px},
-        {"name_tolerance_px", o.name_tolerance_px}}},
-      {"algorithm", o.algorithm == ValAlgorithm::kOwn
-                        ? "validation = first ceil(f*n) of 0..n-1 shuffled by cvml Pcg32(seed, stream 0x5eed5) "
-                          "Fisher-Yates; input order kept"
-                        : "sklearn train_test_split(lines, test_size=f, random_state=seed): NumPy legacy "
-                          "MT19937 permutation; sklearn order"},
-      {"settings_written", json::array()},
-      {"counts", counts},
-      {"geometry", geometry},
-      {"inputs", inputs},
-      {"outputs", outputs},
-      {"warnings", warnings}};
-  for (const auto& [k, v] : counts.items()) manifest["settings_written"].push_back(k);
-  writeManifest(tmp, manifest);
+  report.phase("lists_written");
+  report.options() = {{"cities", o.cities},
+                      {"labels", enumName(kLabelsNames, o.labels)},
+                      {"compat", enumName(kValAlgorithmNames, o.algorithm)},
+                      {"seed", o.seed},
+                      {"val_fraction", o.val_fraction},
+                      {"samples", enumName(kSampleKindsNames, o.samples)},
+                      {"check_images", o.check_images},
+                      {"lenient", o.lenient},
+                      {"positive_slack_px", o.positive_slack_px},
+                      {"name_tolerance_px", o.name_tolerance_px}};
+  report["kind"] = "vigor";
+  report["root"] = absolute_root.string();  // inputs' paths are relative to it
+  report["algorithm"] = o.algorithm == ValAlgorithm::kOwn
+                            ? "validation = first ceil(f*n) of 0..n-1 shuffled by cvml Pcg32(seed, stream 0x5eed5) "
+                              "Fisher-Yates; input order kept"
+                            : "sklearn train_test_split(lines, test_size=f, random_state=seed): NumPy legacy "
+                              "MT19937 permutation; sklearn order";
+  json written = json::array();
+  for (const auto& [k, v] : counts.items()) written.push_back(k);
+  report["settings_written"] = written;
+  report["counts"] = counts;
+  report["geometry"] = geometry;
+  report["warnings"] = warnings;
+  // verifySplit reads it back: a name that is not UTF-8 could not be matched, so it is an error.
+  report.write(tmp / "manifest.json", false, "split", ReportUtf8::kStrict);
   out_dir.commit();
+  json manifest = report.toJson();
   return {manifest, warnings.size()};
 }
 
 namespace {
 VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs::path& root_override);
 }  // namespace
-
-void writeManifest(const fs::path& dir, const nlohmann::json& manifest) {
-  // verifySplit reads it back: a name that is not UTF-8 cannot be kept in it exactly.
-  std::string text;
-  try {
-    text = manifest.dump(2) + "\n";
-  } catch (const nlohmann::json::type_error& e) {
-    throw Error("split", "manifest: an input name or path is not valid UTF-8 (" + std::string(e.what()) + ")");
-  }
-  writeFileAtomic(dir / "manifest.json", text, false, "split");
-}
 
 VerifyReport verifySplit(const fs::path& manifest_path, const fs::path& root_override) {
   json m;
@@ -409,13 +391,14 @@ VerifyReport verifyParsed(const fs::path& manifest_path, const json& m, const fs
       report.differences.push_back("output " + p.string() + ": sha256 differs from the manifest");
   }
 
-  // Regenerate from the recorded settings and compare.
-  const json& s = m.at("settings");
+  // Regenerate from the recorded options and compare ("settings" in manifests written before the
+  // common report layout, version 0.1.0).
+  const json& s = m.contains("options") ? m.at("options") : m.at("settings");
   VigorSplitOptions o;
   o.root = root;
   o.cities = s.at("cities").get<std::vector<std::string>>();
   // An unknown name is an error naming the manifest, never a silent default.
-  const std::string where_settings = manifest_path.string() + ": settings";
+  const std::string where_settings = manifest_path.string() + (m.contains("options") ? ": options" : ": settings");
   o.labels = parseEnum(kLabelsNames, s.at("labels").get<std::string>(), "split", where_settings + ".labels");
   o.algorithm = parseEnum(kValAlgorithmNames, s.at("compat").get<std::string>(), "split", where_settings + ".compat");
   o.samples = parseEnum(kSampleKindsNames, s.at("samples").get<std::string>(), "split", where_settings + ".samples");

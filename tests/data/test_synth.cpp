@@ -80,7 +80,8 @@ TEST_CASE("same seed gives a byte-identical tree whatever the threads, another s
   o.output = "again";
   o.threads = 1;
   writeSynthDataset(o);
-  CHECK(readFile("again/manifest.json", "t") == readFile(cached / "manifest.json", "t"));
+  // manifest.json lists every file's sha256: equal reports (timings aside), equal trees.
+  CHECK(test::reproducibleReport("again/manifest.json") == test::reproducibleReport(cached / "manifest.json"));
   WorldOptions w1, w2;
   w2.seed = 2;
   CHECK(World::generate(w1).toJson() != World::generate(w2).toJson());

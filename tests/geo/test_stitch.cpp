@@ -5,14 +5,17 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <tuple>
 
 #include "cvml/common/error.hpp"
+#include "cvml/common/hash.hpp"
 #include "cvml/common/prng.hpp"
 #include "cvml/common/text.hpp"
+#include "cvml/common/version.hpp"
 #include "cvml/geo/raster.hpp"
 #include "cvml/geo/stitch.hpp"
 #include "cvml/geo/web_mercator.hpp"
@@ -142,11 +145,22 @@ TEST_CASE("blend last: identical to gdalbuildvrt + gdal_translate on the same ti
   CHECK(info.out.find("WGS 84 / Pseudo-Mercator") != std::string::npos);
   const auto report = nlohmann::json::parse(readFile("ours.tif.json", "t"));
   CHECK(report["coverage"] == 1.0);
-  CHECK(report["inputs"].size() == 9);
   CHECK(report["grid"]["metres_per_pixel_at_centre"][0].get<double>() == Approx(0.0924).epsilon(0.01));
+  // The common report layout (cvml/common/report.hpp): every tile with the hash of its file, the
+  // mosaic with the hash of its bytes, the options that shaped it.
+  CHECK(report["tool"] == "cvml-stitch");
+  CHECK(report["version"] == cvml::kVersion);
+  REQUIRE(report["inputs"].size() == 9);
+  for (const auto& in : report["inputs"])
+    CHECK(in["sha256"] == cvml::sha256HexOfFile(fs::path("tiles") / in["path"].get<std::string>(), "t"));
+  REQUIRE(report["outputs"].size() == 1);
+  CHECK(report["outputs"][0]["path"] == "ours.tif");
+  CHECK(report["outputs"][0]["sha256"] == cvml::sha256HexOfFile("ours.tif", "t"));
+  CHECK(report["outputs"][0]["bytes"] == fs::file_size("ours.tif"));
+  CHECK(report["options"]["blend"] == "last");
   // Phase timings are reported in order (their values are not tested).
-  CHECK(report["timings_s"]["discovery_and_grid"].get<double>() <= report["timings_s"]["mosaic_written"].get<double>());
-  CHECK(report["timings_s"]["mosaic_written"].get<double>() <= report["seconds"].get<double>());
+  CHECK(report["timings"]["discovery_and_grid"].get<double>() <= report["timings"]["mosaic_written"].get<double>());
+  CHECK(report["timings"]["mosaic_written"].get<double>() <= report["timings"]["total"].get<double>());
 }
 
 TEST_CASE("tiles without brightness changes stitch back to the original exactly", "[stitch]") {
@@ -471,7 +485,7 @@ TEST_CASE("mixed CRSs and pixel sizes: aligned tiles copied, the others through 
   o.blend = BlendMode::kFirst;
   const auto rep = stitch(o);
   std::map<std::string, std::string> placement;
-  for (const auto& in : rep["inputs"]) placement[in["tile"]] = in["placement"];
+  for (const auto& in : rep["inputs"]) placement[in["path"]] = in["placement"];
   CHECK(placement ==
         std::map<std::string, std::string>{
             {"tile_0_0.tif", "copy"}, {"tile_0_1.tif", "warp"}, {"tile_1_0.tif", "copy"}, {"tile_1_1.tif", "warp"}});
@@ -620,39 +634,37 @@ TEST_CASE("name templates (--pattern) with named fields give the presets' georef
     CHECK(a["grid"]["width"] == b["grid"]["width"]);
     CHECK(a["grid"]["height"] == b["grid"]["height"]);
   };
+  // The preset's tiles copied under new names into `dir`, stitched through `pattern`: the same
+  // grid and the same pixels as the preset gives.
+  const auto sameThroughTemplate = [&](const StitchOptions& preset, const std::string& dir, const std::string& pattern,
+                                       const std::function<std::string(const std::string& stem)>& rename) {
+    fs::create_directories(dir);
+    for (auto& e : fs::directory_iterator(preset.input))
+      if (e.path().extension() == ".png") fs::copy_file(e.path(), fs::path(dir) / rename(e.path().stem().string()));
+    const auto want = stitch(preset);
+    StitchOptions t = preset;
+    t.input = dir;
+    t.output = dir + ".tif";
+    t.pattern = pattern;
+    same(stitch(t), want);
+    CHECK(test::bytesDiffer(load(t.output).rgb, load(preset.output).rgb) == "");
+  };
   // {e}_{n} with a prefix and a free suffix, against the utm-en preset.
-  fs::create_directories("en");
-  for (auto& e : fs::directory_iterator(root / "utm-en"))
-    if (e.path().extension() == ".png") fs::copy_file(e.path(), "en/tile_" + e.path().stem().string() + "_v2.png");
   StitchOptions p = utmEnTiles(root / "utm-en", "preset.tif");
   p.blend = BlendMode::kLast;
-  const auto rp = stitch(p);
-  StitchOptions q = p;
-  q.input = "en";
-  q.output = "template.tif";
-  q.pattern = "tile_{e}_{n}_{*}.png";
-  same(stitch(q), rp);
-  CHECK(test::bytesDiffer(load("template.tif").rgb, load("preset.tif").rgb) == "");
+  sameThroughTemplate(p, "en", "tile_{e}_{n}_{*}.png",
+                      [](const std::string& stem) { return "tile_" + stem + "_v2.png"; });
   // {lat},{lon} against the static preset.
-  fs::create_directories("ll");
-  for (auto& e : fs::directory_iterator(root / "static"))
-    if (e.path().extension() == ".png") {
-      const std::string stem = e.path().stem().string();  // satellite_<lat>_<lon>
-      const auto f = split(std::string_view(stem).substr(10), '_');
-      fs::copy_file(e.path(), "ll/" + std::string(f[0]) + "," + std::string(f[1]) + ".png");
-    }
   StitchOptions s1;
   s1.input = root / "static";
   s1.output = "static.tif";
   s1.pattern = "static";
   s1.zoom = 20;
   s1.crop_bottom = 22;
-  const auto rs = stitch(s1);
-  StitchOptions s2 = s1;
-  s2.input = "ll";
-  s2.output = "ll.tif";
-  s2.pattern = "{lat},{lon}.png";
-  same(stitch(s2), rs);
+  sameThroughTemplate(s1, "ll", "{lat},{lon}.png", [](const std::string& stem) {  // stem: satellite_<lat>_<lon>
+    const auto f = split(std::string_view(stem).substr(10), '_');
+    return std::string(f[0]) + "," + std::string(f[1]) + ".png";
+  });
   // {x0}_{y0}: top-left corners in --src-crs with --resolution, on plain PNGs cut from a GeoTIFF.
   const fs::path piece = worldSubset();
   cutTiles(piece, "cut", 2, 40, [](int) { return 0; });

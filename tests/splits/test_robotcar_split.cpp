@@ -71,8 +71,9 @@ TEST_CASE("synthetic traversals: min-spacing selection reproduces cvml-synth's l
   // Same inputs, same bytes.
   o.output = "again";
   runRobotCarSplit(o);
-  for (const char* f : {"training.txt", "lookup_test.txt", "test_yaw.npy", "manifest.json"})
+  for (const char* f : {"training.txt", "lookup_test.txt", "test_yaw.npy"})
     CHECK(cvml::readFile(fs::path("out") / f, "t") == cvml::readFile(fs::path("again") / f, "t"));
+  CHECK(cvml::test::reproducibleReport("out/manifest.json") == cvml::test::reproducibleReport("again/manifest.json"));
 }
 
 TEST_CASE("robotcar split refuses leakage and bad tracks", "[robotcar_split]") {

@@ -71,8 +71,9 @@ TEST_CASE("same inputs and seed give byte-identical outputs, another seed differ
   auto o = excerptOptions(root, "c");
   o.seed = 43;
   runVigorSplit(o);
-  for (const char* f : {"same_area/train.txt", "same_area/val.txt", "tuning/val.txt", "manifest.json"})
+  for (const char* f : {"same_area/train.txt", "same_area/val.txt", "tuning/val.txt"})
     CHECK(cvml::readFile(fs::path("a") / f, "t") == cvml::readFile(fs::path("b") / f, "t"));
+  CHECK(cvml::test::reproducibleReport("a/manifest.json") == cvml::test::reproducibleReport("b/manifest.json"));
   CHECK(cvml::readFile("a/same_area/val.txt", "t") != cvml::readFile("c/same_area/val.txt", "t"));
 }
 
@@ -319,7 +320,7 @@ TEST_CASE("verify: a manifest with a missing key or a wrong type is one error na
   auto m = nlohmann::json::parse(cvml::readFile("out/manifest.json", "t"));
   const auto write = [](const std::string& name, const nlohmann::json& j) { std::ofstream(name) << j.dump(2); };
   auto no_samples = m;
-  no_samples["settings"].erase("samples");
+  no_samples["options"].erase("samples");
   write("out/missing.json", no_samples);
   CHECK_THROWS_WITH(verifySplit("out/missing.json"),
                     Catch::StartsWith("split: out/missing.json: not a cvml-split VIGOR manifest: ") &&
@@ -332,29 +333,24 @@ TEST_CASE("verify: a manifest with a missing key or a wrong type is one error na
   // A setting's name outside its table was read as the default ("corrected", "own", "positives")
   // and the regeneration compared against the wrong split: now it is an error naming the key.
   auto unknown = m;
-  unknown["settings"]["compat"] = "sklearn";
+  unknown["options"]["compat"] = "sklearn";
   write("out/unknown.json", unknown);
   CHECK_THROWS_WITH(verifySplit("out/unknown.json"),
-                    "split: out/unknown.json: settings.compat 'sklearn' is not own or seed");
+                    "split: out/unknown.json: options.compat 'sklearn' is not own or seed");
+  // A manifest of 0.1.0 (before the common report layout) kept the options under "settings".
+  auto legacy = m;
+  legacy["settings"] = legacy["options"];
+  legacy.erase("options");
+  write("out/legacy.json", legacy);
+  CHECK(verifySplit("out/legacy.json").differences.empty());
+  legacy["settings"]["compat"] = "sklearn";
+  write("out/legacy.json", legacy);
+  CHECK_THROWS_WITH(verifySplit("out/legacy.json"),
+                    "split: out/legacy.json: settings.compat 'sklearn' is not own or seed");
   write("out/array.json", nlohmann::json::array({1, 2}));
   CHECK_THROWS_WITH(verifySplit("out/array.json"),
                     "split: out/array.json: not a cvml-split VIGOR manifest (not a JSON object)");
   // Nothing of the regeneration is left behind in the temporary folder.
   for (const auto& e : fs::directory_iterator(fs::temp_directory_path()))
     CHECK(e.path().filename().string().find("cvml-split-verify-" + std::to_string(::getpid())) == std::string::npos);
-}
-
-TEST_CASE("a manifest whose names are not UTF-8 is refused in one line, not written", "[split]") {
-  // JSON cannot hold the byte 0xA4 and verify could not match the name: a cvml::Error, no file.
-  fs::create_directories("m");
-  const nlohmann::json manifest = {{"inputs", {{{"file", std::string("sat/ny_\xa4.png")}}}}};
-  try {
-    cvml::splits::writeManifest("m", manifest);
-    FAIL("no error");
-  } catch (const cvml::Error& e) {
-    CHECK_THAT(e.what(), Catch::Contains("manifest: an input name or path is not valid UTF-8"));
-  }
-  CHECK_FALSE(fs::exists("m/manifest.json"));
-  cvml::splits::writeManifest("m", {{"inputs", {{{"file", "sat/ny_a.png"}}}}});
-  CHECK(nlohmann::json::parse(std::ifstream("m/manifest.json"))["inputs"][0]["file"] == "sat/ny_a.png");
 }

@@ -9,7 +9,12 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
+#include <stdexcept>
+
+#include "cvml/common/report.hpp"
+#include "cvml/common/text.hpp"
 
 namespace cvml::test {
 
@@ -126,6 +131,16 @@ std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<st
 
 void requireSharedData() {
   if (!haveSharedData()) skip(sharedDataDir().string() + " (the seed's real files) is absent");
+}
+
+void writeTextFile(const std::filesystem::path& path, const std::string& content) {
+  std::ofstream f(path, std::ios::binary | std::ios::trunc);
+  f << content;
+  if (!f.flush()) throw std::runtime_error("test: cannot write " + path.string());
+}
+
+std::string reproducibleReport(const std::filesystem::path& report_json) {
+  return withoutTimings(nlohmann::json::parse(readFile(report_json, "test"))).dump(2);
 }
 
 }  // namespace cvml::test

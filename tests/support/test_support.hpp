@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <cstdlib>
+#include <exception>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -56,5 +57,25 @@ std::filesystem::path debianFile(const std::string& package, const std::string& 
 // Equality of two (large) byte buffers for CHECK(): "" when equal, else what differs (sizes, the
 // count of differing bytes and the first one) -- Catch would otherwise print millions of values.
 std::string bytesDiffer(const std::vector<std::uint8_t>& a, const std::vector<std::uint8_t>& b);
+
+// `content` as the whole of the file `path` (binary, truncating).
+void writeTextFile(const std::filesystem::path& path, const std::string& content);
+
+// Writes `content` to `path`, calls read(path) and returns what() of the exception it throws, or
+// "no error" when it returns: for tables of bad inputs and their one-line messages.
+template <class Read>
+std::string errorOf(const std::filesystem::path& path, const std::string& content, Read read) {
+  writeTextFile(path, content);
+  try {
+    read(path);
+  } catch (const std::exception& e) {
+    return e.what();
+  }
+  return "no error";
+}
+
+// A tool's report (cvml/common/report.hpp) as text without its "timings": what two runs of the same
+// job must agree on byte for byte.
+std::string reproducibleReport(const std::filesystem::path& report_json);
 
 }  // namespace cvml::test

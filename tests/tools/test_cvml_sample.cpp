@@ -4,6 +4,8 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "cvml/common/csv.hpp"
+#include "cvml/common/hash.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
 #include "test_support.hpp"
@@ -40,6 +42,28 @@ TEST_CASE("cvml-sample: same seed, byte-identical manifests and patches whatever
   for (const char* f :
        {"training/manifest.csv", "test1/manifest.csv", "training/0.png", "training/17.png", "test1/5.png"})
     CHECK(cvml::readFile(fs::path("a") / f, "t") == cvml::readFile(fs::path("b") / f, "t"));
+  // report.json (cvml/common/report.hpp): the map and the pose files with their hashes, the
+  // manifest with its own; the same whatever --threads, timings aside.
+  CHECK(cvml::test::reproducibleReport("a/training/report.json") ==
+        cvml::test::reproducibleReport("b/training/report.json"));
+  const auto rep = nlohmann::json::parse(cvml::readFile("a/training/report.json", "t"));
+  CHECK(rep["tool"] == "cvml-sample");
+  REQUIRE(rep["inputs"].size() == 3);
+  CHECK(rep["inputs"][0]["role"] == "map");
+  CHECK(rep["inputs"][0]["sha256"] == cvml::sha256HexOfFile(mapPath(), "t"));
+  CHECK(rep["inputs"][1]["path"] == "rc/training.txt");
+  CHECK(rep["inputs"][1]["sha256"] == cvml::sha256HexOfFile("rc/training.txt", "t"));
+  CHECK(rep["inputs"][2]["path"] == "rc/train_yaw.npy");
+  REQUIRE(rep["outputs"].size() == 1);
+  CHECK(rep["outputs"][0]["path"] == "manifest.csv");
+  CHECK(rep["outputs"][0]["sha256"] == cvml::sha256HexOfFile("a/training/manifest.csv", "t"));
+  CHECK(rep["outputs"][0]["rows"] == lines(cvml::readFile("a/training/manifest.csv", "t")) - 1);
+  CHECK(rep["options"]["patch_size_px"] == 256);
+  CHECK(rep["options"]["mode"] == "train");
+  // A test split's poses come from every test list (its slice of test_yaw.npy depends on them all).
+  const auto rep1 = nlohmann::json::parse(cvml::readFile("a/test1/report.json", "t"));
+  CHECK(rep1["inputs"].back()["path"] == "rc/test_yaw.npy");
+  CHECK(rep1["options"]["mode"] == "test");
   REQUIRE(runCommand(base() + " --splits training --resize 256 --seed 7 -o c").exit_code == 0);
   CHECK(cvml::readFile("a/training/manifest.csv", "t") != cvml::readFile("c/training/manifest.csv", "t"));
   // A dry run gives the same manifest (checksums included) without images.
@@ -185,7 +209,7 @@ TEST_CASE("cvml-sample --split vigor: per-city manifests, camera pixels, resized
   const auto split_lines = cvml::readLines(root / "splits/NewYork/pano_label_balanced__corrected.txt", "t");
   REQUIRE(lines.size() == 1 + 4 * split_lines.size());
   // Row 1 = the first line's positive: camera at ((320 - c) / 2, (320 + r) / 2) in the 320 px image.
-  const auto f = cvml::splitCsvLine(lines[1]);
+  const auto f = cvml::parseCsvRecord(lines[1], "test", "csv");
   const auto t = cvml::splitWhitespace(split_lines[0]);
   REQUIRE(f.size() == 6);
   CHECK(f[0] == std::string(t[0]));
@@ -195,4 +219,16 @@ TEST_CASE("cvml-sample --split vigor: per-city manifests, camera pixels, resized
   CHECK(cvml::parseDouble(f[5], "t", "mpp") == Approx(0.113248 * 2));
   CHECK(fs::exists(fs::path("v/NewYork/satellite") / std::string(t[1])));
   CHECK_FALSE(fs::exists("v/Seattle"));
+  // v/report.json: the split files read, the manifests written, with their hashes.
+  const auto rep = nlohmann::json::parse(cvml::readFile("v/report.json", "t"));
+  CHECK(rep["tool"] == "cvml-sample");
+  CHECK(rep["options"]["cities"] == nlohmann::json({"NewYork", "Chicago"}));
+  REQUIRE(rep["inputs"].size() == 2);
+  CHECK(rep["inputs"][0]["path"] == "splits/NewYork/pano_label_balanced__corrected.txt");
+  CHECK(rep["inputs"][0]["sha256"] ==
+        cvml::sha256HexOfFile(root / "splits/NewYork/pano_label_balanced__corrected.txt", "t"));
+  REQUIRE(rep["outputs"].size() == 2);
+  CHECK(rep["outputs"][0]["path"] == "NewYork/manifest.csv");
+  CHECK(rep["outputs"][0]["sha256"] == cvml::sha256HexOfFile("v/NewYork/manifest.csv", "t"));
+  CHECK(rep["pairs"] == (lines.size() - 1) + (cvml::readLines("v/Chicago/manifest.csv", "t").size() - 1));
 }

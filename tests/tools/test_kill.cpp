@@ -1,9 +1,9 @@
 // The kill campaign: cvml-stitch, cvml-sample and cvml-split are each SIGKILLed at 20 moments
 // spread over an uninterrupted run. After every kill the target is either absent or complete --
-// byte-identical to the uninterrupted run's output (a GeoTIFF GDAL reads, a folder whose manifest
-// verifies) -- and never a torn mixture; a complete target from an earlier run survives a killed
-// --overwrite. The run after the last kill finishes and leaves no temporary behind (the stale ones
-// of the killed processes are removed by it).
+// byte-identical to the uninterrupted run's output (reports but for their timings; a GeoTIFF GDAL
+// reads, a folder whose manifest verifies) -- and never a torn mixture; a complete target from an
+// earlier run survives a killed --overwrite. The run after the last kill finishes and leaves no
+// temporary behind (the stale ones of the killed processes are removed by it).
 #include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -46,14 +46,19 @@ int waitExit(pid_t pid) {
   return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
 }
 
-// Every regular file under `p` (or `p` itself) by relative path -> content.
+// Every regular file under `p` (or `p` itself) by relative path -> content; a tool's report
+// (report.json, manifest.json) without its timings, the one part that differs between two runs.
 std::map<std::string, std::string> contents(const fs::path& p) {
   std::map<std::string, std::string> out;
+  const auto content = [](const fs::path& f) {
+    const std::string name = f.filename().string();
+    return name == "report.json" || name == "manifest.json" ? test::reproducibleReport(f) : readFile(f, "test");
+  };
   if (fs::is_regular_file(p)) {
-    out[""] = readFile(p, "test");
+    out[""] = content(p);
   } else if (fs::is_directory(p)) {
     for (const auto& e : fs::recursive_directory_iterator(p))
-      if (e.is_regular_file()) out[fs::relative(e.path(), p).generic_string()] = readFile(e.path(), "test");
+      if (e.is_regular_file()) out[fs::relative(e.path(), p).generic_string()] = content(e.path());
   }
   return out;
 }

@@ -1,16 +1,19 @@
 // Outputs pinned across versions: the bytes of cvml-synth's tree, cvml-stitch's mosaic, cvml-sample's
 // manifests (which hold every patch's XXH3) and cvml-split's lists, against hashes written down from
-// an earlier version (29b55a2, 2026-12-15; the same bytes as this one's). A refactor must leave them
+// an earlier version (29b55a2, 2026-12-15; the same bytes as this one's; reports aside, whose layout
+// changed in 0.2.0: their content is tested where each tool is). A refactor must leave them
 // unchanged; a change meant to alter outputs updates
 // the hash here and says why in its commit. (Debian 12's GDAL, libdeflate, libpng, OpenCV, x86-64
 // without -march: the bytes are those of any such machine.)
 #include <algorithm>
 #include <catch2/catch.hpp>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
 #include "cvml/common/hash.hpp"
+#include "cvml/common/text.hpp"
 #include "test_support.hpp"
 
 namespace fs = std::filesystem;
@@ -27,8 +30,22 @@ std::string sha(const fs::path& p) {
 
 TEST_CASE("pinned: cvml-synth, cvml-stitch, cvml-sample and cvml-split write the bytes they wrote before", "[pinned]") {
   const fs::path synth = cvml::test::synthSmall();  // cvml-synth --seed 1 --threads 2 (--size small)
-  // manifest.json lists the sha256 of every file of the tree: one hash pins them all.
-  CHECK(sha(synth / "manifest.json") == "0a85496646b6d222c5ea33ce291f3d69fbfedc7d303b0707ac409a6faf4d8764");
+  // manifest.json's outputs list the sha256 of every file of the tree: one hash of them, as sorted
+  // `sha256sum` lines, pins them all (the same 947 files and hashes as 29b55a2's manifest held in
+  // its "sha256" object, before the common report layout).
+  {
+    const auto manifest = nlohmann::json::parse(cvml::readFile(synth / "manifest.json", "test"));
+    std::vector<std::string> lines;
+    for (const auto& o : manifest.at("outputs"))
+      lines.push_back(o.at("sha256").get<std::string>() + "  " + o.at("path").get<std::string>() + "\n");
+    std::sort(lines.begin(), lines.end(), [](const std::string& a, const std::string& b) {
+      return a.substr(66) < b.substr(66);  // by path
+    });
+    std::string sums;
+    for (const auto& l : lines) sums += l;
+    CHECK(lines.size() == 947);
+    CHECK(cvml::sha256Hex(sums) == "6bae33b90705efed8fa5b9030d52b5c26ebeb6e5a3f506489f98d764202cde2d");
+  }
 
   // The seed-style tiles, feathered (the default) and registered, as the demo stitches them.
   REQUIRE(runCommand(tool("cvml-stitch") + " " + (synth / "tiles/utm-en").string() +

@@ -16,6 +16,7 @@
 #include "cvml/common/parallel.hpp"
 #include "cvml/common/prng.hpp"
 #include "cvml/common/progress.hpp"
+#include "cvml/common/report.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/npy.hpp"
 #include "cvml/data/robotcar.hpp"
@@ -123,7 +124,8 @@ struct Pose {
 
 class Writer {
  public:
-  Writer(const SynthOptions& o, const fs::path& root) : o_(o), root_(root), preset_(presetFor(o.size)) {
+  Writer(const SynthOptions& o, const fs::path& root, RunReport& report)
+      : o_(o), root_(root), report_(report), preset_(presetFor(o.size)) {
     if (o.pinhole_width > 0) preset_.pin_w = o.pinhole_width;
     if (o.pinhole_height > 0) preset_.pin_h = o.pinhole_height;
     if (o.hfov_deg > 0) preset_.hfov_deg = o.hfov_deg;
@@ -144,10 +146,23 @@ class Writer {
               world.surfaces().size());
     const auto want = [&](const char* p) { return std::find(o_.parts.begin(), o_.parts.end(), p) != o_.parts.end(); };
     const SatelliteRenderer sat(world, Appearance::forTime(o_.satellite_time), satelliteSampling(o_));
-    if (want("world")) writeWorld(world, sat);
-    if (want("tiles")) writeTiles(world, sat);
-    if (want("robotcar")) writeRobotCar(world);
-    if (want("vigor")) writeVigor();
+    report_.phase("world_generated");
+    if (want("world")) {
+      writeWorld(world, sat);
+      report_.phase("world");
+    }
+    if (want("tiles")) {
+      writeTiles(world, sat);
+      report_.phase("tiles");
+    }
+    if (want("robotcar")) {
+      writeRobotCar(world);
+      report_.phase("robotcar");
+    }
+    if (want("vigor")) {
+      writeVigor();
+      report_.phase("vigor");
+    }
     return summary_;
   }
 
@@ -760,6 +775,7 @@ class Writer {
 
   const SynthOptions& o_;
   fs::path root_;
+  RunReport& report_;  // phases
   Preset preset_;
   SynthSummary summary_;
 };
@@ -826,43 +842,42 @@ void SynthOptions::check() const {
 
 SynthSummary writeSynthDataset(const SynthOptions& options) {
   options.check();
+  RunReport report("cvml-synth");  // starts the clock of its timings
   AtomicDirectory out(options.output, options.overwrite, "synth", "manifest.json");
-  Writer writer(options, out.tempPath());
+  Writer writer(options, out.tempPath(), report);
   SynthSummary summary = writer.run();
-  // Manifest: options and the sha256 of every file (sorted paths).
+  // Outputs: the sha256 of every file (sorted paths); no inputs (everything comes from the seed).
   std::vector<fs::path> files;
   for (auto& e : fs::recursive_directory_iterator(out.tempPath()))
     if (e.is_regular_file()) files.push_back(fs::relative(e.path(), out.tempPath()));
   std::sort(files.begin(), files.end());
-  json hashes = json::object();
   Progress progress("synth hashing", files.size());
   std::vector<std::string> digests(files.size());
   parallelFor(
       files.size(), options.threads,
       [&](std::size_t i) { digests[i] = sha256HexOfFile(out.tempPath() / files[i], "synth"); }, &progress);
-  for (std::size_t i = 0; i < files.size(); ++i) hashes[files[i].generic_string()] = digests[i];
-  json manifest = {{"tool", "cvml-synth"},
-                   {"seed", options.seed},
-                   {"size", enumName(kSynthSizeNames, options.size)},
-                   {"anchor", {options.anchor.lat_deg, options.anchor.lon_deg}},
-                   {"parts", options.parts},
-                   {"schemes", options.schemes},
-                   {"misregister_px", options.misregister_px},
-                   {"static_scale", options.static_scale},
-                   {"satellite_time", options.satellite_time},
-                   {"satellite_sampling", options.point_sampling ? "point" : "sensor"},
-                   {"pinhole", {options.pinhole_width, options.pinhole_height, options.hfov_deg}},
-                   {"panorama_width", options.panorama_width},
-                   {"vigor_cities", options.vigor_cities},
-                   {"vigor_panoramas", options.vigor_panoramas},
-                   {"vigor_area_m", options.vigor_area_m},
-                   {"counts",
-                    {{"tiles", summary.tiles},
-                     {"robotcar_images", summary.robotcar_images},
-                     {"panoramas", summary.panoramas},
-                     {"vigor_satellites", summary.vigor_satellites}}},
-                   {"sha256", hashes}};
-  writeFileAtomic(out.tempPath() / "manifest.json", manifest.dump(1) + "\n", false, "synth");
+  for (std::size_t i = 0; i < files.size(); ++i)
+    report.addOutputHashed(files[i].generic_string(), digests[i], fs::file_size(out.tempPath() / files[i]));
+  report.phase("hashed");
+  report.options() = {{"seed", options.seed},
+                      {"size", enumName(kSynthSizeNames, options.size)},
+                      {"anchor", {options.anchor.lat_deg, options.anchor.lon_deg}},
+                      {"parts", options.parts},
+                      {"schemes", options.schemes},
+                      {"misregister_px", options.misregister_px},
+                      {"static_scale", options.static_scale},
+                      {"satellite_time", options.satellite_time},
+                      {"satellite_sampling", options.point_sampling ? "point" : "sensor"},
+                      {"pinhole", {options.pinhole_width, options.pinhole_height, options.hfov_deg}},
+                      {"panorama_width", options.panorama_width},
+                      {"vigor_cities", options.vigor_cities},
+                      {"vigor_panoramas", options.vigor_panoramas},
+                      {"vigor_area_m", options.vigor_area_m}};
+  report["counts"] = {{"tiles", summary.tiles},
+                      {"robotcar_images", summary.robotcar_images},
+                      {"panoramas", summary.panoramas},
+                      {"vigor_satellites", summary.vigor_satellites}};
+  report.write(out.tempPath() / "manifest.json", false, "synth", ReportUtf8::kStrict);
   summary.files = files.size() + 1;
   out.commit();
   return summary;

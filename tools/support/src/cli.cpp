@@ -8,6 +8,7 @@
 #include "cvml/common/log.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/temporaries.hpp"
+#include "cvml/common/version.hpp"
 
 namespace cvml::tools {
 
@@ -18,6 +19,7 @@ unsigned CommonOptions::threadCount() const {
 }
 
 void addCommonOptions(CLI::App& app, CommonOptions& o, unsigned flags) {
+  app.set_version_flag("--version", kVersion, "Print the version and exit");
   app.add_flag("-v,--verbose", o.verbose, "Print debug messages");
   app.add_flag("-q,--quiet", o.quiet, "Print only warnings and errors, no progress");
   app.add_option("--progress", o.progress,
@@ -42,6 +44,9 @@ int runTool(CLI::App& app, int argc, char** argv, const CommonOptions& o, const 
     return 0;
   } catch (const CLI::CallForAllHelp&) {
     std::printf("%s", app.help("", CLI::AppFormatMode::All).c_str());
+    return 0;
+  } catch (const CLI::CallForVersion& e) {
+    std::printf("%s %s\n", name.c_str(), e.what());
     return 0;
   } catch (const CLI::Success&) {
     return 0;

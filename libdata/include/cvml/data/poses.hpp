@@ -72,4 +72,7 @@ namespace cvml::data {
 // train_yaw.npy), "validation" (validation.txt + val_yaw.npy), "test1".."test3"
 // (testK_j.txt + its slice of test_yaw.npy, which holds test1 + test2 + test3 in that order).
 std::vector<Pose> readRobotCarSplitPoses(const std::filesystem::path& root, const std::string& split);
+// The files readRobotCarSplitPoses(root, split) reads (for reports): the list and its yaw file; for
+// a test split every testK_j.txt present (the yaw file's slice depends on them all) + test_yaw.npy.
+std::vector<std::filesystem::path> robotCarSplitFiles(const std::filesystem::path& root, const std::string& split);
 }  // namespace cvml::data

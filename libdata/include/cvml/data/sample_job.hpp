@@ -20,11 +20,15 @@
 namespace cvml::data {
 
 // One list of poses -> patches (PNG) + manifest.csv + report.json in output_dir (created
-// atomically). Rows follow the pose order; with threads > 1 the bytes are identical.
+// atomically). Rows follow the pose order; with threads > 1 the bytes are identical. report.json
+// is a cvml/common/report.hpp report: inputs the map and the pose files, outputs manifest.csv
+// (which holds every patch's checksum).
 struct SampleJob {
   std::vector<Pose> poses;
+  std::vector<std::filesystem::path> pose_files;  // the files `poses` were read from (for the report)
   geo::Crs pose_crs = geo::Crs::fromEpsg(32630);
   std::filesystem::path map;
+  std::string map_sha256;  // the map's sha256 when the caller has it (several jobs, one map); "" = hashed here
   std::filesystem::path output_dir;
   SamplerOptions sampler;
   bool write_images = true;  // false: --dry-run (checksums still computed)
@@ -49,6 +53,9 @@ inline constexpr const char* kManifestHeader =
 // (pixel-corner frame: x = (320 - c) * s, y = (320 + r) * s with s = resize / 640) and metres per
 // pixel (city m/px / s). With resize > 0 and images, the resized satellite images are written to
 // OUT/<City>/satellite/ (INTER_AREA).
+// OUT/report.json: the common report (cvml/common/report.hpp), inputs the split files read
+// (relative to root), outputs the per-city manifests (resized satellite images are counted per
+// city under "resized_satellite_images", neither they nor their sources listed one by one).
 struct VigorSampleJob {
   std::filesystem::path root;  // VIGOR folder (<City>/satellite/, splits/<City>/)
   std::filesystem::path output_dir;

@@ -68,12 +68,9 @@ struct VerifyReport {
   std::vector<std::string> differences;  // empty when everything matches
 };
 // Re-hashes the inputs and outputs listed in a manifest and regenerates the split from the
-// manifest's settings into a temporary folder, comparing bytes. `root_override` replaces the
-// recorded root when the data moved.
-// Writes DIR/manifest.json (both split kinds); a name that is not valid UTF-8 is a cvml::Error
-// ("split"), as JSON cannot hold it and verifySplit could not match it.
-void writeManifest(const std::filesystem::path& dir, const nlohmann::json& manifest);
-
+// manifest's options into a temporary folder, comparing bytes. `root_override` replaces the
+// recorded root when the data moved. The manifest is a cvml/common/report.hpp report; an input
+// name that is not valid UTF-8 is refused when writing it (JSON cannot hold it exactly).
 VerifyReport verifySplit(const std::filesystem::path& manifest_path, const std::filesystem::path& root_override = {});
 
 }  // namespace cvml::splits

@@ -16,7 +16,8 @@
 //   OUT/vigor/                  VIGOR's layout: <City>/panorama/, <City>/satellite/, splits/<City>/
 //                               (plain and __corrected names, same exact labels),
 //                               truth/<City>.json
-//   OUT/manifest.json           options, counts, sha256 of every file
+//   OUT/manifest.json           the common report (cvml/common/report.hpp): options, counts, every
+//                               file under outputs with its sha256
 //
 // truth.csv: file,crs,width,height,gt0,gt1,gt2,gt3,gt4,gt5,shift_x_px,shift_y_px
 //   gt = the georeference of the tile's actual content (GDAL order, pixel-corner convention);
