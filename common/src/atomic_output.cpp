@@ -35,6 +35,12 @@ fs::path parentOf(const fs::path& target) {
 
 }  // namespace
 
+fs::path detail::hiddenSibling(const fs::path& target, std::string_view tag, std::string_view suffix) {
+  static std::atomic<unsigned> counter{0};
+  return parentOf(target) / ("." + target.filename().string() + ".cvml-" + std::string(tag) + "-" +
+                             temporaries::processTag() + "-" + std::to_string(counter++) + std::string(suffix));
+}
+
 void checkOutputPath(const fs::path& target, bool overwrite, std::string_view component) {
   std::error_code ec;
   const auto status = fs::status(target, ec);
@@ -55,42 +61,41 @@ void checkOutputPath(const fs::path& target, bool overwrite, std::string_view co
 }
 
 AtomicOutput::AtomicOutput(fs::path target, bool overwrite, std::string component)
-    : target_(std::move(target)), component_(std::move(component)), overwrite_(overwrite) {
-  checkOutputPath(target_, overwrite_, component_);
-  temporaries::removeStale(target_);
-  static std::atomic<unsigned> counter{0};
-  const std::string name = "." + target_.filename().string() + ".cvml-tmp-" + temporaries::processTag() + "-" +
-                           std::to_string(counter++) + target_.extension().string();
-  temp_ = parentOf(target_) / name;
-  registration_ = temporaries::registerPath(temp_, false);
+    : t_{std::move(target), {}, std::move(component), overwrite} {
+  checkOutputPath(t_.target, t_.overwrite, t_.component);
+  temporaries::removeStale(t_.target);
+  t_.temp = detail::hiddenSibling(t_.target, "tmp", t_.target.extension().string());
+  t_.registration = temporaries::registerPath(t_.temp, false);
 }
 
 AtomicOutput::~AtomicOutput() {
-  if (!committed_) abandon();
-  temporaries::unregister(registration_);
+  if (!t_.committed) abandon();
+  temporaries::unregister(t_.registration);
 }
 
 void AtomicOutput::abandon() noexcept {
   std::error_code ec;
-  fs::remove(temp_, ec);
-  temporaries::unregister(registration_);
-  registration_ = -1;
+  fs::remove(t_.temp, ec);
+  temporaries::unregister(t_.registration);
+  t_.registration = -1;
 }
 
 void AtomicOutput::commit() {
-  if (committed_) return;
+  if (t_.committed) return;
   std::error_code ec;
-  if (!fs::is_regular_file(temp_, ec)) throw Error(component_, "output " + target_.string() + ": nothing was written");
+  if (!fs::is_regular_file(t_.temp, ec))
+    throw Error(t_.component, "output " + t_.target.string() + ": nothing was written");
   // Re-check: the target may have appeared while we worked.
-  if (!overwrite_ && fs::exists(target_, ec))
-    throw Error(component_, "output " + target_.string() + ": appeared while writing (use --overwrite to replace it)");
-  fsyncPath(temp_, false);
-  if (::rename(temp_.c_str(), target_.c_str()) != 0)
-    throw Error(component_, "output " + target_.string() + ": cannot rename temporary: " + errnoText());
-  committed_ = true;
-  temporaries::unregister(registration_);
-  registration_ = -1;
-  fsyncPath(parentOf(target_), true);
+  if (!t_.overwrite && fs::exists(t_.target, ec))
+    throw Error(t_.component,
+                "output " + t_.target.string() + ": appeared while writing (use --overwrite to replace it)");
+  fsyncPath(t_.temp, false);
+  if (::rename(t_.temp.c_str(), t_.target.c_str()) != 0)
+    throw Error(t_.component, "output " + t_.target.string() + ": cannot rename temporary: " + errnoText());
+  t_.committed = true;
+  temporaries::unregister(t_.registration);
+  t_.registration = -1;
+  fsyncPath(parentOf(t_.target), true);
 }
 
 AtomicFile::AtomicFile(fs::path target, bool overwrite, std::string component)

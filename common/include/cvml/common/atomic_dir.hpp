@@ -11,6 +11,8 @@
 #include <filesystem>
 #include <string>
 
+#include "cvml/common/atomic_output.hpp"  // detail::AtomicTarget
+
 namespace cvml {
 
 class AtomicDirectory {
@@ -21,17 +23,12 @@ class AtomicDirectory {
   ~AtomicDirectory();
 
   // Write everything under here.
-  const std::filesystem::path& tempPath() const { return temp_; }
-  const std::filesystem::path& target() const { return target_; }
+  const std::filesystem::path& tempPath() const { return t_.temp; }
+  const std::filesystem::path& target() const { return t_.target; }
   void commit();
 
  private:
-  std::filesystem::path target_;
-  std::filesystem::path temp_;
-  std::string component_;
-  bool overwrite_;
-  bool committed_ = false;
-  int registration_ = -1;  // temporaries::registerPath
+  detail::AtomicTarget t_;
 };
 
 }  // namespace cvml

@@ -16,6 +16,23 @@
 
 namespace cvml {
 
+namespace detail {
+// What AtomicOutput and AtomicDirectory (atomic_dir.hpp) hold: the target, the hidden temporary
+// beside it, and the state of the swap.
+struct AtomicTarget {
+  std::filesystem::path target;
+  std::filesystem::path temp;
+  std::string component;  // of the errors
+  bool overwrite = false;
+  bool committed = false;
+  int registration = -1;  // temporaries::registerPath of `temp` while it is not committed
+};
+// A fresh hidden name beside `target`: ".<name>.cvml-<tag>-<process tag>-<n><suffix>" (tag "tmp"
+// for a temporary, "old" for a replaced folder; temporaries.hpp knows the pattern).
+std::filesystem::path hiddenSibling(const std::filesystem::path& target, std::string_view tag,
+                                    std::string_view suffix = "");
+}  // namespace detail
+
 // Fails (cvml::Error from `component`) unless `target` may be written: it must not exist unless
 // `overwrite`, must be a regular file if it exists (never a folder, device, FIFO or socket), and
 // its parent folder must exist and be writable. Call this
@@ -32,9 +49,9 @@ class AtomicOutput {
   AtomicOutput& operator=(const AtomicOutput&) = delete;
   ~AtomicOutput();
 
-  const std::filesystem::path& target() const { return target_; }
-  const std::filesystem::path& tempPath() const { return temp_; }
-  bool committed() const { return committed_; }
+  const std::filesystem::path& target() const { return t_.target; }
+  const std::filesystem::path& tempPath() const { return t_.temp; }
+  bool committed() const { return t_.committed; }
 
   // fsync the temporary, rename it to the target, fsync the folder.
   void commit();
@@ -42,12 +59,7 @@ class AtomicOutput {
   void abandon() noexcept;
 
  private:
-  std::filesystem::path target_;
-  std::filesystem::path temp_;
-  std::string component_;
-  bool overwrite_;
-  bool committed_ = false;
-  int registration_ = -1;  // temporaries::registerPath
+  detail::AtomicTarget t_;
 };
 
 // A binary file written through stdio, atomically.
