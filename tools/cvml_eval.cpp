@@ -8,7 +8,6 @@
 #include "cvml/train/evaluation.hpp"
 #include "cvml/train/model.hpp"
 
-namespace fs = std::filesystem;
 using namespace cvml;
 
 int main(int argc, char** argv) {

@@ -19,6 +19,8 @@ TEST_CASE("enum names: parse and print through one table, unknown words and valu
                     "paint: colour 'Red' is not red, green or blue");
   CHECK_THROWS_WITH(cvml::parseEnum(kColourNames, "", "paint", "colour"), "paint: colour '' is not red, green or blue");
   CHECK_THROWS_AS(cvml::enumName(kColourNames, Colour::kUnnamed), cvml::Error);
+  CHECK(cvml::tryParseEnum(kColourNames, "green") == Colour::kGreen);
+  CHECK_FALSE(cvml::tryParseEnum(kColourNames, "Green").has_value());
   constexpr cvml::EnumNames<Colour, 1> one{{{"red", Colour::kRed}}};
   CHECK(cvml::enumChoices(one) == "red");
 }

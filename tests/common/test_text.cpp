@@ -1,5 +1,6 @@
 #include <catch2/catch.hpp>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/hash.hpp"
 #include "cvml/common/text.hpp"
@@ -63,7 +64,7 @@ TEST_CASE("CSV fields with commas are quoted and read back", "[text]") {
   CHECK(cvml::csvField(pano) == "\"" + pano + "\"");
   CHECK(cvml::csvField("plain") == "plain");
   CHECK(cvml::csvField("a\"b") == "\"a\"\"b\"");
-  const auto f = cvml::splitCsvLine(cvml::csvField(pano) + ",x.png," + cvml::csvField("a\"b"));
+  const auto f = cvml::parseCsvRecord(cvml::csvField(pano) + ",x.png," + cvml::csvField("a\"b"), "test", "csv");
   REQUIRE(f.size() == 3);
   CHECK(f[0] == pano);
   CHECK(f[1] == "x.png");

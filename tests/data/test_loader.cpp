@@ -16,6 +16,7 @@
 #include <set>
 #include <thread>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/image_io.hpp"
@@ -420,7 +421,7 @@ TEST_CASE("loader: RobotCar batches agree with cvml-sample (train and test modes
     REQUIRE(r.exit_code == 0);
     const auto rows = readLines("out_" + mode_name + "/" + opts.split + "/manifest.csv", "test");
     REQUIRE(rows.size() > 10);
-    std::vector<std::string> header = splitCsvLine(rows[0]);
+    std::vector<std::string> header = cvml::parseCsvRecord(rows[0], "test", "csv");
     const auto col = [&](const std::string& n) {
       return static_cast<std::size_t>(std::find(header.begin(), header.end(), n) - header.begin());
     };
@@ -442,7 +443,7 @@ TEST_CASE("loader: RobotCar batches agree with cvml-sample (train and test modes
         const float* heading = b->as<float>("heading");
         const std::uint8_t* sat = b->as<std::uint8_t>("satellite");
         for (int i = 0; i < b->size; ++i) {
-          const auto f = splitCsvLine(rows[static_cast<std::size_t>(b->samples[i]) + 1]);
+          const auto f = cvml::parseCsvRecord(rows[static_cast<std::size_t>(b->samples[i]) + 1], "test", "csv");
           CHECK(cam[2 * i] == Approx(std::stod(f[col("cam_x")])).margin(1e-3));
           CHECK(cam[2 * i + 1] == Approx(std::stod(f[col("cam_y")])).margin(1e-3));
           CHECK(heading[i] == Approx(std::stod(f[col("heading_deg")])).margin(1e-4));
@@ -466,7 +467,7 @@ TEST_CASE("loader: RobotCar batches agree with cvml-sample (train and test modes
       Loader l(ds, lo);
       l.start({1, 0});
       const auto b = l.next();
-      const auto f = splitCsvLine(rows[1]);
+      const auto f = cvml::parseCsvRecord(rows[1], "test", "csv");
       CHECK(std::abs(b->as<float>("cam")[0] - std::stod(f[col("cam_x")])) > 1e-3);
     }
   }
@@ -489,7 +490,7 @@ TEST_CASE("loader: VIGOR batches agree with cvml-sample's manifest, and orientat
   const auto rows = readLines("vs/NewYork/manifest.csv", "test");
   std::map<std::string, std::vector<std::string>> positive;
   for (std::size_t i = 1; i < rows.size(); ++i) {
-    const auto f = splitCsvLine(rows[i]);
+    const auto f = cvml::parseCsvRecord(rows[i], "test", "csv");
     if (f[2] == "positive") positive[f[0]] = f;
   }
   LoaderOptions lo;
@@ -510,6 +511,11 @@ TEST_CASE("loader: VIGOR batches agree with cvml-sample's manifest, and orientat
     }
   }
   CHECK(n == ds->size());
+  // The labels' metres per pixel: the corrected per-city value, or VIGOR's original one for all.
+  CHECK(ds->entries().at(0).mpp640 == cvml::data::findVigorCity("NewYork")->metres_per_pixel);
+  VigorDatasetOptions original = o;
+  original.labels = cvml::data::VigorLabels::kOriginal;
+  CHECK(VigorDataset(original).entries().at(0).mpp640 == cvml::data::kVigorOriginalMetresPerPixel);
 
   // Orientation test: 16 samples per line, panorama shifted by k * 22.5 deg (16 px at 256 wide).
   o.orientations = true;

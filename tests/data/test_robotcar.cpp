@@ -70,26 +70,16 @@ TEST_CASE("the robotcar yaw convention matches the direction of travel", "[robot
 }
 
 TEST_CASE("bad list lines are errors with file and line", "[robotcar]") {
-  {
-    std::ofstream f("bad.txt");
-    f << "a/ground/1_2.png a/satellite/1_2.png 1 2\n";
-    f << "../x/ground/1_2.png a/satellite/1_2.png 1 2\n";
-  }
-  CHECK_THROWS_WITH(readRobotCarList("bad.txt"),
-                    "robotcar: bad.txt:2: path '../x/ground/1_2.png' must be relative and must not "
-                    "contain '..'");
-  {
-    std::ofstream f("bad2.txt");
-    f << "a/ground/1_2.png a/satellite/1_2.png 1\n";
-  }
-  CHECK_THROWS_WITH(readRobotCarList("bad2.txt"),
-                    "robotcar: bad2.txt:1: expected 4 fields (ground satellite easting northing), got 3");
-  {
-    std::ofstream f("bad3.txt");
-    f << "a/ground/1_2.png a/satellite/1_2.png 1 nan\n";
-  }
-  CHECK_THROWS_WITH(readRobotCarList("bad3.txt"),
-                    "robotcar: bad3.txt:1: northing: expected a finite number, got 'nan'");
+  const std::pair<std::string, std::string> cases[] = {
+      {"a/ground/1_2.png a/satellite/1_2.png 1 2\n../x/ground/1_2.png a/satellite/1_2.png 1 2\n",
+       "robotcar: bad.txt:2: path '../x/ground/1_2.png' must be relative and must not contain '..'"},
+      {"a/ground/1_2.png a/satellite/1_2.png 1\n",
+       "robotcar: bad.txt:1: expected 4 fields (ground satellite easting northing), got 3"},
+      {"a/ground/1_2.png a/satellite/1_2.png 1 nan\n",
+       "robotcar: bad.txt:1: northing: expected a finite number, got 'nan'"},
+  };
+  for (const auto& [content, message] : cases)
+    CHECK(cvml::test::errorOf("bad.txt", content, [](const auto& p) { readRobotCarList(p); }) == message);
 }
 
 TEST_CASE("CSV poses: numbers are whole tokens within the quantity's range", "[robotcar]") {

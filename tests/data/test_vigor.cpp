@@ -48,23 +48,17 @@ TEST_CASE("offsets follow VIGOR's sign convention on the real files", "[vigor]")
 }
 
 TEST_CASE("split lines are validated with file and line", "[vigor]") {
-  {
-    std::ofstream f("s.txt");
-    f << "p,1,2,.jpg satellite_1_2.png 0 0 satellite_1_2.png 0 0 satellite_1_2.png 0 0 satellite_1_2.png 0\n";
-  }
-  CHECK_THROWS_WITH(readVigorSplitFile("s.txt"),
-                    "vigor: s.txt:1: expected 13 fields (panorama and 4 x satellite r c), got 12");
-  {
-    std::ofstream f("s2.txt");
-    f << "p,1,2,.jpg satellite_1_2.png 0 0 satellite_1_2.png 0 x satellite_1_2.png 0 0 satellite_1_2.png 0 0\n";
-  }
-  CHECK_THROWS_WITH(readVigorSplitFile("s2.txt"), "vigor: s2.txt:1: field 7 (c): expected a finite number, got 'x'");
-  {
-    std::ofstream f("s3.txt");
-    f << "../p,1,2,.jpg satellite_1_2.png 0 0 satellite_1_2.png 0 0 satellite_1_2.png 0 0 satellite_1_2.png 0 0\n";
-  }
-  CHECK_THROWS_WITH(readVigorSplitFile("s3.txt"),
-                    "vigor: s3.txt:1: '../p,1,2,.jpg' must be a plain file name (no path)");
+  const std::string sat = " satellite_1_2.png 0 0";
+  const std::pair<std::string, std::string> cases[] = {
+      {"p,1,2,.jpg" + sat + sat + sat + " satellite_1_2.png 0\n",
+       "vigor: s.txt:1: expected 13 fields (panorama and 4 x satellite r c), got 12"},
+      {"p,1,2,.jpg" + sat + " satellite_1_2.png 0 x" + sat + sat + "\n",
+       "vigor: s.txt:1: field 7 (c): expected a finite number, got 'x'"},
+      {"../p,1,2,.jpg" + sat + sat + sat + sat + "\n",
+       "vigor: s.txt:1: '../p,1,2,.jpg' must be a plain file name (no path)"},
+  };
+  for (const auto& [content, message] : cases)
+    CHECK(cvml::test::errorOf("s.txt", content, [](const auto& p) { readVigorSplitFile(p); }) == message);
   // An empty file (or blank lines only) is a broken tree, named as such -- not "0 panoramas" later.
   std::ofstream("empty.txt") << "\n\n";
   CHECK_THROWS_WITH(readVigorSplitFile("empty.txt"), "vigor: empty.txt: no panorama lines (an empty split file)");

@@ -10,6 +10,7 @@
 #include <map>
 #include <thread>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/text.hpp"
 #include "test_support.hpp"
 
@@ -31,7 +32,7 @@ std::string demo(const fs::path& out, const std::string& extra = "") {
 std::map<std::string, std::string> positives(const fs::path& metrics_csv) {
   std::map<std::string, std::string> v;
   for (const auto& l : readLines(metrics_csv, "test")) {
-    const auto f = splitCsvLine(l);
+    const auto f = cvml::parseCsvRecord(l, "test", "csv");
     if (f.size() == 5 && f[1] == "positives") v[f[0] + "|" + f[2] + "|" + f[3]] = f[4];
   }
   return v;
@@ -110,10 +111,11 @@ TEST_CASE("demo: the tiny pipeline runs end to end, reuses its stages and resume
   // The resumed run has every step once, as many as the uninterrupted one had.
   const auto epochs = readLines(out / "run/metrics_epochs.csv", "test");
   REQUIRE(epochs.size() == 3);  // header + 2 epochs
-  const std::string total = splitCsvLine(epochs.back()).at(1);
+  const std::string total = cvml::parseCsvRecord(epochs.back(), "test", "csv").at(1);
   const auto steps = readLines(out / "run/metrics_steps.csv", "test");
   CHECK(std::to_string(steps.size() - 1) == total);
-  for (std::size_t i = 1; i < steps.size(); ++i) CHECK(splitCsvLine(steps[i]).at(1) == std::to_string(i));
+  for (std::size_t i = 1; i < steps.size(); ++i)
+    CHECK(cvml::parseCsvRecord(steps[i], "test", "csv").at(1) == std::to_string(i));
   CHECK(fs::exists(out / "report/report.md"));
   CHECK_FALSE(fs::exists(out / ".stages/train.started"));
 }

@@ -10,6 +10,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <regex>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/data/poses.hpp"
@@ -196,7 +197,7 @@ std::string tool(const std::string& name, const std::string& args) {
 
 std::vector<std::vector<std::string>> readCsv(const fs::path& p) {
   std::vector<std::vector<std::string>> rows;
-  for (const auto& l : readLines(p, "test")) rows.push_back(splitCsvLine(l));
+  for (const auto& l : readLines(p, "test")) rows.push_back(cvml::parseCsvRecord(l, "test", "csv"));
   return rows;
 }
 

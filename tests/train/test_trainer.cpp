@@ -10,6 +10,7 @@
 #include <iterator>
 #include <thread>
 
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/train/config.hpp"
@@ -46,6 +47,13 @@ std::string trainCmd(const std::string& args) {
   return (test::toolsDir() / "cvml-train").string() + " --quiet " + args;
 }
 
+// Runs cvml-train with `args` and requires success (its stderr shown when it fails).
+void trainOk(const std::string& args) {
+  const auto r = test::runCommand(trainCmd(args));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+}
+
 c10::Dict<std::string, at::Tensor> readWeights(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
   const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
@@ -57,10 +65,11 @@ c10::Dict<std::string, at::Tensor> readWeights(const fs::path& p) {
 
 std::vector<double> column(const fs::path& csv, const std::string& name) {
   const auto lines = readLines(csv, "test");
-  const auto header = splitCsvLine(lines.at(0));
+  const auto header = cvml::parseCsvRecord(lines.at(0), "test", "csv");
   const auto col = static_cast<std::size_t>(std::find(header.begin(), header.end(), name) - header.begin());
   std::vector<double> out;
-  for (std::size_t i = 1; i < lines.size(); ++i) out.push_back(std::stod(splitCsvLine(lines[i]).at(col)));
+  for (std::size_t i = 1; i < lines.size(); ++i)
+    out.push_back(std::stod(cvml::parseCsvRecord(lines[i], "test", "csv").at(col)));
   return out;
 }
 
@@ -68,9 +77,7 @@ std::vector<double> column(const fs::path& csv, const std::string& name) {
 
 TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, with metrics and weights") {
   writeConfig("run.toml", 6);
-  const auto r = test::runCommand(trainCmd("--config run.toml -o run"));
-  INFO(r.err);
-  REQUIRE(r.exit_code == 0);
+  trainOk("--config run.toml -o run");
   for (const char* f : {"config.toml", "log.txt", "metrics_steps.csv", "metrics_epochs.csv", "checkpoint.pt",
                         "best_weights.pt", "last_weights.pt"})
     CHECK(fs::is_regular_file(fs::path("run") / f));
@@ -112,9 +119,9 @@ TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to 
   REQUIRE(killed);
   REQUIRE(WIFSIGNALED(status));
   CHECK_FALSE(fs::exists("killed/last_weights.pt"));
-  const auto r = test::runCommand(trainCmd("-o killed --resume"));
-  INFO(r.err);
-  REQUIRE(r.exit_code == 0);
+  // A kill can also tear the line being appended: resuming drops it with the rows past the checkpoint.
+  std::ofstream("killed/metrics_steps.csv", std::ios::app) << "1,99,0,0.5";
+  trainOk("-o killed --resume");
   const auto a = readWeights("full/last_weights.pt"), b = readWeights("killed/last_weights.pt");
   REQUIRE(a.size() == b.size());
   for (const auto& kv : a) {
@@ -141,6 +148,8 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
       {"--config run.toml --set train.lr=-1 -o r4", "cvml-train: train: train.lr must be > 0"},
       {"--config run.toml --set train.epochs=\"two\" -o r5",
        "cvml-train: train: run.toml: train.epochs must be an integer"},
+      {"--config run.toml --set data.labels=fixed -o r7",
+       "cvml-train: train: data.labels must be corrected or original"},
       {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
       {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
       {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},
@@ -228,9 +237,7 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
 
 TEST_CASE("cvml-train: the CVR baseline trains and reports the sigma of its validation errors") {
   writeConfig("run.toml", 2);
-  const auto r = test::runCommand(trainCmd("--config run.toml --set model.arch=cvr -o cvr"));
-  INFO(r.err);
-  REQUIRE(r.exit_code == 0);
+  trainOk("--config run.toml --set model.arch=cvr -o cvr");
   const auto sigma = column("cvr/metrics_epochs.csv", "cvr_sigma_px");
   const auto mean = column("cvr/metrics_epochs.csv", "val_mean_m");
   REQUIRE(sigma.size() == 2);
@@ -246,9 +253,7 @@ TEST_CASE("cvml-train: early stop ends the run once validation stops improving")
   // lr 1e-30: Adam's steps (~lr) vanish below float precision, so the validation error of
   // epoch 1 equals epoch 0's -- not better -- and early_stop = 1 ends the run there.
   writeConfig("run.toml", 5, "early_stop = 1\n");
-  const auto r = test::runCommand(trainCmd("--config run.toml --set train.lr=1e-30 -o es"));
-  INFO(r.err);
-  REQUIRE(r.exit_code == 0);
+  trainOk("--config run.toml --set train.lr=1e-30 -o es");
   const auto val = column("es/metrics_epochs.csv", "val_mean_m");
   REQUIRE(val.size() == 2);
   CHECK(val[0] == val[1]);
@@ -260,9 +265,7 @@ TEST_CASE("cvml-train: a time limit ends the run early with validated weights") 
   // on any machine, so the run ends after exactly one step of the first of 50 epochs -- a bound
   // that does not depend on how fast the machine is -- and that epoch is still validated and saved.
   writeConfig("run.toml", 50, "time_limit_s = 1e-6\n");
-  const auto r = test::runCommand(trainCmd("--config run.toml -o tl"));
-  INFO(r.err);
-  REQUIRE(r.exit_code == 0);
+  trainOk("--config run.toml -o tl");
   const auto val = column("tl/metrics_epochs.csv", "val_mean_m");
   CHECK(val.size() == 1);
   const auto steps = column("tl/metrics_epochs.csv", "steps");

@@ -6,7 +6,9 @@
 #include <set>
 #include <sstream>
 
+#include "cvml/common/enum_names.hpp"
 #include "cvml/common/error.hpp"
+#include "cvml/data/vigor.hpp"
 
 namespace fs = std::filesystem;
 
@@ -117,6 +119,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("data", "storage", c.data.storage);
   b.bind("data", "normalization", c.data.normalization);
   b.bind("data", "edge", c.data.edge);
+  b.bind("data", "labels", c.data.labels);
   b.bind("data", "workers", c.data.workers);
   b.bind("data", "prefetch", c.data.prefetch);
   b.bind("model", "arch", c.model.arch);
@@ -168,6 +171,8 @@ void TrainConfig::check() const {
     bad("model.weights " + model.weights + " not found");
   if (data.workers < 0 || data.workers > 64) bad("data.workers must be within 0 .. 64");
   if (data.edge != "error" && data.edge != "pad") bad("data.edge must be error or pad");
+  if (!tryParseEnum(data::kVigorLabelsNames, data.labels))
+    bad("data.labels must be " + enumChoices(data::kVigorLabelsNames));
   if (model.arch != "cvml" && model.arch != "cvr") bad("model.arch must be cvml or cvr");
   if (train.epochs < 1) bad("train.epochs must be >= 1");
   if (train.batch_size < 1) bad("train.batch_size must be >= 1");
@@ -195,6 +200,7 @@ std::string TrainConfig::toToml() const {
                                      {"storage", data.storage},
                                      {"normalization", data.normalization},
                                      {"edge", data.edge},
+                                     {"labels", data.labels},
                                      {"workers", data.workers},
                                      {"prefetch", data.prefetch}}},
                 {"model", toml::table{{"arch", model.arch},

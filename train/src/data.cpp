@@ -28,6 +28,7 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
     o.root = c.data.root;
     o.split = r.split;
     o.city = c.data.city;
+    o.labels = parseEnum(data::kVigorLabelsNames, c.data.labels, "train", "data.labels");
     o.semi_positives = r.training && c.data.semi_positives;
     o.all_pairs = !r.training && r.all_pairs;
     o.orientations = r.orientations;
@@ -49,7 +50,7 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
                                   : data::SampleMode::kTest;
   o.sampler.patch_size = c.model.satellite_size;
   o.sampler.seed = c.train.seed;
-  o.sampler.edge = c.data.edge == "pad" ? data::EdgePolicy::kPad : data::EdgePolicy::kError;
+  o.sampler.edge = parseEnum(data::kEdgePolicyNames, c.data.edge, "train", "data.edge");  // error | pad (check())
   o.ground_width = c.data.ground_width;
   o.ground_height = c.data.ground_height;
   o.format = fmt;

@@ -11,6 +11,7 @@
 #include <limits>
 
 #include "cvml/common/atomic_output.hpp"
+#include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
 #include "cvml/common/progress.hpp"
@@ -108,19 +109,31 @@ Checkpoint loadCheckpoint(const fs::path& path, torch::nn::Module& model, torch:
   return c;
 }
 
-// Keeps the CSV's header and the rows whose first `key_col` value is <= limit (resume).
-void truncateCsv(const fs::path& path, int key_col, std::int64_t limit) {
+// Resume: keeps the CSV's header and the rows whose `key` column is <= limit (those the checkpoint
+// has seen), bytes unchanged. A torn last line (no final '\n': the run was killed while appending
+// it) goes too; any other malformed row is an error naming file:line (CsvTable's rules).
+void truncateCsv(const fs::path& path, std::string_view key, std::int64_t limit) {
   if (!fs::is_regular_file(path)) return;
-  const auto lines = readLines(path, "train");
-  std::string out;
-  for (std::size_t i = 0; i < lines.size(); ++i) {
-    if (i > 0) {
-      const auto f = split(lines[i], ',');
-      std::int64_t v = 0;
-      if (f.size() <= static_cast<std::size_t>(key_col) || !tryParseInt(f[key_col], v) || v > limit) continue;
-    }
-    out += lines[i] + "\n";
+  std::string text = readFile(path, "train");
+  if (!text.empty() && text.back() != '\n') {
+    const auto last = text.rfind('\n');
+    text.erase(last == std::string::npos ? 0 : last + 1);
+    writeFileAtomic(path, text, true, "train");
   }
+  if (text.find_first_not_of(" \t\r\n") == std::string::npos) return;  // empty: openCsv writes the header
+  const CsvTable table = CsvTable::read(path, "train");
+  table.require({key});
+  std::vector<std::string_view> lines;  // lines[i] = line i + 1, without its '\n'
+  for (std::size_t at = 0; at < text.size();) {
+    const std::size_t end = text.find('\n', at);
+    lines.push_back(std::string_view(text).substr(at, end - at));
+    at = end + 1;
+  }
+  std::string out;
+  for (const auto& c : table.columns()) out += (out.empty() ? "" : ",") + c;
+  out += "\n";
+  for (std::size_t r = 0; r < table.rows(); ++r)
+    if (table.integer(r, key) <= limit) out += std::string(lines.at(table.line(r) - 1)) + "\n";
   writeFileAtomic(path, out, true, "train");
 }
 
@@ -207,8 +220,8 @@ TrainResult runTraining(const TrainOptions& opt) {
   Checkpoint state;
   if (opt.resume) {
     state = loadCheckpoint(ckpt_path, *model, adam);
-    truncateCsv(dir / "metrics_steps.csv", 1, state.step);
-    truncateCsv(dir / "metrics_epochs.csv", 0, state.epoch - 1);
+    truncateCsv(dir / "metrics_steps.csv", "step", state.step);
+    truncateCsv(dir / "metrics_epochs.csv", "epoch", state.epoch - 1);
     out.info("train: resuming {} at epoch {}, batch {} (step {})", dir.string(), state.epoch, state.batch, state.step);
   }
   // Headers whenever a file is new or empty (a run killed before its first flush left none).

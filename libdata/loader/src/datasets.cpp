@@ -329,7 +329,7 @@ VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
     }
     const data::VigorCity* c = data::findVigorCity(e.city);
     if (!c) throw Error("loader", where(o_.split, l.line) + ": unknown VIGOR city '" + e.city + "'");
-    e.mpp640 = o_.corrected ? c->metres_per_pixel : data::kVigorOriginalMetresPerPixel;
+    e.mpp640 = o_.labels == data::VigorLabels::kCorrected ? c->metres_per_pixel : data::kVigorOriginalMetresPerPixel;
     entries_.push_back(std::move(e));
   }
 }

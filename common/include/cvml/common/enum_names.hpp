@@ -5,9 +5,10 @@
 //   inline constexpr EnumNames<EdgePolicy, 3> kEdgePolicyNames{{{"error", EdgePolicy::kError}, ...}};
 //   parseEnum(kEdgePolicyNames, "skip", "sample", "edge policy")  -> EdgePolicy::kSkip
 //   enumName(kEdgePolicyNames, EdgePolicy::kSkip)                 -> "skip"
-// The tools bind the same table to CLI11 (cvml/tools/cli.hpp: enumTransformer).
+// The tools bind the same table to CLI11 (cvml/tools/cli.hpp: addEnumOption).
 #include <array>
 #include <cstddef>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <utility>
@@ -30,12 +31,18 @@ std::string enumChoices(const EnumNames<E, N>& table) {
   return out;
 }
 
-// The value named `text` (exact, case-sensitive); otherwise cvml::Error(component,
-// "<what> '<text>' is not a, b or c").
+// The value named `text` (exact, case-sensitive), or nothing.
 template <class E, std::size_t N>
-E parseEnum(const EnumNames<E, N>& table, std::string_view text, std::string_view component, std::string_view what) {
+std::optional<E> tryParseEnum(const EnumNames<E, N>& table, std::string_view text) {
   for (const auto& [name, value] : table)
     if (text == name) return value;
+  return std::nullopt;
+}
+
+// The value named `text`; otherwise cvml::Error(component, "<what> '<text>' is not a, b or c").
+template <class E, std::size_t N>
+E parseEnum(const EnumNames<E, N>& table, std::string_view text, std::string_view component, std::string_view what) {
+  if (const auto value = tryParseEnum(table, text)) return *value;
   throw Error(std::string(component), std::string(what) + " '" + std::string(text) + "' is not " + enumChoices(table));
 }
 

@@ -40,8 +40,7 @@ std::vector<std::string> readLines(const std::filesystem::path& path, std::strin
 // A CSV field (RFC 4180): quoted, with doubled quotes, when it holds a comma, quote or newline
 // (VIGOR's panorama names hold commas); unchanged otherwise.
 std::string csvField(std::string_view s);
-// Splits one CSV line honouring such quotes.
-std::vector<std::string> splitCsvLine(std::string_view line);
+// (Read back by parseCsvRecord / CsvTable, cvml/common/csv.hpp.)
 
 // Joins "path:line" for messages.
 std::string where(const std::filesystem::path& path, std::size_t line_number);

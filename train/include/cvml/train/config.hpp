@@ -16,6 +16,7 @@
 //   ground_width = 640     ground_height = 320
 //   storage = "float32"    normalization = "imagenet"    workers = 2    prefetch = 2
 //   edge = "error"         # robotcar: a patch that leaves the mosaic is an error | "pad" (black)
+//   labels = "corrected"   # vigor: corrected labels' per-city m/px | "original" (VIGOR's 0.114)
 //   [train]
 //   epochs = 10   batch_size = 8   lr = 1e-5   beta = 1e4   temperature = 0.1   seed = 42
 //   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   early_stop = 0 (epochs
@@ -41,7 +42,8 @@ struct TrainConfig {
     double orientation_noise_deg = 0;
     int ground_width = 640, ground_height = 320;
     std::string storage = "float32", normalization = "imagenet";
-    std::string edge = "error";  // robotcar: a patch leaving the map is an error, or padded (black)
+    std::string edge = "error";        // robotcar: a patch leaving the map is an error, or padded (black)
+    std::string labels = "corrected";  // vigor: data::kVigorLabelsNames (metres per pixel of the labels)
     int workers = 2, prefetch = 2;
   } data;
   struct Model {

@@ -117,7 +117,7 @@ struct VigorDatasetOptions {
   // The city of every line: from <split stem>.samples.csv beside the file (cvml-split writes it)
   // when present, else this one city for all lines.
   std::string city;
-  bool corrected = true;             // corrected labels' per-city m/px (else VIGOR's original 0.114)
+  data::VigorLabels labels = data::VigorLabels::kCorrected;  // per-city m/px, or VIGOR's original 0.114
   bool semi_positives = false;       // training: the positive or one of the 3 semi-positives at random
   double orientation_noise_deg = 0;  // circular shift of the panorama by U(-x, x) degrees
   bool orientations = false;         // the orientation test: 16 samples per line, shifted by k * 22.5 deg
