@@ -102,12 +102,10 @@ void removeAny(const fs::path& p) {
 
 }  // namespace
 
-const std::string& processTag() {
-  static const std::string tag = std::to_string(::getpid()) + "-" + [] {
-    const std::string s = startTime(::getpid());
-    return s.empty() ? std::string("0") : s;
-  }();
-  return tag;
+std::string processTag() {
+  const pid_t pid = ::getpid();
+  const std::string start = startTime(pid);
+  return std::to_string(pid) + "-" + (start.empty() ? std::string("0") : start);
 }
 
 int registerPath(const fs::path& path, bool folder) {

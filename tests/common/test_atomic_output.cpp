@@ -158,6 +158,9 @@ TEST_CASE("SIGINT and SIGTERM remove the temporaries of unfinished outputs", "[a
 }
 
 TEST_CASE("after a SIGKILL the next output to the same name removes the stale temporaries", "[atomic]") {
+  // The parent has its tag before it forks (as when an earlier output ran in this process): the
+  // child's temporaries must still carry the child's own tag, or they pass for the live parent's.
+  const std::string parent_tag = cvml::temporaries::processTag();
   const pid_t child = startWriter();
   REQUIRE(child > 0);
   REQUIRE(waitForTemporaries());
@@ -165,6 +168,9 @@ TEST_CASE("after a SIGKILL the next output to the same name removes the stale te
   int status = 0;
   ::waitpid(child, &status, 0);
   REQUIRE(temporariesHere().size() == 2);  // SIGKILL cannot be caught
+  for (const std::string& t : temporariesHere())
+    CHECK(t.find("-" + std::to_string(child) + "-") != std::string::npos);  // the child's pid
+  CHECK(cvml::temporaries::processTag() == parent_tag);
   // A temporary of a LIVE process (this one, and a made-up one of pid 1 with its real start time)
   // is kept; one of pid 1 with another start time is the stale leftover of a reused pid.
   std::ofstream(".big.dat.cvml-tmp-" + cvml::temporaries::processTag() + "-99.dat") << "mine";

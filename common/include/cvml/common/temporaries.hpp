@@ -19,8 +19,10 @@
 
 namespace cvml::temporaries {
 
-// "<pid>-<start>" of this process.
-const std::string& processTag();
+// "<pid>-<start>" of the calling process, read afresh on each call: a child forked after the parent
+// asked (the loader's workers, a writer a test forks) has its own tag, not its parent's -- with a
+// cached tag a SIGKILLed child's temporaries passed for a live process's and were never removed.
+std::string processTag();
 
 // Registers a live temporary (a file, or a folder removed with everything in it) for removal on
 // SIGINT/SIGTERM; unregister() when it is committed or removed. At most 256 at once (more are
