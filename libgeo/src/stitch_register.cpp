@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <memory>
 #include <mutex>
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
@@ -117,8 +118,11 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
   std::vector<char> ok(cand.size(), 0);
   std::mutex cache_m;
   // Grey tiles, decoded once and dropped after the last pair that needs them (pairs are handed
-  // out in order), so memory follows the overlap front, not the tile count.
-  std::map<std::size_t, cv::Mat> greys;
+  // out in order), so memory follows the overlap front, not the tile count. Shared through
+  // shared_ptr, not cv::Mat's own reference count: that one lives inside the (uninstrumented)
+  // OpenCV library, where ThreadSanitizer cannot see that the last user's release orders the
+  // free after every read (bench/tsan.sh reported it as a race).
+  std::map<std::size_t, std::shared_ptr<const cv::Mat>> greys;
   std::vector<std::size_t> last_use(tiles.size(), 0);
   for (std::size_t k = 0; k < cand.size(); ++k) last_use[cand[k].first] = last_use[cand[k].second] = k;
   const auto grey = [&](std::size_t i) {
@@ -128,7 +132,7 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
       if (it != greys.end()) return it->second;
     }
     const auto td = decodeTile(tiles[i]);
-    cv::Mat g = greyOf(tiles[i], *td);
+    auto g = std::make_shared<const cv::Mat>(greyOf(tiles[i], *td));
     std::lock_guard<std::mutex> lock(cache_m);
     greys[i] = g;
     return g;
@@ -142,7 +146,7 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
     const int x1 = static_cast<int>(std::floor(std::min(org[i].x + tiles[i].width, org[j].x + tiles[j].width))) - 2;
     const int y1 = static_cast<int>(std::floor(std::min(org[i].y + tiles[i].height, org[j].y + tiles[j].height))) - 2;
     if (x1 - x0 < 48 || y1 - y0 < 48) return;
-    const cv::Mat gi = grey(i), gj = grey(j);
+    const std::shared_ptr<const cv::Mat> gi = grey(i), gj = grey(j);
     const auto cut = [&](const cv::Mat& g, Vec2 o_) {
       // Sub-pixel origins: resample the cut by the fractional offset (bilinear).
       cv::Mat f, out;
@@ -152,7 +156,7 @@ std::vector<Vec2> registerTiles(const std::vector<StitchTile>& tiles, double pri
                      cv::BORDER_REPLICATE);
       return out;
     };
-    const cv::Mat A = cut(gi, org[i]), B = cut(gj, org[j]);
+    const cv::Mat A = cut(*gi, org[i]), B = cut(*gj, org[j]);
     cv::Mat win;
     cv::createHanningWindow(win, A.size(), CV_32F);
     double response = 0;
