@@ -58,11 +58,17 @@ std::uint8_t toByte(float v) {
   return static_cast<std::uint8_t>(std::lround(std::clamp(v, 0.0f, 255.0f)));
 }
 
-// Rows [0, rows) in `threads` contiguous bands (fewer for small images), one per thread.
+// Rows [0, rows) in bands of 8 (the sensor sampler's block) handed out to `threads` threads as
+// they finish: dense and empty parts of a world render at different speeds, and one band per
+// thread left a thread idle while the other finished the busy half. Every row is computed on its
+// own, so the bytes do not depend on the bands.
 void parallelRows(int rows, int threads, const std::function<void(int, int)>& fn) {
-  threads = std::max(1, std::min(threads, rows / 8 + 1));
-  parallelForRanges(static_cast<std::size_t>(rows), static_cast<std::size_t>(threads), threads,
-                    [&fn](std::size_t r0, std::size_t r1, int) { fn(static_cast<int>(r0), static_cast<int>(r1)); });
+  constexpr int kBand = 8;
+  const auto bands = static_cast<std::size_t>((rows + kBand - 1) / kBand);
+  parallelFor(bands, threads, [&](std::size_t b) {
+    const int r0 = static_cast<int>(b) * kBand;
+    fn(r0, std::min(rows, r0 + kBand));
+  });
 }
 
 }  // namespace
