@@ -15,6 +15,7 @@
 // give reports equal after withoutTimings().
 
 #include <chrono>
+#include <cstdint>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
