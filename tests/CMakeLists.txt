@@ -23,17 +23,22 @@ function(cvml_test_executable folder)
   else()
     cvml_configure_target(${target})
   endif()
-  # ctest runs each test by name: a ';' splits the name into lists and a leading '-' reads as a
-  # Catch option, and either silently runs nothing. Refuse such names at configure time.
+  # ctest runs each test by name: a ';' splits the name into lists, a '[' or ']' makes CMake's list
+  # splitting keep the ';' between this name and the following ones (one ctest entry for several
+  # cases: "parallelForRanges cuts [0, n) ..." hid seven cases after it from ctest), and a leading
+  # '-' reads as a Catch option. Refuse such names at configure time.
   foreach(src ${ARG_SOURCES})
     file(STRINGS ${CMAKE_CURRENT_SOURCE_DIR}/${src} cases REGEX "TEST_CASE\\(\"")
     foreach(line IN LISTS cases)
-      if(line MATCHES "TEST_CASE\\(\"-" OR line MATCHES "TEST_CASE\\(\"[^\"]*;")
-        message(FATAL_ERROR "${folder}/${src}: test names must not start with '-' or hold ';': ${line}")
+      if(line MATCHES "TEST_CASE\\(\"-" OR line MATCHES "TEST_CASE\\(\"[^\"]*;" OR line MATCHES "TEST_CASE\\(\"[^\"]*\\["
+         OR line MATCHES "TEST_CASE\\(\"[^\"]*\\]")
+        message(FATAL_ERROR "${folder}/${src}: test names must not start with '-' or hold ';', '[' or ']': ${line}")
       endif()
     endforeach()
   endforeach()
-  catch_discover_tests(${target} TEST_PREFIX "${folder}/"
+  # --warn NoTests: a ctest entry whose name matches no case fails (exit 2) instead of passing with
+  # nothing run.
+  catch_discover_tests(${target} TEST_PREFIX "${folder}/" EXTRA_ARGS --warn NoTests
                        PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77)
 endfunction()
 

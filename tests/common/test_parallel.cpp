@@ -81,7 +81,7 @@ TEST_CASE("parallelFor: a throw in a worker reaches the caller with its type and
   }
 }
 
-TEST_CASE("parallelForRanges cuts [0, n) the same way for any thread count") {
+TEST_CASE("parallelForRanges cuts 0 .. n the same way for any thread count") {
   for (std::size_t n : {std::size_t{1}, std::size_t{7}, std::size_t{100}}) {
     for (std::size_t chunks : {std::size_t{1}, std::size_t{3}, std::size_t{8}, std::size_t{200}}) {
       std::vector<std::pair<std::size_t, std::size_t>> reference;
