@@ -6,6 +6,7 @@
 #include "cvml/common/error.hpp"
 #include "cvml/common/hash.hpp"
 #include "cvml/common/parallel.hpp"
+#include "cvml/common/progress.hpp"
 #include "cvml/common/version.hpp"
 
 namespace fs = std::filesystem;
@@ -29,6 +30,19 @@ std::uintmax_t fileBytes(const fs::path& file, std::string_view component) {
   return n;
 }
 
+// The entries of `files`, hashed on `threads` threads.
+std::vector<json> hashedEntries(const std::vector<RunReport::File>& files, int threads, Progress* progress) {
+  std::vector<json> out(files.size());
+  parallelFor(
+      files.size(), threads,
+      [&](std::size_t i) {
+        out[i] = fileEntry(files[i].path, sha256HexOfFile(files[i].file, "report"), fileBytes(files[i].file, "report"),
+                           files[i].extra);
+      },
+      progress);
+  return out;
+}
+
 }  // namespace
 
 RunReport::RunReport(std::string tool) : tool_(std::move(tool)), start_(std::chrono::steady_clock::now()) {}
@@ -38,15 +52,8 @@ void RunReport::addInput(std::string path, const fs::path& file, json extra) {
   inputs_.push_back(fileEntry(std::move(path), std::move(sha), fileBytes(file, "report"), std::move(extra)));
 }
 
-void RunReport::addInputs(const std::vector<File>& files, int threads) {
-  std::vector<std::string> sha(files.size());
-  std::vector<std::uintmax_t> bytes(files.size());
-  parallelFor(files.size(), threads, [&](std::size_t i) {
-    sha[i] = sha256HexOfFile(files[i].file, "report");
-    bytes[i] = fileBytes(files[i].file, "report");
-  });
-  for (std::size_t i = 0; i < files.size(); ++i)
-    inputs_.push_back(fileEntry(files[i].path, std::move(sha[i]), bytes[i], files[i].extra));
+void RunReport::addInputs(const std::vector<File>& files, int threads, Progress* progress) {
+  for (auto& e : hashedEntries(files, threads, progress)) inputs_.push_back(std::move(e));
 }
 
 void RunReport::addInputHashed(std::string path, std::string sha256, std::uintmax_t bytes, json extra) {
@@ -62,8 +69,8 @@ void RunReport::addOutputBytes(std::string path, std::string_view bytes, json ex
   outputs_.push_back(fileEntry(std::move(path), sha256Hex(bytes), bytes.size(), std::move(extra)));
 }
 
-void RunReport::addOutputHashed(std::string path, std::string sha256, std::uintmax_t bytes, json extra) {
-  outputs_.push_back(fileEntry(std::move(path), std::move(sha256), bytes, std::move(extra)));
+void RunReport::addOutputs(const std::vector<File>& files, int threads, Progress* progress) {
+  for (auto& e : hashedEntries(files, threads, progress)) outputs_.push_back(std::move(e));
 }
 
 json& RunReport::operator[](const std::string& key) {

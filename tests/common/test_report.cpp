@@ -7,6 +7,7 @@
 
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/error.hpp"
+#include "cvml/common/progress.hpp"
 #include "cvml/common/report.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/common/version.hpp"
@@ -64,6 +65,11 @@ TEST_CASE("report: inputs hashed on several threads keep the given order", "[rep
   for (const auto& f : files) b.addInput(f.path, f.file, f.extra);
   CHECK(a.toJson()["inputs"] == b.toJson()["inputs"]);
   CHECK(a.toJson()["inputs"][39]["bytes"] == 39);
+  // Outputs by the same rule, counted by a progress.
+  cvml::Progress progress("hash", files.size(), cvml::ProgressMode::kOff);
+  a.addOutputs(files, 4, &progress);
+  CHECK(a.toJson()["outputs"] == b.toJson()["inputs"]);
+  CHECK(progress.done() == files.size());
   files.push_back({"gone", "gone.txt", json::object()});
   CHECK_THROWS_WITH(a.addInputs(files, 4), Catch::Contains("gone.txt"));
 }

@@ -851,13 +851,10 @@ SynthSummary writeSynthDataset(const SynthOptions& options) {
   for (auto& e : fs::recursive_directory_iterator(out.tempPath()))
     if (e.is_regular_file()) files.push_back(fs::relative(e.path(), out.tempPath()));
   std::sort(files.begin(), files.end());
+  std::vector<RunReport::File> outputs;
+  for (const fs::path& f : files) outputs.push_back({f.generic_string(), out.tempPath() / f});
   Progress progress("synth hashing", files.size());
-  std::vector<std::string> digests(files.size());
-  parallelFor(
-      files.size(), options.threads,
-      [&](std::size_t i) { digests[i] = sha256HexOfFile(out.tempPath() / files[i], "synth"); }, &progress);
-  for (std::size_t i = 0; i < files.size(); ++i)
-    report.addOutputHashed(files[i].generic_string(), digests[i], fs::file_size(out.tempPath() / files[i]));
+  report.addOutputs(outputs, options.threads, &progress);
   report.phase("hashed");
   report.options() = {{"seed", options.seed},
                       {"size", enumName(kSynthSizeNames, options.size)},

@@ -24,6 +24,8 @@
 
 namespace cvml {
 
+class Progress;
+
 // Names from file systems and user CSVs need not be UTF-8, JSON must be.
 enum class ReportUtf8 {
   kReplace,  // invalid bytes become U+FFFD (informational reports)
@@ -38,21 +40,21 @@ class RunReport {
   // A file read: its sha256 and size are taken from `file` (error names it); `extra` keys are
   // merged into the entry.
   void addInput(std::string path, const std::filesystem::path& file, nlohmann::json extra = nlohmann::json::object());
-  // Many files read, hashed on `threads` threads (parallelFor rules), listed in the given order.
+  // Many files read / written, hashed on `threads` threads (parallelFor rules; `progress` counts
+  // the files when given), listed in the given order.
   struct File {
     std::string path;
     std::filesystem::path file;
     nlohmann::json extra = nlohmann::json::object();
   };
-  void addInputs(const std::vector<File>& files, int threads);
+  void addInputs(const std::vector<File>& files, int threads, Progress* progress = nullptr);
   // A file read whose hash the caller already has (one big input shared by several reports).
   void addInputHashed(std::string path, std::string sha256, std::uintmax_t bytes,
                       nlohmann::json extra = nlohmann::json::object());
   // A file written: from the file on disk, or from the bytes just written (no second read).
   void addOutput(std::string path, const std::filesystem::path& file, nlohmann::json extra = nlohmann::json::object());
   void addOutputBytes(std::string path, std::string_view bytes, nlohmann::json extra = nlohmann::json::object());
-  void addOutputHashed(std::string path, std::string sha256, std::uintmax_t bytes,
-                       nlohmann::json extra = nlohmann::json::object());
+  void addOutputs(const std::vector<File>& files, int threads, Progress* progress = nullptr);
 
   nlohmann::json& options() { return options_; }
   // A tool-specific key; the common keys are refused (std::logic_error: a programming error).
