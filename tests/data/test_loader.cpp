@@ -27,6 +27,7 @@
 namespace fs = std::filesystem;
 using namespace cvml;
 using namespace cvml::loader;
+using cvml::geo::Vec2;
 
 namespace {
 
@@ -540,6 +541,181 @@ TEST_CASE("loader: VIGOR batches agree with cvml-sample's manifest, and orientat
     for (int c = 0; c < 256; ++c)
       for (int ch = 0; ch < 3; ++ch)
         REQUIRE(buf[0][(row * 256 + (c + 48) % 256) * 3 + ch] == k0[(row * 256 + c) * 3 + ch]);
+}
+
+namespace {
+
+// One VIGOR sample's fields, by name, from a dataset attached in this process (uint8 storage).
+struct OneSample {
+  std::vector<std::vector<std::uint8_t>> buf;
+  std::map<std::string, std::size_t> at;
+  explicit OneSample(VigorDataset& ds, std::size_t index, std::uint64_t epoch) {
+    const auto fields = ds.fields();
+    SampleOut out;
+    for (std::size_t f = 0; f < fields.size(); ++f) {
+      buf.emplace_back(fields[f].bytes());
+      at[fields[f].name] = f;
+    }
+    for (auto& b : buf) out.field.push_back(b.data());
+    SampleContext ctx;
+    ctx.index = index;
+    ctx.epoch = epoch;
+    ds.sample(ctx, out);
+  }
+  const std::uint8_t* image(const std::string& name) const { return buf[at.at(name)].data(); }
+  template <class T>
+  T value(const std::string& name, int i = 0) const {
+    return reinterpret_cast<const T*>(buf[at.at(name)].data())[i];
+  }
+};
+
+// The test's own statement of the 8 symmetries as point maps of the S x S pixel-corner frame:
+// mirror x -> S - x first, then q clockwise quarter turns (x, y) -> (S - y, x).
+Vec2 symmetry(Vec2 p, bool mirror, int q, double size) {
+  if (mirror) p.x = size - p.x;
+  for (int t = 0; t < q; ++t) p = Vec2{size - p.y, p.x};
+  return p;
+}
+// Compass bearing (deg, clockwise from image-up) of a direction in image coordinates (y down).
+double bearingOf(Vec2 d) {
+  return std::atan2(d.x, -d.y) * 180 / 3.14159265358979323846;
+}
+double angleDiff(double a, double b) {
+  return std::fabs(std::remainder(a - b, 360.0));
+}
+
+}  // namespace
+
+TEST_CASE("loader: VIGOR dihedral augmentation keeps panorama bearings, satellite image and camera consistent") {
+  const fs::path root = test::synthSmall() / "vigor";
+  VigorDatasetOptions o;
+  o.root = root;
+  o.split = root / "splits" / "NewYork" / "same_area_balanced_test__corrected.txt";
+  o.city = "NewYork";
+  o.satellite_size = 96;
+  o.pano_width = 128;
+  o.pano_height = 64;
+  o.format.storage = Storage::kUInt8;
+  VigorDataset plain(o);
+  VigorDatasetOptions ao = o;
+  ao.augment = VigorAugment::kDihedral;
+  VigorDataset aug(ao);
+  plain.attach(nullptr, 0);
+  aug.attach(nullptr, 0);
+  const int S = o.satellite_size, W = o.pano_width, H = o.pano_height;
+  std::set<std::pair<bool, int>> seen;
+  std::size_t checked_columns = 0, columns = 0;
+  const std::size_t n = std::min<std::size_t>(plain.size(), 24);
+  for (std::size_t i = 0; i < n; ++i)
+    for (std::uint64_t epoch = 0; epoch < 2; ++epoch) {
+      const OneSample a(plain, i, epoch), b(aug, i, epoch);
+      // Which symmetry: the one whose point map carries every satellite pixel centre onto its copy.
+      int found = 0;
+      bool mirror = false;
+      int q = 0;
+      for (int m = 0; m < 2; ++m)
+        for (int t = 0; t < 4; ++t) {
+          bool same = true;
+          for (int y = 0; y < S && same; ++y)
+            for (int x = 0; x < S && same; ++x) {
+              const Vec2 to = symmetry({x + 0.5, y + 0.5}, m == 1, t, S);
+              const int tx = static_cast<int>(std::floor(to.x)), ty = static_cast<int>(std::floor(to.y));
+              same =
+                  std::memcmp(a.image("satellite") + (y * S + x) * 3, b.image("satellite") + (ty * S + tx) * 3, 3) == 0;
+            }
+          if (same) ++found, mirror = m == 1, q = t;
+        }
+      REQUIRE(found >= 1);  // more than one only for a symmetric image, which a rendered city is not
+      CHECK(found == 1);
+      seen.insert({mirror, q});
+      // The camera moves with the image, and the target peaks there.
+      const Vec2 cam_a{a.value<float>("cam", 0), a.value<float>("cam", 1)};
+      const Vec2 cam_b{b.value<float>("cam", 0), b.value<float>("cam", 1)};
+      const Vec2 want = symmetry(cam_a, mirror, q, S);
+      CHECK(cam_b.x == Approx(want.x).margin(1e-4));
+      CHECK(cam_b.y == Approx(want.y).margin(1e-4));
+      const float* target = reinterpret_cast<const float*>(b.image("target"));
+      const auto peak = std::max_element(target, target + S * S) - target;
+      CHECK(std::abs(static_cast<double>(peak % S) + 0.5 - cam_b.x) <= 1.0);
+      CHECK(std::abs(static_cast<double>(peak / S) + 0.5 - cam_b.y) <= 1.0);
+      CHECK(b.value<float>("heading") == 0.0f);
+      // Panorama: column c sees bearing ((c + 0.5) / W - 0.5) * 360 (the renderer's convention). A
+      // column of the augmented panorama that equals exactly one column c0 of the plain one must
+      // look along the image bearing that c0's direction has after the symmetry.
+      for (int c = 0; c < W; ++c) {
+        ++columns;
+        int match = -1, matches = 0;
+        for (int c0 = 0; c0 < W; ++c0) {
+          bool same = true;
+          for (int r = 0; r < H && same; ++r)
+            same = std::memcmp(a.image("ground") + (r * W + c0) * 3, b.image("ground") + (r * W + c) * 3, 3) == 0;
+          if (same) ++matches, match = c0;
+        }
+        if (matches != 1) continue;
+        ++checked_columns;
+        const double b0 = ((match + 0.5) / W - 0.5) * 360 * 3.14159265358979323846 / 180;
+        const Vec2 ahead = symmetry(cam_a + Vec2{10 * std::sin(b0), -10 * std::cos(b0)}, mirror, q, S);
+        const double want_bearing = bearingOf(ahead - want);
+        INFO("sample " << i << " epoch " << epoch << " mirror " << mirror << " turns " << q << " column " << c);
+        REQUIRE(angleDiff(((c + 0.5) / W - 0.5) * 360, want_bearing) < 1e-6);
+      }
+      // Same (seed, epoch, index), same sample.
+      const OneSample again(aug, i, epoch);
+      CHECK(again.buf == b.buf);
+    }
+  CHECK(seen.size() == 8);                 // every symmetry drawn among 48 samples
+  CHECK(checked_columns > 0.9 * columns);  // the column test is not vacuous
+  // Mirror-only never turns; orientation tests and a width not divisible by 4 are refused.
+  VigorDatasetOptions mo = o;
+  mo.augment = VigorAugment::kMirror;
+  VigorDataset mirror_only(mo);
+  mirror_only.attach(nullptr, 0);
+  for (std::size_t i = 0; i < 8; ++i) {
+    const OneSample a(plain, i, 0), b(mirror_only, i, 0);
+    const Vec2 cam_a{a.value<float>("cam", 0), a.value<float>("cam", 1)};
+    CHECK(b.value<float>("cam", 1) == Approx(cam_a.y).margin(1e-4));
+  }
+  VigorDatasetOptions bad = ao;
+  bad.orientations = true;
+  CHECK_THROWS_WITH(VigorDataset(bad), Catch::Contains("augmentation is for training"));
+  bad = ao;
+  bad.pano_width = 130;
+  CHECK_THROWS_WITH(VigorDataset(bad), Catch::Contains("must be divisible by 4"));
+}
+
+TEST_CASE("loader: the VIGOR satellite cache changes no byte and holds no more than its bound") {
+  const fs::path root = test::synthSmall() / "vigor";
+  VigorDatasetOptions o;
+  o.root = root;
+  o.split = root / "splits" / "NewYork" / "same_area_balanced_test__corrected.txt";
+  o.city = "NewYork";
+  o.satellite_size = 96;  // 27648 bytes an image
+  o.pano_width = 128;
+  o.pano_height = 64;
+  o.format.storage = Storage::kUInt8;
+  VigorDataset plain(o);
+  o.satellite_cache_mb = 0.1;  // 104857 bytes: three images
+  VigorDataset cached(o);
+  plain.attach(nullptr, 0);
+  cached.attach(nullptr, 0);
+  const std::size_t n = std::min<std::size_t>(plain.size(), 12);
+  std::set<std::string> images;
+  for (std::size_t i = 0; i < n; ++i) {
+    images.insert(plain.entries()[i].line.pairs[0].satellite);
+    const OneSample want(plain, i, 0);
+    for (int twice = 0; twice < 2; ++twice) CHECK(OneSample(cached, i, 0).buf == want.buf);
+    const auto st = cached.cacheStats();
+    CHECK(st.bytes <= 104857);
+    CHECK(st.images <= 3);
+    CHECK(st.bytes == st.images * 27648);
+  }
+  const auto st = cached.cacheStats();
+  CHECK(st.hits + st.misses == 2 * n);
+  CHECK(st.hits >= n);  // every second look is a hit
+  CHECK(st.misses >= std::min<std::size_t>(images.size(), n));
+  CHECK(plain.cacheStats().hits == 0);  // no cache, no hits
+  o.satellite_cache_mb = -1;
+  CHECK_THROWS_WITH(VigorDataset(o), Catch::Contains("satellite cache must be within"));
 }
 
 TEST_CASE("loader: a corrupt panorama JPEG in a VIGOR split is an error naming the file, from a worker") {

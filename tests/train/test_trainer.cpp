@@ -132,6 +132,21 @@ TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to 
   CHECK(column("full/metrics_epochs.csv", "train_loss") == column("killed/metrics_epochs.csv", "train_loss"));
 }
 
+TEST_CASE("cvml-train: data.augment reaches the training loader and only it") {
+  // Same seed and weights: the first step's loss is the same, unless the training samples are
+  // mirrored and turned; validation (never augmented) then starts from different weights only.
+  writeConfig("run.toml", 1, "steps_per_epoch = 2\nval_batches = 1\n");
+  trainOk("--config run.toml -o plain");
+  trainOk("--config run.toml --set data.augment=\"dihedral\" -o turned");
+  trainOk("--config run.toml --set data.augment=\"none\" -o again");
+  const auto plain = column("plain/metrics_steps.csv", "loss"), turned = column("turned/metrics_steps.csv", "loss");
+  REQUIRE(plain.size() == 2);
+  REQUIRE(turned.size() == 2);
+  CHECK(plain != turned);
+  CHECK(column("again/metrics_steps.csv", "loss") == plain);
+  CHECK_THAT(readFile("turned/config.toml", "test"), Catch::Contains("augment = 'dihedral'"));
+}
+
 TEST_CASE("cvml-train: bad input is one clear line before any training") {
   writeConfig("run.toml", 1);
   struct Case {
@@ -150,6 +165,8 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
        "cvml-train: train: run.toml: train.epochs must be an integer"},
       {"--config run.toml --set data.labels=fixed -o r7",
        "cvml-train: train: data.labels must be corrected or original"},
+      {"--config run.toml --set data.augment=rotate -o r8",
+       "cvml-train: train: data.augment must be none, mirror or dihedral"},
       {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
       {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
       {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},

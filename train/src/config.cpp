@@ -9,6 +9,7 @@
 #include "cvml/common/enum_names.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/data/vigor.hpp"
+#include "cvml/loader/datasets.hpp"
 
 namespace fs = std::filesystem;
 
@@ -114,6 +115,8 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("data", "map", c.data.map);
   b.bind("data", "semi_positives", c.data.semi_positives);
   b.bind("data", "orientation_noise_deg", c.data.orientation_noise_deg);
+  b.bind("data", "augment", c.data.augment);
+  b.bind("data", "satellite_cache_mb", c.data.satellite_cache_mb);
   b.bind("data", "ground_width", c.data.ground_width);
   b.bind("data", "ground_height", c.data.ground_height);
   b.bind("data", "storage", c.data.storage);
@@ -170,9 +173,15 @@ void TrainConfig::check() const {
   if (!model.weights.empty() && !fs::is_regular_file(model.weights))
     bad("model.weights " + model.weights + " not found");
   if (data.workers < 0 || data.workers > 64) bad("data.workers must be within 0 .. 64");
+  if (!(data.satellite_cache_mb >= 0 && data.satellite_cache_mb <= 1 << 20))
+    bad("data.satellite_cache_mb must be within 0 .. 1048576");
   if (data.edge != "error" && data.edge != "pad") bad("data.edge must be error or pad");
   if (!tryParseEnum(data::kVigorLabelsNames, data.labels))
     bad("data.labels must be " + enumChoices(data::kVigorLabelsNames));
+  const auto augment = tryParseEnum(loader::kVigorAugmentNames, data.augment);
+  if (!augment) bad("data.augment must be " + enumChoices(loader::kVigorAugmentNames));
+  if (*augment != loader::VigorAugment::kNone && data.dataset != "vigor")
+    bad("data.augment is for VIGOR (RobotCar's patch is turned to the heading): it must be none here");
   if (model.arch != "cvml" && model.arch != "cvr") bad("model.arch must be cvml or cvr");
   if (train.epochs < 1) bad("train.epochs must be >= 1");
   if (train.batch_size < 1) bad("train.batch_size must be >= 1");
@@ -195,6 +204,8 @@ std::string TrainConfig::toToml() const {
                                      {"map", data.map},
                                      {"semi_positives", data.semi_positives},
                                      {"orientation_noise_deg", data.orientation_noise_deg},
+                                     {"augment", data.augment},
+                                     {"satellite_cache_mb", data.satellite_cache_mb},
                                      {"ground_width", data.ground_width},
                                      {"ground_height", data.ground_height},
                                      {"storage", data.storage},

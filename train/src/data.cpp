@@ -33,9 +33,12 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
     o.all_pairs = !r.training && r.all_pairs;
     o.orientations = r.orientations;
     o.orientation_noise_deg = r.training ? c.data.orientation_noise_deg : r.heading_noise_deg;
+    o.augment = r.training ? parseEnum(loader::kVigorAugmentNames, c.data.augment, "train", "data.augment")
+                           : loader::VigorAugment::kNone;
     o.pano_width = c.data.ground_width;
     o.pano_height = c.data.ground_height;
     o.satellite_size = c.model.satellite_size;
+    o.satellite_cache_mb = c.data.satellite_cache_mb;
     o.format = fmt;
     return std::make_shared<loader::VigorDataset>(o);
   }

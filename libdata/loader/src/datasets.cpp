@@ -2,6 +2,8 @@
 
 #include <cmath>
 #include <cstring>
+#include <list>
+#include <mutex>
 #include <opencv2/core.hpp>
 #include <thread>
 #include <unordered_map>
@@ -297,14 +299,82 @@ void VigorDatasetOptions::check() const {
   if (!(orientation_noise_deg >= 0 && orientation_noise_deg <= 180))
     throw Error("loader", "VIGOR: orientation noise must be within 0 .. 180 deg");
   if (target_sigma_px < 0) throw Error("loader", "target sigma must be >= 0 px");
+  if (!(satellite_cache_mb >= 0 && satellite_cache_mb <= 1 << 20))
+    throw Error("loader", "VIGOR: the satellite cache must be within 0 .. 1048576 MiB");
   if (all_pairs && semi_positives)
     throw Error("loader",
                 "VIGOR: all_pairs (every pair in turn) and semi_positives (one at random) exclude each other");
+  if (augment != VigorAugment::kNone && (orientations || all_pairs))
+    throw Error("loader", "VIGOR: augmentation is for training; the orientation and all-pairs tests take none");
+  if (augment == VigorAugment::kDihedral && pano_width % 4 != 0)
+    throw Error("loader", "VIGOR: dihedral augmentation turns the panorama by quarter turns: its width (" +
+                              std::to_string(pano_width) + " px) must be divisible by 4");
 }
 
-VigorDataset::VigorDataset(const VigorDatasetOptions& options) : o_(options) {
+geo::Vec2 Dihedral::apply(geo::Vec2 p, double size) const {
+  if (mirror) p.x = size - p.x;
+  for (int t = 0; t < quarter_turns; ++t) p = {size - p.y, p.x};  // clockwise: top-left corner -> top-right
+  return p;
+}
+
+int Dihedral::sourceColumn(int c, int width) const {
+  // Turns shift the content right by q * W / 4; the mirror, applied first, reverses the columns.
+  const int shifted = ((c - quarter_turns * (width / 4)) % width + width) % width;
+  return mirror ? width - 1 - shifted : shifted;
+}
+
+// Least recently used first out; a mutex because the in-process loader (workers = 0) may be driven
+// from any thread. Each worker fills its own after the fork.
+struct VigorDataset::SatelliteCache {
+  std::size_t capacity = 0;
+  std::mutex mutex;
+  std::list<std::pair<std::string, std::vector<std::uint8_t>>> order;  // most recent first
+  std::unordered_map<std::string, decltype(order)::iterator> where;
+  CacheStats stats;
+
+  // Copies the image into `out` and returns true when it is held.
+  bool get(const std::string& key, std::vector<std::uint8_t>& out) {
+    std::lock_guard lock(mutex);
+    const auto it = where.find(key);
+    if (it == where.end()) {
+      ++stats.misses;
+      return false;
+    }
+    ++stats.hits;
+    order.splice(order.begin(), order, it->second);
+    std::memcpy(out.data(), it->second->second.data(), out.size());
+    return true;
+  }
+  void put(const std::string& key, const std::vector<std::uint8_t>& image) {
+    if (image.size() > capacity) return;
+    std::lock_guard lock(mutex);
+    if (where.count(key)) return;
+    while (stats.bytes + image.size() > capacity) {
+      stats.bytes -= order.back().second.size();
+      where.erase(order.back().first);
+      order.pop_back();
+    }
+    order.emplace_front(key, image);
+    where[key] = order.begin();
+    stats.bytes += image.size();
+    stats.images = order.size();
+  }
+};
+
+VigorDataset::~VigorDataset() = default;
+
+VigorDataset::CacheStats VigorDataset::cacheStats() const {
+  std::lock_guard lock(cache_->mutex);
+  CacheStats s = cache_->stats;
+  s.images = cache_->order.size();
+  return s;
+}
+
+VigorDataset::VigorDataset(const VigorDatasetOptions& options)
+    : o_(options), cache_(std::make_unique<SatelliteCache>()) {
   o_.check();
   if (o_.target_sigma_px == 0) o_.target_sigma_px = defaultTargetSigma(o_.satellite_size);
+  cache_->capacity = static_cast<std::size_t>(o_.satellite_cache_mb * 1024 * 1024);
   const auto lines = data::readVigorSplitFile(o_.split);
   if (lines.empty()) throw Error("loader", o_.split.string() + ": the split file has no lines");
   // Each line's city: cvml-split's samples.csv beside the split, else the one city given.
@@ -362,15 +432,32 @@ void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
     angle = k * 22.5;
   else if (o_.orientation_noise_deg > 0)
     angle = rng.uniform(-o_.orientation_noise_deg, o_.orientation_noise_deg);
+  Dihedral g;
+  if (o_.augment != VigorAugment::kNone) {
+    g.mirror = rng.uniformInt(2) == 1;
+    if (o_.augment == VigorAugment::kDihedral) g.quarter_turns = static_cast<int>(rng.uniformInt(4));
+  }
   const int W = o_.pano_width, H = o_.pano_height, S = o_.satellite_size;
   const int shift = static_cast<int>(std::lround(angle / 360.0 * W));
   const fs::path city_dir = o_.root / e.city;
   auto& pano = scratch(0, static_cast<std::size_t>(W) * H * 3);
   data::decodeInto(city_dir / "panorama" / e.line.panorama, pano.data(), W, H, "loader");
-  if (shift % W != 0) {
-    // shifted[c] = pano[(c - shift) mod W]: the centre column then shows compass bearing -angle.
+  if (g.mirror) {
+    // Any symmetry, then the noise's shift: out[c] = pano[g.sourceColumn((c - shift) mod W)].
+    auto& moved = scratch(2, pano.size());
+    std::vector<int> from(static_cast<std::size_t>(W));
+    for (int c = 0; c < W; ++c) from[c] = g.sourceColumn(((c - shift) % W + W) % W, W);
+    for (int r = 0; r < H; ++r) {
+      const std::uint8_t* src = pano.data() + static_cast<std::size_t>(r) * W * 3;
+      std::uint8_t* dst = moved.data() + static_cast<std::size_t>(r) * W * 3;
+      for (int c = 0; c < W; ++c) std::memcpy(dst + 3 * c, src + 3 * from[c], 3);
+    }
+    storeImage(moved.data(), W, H, o_.format, out.field[kGround]);
+  } else if (const int total = shift + g.quarter_turns * (W / 4); total % W != 0) {
+    // shifted[c] = pano[(c - total) mod W]: the centre column then shows compass bearing -angle
+    // (turns move north with the image: see VigorAugment).
     auto& shifted = scratch(2, pano.size());
-    const int s = ((shift % W) + W) % W;
+    const int s = ((total % W) + W) % W;
     const std::size_t row = static_cast<std::size_t>(W) * 3;
     for (int r = 0; r < H; ++r) {
       const std::uint8_t* src = pano.data() + r * row;
@@ -384,10 +471,28 @@ void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
   }
   const data::VigorPair& p = e.line.pairs[static_cast<std::size_t>(pair)];
   auto& sat = scratch(1, static_cast<std::size_t>(S) * S * 3);
-  data::decodeInto(city_dir / "satellite" / p.satellite, sat.data(), S, S, "loader");
+  const fs::path sat_path = city_dir / "satellite" / p.satellite;
+  if (!cache_->get(sat_path.string(), sat)) {
+    data::decodeInto(sat_path, sat.data(), S, S, "loader");
+    cache_->put(sat_path.string(), sat);
+  }
+  if (g.mirror || g.quarter_turns != 0) {
+    // Through a copy and back into sat's buffer (same size and type: OpenCV writes in place).
+    static constexpr cv::RotateFlags kTurn[] = {cv::ROTATE_90_CLOCKWISE, cv::ROTATE_180,
+                                                cv::ROTATE_90_COUNTERCLOCKWISE};
+    cv::Mat image(S, S, CV_8UC3, sat.data()), work;
+    if (g.mirror)
+      cv::flip(image, work, 1);
+    else
+      image.copyTo(work);
+    if (g.quarter_turns)
+      cv::rotate(work, image, kTurn[g.quarter_turns - 1]);
+    else
+      work.copyTo(image);
+  }
   storeImage(sat.data(), S, S, o_.format, out.field[kSatellite]);
   const double scale = static_cast<double>(S) / data::kVigorSatelliteSizePx;
-  const geo::Vec2 cam = data::panoPixelInSatellite(p);
+  const geo::Vec2 cam = g.apply(data::panoPixelInSatellite(p), data::kVigorSatelliteSizePx);
   gaussianTarget(out.as<float>(kTarget), S, cam.x * scale, cam.y * scale, o_.target_sigma_px);
   const double shown = shift * 360.0 / W;  // the shift actually applied (whole columns)
   const double heading = std::fmod(360.0 - std::fmod(shown, 360.0), 360.0);

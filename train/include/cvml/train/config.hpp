@@ -13,6 +13,8 @@
 //   map = ""               # robotcar mosaic    heads = 8
 //   semi_positives = false                   keep_prob = 0.8
 //   orientation_noise_deg = 0.0              weights = ""            # torchvision vgg16 .pth
+//   augment = "none"       # vigor training: none | mirror | dihedral (loader::VigorAugment)
+//   satellite_cache_mb = 0 # vigor: decoded satellite images kept per worker process (MiB)
 //   ground_width = 640     ground_height = 320
 //   storage = "float32"    normalization = "imagenet"    workers = 2    prefetch = 2
 //   edge = "error"         # robotcar: a patch that leaves the mosaic is an error | "pad" (black)
@@ -40,6 +42,8 @@ struct TrainConfig {
     std::string root, train, val, city, map;
     bool semi_positives = false;
     double orientation_noise_deg = 0;
+    std::string augment = "none";   // vigor training: loader::kVigorAugmentNames (none | mirror | dihedral)
+    double satellite_cache_mb = 0;  // vigor: decoded satellite images kept per worker (MiB; 0 = none)
     int ground_width = 640, ground_height = 320;
     std::string storage = "float32", normalization = "imagenet";
     std::string edge = "error";        // robotcar: a patch leaving the map is an error, or padded (black)

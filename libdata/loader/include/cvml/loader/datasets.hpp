@@ -10,7 +10,8 @@
 //              (0,0) = top-left corner of the top-left pixel)
 //   heading    float32 [1]: degrees. RobotCar: the camera heading in the patch, clockwise from
 //              patch-up (0 = aligned, as cvml-sample's manifest). VIGOR: the compass bearing of the
-//              panorama's centre column after any circular shift (0 = north, clockwise)
+//              panorama's centre column after any circular shift (0 = north, clockwise; with
+//              augmentation, from the augmented image's up direction)
 //   mpp        float32 [1]: metres per satellite pixel at the camera
 //   orientation int64 [1]: k of a k * 22.5 deg orientation-test sample, else -1
 //   index      int64 [1]: the dataset index of the sample
@@ -111,6 +112,33 @@ class RobotCarDataset : public Dataset {
 
 // ---------------------------------------------------------------- VIGOR
 
+// Training augmentation by the symmetries of the square (the dihedral group D4). A north-up
+// satellite image and a panorama whose centre column looks north (column c at compass bearing
+// ((c + 0.5) / W - 0.5) * 360 deg, clockwise) stay a consistent pair when the image is mirrored
+// left-right and/or turned by q quarter turns clockwise, provided the panorama follows: mirrored
+// about its centre (column c <- W - 1 - c) and circularly shifted by q * W / 4 columns to the
+// right, so that a point at image bearing b from the camera is still seen in the column of b. The
+// camera pixel moves with the image (x -> S - x, then (x, y) -> (S - y, x) per turn). Exact: no
+// resampling, the pair shows the same world, mirrored and turned. Bearings of the sample (its
+// heading field) are then measured from the new image's up direction.
+enum class VigorAugment {
+  kNone,
+  kMirror,   // mirrored or not, at random
+  kDihedral  // any of the 8 symmetries, at random (needs the panorama width divisible by 4)
+};
+inline constexpr EnumNames<VigorAugment, 3> kVigorAugmentNames{
+    {{"none", VigorAugment::kNone}, {"mirror", VigorAugment::kMirror}, {"dihedral", VigorAugment::kDihedral}}};
+
+// One symmetry: mirror (left-right, applied first), then quarter_turns clockwise.
+struct Dihedral {
+  bool mirror = false;
+  int quarter_turns = 0;  // 0..3
+  // A point in the pixel-corner frame of an S x S image (x right, y down).
+  geo::Vec2 apply(geo::Vec2 p, double size) const;
+  // The panorama column (0..W-1) whose content lands in column c (W divisible by 4 for turns).
+  int sourceColumn(int c, int width) const;
+};
+
 struct VigorDatasetOptions {
   std::filesystem::path root;   // the VIGOR folder: <City>/panorama/, <City>/satellite/
   std::filesystem::path split;  // a 13-field split file (VIGOR's, or cvml-split's train/val/test.txt)
@@ -120,7 +148,10 @@ struct VigorDatasetOptions {
   data::VigorLabels labels = data::VigorLabels::kCorrected;  // per-city m/px, or VIGOR's original 0.114
   bool semi_positives = false;       // training: the positive or one of the 3 semi-positives at random
   double orientation_noise_deg = 0;  // circular shift of the panorama by U(-x, x) degrees
-  bool orientations = false;         // the orientation test: 16 samples per line, shifted by k * 22.5 deg
+  // Training augmentation (see VigorAugment), drawn per sample from its (seed, epoch, index)
+  // stream after the pair and the noise; not allowed with orientations or all_pairs (tests).
+  VigorAugment augment = VigorAugment::kNone;
+  bool orientations = false;  // the orientation test: 16 samples per line, shifted by k * 22.5 deg
   // Evaluation on positives + semi-positives: 4 samples per line (its positive, then its three
   // semi-positives in the file's order) instead of the positive alone. Sample index =
   // (line * 4 + pair) * (orientations ? 16 : 1) + k.
@@ -129,12 +160,18 @@ struct VigorDatasetOptions {
   int satellite_size = 512;  // the satellite image, resized from 640 px
   ImageFormat format;
   double target_sigma_px = 0;  // 0 = defaultTargetSigma(satellite_size)
+  // Decoded satellite images (S x S RGB, before any augmentation) kept per process, least recently
+  // used dropped first, up to this many MiB (0 = none). Worth it where images repeat within an
+  // epoch: cvml-synth's dense cities (tens of panoramas per image) or semi-positives; VIGOR's own
+  // split reuses each image about twice. Bytes are the same with or without it.
+  double satellite_cache_mb = 0;
   void check() const;
 };
 
 class VigorDataset : public Dataset {
  public:
   explicit VigorDataset(const VigorDatasetOptions& options);
+  ~VigorDataset() override;
   std::size_t size() const override;
   std::vector<FieldSpec> fields() const override;
   void sample(const SampleContext& ctx, const SampleOut& out) override;
@@ -151,10 +188,17 @@ class VigorDataset : public Dataset {
     int pair, k;
   };
   Where locate(std::size_t index) const;
+  // This process's satellite cache (see VigorDatasetOptions::satellite_cache_mb).
+  struct CacheStats {
+    std::size_t hits = 0, misses = 0, images = 0, bytes = 0;
+  };
+  CacheStats cacheStats() const;
 
  private:
   VigorDatasetOptions o_;
   std::vector<Entry> entries_;
+  struct SatelliteCache;
+  std::unique_ptr<SatelliteCache> cache_;
 };
 
 }  // namespace cvml::loader
