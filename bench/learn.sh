@@ -2,7 +2,7 @@
 # The learning benchmark (issue: cvml-eval): synthetic data with known truth (fixed seed) ->
 # cvml-train, the paper's network and CVR -> cvml-eval -> the figures against the goals, as ratios
 # measured in this run. Not a test; run by hand:
-#   bash bench/learn.sh                  # VIGOR-style: 9000 New York panoramas, 2 x 25 min of training
+#   bash bench/learn.sh                  # VIGOR-style: 20000 New York panoramas, 2 x 25 min of training
 #   bash bench/learn.sh --minutes 10     # a shorter budget per model
 #   bash bench/learn.sh --short          # what CI runs (minutes): RobotCar-style traversals, 600 steps,
 #                                        # FAILS unless the network beats centre-only (sign test p < 0.01)
@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bin="${CVML_BIN:-build/bin}"
 out=out/bench-learn
-panoramas=9000
+panoramas=20000
 area=800
 minutes=25
 short=0
