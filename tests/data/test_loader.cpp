@@ -545,6 +545,20 @@ TEST_CASE("loader: VIGOR batches agree with cvml-sample's manifest, and orientat
 
 namespace {
 
+// The synthetic New York test split at the given sizes, uint8 images (what the tests compare).
+VigorDatasetOptions synthVigorTest(int satellite, int pano_width, int pano_height) {
+  const fs::path root = test::synthSmall() / "vigor";
+  VigorDatasetOptions o;
+  o.root = root;
+  o.split = root / "splits" / "NewYork" / "same_area_balanced_test__corrected.txt";
+  o.city = "NewYork";
+  o.satellite_size = satellite;
+  o.pano_width = pano_width;
+  o.pano_height = pano_height;
+  o.format.storage = Storage::kUInt8;
+  return o;
+}
+
 // One VIGOR sample's fields, by name, from a dataset attached in this process (uint8 storage).
 struct OneSample {
   std::vector<std::vector<std::uint8_t>> buf;
@@ -587,15 +601,7 @@ double angleDiff(double a, double b) {
 }  // namespace
 
 TEST_CASE("loader: VIGOR dihedral augmentation keeps panorama bearings, satellite image and camera consistent") {
-  const fs::path root = test::synthSmall() / "vigor";
-  VigorDatasetOptions o;
-  o.root = root;
-  o.split = root / "splits" / "NewYork" / "same_area_balanced_test__corrected.txt";
-  o.city = "NewYork";
-  o.satellite_size = 96;
-  o.pano_width = 128;
-  o.pano_height = 64;
-  o.format.storage = Storage::kUInt8;
+  const VigorDatasetOptions o = synthVigorTest(96, 128, 64);
   VigorDataset plain(o);
   VigorDatasetOptions ao = o;
   ao.augment = VigorAugment::kDihedral;
@@ -684,15 +690,7 @@ TEST_CASE("loader: VIGOR dihedral augmentation keeps panorama bearings, satellit
 }
 
 TEST_CASE("loader: the VIGOR satellite cache changes no byte and holds no more than its bound") {
-  const fs::path root = test::synthSmall() / "vigor";
-  VigorDatasetOptions o;
-  o.root = root;
-  o.split = root / "splits" / "NewYork" / "same_area_balanced_test__corrected.txt";
-  o.city = "NewYork";
-  o.satellite_size = 96;  // 27648 bytes an image
-  o.pano_width = 128;
-  o.pano_height = 64;
-  o.format.storage = Storage::kUInt8;
+  VigorDatasetOptions o = synthVigorTest(96, 128, 64);  // 27648 bytes a satellite image
   VigorDataset plain(o);
   o.satellite_cache_mb = 0.1;  // 104857 bytes: three images
   VigorDataset cached(o);
