@@ -132,9 +132,10 @@ TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to 
   CHECK(column("full/metrics_epochs.csv", "train_loss") == column("killed/metrics_epochs.csv", "train_loss"));
 }
 
-TEST_CASE("cvml-train: data.augment reaches the training loader and only it") {
-  // Same seed and weights: the first step's loss is the same, unless the training samples are
-  // mirrored and turned; validation (never augmented) then starts from different weights only.
+TEST_CASE("cvml-train: data.augment reaches the training loader") {
+  // Same seed and weights: the same losses step for step, unless the training samples are
+  // mirrored and turned. (Validation and evaluation datasets are built with no augmentation:
+  // train/src/data.cpp, and VigorDatasetOptions::check refuses it for the orientation test.)
   writeConfig("run.toml", 1, "steps_per_epoch = 2\nval_batches = 1\n");
   trainOk("--config run.toml -o plain");
   trainOk("--config run.toml --set data.augment=\"dihedral\" -o turned");
