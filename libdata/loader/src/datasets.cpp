@@ -357,7 +357,6 @@ struct VigorDataset::SatelliteCache {
     order.emplace_front(key, image);
     where[key] = order.begin();
     stats.bytes += image.size();
-    stats.images = order.size();
   }
 };
 
@@ -442,8 +441,9 @@ void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
   const fs::path city_dir = o_.root / e.city;
   auto& pano = scratch(0, static_cast<std::size_t>(W) * H * 3);
   data::decodeInto(city_dir / "panorama" / e.line.panorama, pano.data(), W, H, "loader");
-  if (g.mirror) {
-    // Any symmetry, then the noise's shift: out[c] = pano[g.sourceColumn((c - shift) mod W)].
+  if (g.mirror || g.quarter_turns != 0 || shift % W != 0) {
+    // The symmetry, then the noise's circular shift: out[c] = pano[g.sourceColumn((c - shift) mod W)].
+    // The centre column then shows bearing -angle in the (turned) image's frame: see VigorAugment.
     auto& moved = scratch(2, pano.size());
     std::vector<int> from(static_cast<std::size_t>(W));
     for (int c = 0; c < W; ++c) from[c] = g.sourceColumn(((c - shift) % W + W) % W, W);
@@ -453,19 +453,6 @@ void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
       for (int c = 0; c < W; ++c) std::memcpy(dst + 3 * c, src + 3 * from[c], 3);
     }
     storeImage(moved.data(), W, H, o_.format, out.field[kGround]);
-  } else if (const int total = shift + g.quarter_turns * (W / 4); total % W != 0) {
-    // shifted[c] = pano[(c - total) mod W]: the centre column then shows compass bearing -angle
-    // (turns move north with the image: see VigorAugment).
-    auto& shifted = scratch(2, pano.size());
-    const int s = ((total % W) + W) % W;
-    const std::size_t row = static_cast<std::size_t>(W) * 3;
-    for (int r = 0; r < H; ++r) {
-      const std::uint8_t* src = pano.data() + r * row;
-      std::uint8_t* dst = shifted.data() + r * row;
-      std::memcpy(dst + static_cast<std::size_t>(s) * 3, src, static_cast<std::size_t>(W - s) * 3);
-      std::memcpy(dst, src + static_cast<std::size_t>(W - s) * 3, static_cast<std::size_t>(s) * 3);
-    }
-    storeImage(shifted.data(), W, H, o_.format, out.field[kGround]);
   } else {
     storeImage(pano.data(), W, H, o_.format, out.field[kGround]);
   }
