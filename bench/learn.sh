@@ -98,4 +98,7 @@ awk -F, '
     printf "learn: ours closer than centre-only on %d of %d samples, one-sided sign test p = %.3g\n",
            g("positives", "ours", "wins_vs_centre"), g("positives", "ours", "pairs_vs_centre"), g("positives", "ours", "sign_test_p")
   }' "$out/report/metrics.csv"
+# The budget's use: in equal wall time the two models take very different numbers of steps.
+steps() { tail -n 1 "$1/metrics_steps.csv" | cut -d, -f2; }
+echo "learn: training steps in $minutes min: ours $(steps "$out/ours"), CVR $(steps "$out/cvr")"
 echo "learn: done in $((SECONDS - t0)) s; report: $out/report/report.md"
