@@ -66,43 +66,6 @@ TEST_CASE("model: output shapes for every N and fusion variant") {
                     Catch::StartsWith("train: input sizes differ"));
 }
 
-TEST_CASE("model: the matching prior adds g * M, each cell's score over its L/N x L/N pixels") {
-  torch::manual_seed(4);
-  ModelOptions o = small(128, 4, Fusion::kSM);
-  CrossViewNet plain(o);
-  o.matching_prior = true;
-  torch::manual_seed(4);
-  CrossViewNet net(o);
-  CHECK(parameterCount(*net) == parameterCount(*plain) + 1);
-  REQUIRE(net->matching_gain.defined());
-  CHECK(net->matching_gain.item<float>() == 10.0f);
-  CHECK(!plain->matching_gain.defined());
-  net->eval();
-  plain->eval();
-  torch::NoGradGuard ng;
-  const auto ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
-  // Same seed, same weights: the difference of the two networks' logits is g * M, upsampled.
-  const NetOutput a = net->forward(ground, sat), b = plain->forward(ground, sat);
-  CHECK(torch::allclose(a.matching, b.matching));
-  const torch::Tensor diff = a.logits - b.logits;  // [2, 128, 128]
-  for (int bi = 0; bi < 2; ++bi)
-    for (int i = 0; i < 4; ++i)
-      for (int j = 0; j < 4; ++j) {
-        const torch::Tensor block = diff[bi].slice(0, 32 * i, 32 * i + 32).slice(1, 32 * j, 32 * j + 32);
-        const float want = 10.0f * a.matching[bi][i][j].item<float>();
-        INFO("sample " << bi << ", cell " << i << ", " << j);
-        CHECK(block.min().item<float>() == Approx(want).margin(1e-4));
-        CHECK(block.max().item<float>() == Approx(want).margin(1e-4));
-      }
-  // The gain is learned: the heat-map loss reaches it.
-  torch::GradMode::set_enabled(true);
-  net->train();
-  const NetOutput t = net->forward(ground, sat);
-  heatmapLoss(t.logits, torch::full({2, 128, 128}, 1.0 / (128 * 128))).backward();
-  REQUIRE(net->matching_gain.grad().defined());
-  CHECK(net->matching_gain.grad().abs().item<float>() > 0);
-}
-
 namespace {
 // Central finite differences of a scalar function against autograd, at a few coordinates.
 void checkGradient(const std::function<torch::Tensor(const torch::Tensor&)>& f, torch::Tensor x) {

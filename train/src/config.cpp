@@ -133,7 +133,6 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("model", "decoder_floor", c.model.decoder_floor);
   b.bind("model", "heads", c.model.heads);
   b.bind("model", "keep_prob", c.model.keep_prob);
-  b.bind("model", "matching_prior", c.model.matching_prior);
   b.bind("model", "weights", c.model.weights);
   b.bind("train", "epochs", c.train.epochs);
   b.bind("train", "batch_size", c.train.batch_size);
@@ -223,7 +222,6 @@ std::string TrainConfig::toToml() const {
                                       {"decoder_floor", model.decoder_floor},
                                       {"heads", model.heads},
                                       {"keep_prob", model.keep_prob},
-                                      {"matching_prior", model.matching_prior},
                                       {"weights", model.weights}}},
                 {"train", toml::table{{"epochs", train.epochs},
                                       {"batch_size", train.batch_size},

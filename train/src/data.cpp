@@ -16,7 +16,6 @@ ModelOptions modelOptions(const TrainConfig& c) {
   m.decoder_floor = c.model.decoder_floor;
   m.heads = c.model.heads;
   m.keep_prob = c.model.keep_prob;
-  m.matching_prior = c.model.matching_prior;
   m.check();
   return m;
 }

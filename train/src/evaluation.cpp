@@ -654,10 +654,7 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   if (nets.cvr) methods.push_back("cvr");
   methods.push_back("centre");
   std::string md = "# cvml-eval report\n\n";
-  md += "- run: `" + fs::absolute(o.run).string() + "` (" +
-        (first.cvr                           ? "CVR"
-         : first.config.model.matching_prior ? "the paper's network + matching prior"
-                                             : "the paper's network") +
+  md += "- run: `" + fs::absolute(o.run).string() + "` (" + (first.cvr ? "CVR" : "the paper's network") +
         ", weights `" + first.weights_file.filename().string() + "`)\n";
   if (second)
     md += "- CVR baseline: `" + fs::absolute(o.cvr_run).string() + "` (Gaussian sigma " + num(second->sigma_px) +

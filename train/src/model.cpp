@@ -168,7 +168,6 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
     stages.push_back(st);
     in = c;
   }
-  if (o_.matching_prior) matching_gain = register_parameter("matching_gain", torch::empty({1}));
   initialise();
 }
 
@@ -188,7 +187,6 @@ void CrossViewNetImpl::initialise() {
       safa->b2.fill_(0.1);
     }
   }
-  if (matching_gain.defined()) matching_gain.fill_(10.0);
 }
 
 NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
@@ -224,10 +222,6 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     if (i + 1 < stages.size()) x = torch::relu(x);
   }
   out.logits = x.squeeze(1);
-  if (o_.matching_prior) {
-    const std::int64_t k = o_.satellite_size / N;
-    out.logits = out.logits + matching_gain * out.matching.repeat_interleave(k, 1).repeat_interleave(k, 2);
-  }
   return out;
 }
 

@@ -236,10 +236,7 @@ TrainResult runTraining(const TrainOptions& opt) {
   std::ofstream epochs_csv =
       openCsv(dir / "metrics_epochs.csv",
               "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds");
-  out.info("train: {} ({} parameters), {} training samples in {} batches of {}{}",
-           cvr                      ? "CVR"
-           : c.model.matching_prior ? "the paper's network + matching prior"
-                                    : "the paper's network",
+  out.info("train: {} ({} parameters), {} training samples in {} batches of {}{}", cvr ? "CVR" : "the paper's network",
            parameterCount(*model), train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size),
            train_loader.batchesPerEpoch(), lo.batch_size, val_loader ? "" : ", no validation split");
 

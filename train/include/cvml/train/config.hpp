@@ -12,7 +12,6 @@
 //   city = ""              # vigor, see loader  decoder_floor = 16
 //   map = ""               # robotcar mosaic    heads = 8
 //   semi_positives = false                   keep_prob = 0.8
-//                                            matching_prior = false  # not the paper's (model.hpp)
 //   orientation_noise_deg = 0.0              weights = ""            # torchvision vgg16 .pth
 //   augment = "none"       # vigor training: none | mirror | dihedral (loader::VigorAugment)
 //   satellite_cache_mb = 0 # vigor: decoded satellite images kept per worker process (MiB)
@@ -58,7 +57,6 @@ struct TrainConfig {
     double width = 1.0;
     int decoder_floor = 16, heads = 8;
     double keep_prob = 0.8;
-    bool matching_prior = false;  // ModelOptions::matching_prior (not the paper's; model.hpp)
     std::string weights;
   } model;
   struct Optim {

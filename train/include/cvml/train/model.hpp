@@ -22,13 +22,6 @@
 //             conv1_2. Widths by output scale: L/32 and coarser 1024 -> 512 -> 512, L/16 256, L/8 128,
 //             L/4 64, L/2 32, L 16 -> 16 -> 1. ReLU after every conv but the last.
 //   output    logits [B, L, L]; the heat map is their softmax over all L * L cells.
-//   matching prior (ModelOptions::matching_prior; NOT in the paper, off by default): the logits
-//             are the decoder's output plus g * M upsampled by nearest neighbour (cell (i, j)'s
-//             score over its L/N x L/N pixels), g a learned scalar ("matching_gain", initialised
-//             to 10 = 1 / the infoNCE temperature 0.1). The heat map then starts as the matching's
-//             own coarse posterior and the decoder learns the fine residual instead of first
-//             having to carry the one matching channel through log2(L / N) stages
-//             (bench/learn measured what it does; README "Learning benchmark").
 // SAFA (spatial-aware feature aggregation, Shi et al. 2019): per head k, an attention map over
 // the h * w positions from the features' channel MEAN through FC (hw -> hw/2) and FC (hw/2 -> hw),
 // no activation between; the head's descriptor is the attention-weighted sum of the features;
@@ -36,8 +29,7 @@
 //
 // Parameter names (state dicts): vgg_ground / vgg_sat "convK_J.weight|bias" (K block, J layer),
 // safa_ground / safa_sat "w1" [heads, hw/2, hw], "b1" [heads, hw/2], "w2" [heads, hw, hw/2],
-// "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine),
-// "matching_gain" [1] with the matching prior.
+// "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine).
 
 #include <torch/torch.h>
 
@@ -56,12 +48,11 @@ struct ModelOptions {
   int ground_height = 320;   // ground input, px (multiples of 32)
   int ground_width = 640;
   Fusion fusion = Fusion::kSM;
-  double width = 1.0;           // multiplier of every VGG and decoder width (CPU runs: e.g. 0.125)
-  int decoder_floor = 16;       // minimum decoder width after the multiplier (the output conv stays 1)
-  int heads = 8;                // SAFA heads
-  double keep_prob = 0.8;       // dropout keep probability on the conv4 / conv5 block outputs (training)
-  bool matching_prior = false;  // add the upsampled matching scores to the logits (see above; not the paper's)
-  void check() const;           // throws cvml::Error("train", ...) naming the violated constraint
+  double width = 1.0;      // multiplier of every VGG and decoder width (CPU runs: e.g. 0.125)
+  int decoder_floor = 16;  // minimum decoder width after the multiplier (the output conv stays 1)
+  int heads = 8;           // SAFA heads
+  double keep_prob = 0.8;  // dropout keep probability on the conv4 / conv5 block outputs (training)
+  void check() const;      // throws cvml::Error("train", ...) naming the violated constraint
 };
 
 // VGG16's convolutional part up to conv5_3 (+ ReLU), returning every block's last feature map.
@@ -121,7 +112,6 @@ class CrossViewNetImpl : public torch::nn::Module {
     int skip = -1;  // 0 = conv1_2 ... 4 = conv5_3, -1 = none
   };
   std::vector<Stage> stages;
-  torch::Tensor matching_gain;  // [1], only with ModelOptions::matching_prior (undefined otherwise)
 
  private:
   ModelOptions o_;
