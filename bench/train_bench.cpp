@@ -42,6 +42,8 @@ int main(int argc, char** argv) try {
   if (argc > 11) saveStateDict(*net, argv[11]);
   const torch::Device dev = cuda ? torch::kCUDA : torch::kCPU;
   net->to(dev);
+  const bool channels_last = !cuda && !std::getenv("CVML_NCHW");
+  net->setChannelsLast(channels_last);
   const int L = o.satellite_size;
   const torch::Tensor ground = torch::randn({batch, 3, o.ground_height, o.ground_width}).to(dev);
   const torch::Tensor sat = torch::randn({batch, 3, L, L}).to(dev);
@@ -96,10 +98,11 @@ int main(int argc, char** argv) try {
   std::printf(
       "{\"side\": \"cvml\", \"L\": %d, \"N\": %d, \"width\": %g, \"batch\": %d, \"threads\": %d, \"parameters\": %lld, "
       "\"step_s\": %.4f, \"forward_s\": %.4f, \"backward_s\": %.4f, \"infer_pair_s\": %.4f, \"last_loss\": %.4f, "
-      "\"device\": \"%s\", "
+      "\"device\": \"%s\", \"memory_format\": \"%s\", "
       "\"cpu_runtime\": \"%s\"}\n",
       L, o.cells, o.width, batch, threads, static_cast<long long>(parameterCount(*net)), step_s / steps, fwd_s / steps,
-      bwd_s / steps, infer_s / reps, loss_value, cuda ? "cuda" : "cpu", tuning.c_str());
+      bwd_s / steps, infer_s / reps, loss_value, cuda ? "cuda" : "cpu", channels_last ? "channels_last" : "nchw",
+      tuning.c_str());
   return 0;
 } catch (const std::exception& e) {
   std::cerr << "cvml-bench-train: " << e.what() << "\n";

@@ -1,12 +1,16 @@
 // The paper's network and the CVR baseline: parameter count, shapes of every variant, the losses
 // against finite differences and hand-made targets.
 #include <cmath>
+#include <cstdio>
+#include <fstream>
 #include <functional>
+#include <iterator>
 
 #include "cvml/common/error.hpp"
 #include "cvml/loader/datasets.hpp"
 #include "cvml/train/losses.hpp"
 #include "cvml/train/model.hpp"
+#include "cvml/train/weights.hpp"
 #include "torch_catch.hpp"
 
 using namespace cvml;
@@ -64,6 +68,80 @@ TEST_CASE("model: output shapes for every N and fusion variant") {
   CrossViewNet net(small(256, 8, Fusion::kSM));
   CHECK_THROWS_WITH(net->forward(ground, torch::randn({2, 3, 128, 128})),
                     Catch::StartsWith("train: input sizes differ"));
+}
+
+TEST_CASE("model: upsample2x is the stride-2 transposed conv exactly, forward and gradients, NCHW and NHWC") {
+  torch::manual_seed(5);
+  struct Shape {
+    int ci, co, h, w;
+  };
+  for (const Shape sh : {Shape{5, 3, 4, 7}, Shape{16, 16, 8, 8}, Shape{33, 4, 1, 1}, Shape{3, 1, 6, 2}})
+    for (bool nhwc : {false, true}) {
+      INFO(sh.ci << " -> " << sh.co << " channels at " << sh.h << " x " << sh.w << (nhwc ? ", NHWC" : ", NCHW"));
+      torch::nn::ConvTranspose2d up(
+          torch::nn::ConvTranspose2dOptions(sh.ci, sh.co, 3).stride(2).padding(1).output_padding(1));
+      {
+        torch::NoGradGuard ng;
+        up->bias.normal_();  // the default init's bias is tiny: make its contribution visible
+      }
+      const auto fmt = nhwc ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+      const torch::Tensor x0 = torch::randn({2, sh.ci, sh.h, sh.w}).contiguous(fmt);
+      const torch::Tensor seed = torch::randn({2, sh.co, 2 * sh.h, 2 * sh.w});
+      const auto run = [&](bool mine) {
+        up->zero_grad();
+        const torch::Tensor x = x0.clone().requires_grad_(true);
+        const torch::Tensor y = mine ? upsample2x(up, x) : up->forward(x);
+        (y * seed).sum().backward();
+        return std::vector<torch::Tensor>{y.detach(), x.grad().clone(), up->weight.grad().clone(),
+                                          up->bias.grad().clone()};
+      };
+      const auto want = run(false), got = run(true);
+      REQUIRE(got[0].sizes() == want[0].sizes());
+      for (std::size_t i = 0; i < want.size(); ++i) {
+        INFO("output, d/dx, d/dweight, d/dbias: " << i);
+        CHECK(torch::allclose(got[i], want[i], 1e-4, 1e-5));
+      }
+    }
+}
+
+TEST_CASE("model: channels-last networks compute what NCHW ones do, and save NCHW state dicts") {
+  const auto ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+  torch::manual_seed(6);
+  CrossViewNet a(small(128, 4, Fusion::kSM));
+  torch::manual_seed(6);
+  CrossViewNet b(small(128, 4, Fusion::kSM));
+  b->setChannelsLast(true);
+  CHECK(b->vgg_sat->convs[0]->weight.is_contiguous(torch::MemoryFormat::ChannelsLast));
+  CHECK(b->stages[0].up->weight.is_contiguous(torch::MemoryFormat::ChannelsLast));
+  a->eval();
+  b->eval();
+  torch::NoGradGuard ng;
+  const NetOutput oa = a->forward(ground, sat), ob = b->forward(ground, sat);
+  CHECK(torch::allclose(oa.logits, ob.logits, 1e-4, 1e-5));
+  CHECK(torch::allclose(oa.matching, ob.matching, 1e-4, 1e-6));
+  CHECK(oa.logits.std().item<float>() > 0);
+  torch::manual_seed(7);
+  CvrNet c(small(128, 4, Fusion::kSM));
+  torch::manual_seed(7);
+  CvrNet d(small(128, 4, Fusion::kSM));
+  d->setChannelsLast(true);
+  c->eval();
+  d->eval();
+  CHECK(torch::allclose(c->forward(ground, sat), d->forward(ground, sat), 1e-4, 1e-6));
+  // Back to NCHW, and the state dict on disk is NCHW-contiguous whatever the model's format.
+  saveStateDict(*b, "cl.pt");
+  b->setChannelsLast(false);
+  CHECK(b->vgg_sat->convs[0]->weight.is_contiguous());
+  const auto bytes = [] {
+    std::ifstream in("cl.pt", std::ios::binary);
+    return std::vector<char>((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  }();
+  const c10::IValue v = torch::pickle_load(bytes);
+  for (const auto& kv : v.toGenericDict()) {
+    INFO(kv.key().toStringRef());
+    CHECK(kv.value().toTensor().is_contiguous());
+  }
+  std::remove("cl.pt");
 }
 
 namespace {

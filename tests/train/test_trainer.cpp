@@ -214,43 +214,45 @@ TEST_CASE("weights: a torchvision VGG16 state dict fills both encoders") {
 }
 
 TEST_CASE("model: an independent PyTorch implementation gives the same heat maps from cvml's exported weights") {
-  for (Fusion f : {Fusion::kSM, Fusion::kSMG}) {
-    ModelOptions o;
-    o.satellite_size = 128;
-    o.cells = 4;
-    o.ground_height = 64;
-    o.ground_width = 128;
-    o.width = 0.125;
-    o.fusion = f;
-    torch::manual_seed(11);
-    CrossViewNet net(o);
-    net->eval();
-    // Non-trivial SAFA and decoder weights: perturb every parameter a little.
-    {
+  for (Fusion f : {Fusion::kSM, Fusion::kSMG})
+    for (bool nhwc : {false, true}) {  // cvml-train's CPU runs are NHWC (model.hpp)
+      ModelOptions o;
+      o.satellite_size = 128;
+      o.cells = 4;
+      o.ground_height = 64;
+      o.ground_width = 128;
+      o.width = 0.125;
+      o.fusion = f;
+      torch::manual_seed(11);
+      CrossViewNet net(o);
+      net->setChannelsLast(nhwc);
+      net->eval();
+      // Non-trivial SAFA and decoder weights: perturb every parameter a little.
+      {
+        torch::NoGradGuard ng;
+        for (auto& p : net->parameters()) p.add_(torch::randn_like(p) * 0.01);
+      }
+      saveStateDict(*net, "w.pt");
+      const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+      c10::Dict<std::string, at::Tensor> in;
+      in.insert("ground", ground);
+      in.insert("satellite", sat);
+      const auto bytes = torch::pickle_save(c10::IValue(in));
+      std::ofstream("in.pt", std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
       torch::NoGradGuard ng;
-      for (auto& p : net->parameters()) p.add_(torch::randn_like(p) * 0.01);
+      const NetOutput out = net->forward(ground, sat);
+      const torch::Tensor heat = torch::softmax(out.logits.flatten(1), 1).view(out.logits.sizes());
+      const auto r = test::runCommand("/usr/bin/python3 " +
+                                      quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" / "reference_net.py") +
+                                      " w.pt in.pt out.pt 128 4 8 " + fusionName(f));
+      INFO(r.err);
+      REQUIRE(r.exit_code == 0);
+      const auto ref = readWeights("out.pt");
+      INFO("fusion " << fusionName(f) << (nhwc ? ", NHWC" : ", NCHW"));
+      CHECK((ref.at("heatmap") - heat).abs().max().item<float>() < 1e-4f);
+      CHECK((ref.at("matching") - out.matching).abs().max().item<float>() < 1e-5f);
+      CHECK(heat.max().item<float>() > 2.0f / (128 * 128));  // not a flat map: the comparison means something
     }
-    saveStateDict(*net, "w.pt");
-    const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
-    c10::Dict<std::string, at::Tensor> in;
-    in.insert("ground", ground);
-    in.insert("satellite", sat);
-    const auto bytes = torch::pickle_save(c10::IValue(in));
-    std::ofstream("in.pt", std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    torch::NoGradGuard ng;
-    const NetOutput out = net->forward(ground, sat);
-    const torch::Tensor heat = torch::softmax(out.logits.flatten(1), 1).view(out.logits.sizes());
-    const auto r = test::runCommand("/usr/bin/python3 " +
-                                    quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" / "reference_net.py") +
-                                    " w.pt in.pt out.pt 128 4 8 " + fusionName(f));
-    INFO(r.err);
-    REQUIRE(r.exit_code == 0);
-    const auto ref = readWeights("out.pt");
-    INFO("fusion " << fusionName(f));
-    CHECK((ref.at("heatmap") - heat).abs().max().item<float>() < 1e-4f);
-    CHECK((ref.at("matching") - out.matching).abs().max().item<float>() < 1e-5f);
-    CHECK(heat.max().item<float>() > 2.0f / (128 * 128));  // not a flat map: the comparison means something
-  }
 }
 
 TEST_CASE("cvml-train: the CVR baseline trains and reports the sigma of its validation errors") {

@@ -75,12 +75,14 @@ struct RunModel {
       cvr_net = CvrNet(mo);
       loadStateDict(*cvr_net, weights_file);
       cvr_net->to(device);
+      cvr_net->setChannelsLast(device.is_cpu());
       cvr_net->eval();
       sigma_px = readCvrSigma(weights == "last");
     } else {
       net = CrossViewNet(mo);
       loadStateDict(*net, weights_file);
       net->to(device);
+      net->setChannelsLast(device.is_cpu());
       net->eval();
     }
   }

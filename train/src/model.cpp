@@ -56,6 +56,33 @@ void ModelOptions::check() const {
   if (!(keep_prob > 0 && keep_prob <= 1)) throw Error("train", "keep_prob must be within (0, 1]");
 }
 
+torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x) {
+  const auto& w = up->weight;  // [Ci, Co, 3, 3]
+  const std::int64_t ci = w.size(0), co = w.size(1);
+  // Kernel index of (output phase a, input offset d) along one axis; 3 = a zero tap appended.
+  const torch::Tensor taps = torch::tensor({1, 3, 2, 0}, torch::TensorOptions().dtype(torch::kLong).device(w.device()));
+  torch::Tensor k = F::pad(w, F::PadFuncOptions({0, 1, 0, 1}));  // [Ci, Co, 4, 4]
+  k = k.index_select(2, taps).index_select(3, taps);             // [Ci, Co, (a, di), (b, dj)]
+  k = k.view({ci, co, 2, 2, 2, 2}).permute({1, 2, 4, 0, 3, 5}).reshape({co * 4, ci, 2, 2});  // [(o, a, b), Ci, di, dj]
+  if (x.is_contiguous(torch::MemoryFormat::ChannelsLast)) k = k.contiguous(torch::MemoryFormat::ChannelsLast);
+  const torch::Tensor y = F::conv2d(F::pad(x, F::PadFuncOptions({0, 1, 0, 1})), k,
+                                    F::Conv2dFuncOptions().bias(up->bias.repeat_interleave(4)));
+  return torch::pixel_shuffle(y, 2);
+}
+
+namespace {
+// Every 4-D parameter (the convolution weights) in `fmt`, in place (optimizers built later see the
+// same tensors).
+void convertWeights(torch::nn::Module& m, torch::MemoryFormat fmt) {
+  torch::NoGradGuard ng;
+  for (auto& p : m.parameters())
+    if (p.dim() == 4) p.set_data(p.data().contiguous(fmt));
+}
+torch::MemoryFormat formatOf(bool channels_last) {
+  return channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+}
+}  // namespace
+
 // ---------------------------------------------------------------- VGG16
 
 const std::vector<int>& Vgg16Impl::torchvisionIndices() {
@@ -171,6 +198,11 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
   initialise();
 }
 
+void CrossViewNetImpl::setChannelsLast(bool on) {
+  channels_last_ = on;
+  convertWeights(*this, formatOf(on));
+}
+
 void CrossViewNetImpl::initialise() {
   torch::NoGradGuard no_grad;
   for (auto& m : modules(false)) {
@@ -196,8 +228,9 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     throw Error("train", "input sizes differ from the model's (ground " + std::to_string(o_.ground_height) + " x " +
                              std::to_string(o_.ground_width) + ", satellite " + std::to_string(o_.satellite_size) +
                              ")");
-  const Vgg16Features g = vgg_ground->forward(ground);
-  const Vgg16Features s = vgg_sat->forward(satellite);
+  const torch::MemoryFormat fmt = formatOf(channels_last_);
+  const Vgg16Features g = vgg_ground->forward(ground.contiguous(fmt));
+  const Vgg16Features s = vgg_sat->forward(satellite.contiguous(fmt));
   const torch::Tensor gd = F::normalize(safa_ground->forward(F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2))),
                                         F::NormalizeFuncOptions().dim(1));  // [B, D]
   const auto C = s.conv5_3.size(1), N = static_cast<std::int64_t>(o_.cells), cell = s.conv5_3.size(2) / N;
@@ -212,11 +245,11 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   if (o_.fusion != Fusion::kSG) parts.push_back(out.matching.unsqueeze(1));
   if (o_.fusion == Fusion::kSG || o_.fusion == Fusion::kSMG)
     parts.push_back(gd.view({B, -1, 1, 1}).expand({B, gd.size(1), N, N}));
-  torch::Tensor x = torch::cat(parts, 1);
+  torch::Tensor x = torch::cat(parts, 1).contiguous(fmt);
   const torch::Tensor* skips[5] = {&s.conv1_2, &s.conv2_2, &s.conv3_3, &s.conv4_3, &s.conv5_3};
   for (std::size_t i = 0; i < stages.size(); ++i) {
     Stage& st = stages[i];
-    x = torch::relu(st.up->forward(x));
+    x = torch::relu(upsample2x(st.up, x));
     if (st.skip >= 0) x = torch::cat({x, *skips[st.skip]}, 1);
     x = st.conv2->forward(torch::relu(st.conv1->forward(x)));
     if (i + 1 < stages.size()) x = torch::relu(x);
@@ -250,12 +283,20 @@ void CvrNetImpl::initialise() {
     }
 }
 
+void CvrNetImpl::setChannelsLast(bool on) {
+  channels_last_ = on;
+  convertWeights(*this, formatOf(on));
+}
+
 torch::Tensor CvrNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
   const auto pool = F::MaxPool2dFuncOptions(2);
-  const torch::Tensor g = F::normalize(safa_ground->forward(F::max_pool2d(vgg_ground->forward(ground).conv5_3, pool)),
-                                       F::NormalizeFuncOptions().dim(1));
-  const torch::Tensor s = F::normalize(safa_sat->forward(F::max_pool2d(vgg_sat->forward(satellite).conv5_3, pool)),
-                                       F::NormalizeFuncOptions().dim(1));
+  const torch::MemoryFormat fmt = formatOf(channels_last_);
+  const torch::Tensor g =
+      F::normalize(safa_ground->forward(F::max_pool2d(vgg_ground->forward(ground.contiguous(fmt)).conv5_3, pool)),
+                   F::NormalizeFuncOptions().dim(1));
+  const torch::Tensor s =
+      F::normalize(safa_sat->forward(F::max_pool2d(vgg_sat->forward(satellite.contiguous(fmt)).conv5_3, pool)),
+                   F::NormalizeFuncOptions().dim(1));
   return fc2->forward(torch::relu(fc1->forward(torch::cat({g, s}, 1))));
 }
 

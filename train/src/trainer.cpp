@@ -216,6 +216,11 @@ TrainResult runTraining(const TrainOptions& opt) {
       loadImageNetVgg16(c.model.weights, net->vgg_ground, net->vgg_sat);
   }
   model->to(device);
+  // NHWC on CPU (model.hpp: oneDNN's kernels); before the optimizer sees the parameters.
+  if (cvr)
+    cvr_net->setChannelsLast(!cuda);
+  else
+    net->setChannelsLast(!cuda);
   torch::optim::Adam adam(model->parameters(), torch::optim::AdamOptions(c.train.lr));
   Checkpoint state;
   if (opt.resume) {

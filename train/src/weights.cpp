@@ -67,8 +67,10 @@ void loadImageNetVgg16(const fs::path& pth, Vgg16& ground, Vgg16& satellite) {
 
 void saveStateDict(const torch::nn::Module& module, const fs::path& path) {
   c10::Dict<std::string, at::Tensor> dict;
-  for (const auto& p : module.named_parameters()) dict.insert(p.key(), p.value().detach().clone());
-  for (const auto& b : module.named_buffers()) dict.insert(b.key(), b.value().detach().clone());
+  for (const auto& p : module.named_parameters())
+    dict.insert(p.key(), p.value().detach().clone(torch::MemoryFormat::Contiguous));
+  for (const auto& b : module.named_buffers())
+    dict.insert(b.key(), b.value().detach().clone(torch::MemoryFormat::Contiguous));
   const std::vector<char> bytes = torch::pickle_save(c10::IValue(dict));
   writeFileAtomic(path, std::string(bytes.begin(), bytes.end()), true, "train");
 }

@@ -17,10 +17,10 @@
 //   fusion    S+M (default): cell descriptors and M, 4097 channels at N x N; M: M alone; S+G: cell
 //             descriptors and the ground descriptor; S+M+G: all three;
 //   decoder   log2(L / N) stages, each a 3x3 stride-2 transposed conv (padding 1, output padding 1:
-//             exactly doubling) and two 3x3 convs; a stage whose output is L/16, L/8, L/4, L/2, L
-//             per side first concatenates the satellite's conv5_3, conv4_3, conv3_3, conv2_2,
-//             conv1_2. Widths by output scale: L/32 and coarser 1024 -> 512 -> 512, L/16 256, L/8 128,
-//             L/4 64, L/2 32, L 16 -> 16 -> 1. ReLU after every conv but the last.
+//             exactly doubling; computed as upsample2x below) and two 3x3 convs; a stage whose output is L/16, L/8,
+//             L/4, L/2, L per side first concatenates the satellite's conv5_3, conv4_3, conv3_3, conv2_2, conv1_2.
+//             Widths by output scale: L/32 and coarser 1024 -> 512 -> 512, L/16 256, L/8 128, L/4 64, L/2 32, L 16 ->
+//             16 -> 1. ReLU after every conv but the last.
 //   output    logits [B, L, L]; the heat map is their softmax over all L * L cells.
 // SAFA (spatial-aware feature aggregation, Shi et al. 2019): per head k, an attention map over
 // the h * w positions from the features' channel MEAN through FC (hw -> hw/2) and FC (hw/2 -> hw),
@@ -99,6 +99,9 @@ class CrossViewNetImpl : public torch::nn::Module {
   explicit CrossViewNetImpl(const ModelOptions& options);
   NetOutput forward(const torch::Tensor& ground, const torch::Tensor& satellite);
   const ModelOptions& options() const { return o_; }
+  // Convolutions on channels-last (NHWC) weights and activations: the same function up to float
+  // rounding; see setChannelsLast below. Call after to(device).
+  void setChannelsLast(bool on);
   // He (Kaiming normal, fan-in, ReLU gain) for every conv and transposed conv, zero biases; SAFA
   // weights N(0, 0.005), biases 0.1 (VIGOR's SAFA initialisation). Deterministic given the
   // torch::manual_seed set before construction.
@@ -115,6 +118,7 @@ class CrossViewNetImpl : public torch::nn::Module {
 
  private:
   ModelOptions o_;
+  bool channels_last_ = false;
 };
 TORCH_MODULE(CrossViewNet);
 
@@ -127,14 +131,33 @@ class CvrNetImpl : public torch::nn::Module {
   explicit CvrNetImpl(const ModelOptions& options);
   torch::Tensor forward(const torch::Tensor& ground, const torch::Tensor& satellite);  // [B, 2]
   void initialise();
+  void setChannelsLast(bool on);  // as CrossViewNet's
   Vgg16 vgg_ground{nullptr}, vgg_sat{nullptr};
   Safa safa_ground{nullptr}, safa_sat{nullptr};
   torch::nn::Linear fc1{nullptr}, fc2{nullptr};
 
  private:
   ModelOptions o_;
+  bool channels_last_ = false;
 };
 TORCH_MODULE(CvrNet);
+
+// The decoder's upsampling: `up`'s 3x3 stride-2 transposed convolution (padding 1, output
+// padding 1) of x [B, Ci, h, w] -> [B, Co, 2h, 2w], computed exactly (same parameters, same
+// function up to float rounding) as a 2x2 convolution to 4 * Co channels followed by a pixel
+// shuffle. Output row 2m + a takes input rows m .. m + 1: for a = 0 only row m, through kernel
+// row 1; for a = 1 row m through kernel row 2 and row m + 1 through kernel row 0 (columns alike),
+// so the 2x2 kernel of output phase (a, b) holds those taps and zeros elsewhere, over the input
+// padded by one zero row and column at the bottom and right. LibTorch's CPU transposed
+// convolution has no fast kernel (col2im); this form runs on oneDNN's convolution: bench/train
+// measured the finest two decoder stages' upsampling 3-5x faster (fwd + bwd, batch 8, 2 threads).
+torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x);
+
+// Channels-last on CPU: LibTorch 1.13's oneDNN convolutions run NHWC directly, while its NCHW
+// path goes through im2col + GEMM; bench/train measured a 3x3 conv of 24 -> 16 channels at 128 x
+// 128 px (fwd + bwd, batch 8, 2 threads) 2.3x faster NHWC. cvml-train, cvml-eval and
+// cvml-bench-train use it on CPU; on CUDA the models stay NCHW (cuDNN's fp32 default).
+// Saved state dicts are NCHW-contiguous either way (saveStateDict).
 
 std::int64_t parameterCount(const torch::nn::Module& m);
 
