@@ -24,28 +24,37 @@ for cfg in "128 4 0.125 16 8" "256 8 0.25 16 4"; do
     # the worst case for cvml, a PyTorch user who tunes malloc and OpenBLAS the same way.
     t=$(MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1073741824 MALLOC_TOP_PAD_=67108864 \
         OPENBLAS_NUM_THREADS=1 /usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128)
-    echo "$c"; echo "$p"; echo "$t"
-    results+=("$c" "$p" "$t")
+    # ... and with its weights and inputs channels-last as well (cvml's network runs NHWC on CPU).
+    l=$(MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1073741824 MALLOC_TOP_PAD_=67108864 \
+        OPENBLAS_NUM_THREADS=1 /usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128 \
+        channels_last)
+    echo "$c"; echo "$p"; echo "$t"; echo "$l"
+    results+=("$c" "$p" "$t" "$l")
   done
 done
 /usr/bin/python3 - "${results[@]}" <<'PY'
 import json, statistics, sys
 rows = [json.loads(a) for a in sys.argv[1:]]
 med = lambda rs, k="step_s": statistics.median(r[k] for r in rs)
-for k in range(0, len(rows), 9):
-    cs, ps, ts = rows[k:k + 9:3], rows[k + 1:k + 9:3], rows[k + 2:k + 9:3]
+for k in range(0, len(rows), 12):
+    cs, ps, ts, ls = (rows[k + i:k + 12:4] for i in range(4))
     ratios = [c["step_s"] / p["step_s"] for c, p in zip(cs, ps)]
     tuned = [c["step_s"] / t["step_s"] for c, t in zip(cs, ts)]
+    nhwc = [c["step_s"] / t["step_s"] for c, t in zip(cs, ls)]
     print(json.dumps({"L": cs[0]["L"], "N": cs[0]["N"], "width": cs[0]["width"], "batch": cs[0]["batch"],
                       "cvml_step_s": med(cs), "peer_step_s": med(ps), "peer_tuned_step_s": med(ts),
                       "step_time_vs_peer_median": round(med(cs) / med(ps), 3),
                       "round_ratio_best": round(min(ratios), 3), "round_ratio_worst": round(max(ratios), 3),
                       "step_time_vs_tuned_peer_median": round(med(cs) / med(ts), 3),
                       "tuned_round_ratio_worst": round(max(tuned), 3),
+                      "peer_tuned_nhwc_step_s": med(ls),
+                      "step_time_vs_tuned_nhwc_peer_median": round(med(cs) / med(ls), 3),
+                      "tuned_nhwc_round_ratio_worst": round(max(nhwc), 3),
                       "goal": "<= 1.0"}))
 PY
 # Data stall: cvml-train on the VIGOR tree of bench/loader (made here if missing).
 tree=out/bench-loader/synth
+mkdir -p "$(dirname "$tree")"
 [ -f "$tree/manifest.json" ] || $bin/cvml-synth -o "$tree" --parts world,robotcar,vigor --size small \
   --ground-size 1280 960 --panorama-width 2048 --quiet --threads 2
 cat > "$work/run.toml" <<TOML

@@ -3,7 +3,10 @@
 vectorised as a PyTorch user would write it, starting from cvml's own initial weights, trained on
 the same synthetic inputs with the same loss and Adam. Prints one JSON line with the step time.
 
-    peer.py WEIGHTS L N BATCH THREADS STEPS GROUND_H GROUND_W
+    peer.py WEIGHTS L N BATCH THREADS STEPS GROUND_H GROUND_W [channels_last]
+
+channels_last: the weights and inputs in torch.channels_last, what a PyTorch user does for CPU
+speed in one line each (cvml's network runs NHWC on CPU; bench/train.sh's worst-case peer).
 """
 import json, math, sys, time
 
@@ -12,9 +15,14 @@ import torch.nn.functional as F
 
 path = sys.argv[1]
 L, N, B, T, STEPS, GH, GW = (int(v) for v in sys.argv[2:9])
+CL = len(sys.argv) > 9 and sys.argv[9] == "channels_last"
+FMT = torch.channels_last if CL else torch.contiguous_format
 torch.set_num_threads(T)
 P = torch.nn.ParameterDict({k.replace(".", "__"): torch.nn.Parameter(v) for k, v in torch.load(path).items()})
 HEADS = P["safa_sat__w1"].shape[0]
+for q in P.values():
+    if q.dim() == 4:
+        q.data = q.data.contiguous(memory_format=FMT)
 
 
 def p(name):
@@ -67,6 +75,7 @@ def forward(ground, sat, training):
 
 torch.manual_seed(0)
 ground, sat = torch.randn(B, 3, GH, GW), torch.randn(B, 3, L, L)
+ground, sat = ground.contiguous(memory_format=FMT), sat.contiguous(memory_format=FMT)
 c = torch.arange(L, dtype=torch.float32) + 0.5
 cx = torch.linspace(L * 0.3, L * 0.7, B).view(B, 1, 1)
 target = torch.exp(-((c.view(1, 1, L) - cx) ** 2 + (c.view(1, L, 1) - cx) ** 2) / (2 * 16.0 * (L / 512) ** 2))
@@ -91,5 +100,5 @@ for s in range(-2, STEPS):
         total += time.perf_counter() - t0
         fwd += t1 - t0
         bwd += t2 - t1
-print(json.dumps({"side": "pytorch", "L": L, "N": N, "batch": B, "threads": T, "step_s": round(total / STEPS, 4), "forward_s": round(fwd / STEPS, 4), "backward_s": round(bwd / STEPS, 4),
+print(json.dumps({"side": "pytorch", "memory_format": "channels_last" if CL else "nchw", "L": L, "N": N, "batch": B, "threads": T, "step_s": round(total / STEPS, 4), "forward_s": round(fwd / STEPS, 4), "backward_s": round(bwd / STEPS, 4),
                   "last_loss": round(loss.item(), 4)}))

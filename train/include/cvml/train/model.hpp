@@ -148,16 +148,18 @@ TORCH_MODULE(CvrNet);
 // shuffle. Output row 2m + a takes input rows m .. m + 1: for a = 0 only row m, through kernel
 // row 1; for a = 1 row m through kernel row 2 and row m + 1 through kernel row 0 (columns alike),
 // so the 2x2 kernel of output phase (a, b) holds those taps and zeros elsewhere, over the input
-// padded by one zero row and column at the bottom and right. LibTorch's CPU transposed
-// convolution has no fast kernel (col2im); this form runs on oneDNN's convolution: bench/train
-// measured the finest two decoder stages' upsampling 3-5x faster (fwd + bwd, batch 8, 2 threads).
+// padded by one zero row and column at the bottom and right. Why: LibTorch 1.13's CPU transposed
+// convolution has no NHWC fast path (Debian's python3-torch 1.13, same kernels, 16 -> 16 channels,
+// 64^2 -> 128^2 px, batch 8, fwd + bwd: 48 ms NHWC, 31 ms NCHW; this form 9 ms NHWC): this form
+// runs on oneDNN's NHWC convolution like the rest of the network (channels-last note below).
 torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x);
 
-// Channels-last on CPU: LibTorch 1.13's oneDNN convolutions run NHWC directly, while its NCHW
-// path goes through im2col + GEMM; bench/train measured a 3x3 conv of 24 -> 16 channels at 128 x
-// 128 px (fwd + bwd, batch 8, 2 threads) 2.3x faster NHWC. cvml-train, cvml-eval and
-// cvml-bench-train use it on CPU; on CUDA the models stay NCHW (cuDNN's fp32 default).
-// Saved state dicts are NCHW-contiguous either way (saveStateDict).
+// Channels-last on CPU: LibTorch 1.13 runs NHWC convolutions on oneDNN directly, NCHW ones
+// through slower kernels. cvml-bench-train at bench/learn's configuration (L 128, N 4, width 1/8,
+// batch 8, 2 threads) measured a training step of 0.135 s NCHW with ConvTranspose2d, 0.136 s NCHW
+// with upsample2x and 0.097 s NHWC with upsample2x (2026-12-17). cvml-train, cvml-eval and
+// cvml-bench-train use NHWC on CPU; on CUDA the models stay NCHW (cuDNN's fp32 default; not
+// measured here). Saved state dicts are NCHW-contiguous either way (saveStateDict).
 
 std::int64_t parameterCount(const torch::nn::Module& m);
 
