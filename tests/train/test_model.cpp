@@ -2,9 +2,7 @@
 // against finite differences and hand-made targets.
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <functional>
-#include <iterator>
 
 #include "cvml/common/error.hpp"
 #include "cvml/loader/datasets.hpp"
@@ -132,14 +130,9 @@ TEST_CASE("model: channels-last networks compute what NCHW ones do, and save NCH
   saveStateDict(*b, "cl.pt");
   b->setChannelsLast(false);
   CHECK(b->vgg_sat->convs[0]->weight.is_contiguous());
-  const auto bytes = [] {
-    std::ifstream in("cl.pt", std::ios::binary);
-    return std::vector<char>((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  }();
-  const c10::IValue v = torch::pickle_load(bytes);
-  for (const auto& kv : v.toGenericDict()) {
-    INFO(kv.key().toStringRef());
-    CHECK(kv.value().toTensor().is_contiguous());
+  for (const auto& kv : test::readWeights("cl.pt")) {
+    INFO(kv.key());
+    CHECK(kv.value().is_contiguous());
   }
   std::remove("cl.pt");
 }

@@ -22,6 +22,7 @@
 namespace fs = std::filesystem;
 using namespace cvml;
 using namespace cvml::train;
+using cvml::test::readWeights;
 
 namespace {
 
@@ -52,15 +53,6 @@ void trainOk(const std::string& args) {
   const auto r = test::runCommand(trainCmd(args));
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
-}
-
-c10::Dict<std::string, at::Tensor> readWeights(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  c10::Dict<std::string, at::Tensor> out;
-  for (const auto& kv : torch::pickle_load(bytes).toGenericDict())
-    out.insert(kv.key().toStringRef(), kv.value().toTensor());
-  return out;
 }
 
 std::vector<double> column(const fs::path& csv, const std::string& name) {
