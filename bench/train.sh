@@ -15,19 +15,19 @@ results=()
 # L N width floor batch: the CPU-sized configuration of README (and bench/learn), and a wider one.
 # Three alternating rounds per configuration (this VM's timings vary by ~20 % run to run); the
 # ratio of the medians, with the best and worst round's ratio beside it.
+# Peer t runs with the process settings cvml-train makes itself (train::tuneCpuRuntime): a PyTorch
+# user who tunes malloc and OpenBLAS the same way; peer l also puts weights and inputs
+# channels-last (cvml's network runs NHWC on CPU): the worst case for cvml.
+tuned=(env MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1073741824 MALLOC_TOP_PAD_=67108864
+       OPENBLAS_NUM_THREADS=1)
 for cfg in "128 4 0.125 16 8" "256 8 0.25 16 4"; do
   set -- $cfg
   for round in 1 2 3; do
     c=$($bin/cvml-bench-train "$1" "$2" "$3" "$4" "$5" 2 "$steps" 64 128 cpu "$work/w.pt")
-    p=$(/usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128)
-    # The peer again with the process settings cvml-train makes itself (train::tuneCpuRuntime):
-    # the worst case for cvml, a PyTorch user who tunes malloc and OpenBLAS the same way.
-    t=$(MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1073741824 MALLOC_TOP_PAD_=67108864 \
-        OPENBLAS_NUM_THREADS=1 /usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128)
-    # ... and with its weights and inputs channels-last as well (cvml's network runs NHWC on CPU).
-    l=$(MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1073741824 MALLOC_TOP_PAD_=67108864 \
-        OPENBLAS_NUM_THREADS=1 /usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128 \
-        channels_last)
+    peer=(/usr/bin/python3 bench/train/peer.py "$work/w.pt" "$1" "$2" "$5" 2 "$steps" 64 128)
+    p=$("${peer[@]}")
+    t=$("${tuned[@]}" "${peer[@]}")
+    l=$("${tuned[@]}" "${peer[@]}" channels_last)
     echo "$c"; echo "$p"; echo "$t"; echo "$l"
     results+=("$c" "$p" "$t" "$l")
   done
