@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <fstream>
 #include <iterator>
 #include <thread>
@@ -86,8 +87,27 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   CHECK(a.toToml() == b.toToml());
 }
 
+TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_final over the horizon") {
+  TrainConfig::Optim o;
+  o.lr = 2e-4;
+  for (std::int64_t s : {0, 1, 50, 1000, 100000}) CHECK(scheduledLr(o, s, 100) == 2e-4);
+  o.lr_schedule = "cosine";
+  o.lr_final = 0.05;
+  CHECK(scheduledLr(o, 0, 100) == Approx(2e-4).epsilon(1e-14));
+  CHECK(scheduledLr(o, 50, 100) == Approx(2e-4 * (1 + 0.05) / 2).epsilon(1e-14));
+  CHECK(scheduledLr(o, 25, 100) == Approx(2e-4 * (0.05 + 0.95 * (1 + std::sqrt(0.5)) / 2)).epsilon(1e-14));
+  CHECK(scheduledLr(o, 100, 100) == Approx(2e-4 * 0.05).epsilon(1e-14));
+  CHECK(scheduledLr(o, 5000, 100) == scheduledLr(o, 100, 100));  // held after the horizon
+  for (std::int64_t s = 1; s <= 100; ++s) CHECK(scheduledLr(o, s, 100) < scheduledLr(o, s - 1, 100));
+  // Symmetric about the half-way point: lr(s) + lr(H - s) = lr * (1 + f).
+  CHECK(scheduledLr(o, 10, 100) + scheduledLr(o, 90, 100) == Approx(2e-4 * 1.05).epsilon(1e-14));
+  CHECK_THROWS_WITH(scheduledLr(o, 0, 0), Catch::Contains("horizon of at least one step"));
+}
+
 TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to an uninterrupted one") {
-  writeConfig("run.toml", 2, "checkpoint_every = 2\n");
+  // With a cosine schedule whose horizon (10 steps) ends before the run (12 steps): the resumed
+  // run must follow the same rates, and the last two steps hold lr * lr_final.
+  writeConfig("run.toml", 2, "checkpoint_every = 2\nlr_schedule = \"cosine\"\nlr_final = 0.1\nschedule_steps = 10\n");
   REQUIRE(test::runCommand(trainCmd("--config run.toml -o full")).exit_code == 0);
 
   const pid_t pid = fork();
@@ -122,6 +142,16 @@ TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to 
   }
   CHECK(column("full/metrics_steps.csv", "loss") == column("killed/metrics_steps.csv", "loss"));
   CHECK(column("full/metrics_epochs.csv", "train_loss") == column("killed/metrics_epochs.csv", "train_loss"));
+  const TrainConfig cfg = TrainConfig::load("run.toml", {});
+  const auto lr = column("full/metrics_steps.csv", "lr");
+  REQUIRE(lr.size() == 12);
+  for (std::size_t i = 0; i < lr.size(); ++i) {
+    INFO(i);
+    CHECK(lr[i] == scheduledLr(cfg.train, static_cast<std::int64_t>(i), 10));
+  }
+  CHECK(lr[0] == Approx(1e-4).epsilon(1e-12));
+  CHECK(lr[11] == Approx(1e-5).epsilon(1e-12));
+  CHECK(column("killed/metrics_steps.csv", "lr") == lr);
 }
 
 TEST_CASE("cvml-train: data.augment reaches the training loader") {
@@ -138,6 +168,26 @@ TEST_CASE("cvml-train: data.augment reaches the training loader") {
   CHECK(plain != turned);
   CHECK(column("again/metrics_steps.csv", "loss") == plain);
   CHECK_THAT(readFile("turned/config.toml", "test"), Catch::Contains("augment = 'dihedral'"));
+}
+
+TEST_CASE("cvml-train: the scheduled rate is the one Adam steps with") {
+  // Same seed and data: a cosine to lr_final = 1 is the constant rate, step for step; to 0.001
+  // over 3 steps the first loss (before any update) is the same and the later ones are not.
+  writeConfig("run.toml", 1, "steps_per_epoch = 4\nval_batches = 1\n");
+  trainOk("--config run.toml -o constant");
+  trainOk("--config run.toml --set train.lr_schedule=\"cosine\" --set train.lr_final=1 -o flat");
+  trainOk(
+      "--config run.toml --set train.lr_schedule=\"cosine\" --set train.lr_final=0.001 --set train.schedule_steps=3 "
+      "-o decayed");
+  const auto constant = column("constant/metrics_steps.csv", "loss");
+  REQUIRE(constant.size() == 4);
+  CHECK(column("flat/metrics_steps.csv", "loss") == constant);
+  const auto decayed = column("decayed/metrics_steps.csv", "loss");
+  REQUIRE(decayed.size() == 4);
+  CHECK(decayed[0] == constant[0]);
+  CHECK(decayed[2] != constant[2]);
+  CHECK(decayed[3] != constant[3]);
+  CHECK(column("decayed/metrics_steps.csv", "lr").back() == Approx(1e-7).epsilon(1e-9));
 }
 
 TEST_CASE("cvml-train: bad input is one clear line before any training") {
@@ -160,6 +210,11 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
        "cvml-train: train: data.labels must be corrected or original"},
       {"--config run.toml --set data.augment=rotate -o r8",
        "cvml-train: train: data.augment must be none, mirror or dihedral"},
+      {"--config run.toml --set train.lr_schedule=\"step\" -o r9",
+       "cvml-train: train: train.lr_schedule must be constant or cosine"},
+      {"--config run.toml --set train.lr_final=0 -o r10", "cvml-train: train: train.lr_final must be in (0, 1]"},
+      {"--config run.toml --set train.schedule_steps=-5 -o r11",
+       "cvml-train: train: train.schedule_steps must be >= 0"},
       {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
       {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
       {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},

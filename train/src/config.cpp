@@ -2,6 +2,7 @@
 
 #include <toml++/toml.h>
 
+#include <algorithm>
 #include <cmath>
 #include <set>
 #include <sstream>
@@ -147,6 +148,9 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "time_limit_s", c.train.time_limit_s);
   b.bind("train", "threads", c.train.threads);
   b.bind("train", "device", c.train.device);
+  b.bind("train", "lr_schedule", c.train.lr_schedule);
+  b.bind("train", "lr_final", c.train.lr_final);
+  b.bind("train", "schedule_steps", c.train.schedule_steps);
   b.rejectUnknown();
   c.data.root = absolute(c.data.root);
   c.data.map = absolute(c.data.map);
@@ -193,6 +197,18 @@ void TrainConfig::check() const {
     bad("train.steps_per_epoch, val_batches, early_stop, checkpoint_every and threads must be >= 0");
   if (train.device != "cpu" && train.device != "cuda") bad("train.device must be cpu or cuda");
   if (!(train.time_limit_s >= 0) || !std::isfinite(train.time_limit_s)) bad("train.time_limit_s must be >= 0");
+  if (train.lr_schedule != "constant" && train.lr_schedule != "cosine")
+    bad("train.lr_schedule must be constant or cosine");
+  if (!(train.lr_final > 0 && train.lr_final <= 1)) bad("train.lr_final must be in (0, 1] (a fraction of train.lr)");
+  if (train.schedule_steps < 0) bad("train.schedule_steps must be >= 0 (0 = epochs x steps per epoch)");
+}
+
+double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon) {
+  if (train.lr_schedule == "constant") return train.lr;
+  if (horizon < 1) throw Error("train", "the learning-rate schedule needs a horizon of at least one step");
+  const double t = static_cast<double>(std::clamp<std::int64_t>(step, 0, horizon)) / static_cast<double>(horizon);
+  const double f = train.lr_final;
+  return train.lr * (f + (1 - f) * 0.5 * (1 + std::cos(M_PI * t)));
 }
 
 std::string TrainConfig::toToml() const {
@@ -235,7 +251,10 @@ std::string TrainConfig::toToml() const {
                                       {"checkpoint_every", train.checkpoint_every},
                                       {"time_limit_s", train.time_limit_s},
                                       {"threads", train.threads},
-                                      {"device", train.device}}}};
+                                      {"device", train.device},
+                                      {"lr_schedule", train.lr_schedule},
+                                      {"lr_final", train.lr_final},
+                                      {"schedule_steps", train.schedule_steps}}}};
   std::ostringstream out;
   out << t << "\n";
   return out.str();

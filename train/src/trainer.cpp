@@ -237,7 +237,7 @@ TrainResult runTraining(const TrainOptions& opt) {
     return f;
   };
   std::ofstream steps_csv =
-      openCsv(dir / "metrics_steps.csv", "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall");
+      openCsv(dir / "metrics_steps.csv", "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall,lr");
   std::ofstream epochs_csv =
       openCsv(dir / "metrics_epochs.csv",
               "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds");
@@ -263,6 +263,9 @@ TrainResult runTraining(const TrainOptions& opt) {
   const std::size_t per_epoch = c.train.steps_per_epoch > 0
                                     ? std::min<std::size_t>(train_loader.batchesPerEpoch(), c.train.steps_per_epoch)
                                     : train_loader.batchesPerEpoch();
+  const std::int64_t horizon = c.train.schedule_steps > 0
+                                   ? c.train.schedule_steps
+                                   : static_cast<std::int64_t>(c.train.epochs) * static_cast<std::int64_t>(per_epoch);
   const auto t_session = Clock::now();
   bool out_of_time = false;
   for (std::int64_t epoch = state.epoch; epoch < c.train.epochs && !out_of_time; ++epoch) {
@@ -291,6 +294,9 @@ TrainResult runTraining(const TrainOptions& opt) {
         l_sim = infoNceLoss(o.matching, target, c.train.temperature);
         loss = l_out + c.train.beta * l_sim;
       }
+      // The rate of this step from the step count alone (a resumed run follows the same schedule).
+      const double lr = scheduledLr(c.train, state.step, horizon);
+      for (auto& group : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
       adam.zero_grad();
       loss.backward();
       adam.step();
@@ -306,7 +312,8 @@ TrainResult runTraining(const TrainOptions& opt) {
       ++state.loss_n;
       steps_csv << epoch << "," << state.step << "," << b << "," << formatDouble(last_loss) << ","
                 << formatDouble(l_out.item<double>()) << "," << formatDouble(l_sim.item<double>()) << ","
-                << formatDouble(batch->size / secs) << "," << formatDouble(wait / secs) << "\n";
+                << formatDouble(batch->size / secs) << "," << formatDouble(wait / secs) << "," << formatDouble(lr)
+                << "\n";
       char detail[128];
       std::snprintf(detail, sizeof detail, "loss %.4g, %.1f samples/s, stall %.1f %%", last_loss, batch->size / secs,
                     100 * wait_total / time_total);

@@ -28,6 +28,9 @@
 //   none: when reached, the epoch ends
 //   early -- validation, weights, a checkpoint at the next epoch -- and training stops; what the
 //   learning benchmark uses to give the network and CVR the same budget)
+//   lr_schedule = "constant" (| "cosine": from lr down to lr * lr_final over schedule_steps steps,
+//   then held; see scheduledLr)   lr_final = 0.01   schedule_steps = 0 (0 = epochs x steps per
+//   epoch: set it where train.time_limit_s ends the run first)
 
 #include <cstdint>
 #include <filesystem>
@@ -66,6 +69,9 @@ struct TrainConfig {
     int steps_per_epoch = 0, val_batches = 0, early_stop = 0, checkpoint_every = 0, threads = 0;
     double time_limit_s = 0;
     std::string device = "cpu";
+    std::string lr_schedule = "constant";  // constant | cosine (scheduledLr)
+    double lr_final = 0.01;                // cosine: the rate at the horizon, as a fraction of lr
+    std::int64_t schedule_steps = 0;       // cosine: the horizon in steps (0 = epochs x steps per epoch)
   } train;
 
   // Reads `path` (empty: defaults only), applies the overrides ("section.key=value", the value in
@@ -75,5 +81,12 @@ struct TrainConfig {
   std::string toToml() const;
   void check() const;
 };
+
+// The learning rate of optimiser step `step` (0-based: the number of steps already taken) for a
+// run whose schedule horizon is `horizon` steps: train.lr throughout for "constant"; for "cosine",
+// lr * (f + (1 - f) * (1 + cos(pi * min(step, horizon) / horizon)) / 2) with f = train.lr_final, so
+// lr at step 0, lr * (1 + f) / 2 half way, lr * f from the horizon on. A function of the step only,
+// so a resumed run follows the same rates. horizon >= 1.
+double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon);
 
 }  // namespace cvml::train

@@ -5,7 +5,7 @@
 // Run folder (made at the start; refused if it exists without overwrite/resume):
 //   config.toml          the resolved configuration (TrainConfig::toToml)
 //   log.txt              what was printed
-//   metrics_steps.csv    epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall
+//   metrics_steps.csv    epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall,lr (the step's rate)
 //   metrics_epochs.csv   epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds
 //   checkpoint.pt        model, Adam state, torch's CPU generator, loader position, epoch/step,
 //                        best-so-far (a LibTorch archive; written atomically at every epoch end and
