@@ -130,7 +130,7 @@ TEST_CASE("model: channels-last networks compute what NCHW ones do, and save NCH
   saveStateDict(*b, "cl.pt");
   b->setChannelsLast(false);
   CHECK(b->vgg_sat->convs[0]->weight.is_contiguous());
-  for (const auto& kv : test::readWeights("cl.pt")) {
+  for (const auto& kv : readStateDict("cl.pt")) {
     INFO(kv.key());
     CHECK(kv.value().is_contiguous());
   }

@@ -23,7 +23,6 @@
 namespace fs = std::filesystem;
 using namespace cvml;
 using namespace cvml::train;
-using cvml::test::readWeights;
 
 namespace {
 
@@ -134,7 +133,7 @@ TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to 
   // A kill can also tear the line being appended: resuming drops it with the rows past the checkpoint.
   std::ofstream("killed/metrics_steps.csv", std::ios::app) << "1,99,0,0.5";
   trainOk("-o killed --resume");
-  const auto a = readWeights("full/last_weights.pt"), b = readWeights("killed/last_weights.pt");
+  const auto a = readStateDict("full/last_weights.pt"), b = readStateDict("killed/last_weights.pt");
   REQUIRE(a.size() == b.size());
   for (const auto& kv : a) {
     INFO(kv.key());
@@ -247,7 +246,7 @@ TEST_CASE("weights: a torchvision VGG16 state dict fills both encoders") {
               .exit_code == 0);
   Vgg16 g(1.0, 0.8), s(1.0, 0.8);
   loadImageNetVgg16("vgg16.pth", g, s);
-  const auto dict = readWeights("vgg16.pth");
+  const auto dict = readStateDict("vgg16.pth");
   const auto& idx = Vgg16Impl::torchvisionIndices();
   for (std::size_t i = 0; i < idx.size(); ++i) {
     const at::Tensor w = dict.at("features." + std::to_string(idx[i]) + ".weight");
@@ -294,7 +293,7 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
                                       " w.pt in.pt out.pt 128 4 8 " + fusionName(f));
       INFO(r.err);
       REQUIRE(r.exit_code == 0);
-      const auto ref = readWeights("out.pt");
+      const auto ref = readStateDict("out.pt");
       INFO("fusion " << fusionName(f) << (nhwc ? ", NHWC" : ", NCHW"));
       CHECK((ref.at("heatmap") - heat).abs().max().item<float>() < 1e-4f);
       CHECK((ref.at("matching") - out.matching).abs().max().item<float>() < 1e-5f);

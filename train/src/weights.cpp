@@ -18,7 +18,17 @@ std::string shapeText(const at::Tensor& t) {
   return s + "]";
 }
 
-c10::Dict<std::string, at::Tensor> readDict(const fs::path& path) {
+void copyInto(const at::Tensor& dst, const at::Tensor& src, const fs::path& path, const std::string& key) {
+  if (dst.sizes() != src.sizes())
+    throw Error("train",
+                path.string() + ": " + key + " has shape " + shapeText(src) + ", the model expects " + shapeText(dst));
+  torch::NoGradGuard ng;
+  dst.copy_(src);
+}
+
+}  // namespace
+
+c10::Dict<std::string, at::Tensor> readStateDict(const fs::path& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw Error("train", path.string() + ": cannot read the weights file");
   const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
@@ -39,18 +49,8 @@ c10::Dict<std::string, at::Tensor> readDict(const fs::path& path) {
   return out;
 }
 
-void copyInto(const at::Tensor& dst, const at::Tensor& src, const fs::path& path, const std::string& key) {
-  if (dst.sizes() != src.sizes())
-    throw Error("train",
-                path.string() + ": " + key + " has shape " + shapeText(src) + ", the model expects " + shapeText(dst));
-  torch::NoGradGuard ng;
-  dst.copy_(src);
-}
-
-}  // namespace
-
 void loadImageNetVgg16(const fs::path& pth, Vgg16& ground, Vgg16& satellite) {
-  const auto dict = readDict(pth);
+  const auto dict = readStateDict(pth);
   const auto& idx = Vgg16Impl::torchvisionIndices();
   for (std::size_t i = 0; i < idx.size(); ++i)
     for (const char* part : {"weight", "bias"}) {
@@ -76,7 +76,7 @@ void saveStateDict(const torch::nn::Module& module, const fs::path& path) {
 }
 
 void loadStateDict(torch::nn::Module& module, const fs::path& path) {
-  const auto dict = readDict(path);
+  const auto dict = readStateDict(path);
   std::size_t used = 0;
   for (auto& p : module.named_parameters()) {
     if (!dict.contains(p.key()))

@@ -20,6 +20,10 @@ namespace cvml::train {
 // shape differs from the model's (e.g. a width multiplier != 1).
 void loadImageNetVgg16(const std::filesystem::path& pth, Vgg16& ground, Vgg16& satellite);
 
+// The file's dict of name -> tensor as stored (layout included); throws cvml::Error("train",
+// "<file>: ...") for an unreadable file or one that is not such a dict.
+c10::Dict<std::string, at::Tensor> readStateDict(const std::filesystem::path& path);
+
 // Written atomically (temporary name + rename).
 void saveStateDict(const torch::nn::Module& module, const std::filesystem::path& path);
 // Every parameter and buffer of `module` must be in the file with its shape (extra keys are errors too).
