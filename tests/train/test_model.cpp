@@ -161,6 +161,40 @@ torch::Tensor gaussianTargets(int B, int L, double sigma) {
 }
 }  // namespace
 
+TEST_CASE("losses: the infoNCE positives at the paper's resolution are the seed's, within 3.03 sigma") {
+  // L = 512, N = 8 (64-px cells), sigma = 4 px: the seed keeps the cells where its peak-1 Gaussian
+  // exp(-d^2 / 2 sigma^2) reaches 1e-2 at some pixel centre, i.e. d <= 12.1 px. The normalised target
+  // peaks under 1e-2 itself, so an absolute floor would keep nothing.
+  const int L = 512;
+  const double sigma = cvml::loader::defaultTargetSigma(L);
+  REQUIRE(sigma == 4.0);
+  const auto weights = [&](double x, double y) {
+    torch::Tensor t = torch::empty({1, L, L}, torch::kFloat);
+    cvml::loader::gaussianTarget(t[0].data_ptr<float>(), L, x, y, sigma);
+    CHECK(t.max().item<double>() < 1e-2);
+    return infoNceWeights(t.to(torch::kDouble), 8);
+  };
+  const auto g = [&](double d) { return std::exp(-d * d / (2 * sigma * sigma)); };
+  // (100.5, 300.5): 27.5 px or more from every cell border, one positive cell (row 4, column 1).
+  torch::Tensor w = weights(100.5, 300.5);
+  CHECK(w[0][4][1].item<double>() == Approx(1.0));
+  CHECK(w.sum().item<double>() == Approx(1.0));
+  // (74.5, 300.5): column 0's nearest pixel centre (63.5) is 11 px away, g = 0.023: kept, weighted
+  // by g against column 1's peak g(0) = 1.
+  w = weights(74.5, 300.5);
+  CHECK(w[0][4][0].item<double>() == Approx(g(11) / (1 + g(11))).epsilon(1e-4));
+  CHECK(w[0][4][1].item<double>() == Approx(1 / (1 + g(11))).epsilon(1e-4));
+  CHECK(w.sum().item<double>() == Approx(1.0));
+  // (76.5, 300.5): 13 px away, g = 0.0051 < 1e-2: dropped.
+  w = weights(76.5, 300.5);
+  CHECK(w[0][4][0].item<double>() == 0.0);
+  CHECK(w[0][4][1].item<double>() == Approx(1.0));
+  // And L_sim is not 0: equal scores cost log(64).
+  torch::Tensor t = torch::empty({1, L, L}, torch::kFloat);
+  cvml::loader::gaussianTarget(t[0].data_ptr<float>(), L, 74.5, 300.5, sigma);
+  CHECK(infoNceLoss(torch::zeros({1, 8, 8}), t).item<double>() == Approx(std::log(64.0)));
+}
+
 TEST_CASE("losses: gradients of L_out and L_sim match finite differences") {
   torch::manual_seed(3);
   const torch::Tensor target = gaussianTargets(2, 16, 1.5);
@@ -180,12 +214,13 @@ TEST_CASE("losses: closed-form values and the infoNCE weights of hand-made targe
   onehot[0][2][5] = 1;
   CHECK(heatmapLoss(onehot * 1000, onehot).item<double>() == Approx(0).margin(1e-9));
 
-  // Weights: the target max-pooled to N x N, cells under 1e-2 dropped, renormalised.
+  // Weights: the target max-pooled to N x N, cells under 1e-2 of the sample's peak dropped,
+  // renormalised.
   torch::Tensor t = torch::zeros({2, 8, 8}, torch::kDouble);
-  t[0][1][1] = 0.5;    // cell (0, 0)
+  t[0][1][1] = 0.5;    // cell (0, 0), the peak: the floor is 0.005
   t[0][0][1] = 0.3;    // same cell: the max (0.5) counts
   t[0][6][7] = 0.195;  // cell (1, 1)
-  t[0][5][2] = 0.005;  // cell (1, 0): under the floor, dropped
+  t[0][5][2] = 0.004;  // cell (1, 0): under the floor, dropped
   t[1][4][4] = 1.0;    // a delta in cell (1, 1)
   const torch::Tensor w = infoNceWeights(t, 2);
   CHECK(w[0][0][0].item<double>() == Approx(0.5 / 0.695));

@@ -18,7 +18,8 @@ torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, do
     throw Error("train", "infoNceWeights: target must be [B, L, L] with N dividing L");
   const std::int64_t k = target.size(1) / cells;
   torch::Tensor w = F::max_pool2d(target.unsqueeze(1), F::MaxPool2dFuncOptions(k)).squeeze(1);  // [B, N, N]
-  w = w * (w >= floor).to(w.scalar_type());
+  const torch::Tensor peak = std::get<0>(w.flatten(1).max(1)).view({-1, 1, 1});                 // the target's maximum
+  w = w * (w >= floor * peak).to(w.scalar_type());
   const torch::Tensor sum = w.flatten(1).sum(1).clamp_min(1e-30).view({-1, 1, 1});
   return w / sum;
 }
