@@ -68,6 +68,25 @@ TEST_CASE("model: output shapes for every N and fusion variant") {
                     Catch::StartsWith("train: input sizes differ"));
 }
 
+TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3 position") {
+  torch::manual_seed(2);
+  ModelOptions o = small(128, 4, Fusion::kSMG);
+  CrossViewNet pooled(o);
+  o.ground_pool = false;
+  CrossViewNet unpooled(o);
+  // A 64 x 128 ground image: conv5_3 is 4 x 8 = 32 positions (SAFA hidden 16), pooled 2 x 4 = 8 (4).
+  CHECK(unpooled->safa_ground->w1.sizes().vec() == std::vector<std::int64_t>{8, 16, 32});
+  CHECK(pooled->safa_ground->w1.sizes().vec() == std::vector<std::int64_t>{8, 4, 8});
+  // Nothing else changes: the parameter counts differ by the two SAFAs' alone.
+  const auto safa = [](std::int64_t p) { return 8 * (2 * (p / 2) * p + p / 2 + p); };
+  CHECK(parameterCount(*unpooled) - parameterCount(*pooled) == safa(32) - safa(8));
+  unpooled->eval();
+  torch::NoGradGuard ng;
+  const auto out = unpooled->forward(torch::randn({2, 3, 64, 128}), torch::randn({2, 3, 128, 128}));
+  CHECK(out.logits.sizes().vec() == std::vector<std::int64_t>{2, 128, 128});
+  CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 4, 4});
+}
+
 TEST_CASE("model: upsample2x is the stride-2 transposed conv exactly, forward and gradients, NCHW and NHWC") {
   torch::manual_seed(5);
   struct Shape {

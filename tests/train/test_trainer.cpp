@@ -15,6 +15,7 @@
 #include "cvml/common/error.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/train/config.hpp"
+#include "cvml/train/data.hpp"
 #include "cvml/train/model.hpp"
 #include "cvml/train/weights.hpp"
 #include "test_support.hpp"
@@ -84,6 +85,11 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   // The resolved config reads back as the same configuration.
   const TrainConfig a = TrainConfig::load("run.toml", {}), b = TrainConfig::load("run/config.toml", {});
   CHECK(a.toToml() == b.toToml());
+  // A non-default key reaches the model and is written back.
+  const TrainConfig unpooled = TrainConfig::load("run.toml", {"model.ground_pool=false"});
+  CHECK(a.model.ground_pool);
+  CHECK_FALSE(modelOptions(unpooled).ground_pool);
+  CHECK_THAT(unpooled.toToml(), Catch::Contains("ground_pool = false"));
 }
 
 TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_final over the horizon") {

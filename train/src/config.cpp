@@ -133,6 +133,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("model", "width", c.model.width);
   b.bind("model", "decoder_floor", c.model.decoder_floor);
   b.bind("model", "heads", c.model.heads);
+  b.bind("model", "ground_pool", c.model.ground_pool);
   b.bind("model", "keep_prob", c.model.keep_prob);
   b.bind("model", "weights", c.model.weights);
   b.bind("train", "epochs", c.train.epochs);
@@ -237,6 +238,7 @@ std::string TrainConfig::toToml() const {
                                       {"width", model.width},
                                       {"decoder_floor", model.decoder_floor},
                                       {"heads", model.heads},
+                                      {"ground_pool", model.ground_pool},
                                       {"keep_prob", model.keep_prob},
                                       {"weights", model.weights}}},
                 {"train", toml::table{{"epochs", train.epochs},

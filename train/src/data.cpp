@@ -15,6 +15,7 @@ ModelOptions modelOptions(const TrainConfig& c) {
   m.width = c.model.width;
   m.decoder_floor = c.model.decoder_floor;
   m.heads = c.model.heads;
+  m.ground_pool = c.model.ground_pool;
   m.keep_prob = c.model.keep_prob;
   m.check();
   return m;

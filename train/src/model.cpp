@@ -153,8 +153,10 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
   vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob));
   const auto& w = vgg_sat->widths();
   const int C5 = w[4], D = o_.heads * C5;
+  const int ground_stride = o_.ground_pool ? 32 : 16;
   safa_ground = register_module(
-      "safa_ground", Safa((o_.ground_height / 32) * (o_.ground_width / 32), o_.heads, SafaImpl::Pool::kMean));
+      "safa_ground",
+      Safa((o_.ground_height / ground_stride) * (o_.ground_width / ground_stride), o_.heads, SafaImpl::Pool::kMean));
   const int cell = o_.satellite_size / 16 / o_.cells;
   safa_sat = register_module("safa_sat", Safa(cell * cell, o_.heads, SafaImpl::Pool::kMean));
   int in = 0;
@@ -231,8 +233,8 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   const torch::MemoryFormat fmt = formatOf(channels_last_);
   const Vgg16Features g = vgg_ground->forward(ground.contiguous(fmt));
   const Vgg16Features s = vgg_sat->forward(satellite.contiguous(fmt));
-  const torch::Tensor gd = F::normalize(safa_ground->forward(F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2))),
-                                        F::NormalizeFuncOptions().dim(1));  // [B, D]
+  const torch::Tensor g5 = o_.ground_pool ? F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2)) : g.conv5_3;
+  const torch::Tensor gd = F::normalize(safa_ground->forward(g5), F::NormalizeFuncOptions().dim(1));  // [B, D]
   const auto C = s.conv5_3.size(1), N = static_cast<std::int64_t>(o_.cells), cell = s.conv5_3.size(2) / N;
   const torch::Tensor cells =
       s.conv5_3.view({B, C, N, cell, N, cell}).permute({0, 2, 4, 1, 3, 5}).reshape({B * N * N, C, cell, cell});

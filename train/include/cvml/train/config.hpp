@@ -10,7 +10,7 @@
 //   val = "splits/same_area/val.txt"         fusion = "S+M"          # S+M | M | S+G | S+M+G
 //          # robotcar: split names            width = 1.0             # width multiplier
 //   city = ""              # vigor, see loader  decoder_floor = 16
-//   map = ""               # robotcar mosaic    heads = 8
+//   map = ""               # robotcar mosaic    heads = 8   ground_pool = true  # see ModelOptions
 //   semi_positives = false                   keep_prob = 0.8
 //   orientation_noise_deg = 0.0              weights = ""            # torchvision vgg16 .pth
 //   augment = "none"       # vigor training: none | mirror | dihedral (loader::VigorAugment)
@@ -59,6 +59,7 @@ struct TrainConfig {
     std::string fusion = "S+M";
     double width = 1.0;
     int decoder_floor = 16, heads = 8;
+    bool ground_pool = true;
     double keep_prob = 0.8;
     std::string weights;
   } model;

@@ -10,7 +10,8 @@
 // CrossViewNet, at the defaults (L = 512, N = 8, ground 320 x 640: 79,696,881 parameters):
 //   encoders  two VGG16 conv stacks conv1_1 .. conv5_3 (3x3, ReLU; 2x2 max pools between blocks;
 //             not shared); dropout (keep 0.8) on the conv4 and conv5 block outputs in training;
-//   ground    conv5_3 -> 2x2 max pool -> SAFA (8 heads) -> 8 * 512 = 4096-d, L2-normalised;
+//   ground    conv5_3 -> 2x2 max pool -> SAFA (8 heads) -> 8 * 512 = 4096-d, L2-normalised (without
+//             the pool when ground_pool is false: SAFA over every conv5_3 position);
 //   satellite conv5_3 (L/16 per side) cut into N x N cells; ONE SAFA (8 heads) shared by all cells
 //             -> N x N x 4096, each L2-normalised;
 //   matching  M[i, j] = cosine similarity of the ground descriptor and cell (i, j): N x N;
@@ -50,6 +51,9 @@ struct ModelOptions {
   Fusion fusion = Fusion::kSM;
   double width = 1.0;      // multiplier of every VGG and decoder width (CPU runs: e.g. 0.125)
   int decoder_floor = 16;  // minimum decoder width after the multiplier (the output conv stays 1)
+  // The 2x2 max pool between the ground's conv5_3 and SAFA (the seed's). false: SAFA attends over
+  // all Hg/16 x Wg/16 conv5_3 positions, twice the bearing resolution (CVR keeps its pool).
+  bool ground_pool = true;
   int heads = 8;           // SAFA heads
   double keep_prob = 0.8;  // dropout keep probability on the conv4 / conv5 block outputs (training)
   void check() const;      // throws cvml::Error("train", ...) naming the violated constraint
