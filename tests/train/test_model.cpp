@@ -77,7 +77,7 @@ TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3
   // A 64 x 128 ground image: conv5_3 is 4 x 8 = 32 positions (SAFA hidden 16), pooled 2 x 4 = 8 (4).
   CHECK(unpooled->safa_ground->w1.sizes().vec() == std::vector<std::int64_t>{8, 16, 32});
   CHECK(pooled->safa_ground->w1.sizes().vec() == std::vector<std::int64_t>{8, 4, 8});
-  // Nothing else changes: the parameter counts differ by the two SAFAs' alone.
+  // Nothing else changes: the parameter counts differ by the ground SAFA's size alone.
   const auto safa = [](std::int64_t p) { return 8 * (2 * (p / 2) * p + p / 2 + p); };
   CHECK(parameterCount(*unpooled) - parameterCount(*pooled) == safa(32) - safa(8));
   unpooled->eval();
