@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdio>
 #include <functional>
+#include <set>
 
 #include "cvml/common/error.hpp"
 #include "cvml/loader/datasets.hpp"
@@ -255,4 +256,96 @@ TEST_CASE("losses: closed-form values and the infoNCE weights of hand-made targe
   CHECK(infoNceLoss(m, t.slice(0, 1, 2)).item<double>() == Approx(expect));
   // CVR's target: the offset from the centre over half the patch.
   CHECK(torch::allclose(cvrTarget(torch::tensor({{256.0, 0.0}}), 512), torch::tensor({{0.0, -1.0}})));
+}
+
+TEST_CASE("losses: with orientation negatives one softmax runs over every map, the target on map 0") {
+  // (The targets come from float: their sums miss 1 by ~1e-9, hence the relative 1e-8.)
+  const torch::Tensor target = gaussianTargets(3, 16, 2.0);
+  torch::manual_seed(4);
+  const torch::Tensor logits = torch::randn({3, 16, 16}, torch::kDouble);
+  const torch::Tensor matching = torch::rand({3, 4, 4}, torch::kDouble) * 2 - 1;
+  const double l_out = heatmapLoss(logits, target).item<double>();
+  const double l_sim = infoNceLoss(matching, target).item<double>();
+  // One map ([B, 1, ...]) is the paper's loss.
+  CHECK(heatmapLoss(logits.unsqueeze(1), target).item<double>() == Approx(l_out).epsilon(1e-8));
+  CHECK(infoNceLoss(matching.unsqueeze(1), target).item<double>() == Approx(l_sim).epsilon(1e-8));
+  // K turned copies that score exactly as the aligned map: the shared softmax spreads each cell's
+  // mass over 1 + K maps, log(1 + K) more.
+  CHECK(heatmapLoss(logits.unsqueeze(1).expand({3, 3, 16, 16}), target).item<double>() ==
+        Approx(l_out + std::log(3.0)).epsilon(1e-8));
+  CHECK(infoNceLoss(matching.unsqueeze(1).expand({3, 4, 4, 4}), target).item<double>() ==
+        Approx(l_sim + std::log(4.0)).epsilon(1e-8));
+  // Copies far below the aligned map cost nothing; a copy far above costs its margin.
+  CHECK(heatmapLoss(torch::stack({logits, logits - 100}, 1), target).item<double>() == Approx(l_out).epsilon(1e-8));
+  const double above = heatmapLoss(torch::stack({logits, logits + 30}, 1), target).item<double>();
+  CHECK(above == Approx(l_out + std::log1p(std::exp(30.0))).epsilon(1e-8));
+  // A copy that wins only where the target is 0 still costs: the aligned cells lose that mass.
+  torch::Tensor onehot = torch::zeros({1, 8, 8}, torch::kDouble);
+  onehot[0][2][5] = 1;
+  torch::Tensor copy = torch::zeros({1, 8, 8}, torch::kDouble);
+  copy[0][6][1] = std::log(64.0);  // softmax masses: aligned map 64 x e^0, copy 63 x e^0 + 64
+  CHECK(heatmapLoss(torch::stack({torch::zeros({1, 8, 8}, torch::kDouble), copy}, 1), onehot).item<double>() ==
+        Approx(std::log(64.0 + 63.0 + 64.0)));
+  const torch::Tensor x = torch::randn({2, 2, 16, 16}, torch::kDouble);
+  checkGradient([&](const torch::Tensor& v) { return heatmapLoss(v, target.slice(0, 0, 2)); }, x);
+  checkGradient([&](const torch::Tensor& v) { return infoNceLoss(v, target.slice(0, 0, 2)); },
+                torch::rand({2, 3, 4, 4}, torch::kDouble) * 2 - 1);
+  CHECK_THROWS_WITH(heatmapLoss(torch::zeros({3, 2, 8, 8}), target), Catch::StartsWith("train: heatmapLoss"));
+}
+
+TEST_CASE("losses: orientation negatives are the panorama turned by distinct multiples of 22.5 deg") {
+  // Column c of panorama b holds 1000 b + c in every row and channel, so a copy's columns say
+  // exactly which shift made them.
+  const std::int64_t B = 2, W = 32;
+  torch::Tensor ground = torch::arange(W, torch::kFloat).view({1, 1, 1, W}).expand({B, 3, 4, W}).clone();
+  ground[1] += 1000;
+  const int K = 3;
+  Pcg32 rng(11, 5);
+  const OrientationNegatives n = orientationNegatives(ground, K, rng);
+  REQUIRE(n.ground.sizes().vec() == std::vector<std::int64_t>{B * (1 + K), 3, 4, W});
+  REQUIRE(n.shifts.sizes().vec() == std::vector<std::int64_t>{B, K});
+  for (std::int64_t b = 0; b < B; ++b) {
+    CHECK(torch::equal(n.ground[b * (1 + K)], ground[b]));  // row b (1 + K): the aligned panorama
+    std::set<std::int64_t> seen;
+    for (int r = 1; r <= K; ++r) {
+      const std::int64_t k = n.shifts[b][r - 1].item<std::int64_t>();
+      INFO("sample " << b << ", copy " << r << ", k = " << k);
+      CHECK(k >= 1);
+      CHECK(k <= 15);
+      seen.insert(k);
+      // Content moves right by k W / 16 columns: out[c] = pano[(c - k W / 16) mod W].
+      const torch::Tensor row = n.ground[b * (1 + K) + r];
+      for (std::int64_t c = 0; c < W; ++c)
+        CHECK(row[2][3][c].item<float>() == static_cast<float>(1000 * b + ((c - k * (W / 16)) % W + W) % W));
+    }
+    CHECK(seen.size() == static_cast<std::size_t>(K));  // distinct turns
+  }
+  // The same generator state draws the same turns; all 15 are used at K = 15.
+  Pcg32 again(11, 5);
+  CHECK(torch::equal(orientationNegatives(ground, K, again).shifts, n.shifts));
+  Pcg32 all(3, 1);
+  const torch::Tensor k15 = std::get<0>(orientationNegatives(ground, 15, all).shifts[0].sort());
+  CHECK(torch::equal(k15, torch::arange(1, 16, torch::kLong)));
+  CHECK(orientationNegatives(ground, 0, all).ground.size(0) == B);
+  CHECK_THROWS_WITH(orientationNegatives(ground, 16, all), Catch::Contains("0 to 15"));
+  CHECK_THROWS_WITH(orientationNegatives(ground.narrow(3, 0, 24), 1, all), Catch::Contains("multiple of 16"));
+}
+
+TEST_CASE("model: R ground images per satellite patch score as R separate pairs") {
+  torch::manual_seed(5);
+  for (Fusion f : {Fusion::kSM, Fusion::kSMG}) {
+    INFO("fusion " << fusionName(f));
+    CrossViewNet net(small(128, 4, f));
+    net->eval();
+    torch::NoGradGuard ng;
+    const torch::Tensor sat = torch::randn({2, 3, 128, 128}), ground = torch::randn({6, 3, 64, 128});
+    const NetOutput joint = net->forward(ground, sat);  // rows 0..2 with patch 0, 3..5 with patch 1
+    REQUIRE(joint.logits.sizes().vec() == std::vector<std::int64_t>{6, 128, 128});
+    REQUIRE(joint.matching.sizes().vec() == std::vector<std::int64_t>{6, 4, 4});
+    const NetOutput pairs = net->forward(ground, sat.repeat_interleave(3, 0));
+    CHECK(torch::allclose(joint.logits, pairs.logits, 1e-4, 1e-4));
+    CHECK(torch::allclose(joint.matching, pairs.matching, 1e-5, 1e-5));
+    CHECK_FALSE(torch::allclose(joint.logits[0], joint.logits[1]));  // the ground images differ
+    CHECK_THROWS_WITH(net->forward(ground.narrow(0, 0, 5), sat), Catch::StartsWith("train: the ground batch (5)"));
+  }
 }

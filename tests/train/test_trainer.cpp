@@ -90,6 +90,27 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   CHECK(a.model.ground_pool);
   CHECK_FALSE(modelOptions(unpooled).ground_pool);
   CHECK_THAT(unpooled.toToml(), Catch::Contains("ground_pool = false"));
+  CHECK(a.train.orientation_negatives == 0);
+  const TrainConfig turned = TrainConfig::load("run.toml", {"train.orientation_negatives=2"});
+  CHECK(turned.train.orientation_negatives == 2);
+  CHECK_THAT(turned.toToml(), Catch::Contains("orientation_negatives = 2"));
+}
+
+TEST_CASE("cvml-train: orientation negatives add turned panoramas to the heat-map loss's softmax") {
+  // One step from the same weights and batch: with K = 2 turned copies in the softmax the aligned
+  // map keeps less of the mass, so L_out is strictly larger; the run says what it trains with.
+  writeConfig("neg.toml", 1, "steps_per_epoch = 1\nval_batches = 1\n");
+  trainOk("--config neg.toml -o neg0");
+  trainOk("--config neg.toml --set train.orientation_negatives=2 -o neg2");
+  const auto out0 = column("neg0/metrics_steps.csv", "loss_out"), out2 = column("neg2/metrics_steps.csv", "loss_out");
+  REQUIRE(out0.size() == 1);
+  REQUIRE(out2.size() == 1);
+  CHECK(std::isfinite(out2[0]));
+  CHECK(out2[0] > out0[0]);
+  CHECK(column("neg2/metrics_steps.csv", "loss_sim")[0] > column("neg0/metrics_steps.csv", "loss_sim")[0]);
+  std::ifstream log("neg2/log.txt");
+  const std::string text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  CHECK_THAT(text, Catch::Contains("2 turned copies of each panorama as negatives"));
 }
 
 TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_final over the horizon") {
@@ -220,6 +241,12 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
       {"--config run.toml --set train.lr_final=0 -o r10", "cvml-train: train: train.lr_final must be in (0, 1]"},
       {"--config run.toml --set train.schedule_steps=-5 -o r11",
        "cvml-train: train: train.schedule_steps must be >= 0"},
+      {"--config run.toml --set train.orientation_negatives=16 -o r12",
+       "cvml-train: train: train.orientation_negatives must be within 0 .. 15"},
+      {"--config run.toml --set data.dataset=robotcar --set data.map=m.tif --set train.orientation_negatives=1 -o r13",
+       "cvml-train: train: train.orientation_negatives turns panoramas: it is for VIGOR"},
+      {"--config run.toml --set data.ground_width=136 --set train.orientation_negatives=1 -o r14",
+       "cvml-train: train: train.orientation_negatives needs data.ground_width to be a multiple of 16"},
       {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
       {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
       {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},

@@ -141,6 +141,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "lr", c.train.lr);
   b.bind("train", "beta", c.train.beta);
   b.bind("train", "temperature", c.train.temperature);
+  b.bind("train", "orientation_negatives", c.train.orientation_negatives);
   b.bind("train", "seed", c.train.seed);
   b.bind("train", "steps_per_epoch", c.train.steps_per_epoch);
   b.bind("train", "val_batches", c.train.val_batches);
@@ -193,6 +194,12 @@ void TrainConfig::check() const {
   if (!(train.lr > 0)) bad("train.lr must be > 0");
   if (!(train.beta >= 0)) bad("train.beta must be >= 0");
   if (!(train.temperature > 0)) bad("train.temperature must be > 0");
+  if (train.orientation_negatives < 0 || train.orientation_negatives > 15)
+    bad("train.orientation_negatives must be within 0 .. 15");
+  if (train.orientation_negatives > 0 && data.dataset != "vigor")
+    bad("train.orientation_negatives turns panoramas: it is for VIGOR (RobotCar's camera is not one), keep it 0");
+  if (train.orientation_negatives > 0 && data.ground_width % 16 != 0)
+    bad("train.orientation_negatives needs data.ground_width to be a multiple of 16 (22.5 deg in whole columns)");
   if (train.steps_per_epoch < 0 || train.val_batches < 0 || train.early_stop < 0 || train.checkpoint_every < 0 ||
       train.threads < 0)
     bad("train.steps_per_epoch, val_batches, early_stop, checkpoint_every and threads must be >= 0");
@@ -246,6 +253,7 @@ std::string TrainConfig::toToml() const {
                                       {"lr", train.lr},
                                       {"beta", train.beta},
                                       {"temperature", train.temperature},
+                                      {"orientation_negatives", train.orientation_negatives},
                                       {"seed", static_cast<std::int64_t>(train.seed)},
                                       {"steps_per_epoch", train.steps_per_epoch},
                                       {"val_batches", train.val_batches},

@@ -6,11 +6,28 @@ namespace F = torch::nn::functional;
 
 namespace cvml::train {
 
+namespace {
+
+// -sum over the first map's cells of target * log softmax over all R maps' cells, mean over the
+// batch. scores [B, R, n, n], weights [B, n, n].
+torch::Tensor firstMapCrossEntropy(const torch::Tensor& scores, const torch::Tensor& weights) {
+  const std::int64_t cells = weights.size(1) * weights.size(2);
+  const torch::Tensor logp = torch::log_softmax(scores.flatten(1), 1).narrow(1, 0, cells);
+  return -(weights.flatten(1) * logp).sum(1).mean();
+}
+
+// [B, n, n] -> [B, 1, n, n]; [B, R, n, n] as it is.
+torch::Tensor withMaps(const torch::Tensor& scores) {
+  return scores.dim() == 3 ? scores.unsqueeze(1) : scores;
+}
+
+}  // namespace
+
 torch::Tensor heatmapLoss(const torch::Tensor& logits, const torch::Tensor& target) {
-  if (logits.sizes() != target.sizes() || logits.dim() != 3)
-    throw Error("train", "heatmapLoss: logits and target must both be [B, L, L]");
-  const torch::Tensor logp = torch::log_softmax(logits.flatten(1), 1);
-  return -(target.flatten(1) * logp).sum(1).mean();
+  if (target.dim() != 3 || (logits.dim() != 3 && logits.dim() != 4) || logits.size(0) != target.size(0) ||
+      logits.size(-1) != target.size(2) || logits.size(-2) != target.size(1))
+    throw Error("train", "heatmapLoss: logits must be [B, L, L] or [B, R, L, L] and the target [B, L, L]");
+  return firstMapCrossEntropy(withMaps(logits), target);
 }
 
 torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, double floor) {
@@ -18,7 +35,7 @@ torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, do
     throw Error("train", "infoNceWeights: target must be [B, L, L] with N dividing L");
   const std::int64_t k = target.size(1) / cells;
   torch::Tensor w = F::max_pool2d(target.unsqueeze(1), F::MaxPool2dFuncOptions(k)).squeeze(1);  // [B, N, N]
-  const torch::Tensor peak = std::get<0>(w.flatten(1).max(1)).view({-1, 1, 1});                 // the target's maximum
+  const torch::Tensor peak = w.amax({1, 2}, true);                                              // the target's maximum
   w = w * (w >= floor * peak).to(w.scalar_type());
   const torch::Tensor sum = w.flatten(1).sum(1).clamp_min(1e-30).view({-1, 1, 1});
   return w / sum;
@@ -26,11 +43,36 @@ torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, do
 
 torch::Tensor infoNceLoss(const torch::Tensor& matching, const torch::Tensor& target, double temperature,
                           double floor) {
-  if (matching.dim() != 3 || matching.size(1) != matching.size(2))
-    throw Error("train", "infoNceLoss: matching must be [B, N, N]");
-  const torch::Tensor w = infoNceWeights(target, matching.size(1), floor).detach();
-  const torch::Tensor logp = torch::log_softmax(matching.flatten(1) / temperature, 1);
-  return -(w.flatten(1) * logp).sum(1).mean();
+  if ((matching.dim() != 3 && matching.dim() != 4) || matching.size(-1) != matching.size(-2) ||
+      matching.size(0) != target.size(0))
+    throw Error("train", "infoNceLoss: matching must be [B, N, N] or [B, R, N, N]");
+  const torch::Tensor w = infoNceWeights(target, matching.size(-1), floor).detach();
+  return firstMapCrossEntropy(withMaps(matching) / temperature, w);
+}
+
+OrientationNegatives orientationNegatives(const torch::Tensor& ground, int negatives, Pcg32& rng) {
+  if (ground.dim() != 4 || ground.size(3) % 16 != 0)
+    throw Error("train", "orientationNegatives: ground must be [B, 3, H, W] with W a multiple of 16");
+  if (negatives < 0 || negatives > 15) throw Error("train", "orientationNegatives: 0 to 15 negatives per panorama");
+  const std::int64_t B = ground.size(0), step = ground.size(3) / 16;
+  std::vector<torch::Tensor> rows;
+  rows.reserve(static_cast<std::size_t>(B * (1 + negatives)));
+  OrientationNegatives out;
+  out.shifts = torch::empty({B, negatives}, torch::kLong);
+  auto k_of = out.shifts.accessor<std::int64_t, 2>();
+  for (std::int64_t b = 0; b < B; ++b) {
+    std::vector<int> ks(15);
+    for (int k = 1; k <= 15; ++k) ks[static_cast<std::size_t>(k - 1)] = k;
+    rng.shuffle(ks);
+    rows.push_back(ground[b]);
+    for (int r = 0; r < negatives; ++r) {
+      const int k = ks[static_cast<std::size_t>(r)];
+      k_of[b][r] = k;
+      rows.push_back(torch::roll(ground[b], {k * step}, {2}));
+    }
+  }
+  out.ground = torch::stack(rows);
+  return out;
 }
 
 torch::Tensor cvrTarget(const torch::Tensor& camera_px, std::int64_t satellite_size) {

@@ -225,6 +225,10 @@ void CrossViewNetImpl::initialise() {
 
 NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
   const auto B = satellite.size(0);
+  if (B < 1 || ground.size(0) % B != 0)
+    throw Error("train", "the ground batch (" + std::to_string(ground.size(0)) +
+                             ") must be a multiple of the satellite batch (" + std::to_string(B) + ")");
+  const auto R = ground.size(0) / B;  // ground images per satellite patch
   if (ground.size(2) != o_.ground_height || ground.size(3) != o_.ground_width ||
       satellite.size(2) != o_.satellite_size || satellite.size(3) != o_.satellite_size)
     throw Error("train", "input sizes differ from the model's (ground " + std::to_string(o_.ground_height) + " x " +
@@ -234,25 +238,30 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   const Vgg16Features g = vgg_ground->forward(ground.contiguous(fmt));
   const Vgg16Features s = vgg_sat->forward(satellite.contiguous(fmt));
   const torch::Tensor g5 = o_.ground_pool ? F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2)) : g.conv5_3;
-  const torch::Tensor gd = F::normalize(safa_ground->forward(g5), F::NormalizeFuncOptions().dim(1));  // [B, D]
+  const torch::Tensor gd = F::normalize(safa_ground->forward(g5), F::NormalizeFuncOptions().dim(1));  // [R B, D]
   const auto C = s.conv5_3.size(1), N = static_cast<std::int64_t>(o_.cells), cell = s.conv5_3.size(2) / N;
   const torch::Tensor cells =
       s.conv5_3.view({B, C, N, cell, N, cell}).permute({0, 2, 4, 1, 3, 5}).reshape({B * N * N, C, cell, cell});
-  const torch::Tensor sd =
+  torch::Tensor sd =
       F::normalize(safa_sat->forward(cells), F::NormalizeFuncOptions().dim(1)).view({B, N, N, -1});  // [B, N, N, D]
+  // R > 1: each patch's features computed once, then one copy per ground image (row b * R + r is
+  // patch b's), here and at the decoder's skips.
+  if (R > 1) sd = sd.repeat_interleave(R, 0);
+  const auto RB = R * B;
   NetOutput out;
   out.matching = torch::einsum("bd,bijd->bij", {gd, sd});
   std::vector<torch::Tensor> parts;
   if (o_.fusion != Fusion::kM) parts.push_back(sd.permute({0, 3, 1, 2}));
   if (o_.fusion != Fusion::kSG) parts.push_back(out.matching.unsqueeze(1));
   if (o_.fusion == Fusion::kSG || o_.fusion == Fusion::kSMG)
-    parts.push_back(gd.view({B, -1, 1, 1}).expand({B, gd.size(1), N, N}));
+    parts.push_back(gd.view({RB, -1, 1, 1}).expand({RB, gd.size(1), N, N}));
   torch::Tensor x = torch::cat(parts, 1).contiguous(fmt);
   const torch::Tensor* skips[5] = {&s.conv1_2, &s.conv2_2, &s.conv3_3, &s.conv4_3, &s.conv5_3};
   for (std::size_t i = 0; i < stages.size(); ++i) {
     Stage& st = stages[i];
     x = torch::relu(upsample2x(st.up, x));
-    if (st.skip >= 0) x = torch::cat({x, *skips[st.skip]}, 1);
+    if (st.skip >= 0)
+      x = torch::cat({x, R > 1 ? skips[st.skip]->repeat_interleave(R, 0).contiguous(fmt) : *skips[st.skip]}, 1);
     x = st.conv2->forward(torch::relu(st.conv1->forward(x)));
     if (i + 1 < stages.size()) x = torch::relu(x);
   }

@@ -14,6 +14,7 @@
 #include "cvml/common/csv.hpp"
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
+#include "cvml/common/prng.hpp"
 #include "cvml/common/progress.hpp"
 #include "cvml/common/text.hpp"
 #include "cvml/loader/datasets.hpp"
@@ -241,9 +242,13 @@ TrainResult runTraining(const TrainOptions& opt) {
   std::ofstream epochs_csv =
       openCsv(dir / "metrics_epochs.csv",
               "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds");
-  out.info("train: {} ({} parameters), {} training samples in {} batches of {}{}", cvr ? "CVR" : "the paper's network",
-           parameterCount(*model), train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size),
-           train_loader.batchesPerEpoch(), lo.batch_size, val_loader ? "" : ", no validation split");
+  out.info("train: {} ({} parameters), {} training samples in {} batches of {}{}{}",
+           cvr ? "CVR" : "the paper's network", parameterCount(*model),
+           train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size), train_loader.batchesPerEpoch(),
+           lo.batch_size, val_loader ? "" : ", no validation split",
+           !cvr && c.train.orientation_negatives > 0
+               ? fmt::format(", {} turned copies of each panorama as negatives", c.train.orientation_negatives)
+               : std::string());
 
   const auto prev_int = std::signal(SIGINT, onStopSignal);
   const auto prev_term = std::signal(SIGTERM, onStopSignal);
@@ -289,7 +294,19 @@ TrainResult runTraining(const TrainOptions& opt) {
         l_sim = torch::zeros({});
       } else {
         const torch::Tensor target = tb["target"].to(device);
-        const NetOutput o = net->forward(ground, sat);
+        const int K = c.train.orientation_negatives;
+        NetOutput o;
+        if (K > 0) {
+          // The turns of this step from (seed, step) alone: a resumed run draws the same ones.
+          Pcg32 rng =
+              Pcg32::forKey(c.train.seed ^ fnv1a64("orientation_negatives"), static_cast<std::uint64_t>(state.step));
+          o = net->forward(orientationNegatives(ground, K, rng).ground, sat);
+          const std::int64_t B = sat.size(0);
+          o.logits = o.logits.view({B, K + 1, L, L});
+          o.matching = o.matching.view({B, K + 1, o.matching.size(1), o.matching.size(2)});
+        } else {
+          o = net->forward(ground, sat);
+        }
         l_out = heatmapLoss(o.logits, target);
         l_sim = infoNceLoss(o.matching, target, c.train.temperature);
         loss = l_out + c.train.beta * l_sim;

@@ -12,9 +12,17 @@
 //   (exp(-d^2 / 2 sigma^2), peak 1, at 1e-2: the cells that come within 3.03 sigma of the camera).
 //   An absolute 1e-2 on the normalised target would drop every cell at L = 512, sigma = 4 (its peak
 //   is 1 / (2 pi 16) = 0.0099) and L_sim would be 0.
+// Orientation negatives (cvml's, train.orientation_negatives; not in the paper): both losses also
+//   take R maps per sample, logits [B, R, L, L] and matching [B, R, N, N], map 0 from the aligned
+//   panorama and maps 1 .. R-1 from the same panorama circularly shifted (orientationNegatives);
+//   the target lies on map 0 and the softmax runs over all R maps' cells together -- the softmax
+//   of the 16-orientation test, so the network learns to make a wrong heading's map lower. With
+//   R = 1 (or a [B, L, L] input) they are the paper's losses above.
 // CVR: MSE between the predicted and the true offset from the patch centre over half the patch size.
 
 #include <torch/torch.h>
+
+#include "cvml/common/prng.hpp"
 
 namespace cvml::train {
 
@@ -22,14 +30,24 @@ inline constexpr double kDefaultBeta = 1e4;
 inline constexpr double kDefaultTemperature = 0.1;
 inline constexpr double kPositiveWeightFloor = 1e-2;
 
-// logits [B, L, L], target [B, L, L] (each sums to 1). Scalar.
+// logits [B, L, L] or [B, R, L, L], target [B, L, L] (each sums to 1). Scalar.
 torch::Tensor heatmapLoss(const torch::Tensor& logits, const torch::Tensor& target);
 // The infoNCE weights [B, N, N] of a target [B, L, L] (see above; floor is relative to each
 // sample's peak).
 torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, double floor = kPositiveWeightFloor);
-// matching [B, N, N], target [B, L, L]. Scalar.
+// matching [B, N, N] or [B, R, N, N], target [B, L, L]. Scalar.
 torch::Tensor infoNceLoss(const torch::Tensor& matching, const torch::Tensor& target,
                           double temperature = kDefaultTemperature, double floor = kPositiveWeightFloor);
+// The ground batch of the orientation negatives: ground [B, 3, H, W] panoramas (W a multiple of
+// 16) -> [B (1 + K), 3, H, W], row b (1 + K) the panorama b itself and rows b (1 + K) + r,
+// r = 1 .. K, panorama b circularly shifted by k_r W / 16 columns (content moves right, as the
+// loader's orientation test: a k_r * 22.5 deg turn), k_1 .. k_K distinct, drawn uniformly from
+// 1 .. 15 by `rng` (per sample, in row order). 0 <= K <= 15. Returns the k's too, [B, K].
+struct OrientationNegatives {
+  torch::Tensor ground;  // [B (1 + K), 3, H, W]
+  torch::Tensor shifts;  // int64 [B, K]: k_r of each copy
+};
+OrientationNegatives orientationNegatives(const torch::Tensor& ground, int negatives, Pcg32& rng);
 // CVR: prediction [B, 2], camera [B, 2] in satellite pixels, L the satellite side in px. Scalar.
 torch::Tensor cvrLoss(const torch::Tensor& prediction, const torch::Tensor& camera_px, std::int64_t satellite_size);
 // The offset target of CVR: (camera - L/2) / (L/2).

@@ -101,6 +101,9 @@ struct NetOutput {
 class CrossViewNetImpl : public torch::nn::Module {
  public:
   explicit CrossViewNetImpl(const ModelOptions& options);
+  // ground [R B, 3, Hg, Wg], satellite [B, 3, L, L]: R ground images per satellite patch (R >= 1;
+  // rows b R .. b R + R - 1 go with patch b, whose features are computed once) -> outputs of R B
+  // rows in the ground's order. R = 1 is the plain pairing.
   NetOutput forward(const torch::Tensor& ground, const torch::Tensor& satellite);
   const ModelOptions& options() const { return o_; }
   // Convolutions on channels-last (NHWC) weights and activations: the same function up to float
