@@ -247,7 +247,8 @@ TrainResult runTraining(const TrainOptions& opt) {
            train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size), train_loader.batchesPerEpoch(),
            lo.batch_size, val_loader ? "" : ", no validation split",
            !cvr && c.train.orientation_negatives > 0
-               ? fmt::format(", {} turned copies of each panorama as negatives", c.train.orientation_negatives)
+               ? fmt::format(", {} turned {} of each panorama as negatives", c.train.orientation_negatives,
+                             c.train.orientation_negatives == 1 ? "copy" : "copies")
                : std::string());
 
   const auto prev_int = std::signal(SIGINT, onStopSignal);
