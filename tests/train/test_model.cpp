@@ -1,5 +1,6 @@
 // The paper's network and the CVR baseline: parameter count, shapes of every variant, the losses
 // against finite differences and hand-made targets.
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <functional>
@@ -329,6 +330,85 @@ TEST_CASE("losses: orientation negatives are the panorama turned by distinct mul
   CHECK(orientationNegatives(ground, 0, all).ground.size(0) == B);
   CHECK_THROWS_WITH(orientationNegatives(ground, 16, all), Catch::Contains("0 to 15"));
   CHECK_THROWS_WITH(orientationNegatives(ground.narrow(3, 0, 24), 1, all), Catch::Contains("multiple of 16"));
+}
+
+TEST_CASE("losses: the right-angle share weighs how often a negative is turned by 90, 180 or 270 deg") {
+  // Column c of every panorama holds c, so the shifts are read back from the copies themselves
+  // (the shift check above) and from `shifts`; here only the draws' frequencies matter.
+  const std::int64_t B = 6000;
+  const torch::Tensor ground = torch::arange(16, torch::kFloat).view({1, 1, 1, 16}).expand({B, 3, 1, 16}).clone();
+  const auto isRight = [](std::int64_t k) { return k % 4 == 0; };
+  const auto counts = [&](int K, double share, std::uint64_t seed) {
+    Pcg32 rng(seed, 1);
+    const OrientationNegatives n = orientationNegatives(ground, K, rng, share);
+    for (std::int64_t b = 0; b < B; b += 997)  // the copies are the turns `shifts` says
+      for (int r = 1; r <= K; ++r)
+        CHECK(n.ground[b * (1 + K) + r][0][0][0].item<float>() ==
+              static_cast<float>((16 - n.shifts[b][r - 1].item<std::int64_t>()) % 16));
+    std::vector<std::int64_t> per_k(16, 0);
+    const auto k = n.shifts.accessor<std::int64_t, 2>();
+    for (std::int64_t b = 0; b < B; ++b)
+      for (int r = 0; r < K; ++r) ++per_k[static_cast<std::size_t>(k[b][r])];
+    return std::make_pair(per_k, n.shifts);
+  };
+  // The default (3 / 15): every turn alike, B / 15 = 400 each (binomial sd 19; 5 sd allowed).
+  {
+    const auto [per_k, shifts] = counts(1, kUniformRightAngleShare, 1);
+    CHECK(per_k[0] == 0);
+    for (int k = 1; k <= 15; ++k) {
+      INFO("k = " << k << ": " << per_k[static_cast<std::size_t>(k)]);
+      CHECK(std::abs(per_k[static_cast<std::size_t>(k)] - 400) < 97);
+    }
+  }
+  // 0.6 at K = 1: 60 % right-angle turns, 1200 of each of the three (sd 31) and 200 of each of
+  // the twelve others (sd 14).
+  {
+    const auto [per_k, shifts] = counts(1, 0.6, 2);
+    std::int64_t right = 0;
+    for (int k = 1; k <= 15; ++k) {
+      const std::int64_t n = per_k[static_cast<std::size_t>(k)];
+      INFO("k = " << k << ": " << n);
+      CHECK(std::abs(n - (isRight(k) ? 1200 : 200)) < (isRight(k) ? 155 : 70));
+      if (isRight(k)) right += n;
+    }
+    CHECK(std::abs(right - 3600) < 190);  // sd 38
+  }
+  // The default at K = 2 is sampling without replacement: both copies right-angle turns with
+  // probability 3/15 * 2/14 = 1/35 (171 of 6000, sd 13).
+  {
+    const auto [per_k, shifts] = counts(2, kUniformRightAngleShare, 3);
+    std::int64_t both = 0;
+    for (std::int64_t b = 0; b < B; ++b)
+      both += isRight(shifts[b][0].item<std::int64_t>()) && isRight(shifts[b][1].item<std::int64_t>());
+    CHECK(std::abs(both - 171) < 65);
+  }
+  // Share 1: the three right-angle turns first, in some order, then the others; share 0: none
+  // of them until the twelve others are used up. The turns stay distinct.
+  const auto sortedRow = [](const torch::Tensor& shifts, std::int64_t b) {
+    const torch::Tensor s = std::get<0>(shifts[b].sort());
+    return std::vector<std::int64_t>(s.data_ptr<std::int64_t>(), s.data_ptr<std::int64_t>() + s.numel());
+  };
+  const std::int64_t few = 50;
+  const torch::Tensor g = ground.narrow(0, 0, few);
+  Pcg32 rng(4, 1);
+  const OrientationNegatives all_right = orientationNegatives(g, 3, rng, 1.0);
+  const OrientationNegatives four = orientationNegatives(g, 4, rng, 1.0);
+  const OrientationNegatives none = orientationNegatives(g, 12, rng, 0.0);
+  const OrientationNegatives thirteen = orientationNegatives(g, 13, rng, 0.0);
+  for (std::int64_t b = 0; b < few; ++b) {
+    INFO("sample " << b);
+    CHECK(sortedRow(all_right.shifts, b) == std::vector<std::int64_t>{4, 8, 12});
+    const auto f = sortedRow(four.shifts, b);
+    CHECK(std::set<std::int64_t>(f.begin(), f.end()).size() == 4);
+    CHECK(std::count_if(f.begin(), f.end(), isRight) == 3);
+    const auto n12 = sortedRow(none.shifts, b);
+    CHECK(n12 == std::vector<std::int64_t>{1, 2, 3, 5, 6, 7, 9, 10, 11, 13, 14, 15});
+    const auto n13 = sortedRow(thirteen.shifts, b);
+    CHECK(std::set<std::int64_t>(n13.begin(), n13.end()).size() == 13);
+    CHECK(std::count_if(n13.begin(), n13.end(), isRight) == 1);
+  }
+  CHECK_THROWS_WITH(orientationNegatives(g, 1, rng, 1.5), Catch::Contains("right-angle share must be within 0 .. 1"));
+  CHECK_THROWS_WITH(orientationNegatives(g, 1, rng, std::nan("")), Catch::Contains("within 0 .. 1"));
 }
 
 TEST_CASE("model: R ground images per satellite patch score as R separate pairs") {

@@ -66,6 +66,45 @@ std::vector<double> column(const fs::path& csv, const std::string& name) {
   return out;
 }
 
+// Trains `config` to the end into full/, and again into killed/ killed by SIGKILL once step 3 is
+// done (a checkpoint exists at step 2; steps 3.. are lost and redone), then resumes killed/:
+// both must end with the same weights and the same per-step losses.
+void killResumeAndCompare(const std::string& config) {
+  REQUIRE(test::runCommand(trainCmd("--config " + config + " -o full")).exit_code == 0);
+  const pid_t pid = fork();
+  REQUIRE(pid >= 0);
+  if (pid == 0) {
+    execl("/bin/sh", "sh", "-c", ("exec " + trainCmd("--config " + config + " -o killed") + " 2>/dev/null").c_str(),
+          nullptr);
+    _exit(127);
+  }
+  bool killed = false;
+  for (int i = 0; i < 6000 && !killed; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    if (fs::is_regular_file("killed/metrics_steps.csv") && readLines("killed/metrics_steps.csv", "t").size() >= 4 &&
+        fs::is_regular_file("killed/checkpoint.pt")) {
+      kill(pid, SIGKILL);
+      killed = true;
+    }
+  }
+  int status = 0;
+  waitpid(pid, &status, 0);
+  REQUIRE(killed);
+  REQUIRE(WIFSIGNALED(status));
+  CHECK_FALSE(fs::exists("killed/last_weights.pt"));
+  // A kill can also tear the line being appended: resuming drops it with the rows past the checkpoint.
+  std::ofstream("killed/metrics_steps.csv", std::ios::app) << "1,99,0,0.5";
+  trainOk("-o killed --resume");
+  const auto a = readStateDict("full/last_weights.pt"), b = readStateDict("killed/last_weights.pt");
+  REQUIRE(a.size() == b.size());
+  for (const auto& kv : a) {
+    INFO(kv.key());
+    CHECK(torch::equal(kv.value(), b.at(kv.key())));
+  }
+  CHECK(column("full/metrics_steps.csv", "loss") == column("killed/metrics_steps.csv", "loss"));
+  CHECK(column("full/metrics_epochs.csv", "train_loss") == column("killed/metrics_epochs.csv", "train_loss"));
+}
+
 }  // namespace
 
 TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, with metrics and weights") {
@@ -94,6 +133,16 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   const TrainConfig turned = TrainConfig::load("run.toml", {"train.orientation_negatives=2"});
   CHECK(turned.train.orientation_negatives == 2);
   CHECK_THAT(turned.toToml(), Catch::Contains("orientation_negatives = 2"));
+  CHECK(turned.train.orientation_right_angle_share == 0.2);
+  const TrainConfig square =
+      TrainConfig::load("run.toml", {"train.orientation_negatives=1", "train.orientation_right_angle_share=0.6"});
+  CHECK(square.train.orientation_right_angle_share == 0.6);
+  CHECK_THAT(square.toToml(), Catch::Contains("orientation_right_angle_share = "));
+  fs::create_directories("square");
+  std::ofstream("square/config.toml") << square.toToml();  // what a run folder holds reads back
+  const TrainConfig again = TrainConfig::load("square/config.toml", {});
+  CHECK(again.train.orientation_right_angle_share == 0.6);
+  CHECK(again.toToml() == square.toToml());
 }
 
 TEST_CASE("cvml-train: orientation negatives add turned panoramas to the heat-map loss's softmax") {
@@ -110,7 +159,7 @@ TEST_CASE("cvml-train: orientation negatives add turned panoramas to the heat-ma
   CHECK(column("neg2/metrics_steps.csv", "loss_sim")[0] > column("neg0/metrics_steps.csv", "loss_sim")[0]);
   std::ifstream log("neg2/log.txt");
   const std::string text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
-  CHECK_THAT(text, Catch::Contains("2 turned copies of each panorama as negatives"));
+  CHECK_THAT(text, Catch::Contains("2 turned copies of each panorama as negatives (right-angle share 0.2)"));
 }
 
 TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_final over the horizon") {
@@ -134,40 +183,7 @@ TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to 
   // With a cosine schedule whose horizon (10 steps) ends before the run (12 steps): the resumed
   // run must follow the same rates, and the last two steps hold lr * lr_final.
   writeConfig("run.toml", 2, "checkpoint_every = 2\nlr_schedule = \"cosine\"\nlr_final = 0.1\nschedule_steps = 10\n");
-  REQUIRE(test::runCommand(trainCmd("--config run.toml -o full")).exit_code == 0);
-
-  const pid_t pid = fork();
-  REQUIRE(pid >= 0);
-  if (pid == 0) {
-    execl("/bin/sh", "sh", "-c", ("exec " + trainCmd("--config run.toml -o killed") + " 2>/dev/null").c_str(), nullptr);
-    _exit(127);
-  }
-  // Kill once step 3 is done (a checkpoint exists at step 2; steps 3.. are lost and redone).
-  bool killed = false;
-  for (int i = 0; i < 6000 && !killed; ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-    if (fs::is_regular_file("killed/metrics_steps.csv") && readLines("killed/metrics_steps.csv", "t").size() >= 4 &&
-        fs::is_regular_file("killed/checkpoint.pt")) {
-      kill(pid, SIGKILL);
-      killed = true;
-    }
-  }
-  int status = 0;
-  waitpid(pid, &status, 0);
-  REQUIRE(killed);
-  REQUIRE(WIFSIGNALED(status));
-  CHECK_FALSE(fs::exists("killed/last_weights.pt"));
-  // A kill can also tear the line being appended: resuming drops it with the rows past the checkpoint.
-  std::ofstream("killed/metrics_steps.csv", std::ios::app) << "1,99,0,0.5";
-  trainOk("-o killed --resume");
-  const auto a = readStateDict("full/last_weights.pt"), b = readStateDict("killed/last_weights.pt");
-  REQUIRE(a.size() == b.size());
-  for (const auto& kv : a) {
-    INFO(kv.key());
-    CHECK(torch::equal(kv.value(), b.at(kv.key())));
-  }
-  CHECK(column("full/metrics_steps.csv", "loss") == column("killed/metrics_steps.csv", "loss"));
-  CHECK(column("full/metrics_epochs.csv", "train_loss") == column("killed/metrics_epochs.csv", "train_loss"));
+  killResumeAndCompare("run.toml");
   const TrainConfig cfg = TrainConfig::load("run.toml", {});
   const auto lr = column("full/metrics_steps.csv", "lr");
   REQUIRE(lr.size() == 12);
@@ -178,6 +194,16 @@ TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to 
   CHECK(lr[0] == Approx(1e-4).epsilon(1e-12));
   CHECK(lr[11] == Approx(1e-5).epsilon(1e-12));
   CHECK(column("killed/metrics_steps.csv", "lr") == lr);
+}
+
+TEST_CASE("cvml-train: a run with orientation negatives killed and resumed draws the same turns") {
+  // The turns are keyed by (seed, step): the redone steps 3.. must turn the same panoramas by the
+  // same angles, or the weights and the losses part.
+  writeConfig("neg.toml", 2, "checkpoint_every = 2\norientation_negatives = 2\norientation_right_angle_share = 0.6\n");
+  killResumeAndCompare("neg.toml");
+  std::ifstream log("killed/log.txt");
+  const std::string text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  CHECK_THAT(text, Catch::Contains("2 turned copies of each panorama as negatives (right-angle share 0.6)"));
 }
 
 TEST_CASE("cvml-train: data.augment reaches the training loader") {
@@ -247,6 +273,11 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
        "cvml-train: train: train.orientation_negatives turns panoramas: it is for VIGOR"},
       {"--config run.toml --set data.ground_width=136 --set train.orientation_negatives=1 -o r14",
        "cvml-train: train: train.orientation_negatives needs data.ground_width to be a multiple of 16"},
+      {"--config run.toml --set train.orientation_negatives=1 --set train.orientation_right_angle_share=1.5 -o r15",
+       "cvml-train: train: train.orientation_right_angle_share must be within 0 .. 1"},
+      {"--config run.toml --set train.orientation_right_angle_share=0.6 -o r16",
+       "cvml-train: train: train.orientation_right_angle_share weighs the orientation negatives' turns: it needs "
+       "train.orientation_negatives > 0"},
       {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
       {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
       {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},

@@ -142,6 +142,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "beta", c.train.beta);
   b.bind("train", "temperature", c.train.temperature);
   b.bind("train", "orientation_negatives", c.train.orientation_negatives);
+  b.bind("train", "orientation_right_angle_share", c.train.orientation_right_angle_share);
   b.bind("train", "seed", c.train.seed);
   b.bind("train", "steps_per_epoch", c.train.steps_per_epoch);
   b.bind("train", "val_batches", c.train.val_batches);
@@ -200,6 +201,11 @@ void TrainConfig::check() const {
     bad("train.orientation_negatives turns panoramas: it is for VIGOR (RobotCar's camera is not one), keep it 0");
   if (train.orientation_negatives > 0 && data.ground_width % 16 != 0)
     bad("train.orientation_negatives needs data.ground_width to be a multiple of 16 (22.5 deg in whole columns)");
+  if (!(train.orientation_right_angle_share >= 0 && train.orientation_right_angle_share <= 1))
+    bad("train.orientation_right_angle_share must be within 0 .. 1");
+  if (train.orientation_negatives == 0 && train.orientation_right_angle_share != 0.2)
+    bad("train.orientation_right_angle_share weighs the orientation negatives' turns: it needs "
+        "train.orientation_negatives > 0");
   if (train.steps_per_epoch < 0 || train.val_batches < 0 || train.early_stop < 0 || train.checkpoint_every < 0 ||
       train.threads < 0)
     bad("train.steps_per_epoch, val_batches, early_stop, checkpoint_every and threads must be >= 0");
@@ -254,6 +260,7 @@ std::string TrainConfig::toToml() const {
                                       {"beta", train.beta},
                                       {"temperature", train.temperature},
                                       {"orientation_negatives", train.orientation_negatives},
+                                      {"orientation_right_angle_share", train.orientation_right_angle_share},
                                       {"seed", static_cast<std::int64_t>(train.seed)},
                                       {"steps_per_epoch", train.steps_per_epoch},
                                       {"val_batches", train.val_batches},

@@ -1,5 +1,7 @@
 #include "cvml/train/losses.hpp"
 
+#include <array>
+
 #include "cvml/common/error.hpp"
 
 namespace F = torch::nn::functional;
@@ -50,23 +52,47 @@ torch::Tensor infoNceLoss(const torch::Tensor& matching, const torch::Tensor& ta
   return firstMapCrossEntropy(withMaps(matching) / temperature, w);
 }
 
-OrientationNegatives orientationNegatives(const torch::Tensor& ground, int negatives, Pcg32& rng) {
+OrientationNegatives orientationNegatives(const torch::Tensor& ground, int negatives, Pcg32& rng,
+                                          double right_angle_share) {
   if (ground.dim() != 4 || ground.size(3) % 16 != 0)
     throw Error("train", "orientationNegatives: ground must be [B, 3, H, W] with W a multiple of 16");
   if (negatives < 0 || negatives > 15) throw Error("train", "orientationNegatives: 0 to 15 negatives per panorama");
+  if (!(right_angle_share >= 0 && right_angle_share <= 1))
+    throw Error("train", "orientationNegatives: the right-angle share must be within 0 .. 1");
   const std::int64_t B = ground.size(0), step = ground.size(3) / 16;
+  // Each turn's weight: the share split over the three right-angle turns, the rest over the twelve
+  // others. Equal weights (share 3 / 15) make this plain sampling without replacement.
+  std::array<double, 16> weight{};
+  for (int k = 1; k <= 15; ++k) weight[k] = k % 4 == 0 ? right_angle_share / 3 : (1 - right_angle_share) / 12;
   std::vector<torch::Tensor> rows;
   rows.reserve(static_cast<std::size_t>(B * (1 + negatives)));
   OrientationNegatives out;
   out.shifts = torch::empty({B, negatives}, torch::kLong);
   auto k_of = out.shifts.accessor<std::int64_t, 2>();
   for (std::int64_t b = 0; b < B; ++b) {
-    std::vector<int> ks(15);
-    for (int k = 1; k <= 15; ++k) ks[static_cast<std::size_t>(k - 1)] = k;
-    rng.shuffle(ks);
+    std::vector<int> left(15);  // the turns not drawn yet for this panorama, in increasing order
+    for (int k = 1; k <= 15; ++k) left[static_cast<std::size_t>(k - 1)] = k;
     rows.push_back(ground[b]);
     for (int r = 0; r < negatives; ++r) {
-      const int k = ks[static_cast<std::size_t>(r)];
+      double total = 0;
+      for (int k : left) total += weight[k];
+      std::size_t pick = left.size() - 1;
+      if (total > 0) {
+        // The first turn whose running weight passes u (the last one if rounding leaves u beyond).
+        double u = rng.uniform01() * total;
+        for (std::size_t i = 0; i < left.size(); ++i) {
+          if (weight[left[i]] > 0 && u < weight[left[i]]) {
+            pick = i;
+            break;
+          }
+          u -= weight[left[i]];
+        }
+        while (weight[left[pick]] == 0) --pick;  // never a zero-weight turn while others weigh
+      } else {
+        pick = rng.uniformInt(static_cast<std::uint32_t>(left.size()));  // only zero-weight turns are left
+      }
+      const int k = left[pick];
+      left.erase(left.begin() + static_cast<std::ptrdiff_t>(pick));
       k_of[b][r] = k;
       rows.push_back(torch::roll(ground[b], {k * step}, {2}));
     }

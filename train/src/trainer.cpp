@@ -247,8 +247,9 @@ TrainResult runTraining(const TrainOptions& opt) {
            train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size), train_loader.batchesPerEpoch(),
            lo.batch_size, val_loader ? "" : ", no validation split",
            !cvr && c.train.orientation_negatives > 0
-               ? fmt::format(", {} turned {} of each panorama as negatives", c.train.orientation_negatives,
-                             c.train.orientation_negatives == 1 ? "copy" : "copies")
+               ? fmt::format(", {} turned {} of each panorama as negatives (right-angle share {:g})",
+                             c.train.orientation_negatives, c.train.orientation_negatives == 1 ? "copy" : "copies",
+                             c.train.orientation_right_angle_share)
                : std::string());
 
   const auto prev_int = std::signal(SIGINT, onStopSignal);
@@ -301,7 +302,7 @@ TrainResult runTraining(const TrainOptions& opt) {
           // The turns of this step from (seed, step) alone: a resumed run draws the same ones.
           Pcg32 rng =
               Pcg32::forKey(c.train.seed ^ fnv1a64("orientation_negatives"), static_cast<std::uint64_t>(state.step));
-          o = net->forward(orientationNegatives(ground, K, rng).ground, sat);
+          o = net->forward(orientationNegatives(ground, K, rng, c.train.orientation_right_angle_share).ground, sat);
           const std::int64_t B = sat.size(0);
           o.logits = o.logits.view({B, K + 1, L, L});
           o.matching = o.matching.view({B, K + 1, o.matching.size(1), o.matching.size(2)});

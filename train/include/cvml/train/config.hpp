@@ -22,6 +22,7 @@
 //   [train]
 //   epochs = 10   batch_size = 8   lr = 1e-5   beta = 1e4   temperature = 0.1   seed = 42
 //   orientation_negatives = 0 (VIGOR: turned copies of each panorama as negatives, see Optim)
+//   orientation_right_angle_share = 0.2 (how often those turns are 90, 180 or 270 deg, see Optim)
 //   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   early_stop = 0 (epochs
 //   without improvement of the validation mean error; 0 = off)   checkpoint_every = 0 (steps; 0 =
 //   at each epoch's end only)   threads = 0 (0 = all cores)   device = "cpu" (cpu | cuda)
@@ -71,6 +72,9 @@ struct TrainConfig {
     // multiples of 22.5 deg, scored against the same patch, one softmax over all 1 + K maps with
     // the target on the aligned one (losses.hpp); 0 = the paper's training. CVR ignores it.
     int orientation_negatives = 0;
+    // The probability that a negative is turned by 90, 180 or 270 deg (at K = 1; for K > 1 the
+    // turns' weights, see orientationNegatives in losses.hpp). 0.2 = 3 / 15: all 15 turns alike.
+    double orientation_right_angle_share = 0.2;
     std::uint64_t seed = 42;
     int steps_per_epoch = 0, val_batches = 0, early_stop = 0, checkpoint_every = 0, threads = 0;
     double time_limit_s = 0;

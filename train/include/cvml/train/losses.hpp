@@ -41,13 +41,22 @@ torch::Tensor infoNceLoss(const torch::Tensor& matching, const torch::Tensor& ta
 // The ground batch of the orientation negatives: ground [B, 3, H, W] panoramas (W a multiple of
 // 16) -> [B (1 + K), 3, H, W], row b (1 + K) the panorama b itself and rows b (1 + K) + r,
 // r = 1 .. K, panorama b circularly shifted by k_r W / 16 columns (content moves right, as the
-// loader's orientation test: a k_r * 22.5 deg turn), k_1 .. k_K distinct, drawn uniformly from
-// 1 .. 15 by `rng` (per sample, in row order). 0 <= K <= 15. Returns the k's too, [B, K].
+// loader's orientation test: a k_r * 22.5 deg turn). 0 <= K <= 15. Returns the k's too, [B, K].
+// The k's of one panorama are distinct, drawn from 1 .. 15 one after another by `rng` (per sample,
+// in row order), each with probability proportional to its weight among the turns not drawn yet:
+// right_angle_share / 3 for each of the right-angle turns k = 4, 8, 12 (90, 180, 270 deg) and
+// (1 - right_angle_share) / 12 for each of the twelve others. So at K = 1 a negative is a right-angle
+// turn with probability right_angle_share; the default 3 / 15 weighs all 15 turns alike (uniform
+// sampling without replacement). Zero-weight turns are drawn only once no other turn is left.
+// A city laid out on a grid looks alike after a right-angle turn: those are the orientation test's
+// commonest errors, and a share above 3 / 15 shows them to the network more often.
+inline constexpr double kUniformRightAngleShare = 3.0 / 15.0;
 struct OrientationNegatives {
   torch::Tensor ground;  // [B (1 + K), 3, H, W]
   torch::Tensor shifts;  // int64 [B, K]: k_r of each copy
 };
-OrientationNegatives orientationNegatives(const torch::Tensor& ground, int negatives, Pcg32& rng);
+OrientationNegatives orientationNegatives(const torch::Tensor& ground, int negatives, Pcg32& rng,
+                                          double right_angle_share = kUniformRightAngleShare);
 // CVR: prediction [B, 2], camera [B, 2] in satellite pixels, L the satellite side in px. Scalar.
 torch::Tensor cvrLoss(const torch::Tensor& prediction, const torch::Tensor& camera_px, std::int64_t satellite_size);
 // The offset target of CVR: (camera - L/2) / (L/2).
