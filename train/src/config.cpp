@@ -203,7 +203,7 @@ void TrainConfig::check() const {
     bad("train.orientation_negatives needs data.ground_width to be a multiple of 16 (22.5 deg in whole columns)");
   if (!(train.orientation_right_angle_share >= 0 && train.orientation_right_angle_share <= 1))
     bad("train.orientation_right_angle_share must be within 0 .. 1");
-  if (train.orientation_negatives == 0 && train.orientation_right_angle_share != 0.2)
+  if (train.orientation_negatives == 0 && train.orientation_right_angle_share != Optim{}.orientation_right_angle_share)
     bad("train.orientation_right_angle_share weighs the orientation negatives' turns: it needs "
         "train.orientation_negatives > 0");
   if (train.steps_per_epoch < 0 || train.val_batches < 0 || train.early_stop < 0 || train.checkpoint_every < 0 ||
