@@ -4,7 +4,10 @@ written from the paper and train/include/cvml/train/model.hpp's description, not
 Used by tests/train/test_trainer.cpp: it loads cvml's exported state dict and inputs, runs the
 network in eval mode and writes its heat maps back for comparison.
 
-    reference_net.py WEIGHTS INPUTS OUTPUT L N HEADS FUSION
+    reference_net.py WEIGHTS INPUTS OUTPUT L N HEADS FUSION [DECODER_NORM [ENCODER_NORM]]
+DECODER_NORM: none (default) or batch: a batch norm (eval mode: the running statistics, eps 1e-5)
+after each decoder conv but the last, before its ReLU (model.hpp's decoder_norm). ENCODER_NORM: the
+same after every VGG16 conv (vgg16_bn's layout; encoder_norm).
 INPUTS: a torch.save'd dict {"ground": [B,3,H,W], "satellite": [B,3,L,L]}; OUTPUT gets
 {"heatmap": [B,L,L], "matching": [B,N,N]}.
 """
@@ -16,8 +19,17 @@ import torch.nn.functional as F
 weights_path, inputs_path, output_path = sys.argv[1:4]
 L, N, HEADS = int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
 FUSION = sys.argv[7]
+DECODER_NORM = sys.argv[8] if len(sys.argv) > 8 else "none"
+ENCODER_NORM = sys.argv[9] if len(sys.argv) > 9 else "none"
 W = torch.load(weights_path)
 x = torch.load(inputs_path)
+
+
+def norm(name, h, kind):
+    if kind == "none":
+        return h
+    return F.batch_norm(h, W[name + ".running_mean"], W[name + ".running_var"], W[name + ".weight"],
+                        W[name + ".bias"], training=False, eps=1e-5)
 
 
 def vgg(prefix, img):
@@ -29,7 +41,8 @@ def vgg(prefix, img):
             h = F.max_pool2d(h, 2)
         for j in range(n):
             name = f"{prefix}.conv{b + 1}_{j + 1}"
-            h = F.relu(F.conv2d(h, W[name + ".weight"], W[name + ".bias"], padding=1))
+            h = F.conv2d(h, W[name + ".weight"], W[name + ".bias"], padding=1)
+            h = F.relu(norm(f"{prefix}.norm{b + 1}_{j + 1}", h, ENCODER_NORM))
         out.append(h)
     return out
 
@@ -75,10 +88,11 @@ with torch.no_grad():
                                       output_padding=1))
         if level <= 4:
             h = torch.cat([h, s[level]], dim=1)
-        h = F.relu(F.conv2d(h, W[f"stage{st}_conv1.weight"], W[f"stage{st}_conv1.bias"], padding=1))
+        h = F.conv2d(h, W[f"stage{st}_conv1.weight"], W[f"stage{st}_conv1.bias"], padding=1)
+        h = F.relu(norm(f"stage{st}_norm1", h, DECODER_NORM))
         h = F.conv2d(h, W[f"stage{st}_conv2.weight"], W[f"stage{st}_conv2.bias"], padding=1)
         if st + 1 < stages:
-            h = F.relu(h)
+            h = F.relu(norm(f"stage{st}_norm2", h, DECODER_NORM))
     logits = h.squeeze(1)
     heat = torch.softmax(logits.reshape(B, -1), dim=1).reshape(B, L, L)
     torch.save({"heatmap": heat, "matching": matching}, output_path)

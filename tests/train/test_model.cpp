@@ -89,6 +89,130 @@ TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3
   CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 4, 4});
 }
 
+TEST_CASE("model: decoder_norm = batch puts a BatchNorm between each decoder conv but the last and its ReLU") {
+  ModelOptions o = small(128, 4, Fusion::kSMG);
+  o.keep_prob = 1;  // no dropout: train-mode forwards below are deterministic
+  torch::manual_seed(3);
+  CrossViewNet plain(o);
+  o.decoder_norm = Norm::kBatch;
+  torch::manual_seed(3);
+  CrossViewNet normed(o);
+  CHECK(parseNorm(normName(Norm::kBatch)) == Norm::kBatch);
+  CHECK_THROWS_WITH(parseNorm("group"), Catch::StartsWith("train: unknown normalisation 'group'"));
+  // log2(128 / 4) = 5 stages: norm1 in each, norm2 in all but the last (whose conv2 gives the logits).
+  const auto stages = normed->stages.size();
+  REQUIRE(stages == 5);
+  std::int64_t norm_params = 0;
+  for (std::size_t i = 0; i < stages; ++i) {
+    const auto& st = normed->stages[i];
+    REQUIRE(st.norm1);
+    CHECK(st.norm1->options.num_features() == st.conv1->options.out_channels());
+    CHECK(static_cast<bool>(st.norm2) == (i + 1 < stages));
+    norm_params += 2 * st.conv1->options.out_channels() + (st.norm2 ? 2 * st.conv2->options.out_channels() : 0);
+    CHECK_FALSE(plain->stages[i].norm1);
+  }
+  CHECK(parameterCount(*normed) - parameterCount(*plain) == norm_params);
+  const auto named = normed->named_buffers();
+  CHECK(named.contains("stage0_norm1.running_mean"));
+  CHECK(named.contains("stage3_norm2.running_var"));
+  CHECK_FALSE(named.contains("stage4_norm2.running_var"));
+
+  const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+  torch::NoGradGuard ng;
+  // Eval mode: y = (x - running_mean) / sqrt(running_var + eps) * weight + bias. At initialisation
+  // (mean 0, variance 1, weight 1, bias 0) each norm scales by 1 / sqrt(1 + eps); with the running
+  // variance set to 1 - eps every norm is the identity and the logits are the plain network's
+  // (same seed, same conv weights). (The reference-implementation test in test_trainer.cpp checks
+  // non-trivial statistics.)
+  plain->eval();
+  normed->eval();
+  const torch::Tensor a = plain->forward(ground, sat).logits, init = normed->forward(ground, sat).logits;
+  CHECK((init - a).abs().max().item<double>() > 0);  // the norms ran
+  for (auto& st : normed->stages)
+    for (auto* n : {&st.norm1, &st.norm2})
+      if (*n) (*n)->running_var.fill_(1 - 1e-5);
+  const torch::Tensor b = normed->forward(ground, sat).logits;
+  CHECK((b - a).abs().max().item<double>() <= 1e-5 * a.abs().max().item<double>());
+  // Train mode normalises by the batch's statistics: scaling one decoder conv's weights and bias
+  // by 7 leaves the logits unchanged (up to eps), where it would scale the plain network's.
+  normed->train();
+  plain->train();
+  const torch::Tensor before = normed->forward(ground, sat).logits, plain_before = plain->forward(ground, sat).logits;
+  CHECK(normed->stages[0].norm1->num_batches_tracked.item<std::int64_t>() == 1);
+  for (CrossViewNet* net : {&normed, &plain}) {
+    (*net)->stages[2].conv1->weight.mul_(7);
+    (*net)->stages[2].conv1->bias.mul_(7);
+  }
+  const torch::Tensor after = normed->forward(ground, sat).logits, plain_after = plain->forward(ground, sat).logits;
+  CHECK((after - before).abs().max().item<double>() <= 1e-3 * before.abs().max().item<double>());
+  CHECK((plain_after - plain_before).abs().max().item<double>() > 0.5 * plain_before.abs().max().item<double>());
+}
+
+TEST_CASE("model: encoder_norm = batch is VGG16 with a BatchNorm between every conv and its ReLU, in both networks") {
+  torch::manual_seed(6);
+  Vgg16 plain(0.125, 1.0);
+  torch::manual_seed(6);
+  Vgg16 normed(0.125, 1.0, Norm::kBatch);
+  REQUIRE(normed->norms.size() == 13);
+  CHECK(plain->norms.empty());
+  for (std::size_t i = 0; i < 13; ++i)
+    CHECK(normed->norms[i]->options.num_features() == normed->convs[i]->options.out_channels());
+  const auto buffers = normed->named_buffers();
+  CHECK(buffers.contains("norm1_1.running_mean"));
+  CHECK(buffers.contains("norm5_3.running_var"));
+  const torch::Tensor x = torch::randn({3, 3, 64, 64});
+  torch::NoGradGuard ng;
+  // Eval mode with running variance 1 - eps (mean 0, weight 1, bias 0): each norm is the identity,
+  // so the features are the plain VGG's (same seed, same conv weights).
+  plain->eval();
+  normed->eval();
+  for (auto& n : normed->norms) n->running_var.fill_(1 - 1e-5);
+  const Vgg16Features a = plain->forward(x), b = normed->forward(x);
+  CHECK((b.conv5_3 - a.conv5_3).abs().max().item<double>() <= 1e-5 * a.conv5_3.abs().max().item<double>());
+  CHECK((b.conv1_2 - a.conv1_2).abs().max().item<double>() <= 1e-5 * a.conv1_2.abs().max().item<double>());
+  // Train mode normalises with the batch's statistics: every output of norm1_1 over the batch and
+  // the pixels has mean 0 and variance 1 per channel, so scaling conv1_1 by 7 changes nothing.
+  normed->train();
+  const torch::Tensor before = normed->forward(x).conv5_3;
+  normed->convs[0]->weight.mul_(7);
+  normed->convs[0]->bias.mul_(7);
+  const torch::Tensor after = normed->forward(x).conv5_3;
+  CHECK((after - before).abs().max().item<double>() <= 1e-3 * before.abs().max().item<double>());
+  CHECK(normed->norms[0]->num_batches_tracked.item<std::int64_t>() == 2);
+  // Both networks get it: CVR's encoders are the same VGG16.
+  ModelOptions o = small(128, 4, Fusion::kSM);
+  o.encoder_norm = Norm::kBatch;
+  CHECK(CrossViewNet(o)->vgg_ground->norms.size() == 13);
+  CHECK(CvrNet(o)->vgg_sat->norms.size() == 13);
+}
+
+TEST_CASE("model: matching_gain g is the paper's network with the decoder's weights on M times g") {
+  for (Fusion f : {Fusion::kSM, Fusion::kM, Fusion::kSMG}) {
+    INFO("fusion " << fusionName(f));
+    ModelOptions o = small(128, 4, f);
+    torch::manual_seed(4);
+    CrossViewNet paper(o);
+    o.matching_gain = 7.5;
+    torch::manual_seed(4);
+    CrossViewNet gained(o);
+    paper->eval();
+    gained->eval();
+    torch::NoGradGuard ng;
+    // M's input channel of the first transposed conv: after the cell descriptors (none for "M").
+    const std::int64_t m_channel = f == Fusion::kM ? 0 : o.heads * paper->vgg_sat->widths()[4];
+    const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+    const NetOutput before = paper->forward(ground, sat), g = gained->forward(ground, sat);
+    CHECK((g.matching - before.matching).abs().max().item<float>() == 0.0f);  // the loss's M is unscaled
+    CHECK((g.logits - before.logits).abs().max().item<float>() > 1e-4f);      // the decoder's is not
+    paper->stages[0].up->weight[m_channel].mul_(7.5);
+    const torch::Tensor after = paper->forward(ground, sat).logits;
+    CHECK((g.logits - after).abs().max().item<float>() <= 1e-5f * after.abs().max().item<float>());
+  }
+  ModelOptions bad = small(128, 4, Fusion::kSM);
+  bad.matching_gain = 0;
+  CHECK_THROWS_WITH(CrossViewNet(bad), Catch::StartsWith("train: matching_gain must be within (0, 1000]"));
+}
+
 TEST_CASE("model: upsample2x is the stride-2 transposed conv exactly, forward and gradients, NCHW and NHWC") {
   torch::manual_seed(5);
   struct Shape {

@@ -129,6 +129,18 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   CHECK(a.model.ground_pool);
   CHECK_FALSE(modelOptions(unpooled).ground_pool);
   CHECK_THAT(unpooled.toToml(), Catch::Contains("ground_pool = false"));
+  CHECK(modelOptions(a).decoder_norm == Norm::kNone);
+  const TrainConfig normed = TrainConfig::load("run.toml", {"model.decoder_norm=batch"});
+  CHECK(modelOptions(normed).decoder_norm == Norm::kBatch);
+  CHECK_THAT(normed.toToml(), Catch::Contains("decoder_norm = 'batch'"));
+  CHECK(modelOptions(a).encoder_norm == Norm::kNone);
+  const TrainConfig enc = TrainConfig::load("run.toml", {"model.encoder_norm=batch"});
+  CHECK(modelOptions(enc).encoder_norm == Norm::kBatch);
+  CHECK_THAT(enc.toToml(), Catch::Contains("encoder_norm = 'batch'"));
+  CHECK(modelOptions(a).matching_gain == 1);
+  const TrainConfig gained = TrainConfig::load("run.toml", {"model.matching_gain=10"});
+  CHECK(modelOptions(gained).matching_gain == 10);
+  CHECK_THAT(gained.toToml(), Catch::Contains("matching_gain = 10.0"));
   CHECK(a.train.orientation_negatives == 0);
   const TrainConfig turned = TrainConfig::load("run.toml", {"train.orientation_negatives=2"});
   CHECK(turned.train.orientation_negatives == 2);
@@ -278,6 +290,17 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
       {"--config run.toml --set train.orientation_right_angle_share=0.6 -o r16",
        "cvml-train: train: train.orientation_right_angle_share weighs the orientation negatives' turns: it needs "
        "train.orientation_negatives > 0"},
+      {"--config run.toml --set model.decoder_norm=group -o r17",
+       "cvml-train: train: model.decoder_norm must be none or batch"},
+      {"--config run.toml --set model.matching_gain=0 -o r18",
+       "cvml-train: train: model.matching_gain must be within (0, 1000]"},
+      {"--config run.toml --set model.fusion=S+G --set model.matching_gain=2 -o r19",
+       "cvml-train: train: model.matching_gain scales the matching scores in the decoder: fusion S+G has none"},
+      {"--config run.toml --set model.encoder_norm=layer -o r20",
+       "cvml-train: train: model.encoder_norm must be none or batch"},
+      {"--config run.toml --set model.encoder_norm=batch --set model.weights=run.toml -o r21",
+       "cvml-train: train: model.weights are torchvision's vgg16, without batch norms: they need model.encoder_norm = "
+       "none"},
       {"--config run.toml -o taken", "cvml-train: train: taken exists (use --overwrite"},
       {"--config run.toml -o taken --overwrite", "cvml-train: train: taken exists and is not a cvml-train run folder"},
       {"-o nothing --resume", "cvml-train: train: nothing/config.toml: config file not found"},
@@ -324,8 +347,15 @@ TEST_CASE("weights: a torchvision VGG16 state dict fills both encoders") {
 }
 
 TEST_CASE("model: an independent PyTorch implementation gives the same heat maps from cvml's exported weights") {
-  for (Fusion f : {Fusion::kSM, Fusion::kSMG})
+  struct Variant {
+    Fusion fusion;
+    Norm norm, encoder_norm;
+  };
+  for (const Variant v :
+       {Variant{Fusion::kSM, Norm::kNone, Norm::kNone}, Variant{Fusion::kSMG, Norm::kNone, Norm::kNone},
+        Variant{Fusion::kSMG, Norm::kBatch, Norm::kBatch}})
     for (bool nhwc : {false, true}) {  // cvml-train's CPU runs are NHWC (model.hpp)
+      const Fusion f = v.fusion;
       ModelOptions o;
       o.satellite_size = 128;
       o.cells = 4;
@@ -333,14 +363,21 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
       o.ground_width = 128;
       o.width = 0.125;
       o.fusion = f;
+      o.decoder_norm = v.norm;
+      o.encoder_norm = v.encoder_norm;
       torch::manual_seed(11);
       CrossViewNet net(o);
       net->setChannelsLast(nhwc);
       net->eval();
-      // Non-trivial SAFA and decoder weights: perturb every parameter a little.
+      // Non-trivial SAFA and decoder weights: perturb every parameter a little; batch norms get
+      // running statistics of their own (mean N(0, 0.1), variance in 0.5 .. 2).
       {
         torch::NoGradGuard ng;
         for (auto& p : net->parameters()) p.add_(torch::randn_like(p) * 0.01);
+        for (auto& b : net->named_buffers()) {
+          if (b.key().find("running_mean") != std::string::npos) b.value().normal_(0, 0.1);
+          if (b.key().find("running_var") != std::string::npos) b.value().uniform_(0.5, 2);
+        }
       }
       saveStateDict(*net, "w.pt");
       const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
@@ -352,13 +389,14 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
       torch::NoGradGuard ng;
       const NetOutput out = net->forward(ground, sat);
       const torch::Tensor heat = torch::softmax(out.logits.flatten(1), 1).view(out.logits.sizes());
-      const auto r = test::runCommand("/usr/bin/python3 " +
-                                      quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" / "reference_net.py") +
-                                      " w.pt in.pt out.pt 128 4 8 " + fusionName(f));
+      const auto r = test::runCommand(
+          "/usr/bin/python3 " + quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" / "reference_net.py") +
+          " w.pt in.pt out.pt 128 4 8 " + fusionName(f) + " " + normName(v.norm) + " " + normName(v.encoder_norm));
       INFO(r.err);
       REQUIRE(r.exit_code == 0);
       const auto ref = readStateDict("out.pt");
-      INFO("fusion " << fusionName(f) << (nhwc ? ", NHWC" : ", NCHW"));
+      INFO("fusion " << fusionName(f) << ", decoder_norm " << normName(v.norm) << ", encoder_norm "
+                     << normName(v.encoder_norm) << (nhwc ? ", NHWC" : ", NCHW"));
       CHECK((ref.at("heatmap") - heat).abs().max().item<float>() < 1e-4f);
       CHECK((ref.at("matching") - out.matching).abs().max().item<float>() < 1e-5f);
       CHECK(heat.max().item<float>() > 2.0f / (128 * 128));  // not a flat map: the comparison means something

@@ -134,6 +134,9 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("model", "decoder_floor", c.model.decoder_floor);
   b.bind("model", "heads", c.model.heads);
   b.bind("model", "ground_pool", c.model.ground_pool);
+  b.bind("model", "decoder_norm", c.model.decoder_norm);
+  b.bind("model", "encoder_norm", c.model.encoder_norm);
+  b.bind("model", "matching_gain", c.model.matching_gain);
   b.bind("model", "keep_prob", c.model.keep_prob);
   b.bind("model", "weights", c.model.weights);
   b.bind("train", "epochs", c.train.epochs);
@@ -190,6 +193,14 @@ void TrainConfig::check() const {
   if (*augment != loader::VigorAugment::kNone && data.dataset != "vigor")
     bad("data.augment is for VIGOR (RobotCar's patch is turned to the heading): it must be none here");
   if (model.arch != "cvml" && model.arch != "cvr") bad("model.arch must be cvml or cvr");
+  if (model.decoder_norm != "none" && model.decoder_norm != "batch")
+    bad("model.decoder_norm must be none or batch (CVR, which has no decoder, ignores it)");
+  if (model.encoder_norm != "none" && model.encoder_norm != "batch") bad("model.encoder_norm must be none or batch");
+  if (model.encoder_norm != "none" && !model.weights.empty())
+    bad("model.weights are torchvision's vgg16, without batch norms: they need model.encoder_norm = none");
+  if (!(model.matching_gain > 0 && model.matching_gain <= 1000)) bad("model.matching_gain must be within (0, 1000]");
+  if (model.fusion == "S+G" && model.matching_gain != Model{}.matching_gain)
+    bad("model.matching_gain scales the matching scores in the decoder: fusion S+G has none");
   if (train.epochs < 1) bad("train.epochs must be >= 1");
   if (train.batch_size < 1) bad("train.batch_size must be >= 1");
   if (!(train.lr > 0)) bad("train.lr must be > 0");
@@ -252,6 +263,9 @@ std::string TrainConfig::toToml() const {
                                       {"decoder_floor", model.decoder_floor},
                                       {"heads", model.heads},
                                       {"ground_pool", model.ground_pool},
+                                      {"decoder_norm", model.decoder_norm},
+                                      {"encoder_norm", model.encoder_norm},
+                                      {"matching_gain", model.matching_gain},
                                       {"keep_prob", model.keep_prob},
                                       {"weights", model.weights}}},
                 {"train", toml::table{{"epochs", train.epochs},

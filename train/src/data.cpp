@@ -16,6 +16,9 @@ ModelOptions modelOptions(const TrainConfig& c) {
   m.decoder_floor = c.model.decoder_floor;
   m.heads = c.model.heads;
   m.ground_pool = c.model.ground_pool;
+  m.decoder_norm = parseNorm(c.model.decoder_norm);
+  m.matching_gain = c.model.matching_gain;
+  m.encoder_norm = parseNorm(c.model.encoder_norm);
   m.keep_prob = c.model.keep_prob;
   m.check();
   return m;

@@ -32,6 +32,15 @@ std::string fusionName(Fusion f) {
   return "?";
 }
 
+Norm parseNorm(const std::string& s) {
+  if (s == "none") return Norm::kNone;
+  if (s == "batch") return Norm::kBatch;
+  throw Error("train", "unknown normalisation '" + s + "' (none | batch)");
+}
+std::string normName(Norm n) {
+  return n == Norm::kBatch ? "batch" : "none";
+}
+
 namespace {
 bool powerOfTwo(int v) {
   return v > 0 && (v & (v - 1)) == 0;
@@ -54,6 +63,7 @@ void ModelOptions::check() const {
   if (decoder_floor < 1) throw Error("train", "decoder_floor must be >= 1");
   if (heads < 1 || heads > 64) throw Error("train", "heads must be within 1 .. 64");
   if (!(keep_prob > 0 && keep_prob <= 1)) throw Error("train", "keep_prob must be within (0, 1]");
+  if (!(matching_gain > 0 && matching_gain <= 1000)) throw Error("train", "matching_gain must be within (0, 1000]");
 }
 
 torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x) {
@@ -90,7 +100,7 @@ const std::vector<int>& Vgg16Impl::torchvisionIndices() {
   return kIdx;
 }
 
-Vgg16Impl::Vgg16Impl(double width, double keep_prob) : keep_prob_(keep_prob) {
+Vgg16Impl::Vgg16Impl(double width, double keep_prob, Norm norm) : keep_prob_(keep_prob) {
   for (int w : {64, 128, 256, 512, 512}) widths_.push_back(scaled(w, width));
   const int per_block[5] = {2, 2, 3, 3, 3};
   int in = 3;
@@ -99,6 +109,9 @@ Vgg16Impl::Vgg16Impl(double width, double keep_prob) : keep_prob_(keep_prob) {
       auto conv = register_module("conv" + std::to_string(b + 1) + "_" + std::to_string(j + 1),
                                   torch::nn::Conv2d(torch::nn::Conv2dOptions(in, widths_[b], 3).padding(1)));
       convs.push_back(conv);
+      if (norm == Norm::kBatch)
+        norms.push_back(register_module("norm" + std::to_string(b + 1) + "_" + std::to_string(j + 1),
+                                        torch::nn::BatchNorm2d(widths_[b])));
       in = widths_[b];
     }
 }
@@ -111,7 +124,11 @@ Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
   torch::Tensor* out[5] = {&f.conv1_2, &f.conv2_2, &f.conv3_3, &f.conv4_3, &f.conv5_3};
   for (int b = 0; b < 5; ++b) {
     if (b > 0) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
-    for (int j = 0; j < per_block[b]; ++j) x = torch::relu(convs[c++]->forward(x));
+    for (int j = 0; j < per_block[b]; ++j, ++c) {
+      x = convs[c]->forward(x);
+      if (!norms.empty()) x = norms[c]->forward(x);
+      x = torch::relu(x);
+    }
     if (b >= 3 && keep_prob_ < 1) x = torch::dropout(x, 1 - keep_prob_, is_training());
     *out[b] = x;
   }
@@ -149,8 +166,8 @@ torch::Tensor SafaImpl::forward(const torch::Tensor& x) {
 
 CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
   o_.check();
-  vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob));
-  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob));
+  vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm));
+  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm));
   const auto& w = vgg_sat->widths();
   const int C5 = w[4], D = o_.heads * C5;
   const int ground_stride = o_.ground_pool ? 32 : 16;
@@ -194,6 +211,10 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
     st.conv1 =
         register_module(name + "_conv1", torch::nn::Conv2d(torch::nn::Conv2dOptions(a + skip_ch, b, 3).padding(1)));
     st.conv2 = register_module(name + "_conv2", torch::nn::Conv2d(torch::nn::Conv2dOptions(b, c, 3).padding(1)));
+    if (o_.decoder_norm == Norm::kBatch) {
+      st.norm1 = register_module(name + "_norm1", torch::nn::BatchNorm2d(b));
+      if (level > 0) st.norm2 = register_module(name + "_norm2", torch::nn::BatchNorm2d(c));
+    }
     stages.push_back(st);
     in = c;
   }
@@ -252,7 +273,8 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   out.matching = torch::einsum("bd,bijd->bij", {gd, sd});
   std::vector<torch::Tensor> parts;
   if (o_.fusion != Fusion::kM) parts.push_back(sd.permute({0, 3, 1, 2}));
-  if (o_.fusion != Fusion::kSG) parts.push_back(out.matching.unsqueeze(1));
+  if (o_.fusion != Fusion::kSG)
+    parts.push_back(o_.matching_gain == 1 ? out.matching.unsqueeze(1) : out.matching.unsqueeze(1) * o_.matching_gain);
   if (o_.fusion == Fusion::kSG || o_.fusion == Fusion::kSMG)
     parts.push_back(gd.view({RB, -1, 1, 1}).expand({RB, gd.size(1), N, N}));
   torch::Tensor x = torch::cat(parts, 1).contiguous(fmt);
@@ -262,7 +284,10 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     x = torch::relu(upsample2x(st.up, x));
     if (st.skip >= 0)
       x = torch::cat({x, R > 1 ? skips[st.skip]->repeat_interleave(R, 0).contiguous(fmt) : *skips[st.skip]}, 1);
-    x = st.conv2->forward(torch::relu(st.conv1->forward(x)));
+    x = st.conv1->forward(x);
+    if (st.norm1) x = st.norm1->forward(x);
+    x = st.conv2->forward(torch::relu(x));
+    if (st.norm2) x = st.norm2->forward(x);
     if (i + 1 < stages.size()) x = torch::relu(x);
   }
   out.logits = x.squeeze(1);
@@ -273,8 +298,8 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
 
 CvrNetImpl::CvrNetImpl(const ModelOptions& options) : o_(options) {
   o_.check();
-  vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob));
-  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob));
+  vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm));
+  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm));
   const int D = o_.heads * vgg_sat->widths()[4];
   safa_ground = register_module("safa_ground",
                                 Safa((o_.ground_height / 32) * (o_.ground_width / 32), o_.heads, SafaImpl::Pool::kMax));

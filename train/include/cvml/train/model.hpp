@@ -10,27 +10,34 @@
 // CrossViewNet, at the defaults (L = 512, N = 8, ground 320 x 640: 79,696,881 parameters):
 //   encoders  two VGG16 conv stacks conv1_1 .. conv5_3 (3x3, ReLU; 2x2 max pools between blocks;
 //             not shared); dropout (keep 0.8) on the conv4 and conv5 block outputs in training;
+//             encoder_norm = batch (not the paper's): a BatchNorm2d between each conv and its ReLU;
 //   ground    conv5_3 -> 2x2 max pool -> SAFA (8 heads) -> 8 * 512 = 4096-d, L2-normalised (without
 //             the pool when ground_pool is false: SAFA over every conv5_3 position);
 //   satellite conv5_3 (L/16 per side) cut into N x N cells; ONE SAFA (8 heads) shared by all cells
 //             -> N x N x 4096, each L2-normalised;
 //   matching  M[i, j] = cosine similarity of the ground descriptor and cell (i, j): N x N;
 //   fusion    S+M (default): cell descriptors and M, 4097 channels at N x N; M: M alone; S+G: cell
-//             descriptors and the ground descriptor; S+M+G: all three;
+//             descriptors and the ground descriptor; S+M+G: all three; M enters the decoder times
+//             matching_gain (1, the paper's, by default; not the matching loss's M);
 //   decoder   log2(L / N) stages, each a 3x3 stride-2 transposed conv (padding 1, output padding 1:
 //             exactly doubling; computed as upsample2x below) and two 3x3 convs; a stage whose output is L/16, L/8,
 //             L/4, L/2, L per side first concatenates the satellite's conv5_3, conv4_3, conv3_3, conv2_2, conv1_2.
 //             Widths by output scale: L/32 and coarser 1024 -> 512 -> 512, L/16 256, L/8 128, L/4 64, L/2 32, L 16 ->
-//             16 -> 1. ReLU after every conv but the last.
+//             16 -> 1. ReLU after every conv but the last. decoder_norm = batch (not the paper's):
+//             a BatchNorm2d between each decoder conv but the last and its ReLU (the conv's bias
+//             then redundant but kept, so names stay); none (default) is the paper's decoder.
 //   output    logits [B, L, L]; the heat map is their softmax over all L * L cells.
 // SAFA (spatial-aware feature aggregation, Shi et al. 2019): per head k, an attention map over
 // the h * w positions from the features' channel MEAN through FC (hw -> hw/2) and FC (hw/2 -> hw),
 // no activation between; the head's descriptor is the attention-weighted sum of the features;
 // heads are concatenated head-major ([head0's C values, head1's C, ...]).
 //
-// Parameter names (state dicts): vgg_ground / vgg_sat "convK_J.weight|bias" (K block, J layer),
+// Parameter names (state dicts): vgg_ground / vgg_sat "convK_J.weight|bias" (K block, J layer; with
+// encoder_norm = batch also "normK_J.weight|bias|running_mean|running_var|num_batches_tracked"),
 // safa_ground / safa_sat "w1" [heads, hw/2, hw], "b1" [heads, hw/2], "w2" [heads, hw, hw/2],
-// "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine).
+// "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine)
+// and, with decoder_norm = batch, "stageS_norm1|stageS_norm2.weight|bias|running_mean|running_var|
+// num_batches_tracked".
 
 #include <torch/torch.h>
 
@@ -40,6 +47,9 @@
 namespace cvml::train {
 
 enum class Fusion { kSM, kM, kSG, kSMG };
+enum class Norm { kNone, kBatch };
+Norm parseNorm(const std::string& s);  // "none" | "batch"
+std::string normName(Norm n);
 Fusion parseFusion(const std::string& s);  // "S+M" | "M" | "S+G" | "S+M+G"
 std::string fusionName(Fusion f);
 
@@ -54,6 +64,16 @@ struct ModelOptions {
   // The 2x2 max pool between the ground's conv5_3 and SAFA (the seed's). false: SAFA attends over
   // all Hg/16 x Wg/16 conv5_3 positions, twice the bearing resolution (CVR keeps its pool).
   bool ground_pool = true;
+  // Normalisation between the decoder's convs and their ReLUs (see the header comment).
+  Norm decoder_norm = Norm::kNone;
+  // Normalisation in both VGG16 encoders (both networks'): kBatch puts a BatchNorm2d between every
+  // conv and its ReLU, as torchvision's vgg16_bn; kNone (default) is the paper's VGG16.
+  Norm encoder_norm = Norm::kNone;
+  // The factor on M where it enters the decoder (fusions with M; the matching loss sees M itself).
+  // Under Adam a weight travels about lr per step whatever its input's scale, so a larger gain
+  // speeds up how fast the decoder can come to rely on M (cosines of ReLU descriptors vary little
+  // across cells early in training). 1 is the paper's network.
+  double matching_gain = 1;
   int heads = 8;           // SAFA heads
   double keep_prob = 0.8;  // dropout keep probability on the conv4 / conv5 block outputs (training)
   void check() const;      // throws cvml::Error("train", ...) naming the violated constraint
@@ -65,13 +85,15 @@ struct Vgg16Features {
 };
 class Vgg16Impl : public torch::nn::Module {
  public:
-  Vgg16Impl(double width, double keep_prob);
+  // norm = kBatch: a BatchNorm2d between every conv and its ReLU (torchvision's vgg16_bn layout).
+  Vgg16Impl(double width, double keep_prob, Norm norm = Norm::kNone);
   Vgg16Features forward(const torch::Tensor& x);
   // Block widths after the multiplier: {64, 128, 256, 512, 512} * width.
   const std::vector<int>& widths() const { return widths_; }
   // The torchvision "features.N" index of each conv, in order conv1_1 .. conv5_3.
   static const std::vector<int>& torchvisionIndices();
-  std::vector<torch::nn::Conv2d> convs;  // conv1_1 .. conv5_3
+  std::vector<torch::nn::Conv2d> convs;       // conv1_1 .. conv5_3
+  std::vector<torch::nn::BatchNorm2d> norms;  // norm1_1 .. norm5_3 with Norm::kBatch; empty otherwise
 
  private:
   std::vector<int> widths_;
@@ -119,6 +141,8 @@ class CrossViewNetImpl : public torch::nn::Module {
   struct Stage {
     torch::nn::ConvTranspose2d up{nullptr};
     torch::nn::Conv2d conv1{nullptr}, conv2{nullptr};
+    // decoder_norm = batch: after conv1 and (but in the last stage) conv2; null otherwise.
+    torch::nn::BatchNorm2d norm1{nullptr}, norm2{nullptr};
     int skip = -1;  // 0 = conv1_2 ... 4 = conv5_3, -1 = none
   };
   std::vector<Stage> stages;
