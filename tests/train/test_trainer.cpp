@@ -33,7 +33,8 @@ std::string quote(const fs::path& p) {
 
 // A CPU-sized run on the synthetic New York panoramas (24 lines, all used for training; the 12
 // same-area test lines for validation).
-void writeConfig(const fs::path& path, int epochs, const std::string& extra = "") {
+// `extra` goes into [train], `model_extra` into [model].
+void writeConfig(const fs::path& path, int epochs, const std::string& extra = "", const std::string& model_extra = "") {
   const fs::path v = test::synthSmall() / "vigor";
   std::ofstream(path) << "[data]\n"
                       << "dataset = \"vigor\"\nroot = \"" << v.string() << "\"\n"
@@ -41,7 +42,8 @@ void writeConfig(const fs::path& path, int epochs, const std::string& extra = ""
                       << "val = \"" << (v / "splits/NewYork/same_area_balanced_test__corrected.txt").string() << "\"\n"
                       << "city = \"NewYork\"\nground_width = 128\nground_height = 64\nworkers = 1\n"
                       << "[model]\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
-                      << "[train]\nepochs = " << epochs << "\nbatch_size = 4\nlr = 1e-4\nseed = 7\nthreads = 1\n"
+                      << model_extra << "[train]\nepochs = " << epochs
+                      << "\nbatch_size = 4\nlr = 1e-4\nseed = 7\nthreads = 1\n"
                       << extra;
 }
 
@@ -216,6 +218,18 @@ TEST_CASE("cvml-train: a run with orientation negatives killed and resumed draws
   std::ifstream log("killed/log.txt");
   const std::string text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
   CHECK_THAT(text, Catch::Contains("2 turned copies of each panorama as negatives (right-angle share 0.6)"));
+}
+
+TEST_CASE("cvml-train: a run with batch norms killed and resumed ends bit-identical, running statistics included") {
+  // The BatchNorms' running means and variances are buffers: the checkpoint must carry them, and
+  // last_weights.pt (compared tensor by tensor, buffers too) holds them.
+  writeConfig("bn.toml", 2, "checkpoint_every = 2\n", "encoder_norm = \"batch\"\ndecoder_norm = \"batch\"\n");
+  killResumeAndCompare("bn.toml");
+  const auto w = readStateDict("full/last_weights.pt");
+  REQUIRE(w.contains("vgg_sat.norm1_1.running_var"));
+  REQUIRE(w.contains("stage0_norm1.running_mean"));
+  CHECK(w.at("vgg_sat.norm1_1.num_batches_tracked").item<std::int64_t>() == 12);       // 2 epochs of 6 steps
+  CHECK((w.at("vgg_sat.norm1_1.running_var") - 1).abs().max().item<float>() > 1e-3f);  // the statistics moved
 }
 
 TEST_CASE("cvml-train: data.augment reaches the training loader") {

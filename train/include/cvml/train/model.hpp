@@ -70,9 +70,10 @@ struct ModelOptions {
   // conv and its ReLU, as torchvision's vgg16_bn; kNone (default) is the paper's VGG16.
   Norm encoder_norm = Norm::kNone;
   // The factor on M where it enters the decoder (fusions with M; the matching loss sees M itself).
-  // Under Adam a weight travels about lr per step whatever its input's scale, so a larger gain
-  // speeds up how fast the decoder can come to rely on M (cosines of ReLU descriptors vary little
-  // across cells early in training). 1 is the paper's network.
+  // Under Adam a weight travels about lr per step whatever its input's scale, so a gain g is the
+  // paper's network with the decoder's weights on M starting g times larger and moving g times
+  // faster. 1 is the paper's network. (g = 10 did not shorten the learning benchmark's plateau:
+  // README, "Learning benchmark".)
   double matching_gain = 1;
   int heads = 8;           // SAFA heads
   double keep_prob = 0.8;  // dropout keep probability on the conv4 / conv5 block outputs (training)
