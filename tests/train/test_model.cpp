@@ -418,6 +418,73 @@ TEST_CASE("losses: with orientation negatives one softmax runs over every map, t
   CHECK_THROWS_WITH(heatmapLoss(torch::zeros({3, 2, 8, 8}), target), Catch::StartsWith("train: heatmapLoss"));
 }
 
+TEST_CASE("losses: with negatives for part of the batch each sample's softmax runs over its own maps") {
+  // Closed form: zero logits and a one-hot target. A sample with R maps of L x L cells costs
+  // log(R L^2), one with a single map log(L^2); the batch loss is the mean over the samples.
+  const std::int64_t L = 8, N = 4;
+  torch::Tensor onehot = torch::zeros({3, L, L}, torch::kDouble);
+  for (int b = 0; b < 3; ++b) onehot[b][b + 1][2 * b] = 1;
+  const torch::Tensor zeros = torch::zeros({2 * 3 + 1, L, L}, torch::kDouble);  // turned 2 of 3, 3 maps
+  CHECK(heatmapLoss(zeros, onehot, TurnedRows{2, 3}).item<double>() ==
+        Approx((2 * std::log(3.0 * L * L) + std::log(1.0 * L * L)) / 3).epsilon(1e-12));
+  // infoNCE: one positive cell each (the one-hot max-pooled), all scores 0 -> log(R N^2) likewise.
+  CHECK(infoNceLoss(torch::zeros({2 * 3 + 1, N, N}, torch::kDouble), onehot, TurnedRows{2, 3}).item<double>() ==
+        Approx((2 * std::log(3.0 * N * N) + std::log(1.0 * N * N)) / 3).epsilon(1e-12));
+  // Random scores: each sample's loss on its own rows, averaged; turned = B and turned = 0 are the
+  // [B, R, ...] and plain forms.
+  const torch::Tensor target = gaussianTargets(4, 16, 2.0);
+  torch::manual_seed(9);
+  const std::int64_t turned = 1, maps = 3, rows = turned * maps + (4 - turned);
+  const torch::Tensor logits = torch::randn({rows, 16, 16}, torch::kDouble);
+  const torch::Tensor matching = torch::rand({rows, 4, 4}, torch::kDouble) * 2 - 1;
+  double per_out = 0, per_sim = 0;
+  for (std::int64_t b = 0; b < 4; ++b) {
+    const std::int64_t first = b < turned ? b * maps : turned * maps + (b - turned), n = b < turned ? maps : 1;
+    per_out += heatmapLoss(logits.narrow(0, first, n).unsqueeze(0), target.narrow(0, b, 1)).item<double>() / 4;
+    per_sim += infoNceLoss(matching.narrow(0, first, n).unsqueeze(0), target.narrow(0, b, 1)).item<double>() / 4;
+  }
+  CHECK(heatmapLoss(logits, target, TurnedRows{turned, maps}).item<double>() == Approx(per_out).epsilon(1e-12));
+  CHECK(infoNceLoss(matching, target, TurnedRows{turned, maps}, 0.1).item<double>() == Approx(per_sim).epsilon(1e-12));
+  const torch::Tensor all = torch::randn({4 * 2, 16, 16}, torch::kDouble);
+  // (Bit for bit: a run at fraction 1 trains exactly as before the partly turned form existed.)
+  CHECK(torch::equal(heatmapLoss(all, target, TurnedRows{4, 2}), heatmapLoss(all.view({4, 2, 16, 16}), target)));
+  CHECK(torch::equal(heatmapLoss(all.narrow(0, 0, 4), target, TurnedRows{0, 2}),
+                     heatmapLoss(all.narrow(0, 0, 4), target)));
+  checkGradient([&](const torch::Tensor& v) { return heatmapLoss(v, target, TurnedRows{turned, maps}); }, logits);
+  CHECK_THROWS_WITH(heatmapLoss(logits.narrow(0, 0, rows - 1), target, TurnedRows{turned, maps}),
+                    Catch::Contains("turned * maps + (B - turned)"));
+  CHECK_THROWS_WITH(infoNceLoss(matching, target, TurnedRows{5, 1}), Catch::Contains("0 <= turned <= B"));
+}
+
+TEST_CASE("model: ground-image counts per patch give each patch's rows as its own forward does") {
+  // Patches 0 .. 2 with 2, 1 and 3 ground images: the mixed batch's rows equal those of a forward
+  // of each patch alone with its ground images (eval mode: no batch statistics, no dropout).
+  torch::manual_seed(5);
+  CrossViewNet net(small(64, 4, Fusion::kSMG));
+  net->eval();
+  torch::NoGradGuard ng;
+  const torch::Tensor sat = torch::randn({3, 3, 64, 64}), ground = torch::randn({6, 3, 64, 128});
+  const std::vector<std::int64_t> counts{2, 1, 3};
+  const NetOutput mixed = net->forward(ground, sat, counts);
+  REQUIRE(mixed.logits.sizes().vec() == std::vector<std::int64_t>{6, 64, 64});
+  REQUIRE(mixed.matching.sizes().vec() == std::vector<std::int64_t>{6, 4, 4});
+  std::int64_t row = 0;
+  for (std::int64_t b = 0; b < 3; ++b) {
+    INFO("patch " << b);
+    const std::int64_t n = counts[static_cast<std::size_t>(b)];
+    const NetOutput alone = net->forward(ground.narrow(0, row, n), sat.narrow(0, b, 1));
+    CHECK(torch::allclose(mixed.logits.narrow(0, row, n), alone.logits, 1e-4, 1e-5));
+    CHECK(torch::allclose(mixed.matching.narrow(0, row, n), alone.matching, 1e-4, 1e-5));
+    row += n;
+  }
+  // Equal counts are the uniform form.
+  const NetOutput two = net->forward(ground, sat, {2, 2, 2});
+  CHECK(torch::equal(two.logits, net->forward(ground, sat).logits));
+  CHECK_THROWS_WITH(net->forward(ground, sat, {2, 1, 2}), Catch::Contains("sum of the ground rows per patch"));
+  CHECK_THROWS_WITH(net->forward(ground, sat, {6, 0, 0}), Catch::Contains("each >= 1"));
+  CHECK_THROWS_WITH(net->forward(ground, sat, {3, 3}), Catch::Contains("each of the 3 satellite patches"));
+}
+
 TEST_CASE("losses: orientation negatives are the panorama turned by distinct multiples of 22.5 deg") {
   // Column c of panorama b holds 1000 b + c in every row and channel, so a copy's columns say
   // exactly which shift made them.

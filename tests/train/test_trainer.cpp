@@ -157,6 +157,19 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   const TrainConfig again = TrainConfig::load("square/config.toml", {});
   CHECK(again.train.orientation_right_angle_share == 0.6);
   CHECK(again.toToml() == square.toToml());
+  CHECK(square.train.orientation_negatives_fraction == 1);
+  const TrainConfig part =
+      TrainConfig::load("run.toml", {"train.orientation_negatives=1", "train.orientation_negatives_fraction=0.25"});
+  CHECK(part.train.orientation_negatives_fraction == 0.25);
+  CHECK_THAT(part.toToml(), Catch::Contains("orientation_negatives_fraction = 0.25"));
+  // round(f B), at least one sample, at most the batch.
+  CHECK(turnedSamples(1, 8) == 8);
+  CHECK(turnedSamples(0.25, 8) == 2);
+  CHECK(turnedSamples(0.3, 8) == 2);
+  CHECK(turnedSamples(0.5, 3) == 2);
+  CHECK(turnedSamples(0.01, 8) == 1);
+  CHECK(turnedSamples(0.25, 1) == 1);
+  CHECK_THROWS_WITH(turnedSamples(0, 8), Catch::Contains("within (0, 1]"));
 }
 
 TEST_CASE("cvml-train: orientation negatives add turned panoramas to the heat-map loss's softmax") {
@@ -174,6 +187,19 @@ TEST_CASE("cvml-train: orientation negatives add turned panoramas to the heat-ma
   std::ifstream log("neg2/log.txt");
   const std::string text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
   CHECK_THAT(text, Catch::Contains("2 turned copies of each panorama as negatives (right-angle share 0.2)"));
+  // Negatives for half the batch: L_out strictly between the two (the turned samples' share of the
+  // mean rises, the others' stays the paper's), and the log says so.
+  trainOk(
+      "--config neg.toml --set train.orientation_negatives=2 --set train.orientation_negatives_fraction=0.5 -o "
+      "neg2half");
+  const auto half = column("neg2half/metrics_steps.csv", "loss_out");
+  REQUIRE(half.size() == 1);
+  CHECK(half[0] > out0[0]);
+  CHECK(half[0] < out2[0]);
+  std::ifstream half_log("neg2half/log.txt");
+  const std::string half_text((std::istreambuf_iterator<char>(half_log)), std::istreambuf_iterator<char>());
+  CHECK_THAT(half_text, Catch::Contains("2 turned copies of "));
+  CHECK_THAT(half_text, Catch::Contains(" of each batch's "));
 }
 
 TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_final over the horizon") {
@@ -304,6 +330,11 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
       {"--config run.toml --set train.orientation_right_angle_share=0.6 -o r16",
        "cvml-train: train: train.orientation_right_angle_share weighs the orientation negatives' turns: it needs "
        "train.orientation_negatives > 0"},
+      {"--config run.toml --set train.orientation_negatives=1 --set train.orientation_negatives_fraction=0 -o r22",
+       "cvml-train: train: train.orientation_negatives_fraction must be within (0, 1]"},
+      {"--config run.toml --set train.orientation_negatives_fraction=0.5 -o r23",
+       "cvml-train: train: train.orientation_negatives_fraction is the share of each batch that gets the orientation "
+       "negatives: it needs train.orientation_negatives > 0"},
       {"--config run.toml --set model.decoder_norm=group -o r17",
        "cvml-train: train: model.decoder_norm must be none or batch"},
       {"--config run.toml --set model.matching_gain=0 -o r18",

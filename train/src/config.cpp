@@ -146,6 +146,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "temperature", c.train.temperature);
   b.bind("train", "orientation_negatives", c.train.orientation_negatives);
   b.bind("train", "orientation_right_angle_share", c.train.orientation_right_angle_share);
+  b.bind("train", "orientation_negatives_fraction", c.train.orientation_negatives_fraction);
   b.bind("train", "seed", c.train.seed);
   b.bind("train", "steps_per_epoch", c.train.steps_per_epoch);
   b.bind("train", "val_batches", c.train.val_batches);
@@ -217,6 +218,12 @@ void TrainConfig::check() const {
   if (train.orientation_negatives == 0 && train.orientation_right_angle_share != Optim{}.orientation_right_angle_share)
     bad("train.orientation_right_angle_share weighs the orientation negatives' turns: it needs "
         "train.orientation_negatives > 0");
+  if (!(train.orientation_negatives_fraction > 0 && train.orientation_negatives_fraction <= 1))
+    bad("train.orientation_negatives_fraction must be within (0, 1]");
+  if (train.orientation_negatives == 0 &&
+      train.orientation_negatives_fraction != Optim{}.orientation_negatives_fraction)
+    bad("train.orientation_negatives_fraction is the share of each batch that gets the orientation negatives: it "
+        "needs train.orientation_negatives > 0");
   if (train.steps_per_epoch < 0 || train.val_batches < 0 || train.early_stop < 0 || train.checkpoint_every < 0 ||
       train.threads < 0)
     bad("train.steps_per_epoch, val_batches, early_stop, checkpoint_every and threads must be >= 0");
@@ -226,6 +233,12 @@ void TrainConfig::check() const {
     bad("train.lr_schedule must be constant or cosine");
   if (!(train.lr_final > 0 && train.lr_final <= 1)) bad("train.lr_final must be in (0, 1] (a fraction of train.lr)");
   if (train.schedule_steps < 0) bad("train.schedule_steps must be >= 0 (0 = epochs x steps per epoch)");
+}
+
+std::int64_t turnedSamples(double fraction, std::int64_t batch) {
+  if (!(fraction > 0 && fraction <= 1) || batch < 1)
+    throw Error("train", "turnedSamples: the fraction must be within (0, 1] and the batch >= 1");
+  return std::clamp<std::int64_t>(std::llround(fraction * static_cast<double>(batch)), 1, batch);
 }
 
 double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon) {
@@ -275,6 +288,7 @@ std::string TrainConfig::toToml() const {
                                       {"temperature", train.temperature},
                                       {"orientation_negatives", train.orientation_negatives},
                                       {"orientation_right_angle_share", train.orientation_right_angle_share},
+                                      {"orientation_negatives_fraction", train.orientation_negatives_fraction},
                                       {"seed", static_cast<std::int64_t>(train.seed)},
                                       {"steps_per_epoch", train.steps_per_epoch},
                                       {"val_batches", train.val_batches},

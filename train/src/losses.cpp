@@ -23,7 +23,41 @@ torch::Tensor withMaps(const torch::Tensor& scores) {
   return scores.dim() == 3 ? scores.unsqueeze(1) : scores;
 }
 
+// The batch-mean loss of rows [turned maps + (B - turned), n, n] (see losses.hpp) from `loss`, the
+// loss of [b, R, n, n] scores against target rows.
+template <class Loss>
+torch::Tensor partlyTurned(const torch::Tensor& rows, const torch::Tensor& target, TurnedRows layout, const char* what,
+                           Loss loss) {
+  const std::int64_t B = target.size(0), turned = layout.turned, maps = layout.maps;
+  if (rows.dim() != 3 || target.dim() != 3 || maps < 1 || turned < 0 || turned > B ||
+      rows.size(0) != turned * maps + (B - turned))
+    throw Error("train", std::string(what) +
+                             ": rows must be [turned * maps + (B - turned), n, n] for a target of B samples, "
+                             "0 <= turned <= B");
+  const std::int64_t n_rows = turned * maps;
+  // All or none turned: the one-part loss itself (no rescaling, so bit for bit the [B, R] form).
+  if (turned == B) return loss(rows.view({B, maps, rows.size(1), rows.size(2)}), target);
+  if (turned == 0) return loss(rows.unsqueeze(1), target);
+  const torch::Tensor first =
+      loss(rows.narrow(0, 0, n_rows).view({turned, maps, rows.size(1), rows.size(2)}), target.narrow(0, 0, turned));
+  const torch::Tensor rest =
+      loss(rows.narrow(0, n_rows, B - turned).unsqueeze(1), target.narrow(0, turned, B - turned));
+  return (first * static_cast<double>(turned) + rest * static_cast<double>(B - turned)) / static_cast<double>(B);
+}
+
 }  // namespace
+
+torch::Tensor heatmapLoss(const torch::Tensor& logit_rows, const torch::Tensor& target, TurnedRows layout) {
+  return partlyTurned(logit_rows, target, layout, "heatmapLoss",
+                      [](const torch::Tensor& l, const torch::Tensor& t) { return heatmapLoss(l, t); });
+}
+
+torch::Tensor infoNceLoss(const torch::Tensor& matching_rows, const torch::Tensor& target, TurnedRows layout,
+                          double temperature, double floor) {
+  return partlyTurned(
+      matching_rows, target, layout, "infoNceLoss",
+      [&](const torch::Tensor& m, const torch::Tensor& t) { return infoNceLoss(m, t, temperature, floor); });
+}
 
 torch::Tensor heatmapLoss(const torch::Tensor& logits, const torch::Tensor& target) {
   if (target.dim() != 3 || (logits.dim() != 3 && logits.dim() != 4) || logits.size(0) != target.size(0) ||

@@ -3,7 +3,9 @@
 #include <dlfcn.h>
 #include <malloc.h>
 
+#include <algorithm>
 #include <cmath>
+#include <functional>
 
 #include "cvml/common/error.hpp"
 
@@ -249,7 +251,28 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   if (B < 1 || ground.size(0) % B != 0)
     throw Error("train", "the ground batch (" + std::to_string(ground.size(0)) +
                              ") must be a multiple of the satellite batch (" + std::to_string(B) + ")");
-  const auto R = ground.size(0) / B;  // ground images per satellite patch
+  return forward(ground, satellite, std::vector<std::int64_t>(static_cast<std::size_t>(B), ground.size(0) / B));
+}
+
+NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite,
+                                    const std::vector<std::int64_t>& rows_per_patch) {
+  const auto B = satellite.size(0);
+  std::int64_t RB = 0;
+  for (const std::int64_t r : rows_per_patch) RB += r;
+  if (B < 1 || static_cast<std::int64_t>(rows_per_patch.size()) != B ||
+      *std::min_element(rows_per_patch.begin(), rows_per_patch.end()) < 1 || ground.size(0) != RB)
+    throw Error("train",
+                "the ground batch (" + std::to_string(ground.size(0)) +
+                    " rows) must be the sum of the ground rows per patch, each >= 1, one count for each of the " +
+                    std::to_string(B) + " satellite patches");
+  const bool uniform =
+      std::adjacent_find(rows_per_patch.begin(), rows_per_patch.end(), std::not_equal_to<>()) == rows_per_patch.end();
+  const std::int64_t R = uniform ? rows_per_patch[0] : 0;  // ground images per patch; 0: they differ
+  const torch::Tensor counts = uniform ? torch::Tensor() : torch::tensor(rows_per_patch, torch::kLong);
+  // Patch b's rows, repeated for its ground images (row order of the ground batch).
+  const auto perGround = [&](const torch::Tensor& x) {
+    return R == 1 ? x : R > 1 ? x.repeat_interleave(R, 0) : x.repeat_interleave(counts.to(x.device()), 0);
+  };
   if (ground.size(2) != o_.ground_height || ground.size(3) != o_.ground_width ||
       satellite.size(2) != o_.satellite_size || satellite.size(3) != o_.satellite_size)
     throw Error("train", "input sizes differ from the model's (ground " + std::to_string(o_.ground_height) + " x " +
@@ -265,10 +288,9 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
       s.conv5_3.view({B, C, N, cell, N, cell}).permute({0, 2, 4, 1, 3, 5}).reshape({B * N * N, C, cell, cell});
   torch::Tensor sd =
       F::normalize(safa_sat->forward(cells), F::NormalizeFuncOptions().dim(1)).view({B, N, N, -1});  // [B, N, N, D]
-  // R > 1: each patch's features computed once, then one copy per ground image (row b * R + r is
-  // patch b's), here and at the decoder's skips.
-  if (R > 1) sd = sd.repeat_interleave(R, 0);
-  const auto RB = R * B;
+  // More than one ground image per patch: each patch's features computed once, then one copy per
+  // ground image, here and at the decoder's skips.
+  sd = perGround(sd);
   NetOutput out;
   out.matching = torch::einsum("bd,bijd->bij", {gd, sd});
   std::vector<torch::Tensor> parts;
@@ -282,8 +304,7 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   for (std::size_t i = 0; i < stages.size(); ++i) {
     Stage& st = stages[i];
     x = torch::relu(upsample2x(st.up, x));
-    if (st.skip >= 0)
-      x = torch::cat({x, R > 1 ? skips[st.skip]->repeat_interleave(R, 0).contiguous(fmt) : *skips[st.skip]}, 1);
+    if (st.skip >= 0) x = torch::cat({x, R == 1 ? *skips[st.skip] : perGround(*skips[st.skip]).contiguous(fmt)}, 1);
     x = st.conv1->forward(x);
     if (st.norm1) x = st.norm1->forward(x);
     x = st.conv2->forward(torch::relu(x));

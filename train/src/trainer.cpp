@@ -247,8 +247,13 @@ TrainResult runTraining(const TrainOptions& opt) {
            train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size), train_loader.batchesPerEpoch(),
            lo.batch_size, val_loader ? "" : ", no validation split",
            !cvr && c.train.orientation_negatives > 0
-               ? fmt::format(", {} turned {} of each panorama as negatives (right-angle share {:g})",
+               ? fmt::format(", {} turned {} of {} as negatives (right-angle share {:g})",
                              c.train.orientation_negatives, c.train.orientation_negatives == 1 ? "copy" : "copies",
+                             c.train.orientation_negatives_fraction == 1
+                                 ? std::string("each panorama")
+                                 : fmt::format("{} of each batch's {} panoramas",
+                                               turnedSamples(c.train.orientation_negatives_fraction, lo.batch_size),
+                                               lo.batch_size),
                              c.train.orientation_right_angle_share)
                : std::string());
 
@@ -302,15 +307,21 @@ TrainResult runTraining(const TrainOptions& opt) {
           // The turns of this step from (seed, step) alone: a resumed run draws the same ones.
           Pcg32 rng =
               Pcg32::forKey(c.train.seed ^ fnv1a64("orientation_negatives"), static_cast<std::uint64_t>(state.step));
-          o = net->forward(orientationNegatives(ground, K, rng, c.train.orientation_right_angle_share).ground, sat);
-          const std::int64_t B = sat.size(0);
-          o.logits = o.logits.view({B, K + 1, L, L});
-          o.matching = o.matching.view({B, K + 1, o.matching.size(1), o.matching.size(2)});
+          // The first `turned` panoramas get the K negatives (all of them at fraction 1).
+          const std::int64_t B = sat.size(0), turned = turnedSamples(c.train.orientation_negatives_fraction, B);
+          torch::Tensor rows =
+              orientationNegatives(ground.narrow(0, 0, turned), K, rng, c.train.orientation_right_angle_share).ground;
+          if (turned < B) rows = torch::cat({rows, ground.narrow(0, turned, B - turned)});
+          std::vector<std::int64_t> per_patch(static_cast<std::size_t>(B), 1);
+          std::fill_n(per_patch.begin(), turned, K + 1);
+          o = net->forward(rows, sat, per_patch);
+          l_out = heatmapLoss(o.logits, target, TurnedRows{turned, K + 1});
+          l_sim = infoNceLoss(o.matching, target, TurnedRows{turned, K + 1}, c.train.temperature);
         } else {
           o = net->forward(ground, sat);
+          l_out = heatmapLoss(o.logits, target);
+          l_sim = infoNceLoss(o.matching, target, c.train.temperature);
         }
-        l_out = heatmapLoss(o.logits, target);
-        l_sim = infoNceLoss(o.matching, target, c.train.temperature);
         loss = l_out + c.train.beta * l_sim;
       }
       // The rate of this step from the step count alone (a resumed run follows the same schedule).

@@ -24,6 +24,7 @@
 //   epochs = 10   batch_size = 8   lr = 1e-5   beta = 1e4   temperature = 0.1   seed = 42
 //   orientation_negatives = 0 (VIGOR: turned copies of each panorama as negatives, see Optim)
 //   orientation_right_angle_share = 0.2 (how often those turns are 90, 180 or 270 deg, see Optim)
+//   orientation_negatives_fraction = 1 (the share of each batch's samples that get them, see Optim)
 //   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   early_stop = 0 (epochs
 //   without improvement of the validation mean error; 0 = off)   checkpoint_every = 0 (steps; 0 =
 //   at each epoch's end only)   threads = 0 (0 = all cores)   device = "cpu" (cpu | cuda)
@@ -79,6 +80,11 @@ struct TrainConfig {
     // The probability that a negative is turned by 90, 180 or 270 deg (at K = 1; for K > 1 the
     // turns' weights, see orientationNegatives in losses.hpp). 0.2 = 3 / 15: all 15 turns alike.
     double orientation_right_angle_share = 0.2;
+    // The share of each batch's samples that get the K negatives: the first round(f B) of the B
+    // (at least 1; the loader's order is a random permutation, so a random subset); the others are
+    // trained as in the paper. 1 = every sample. A negative costs a ground-encoder and a decoder
+    // pass; f < 1 buys steps with them (orientationNegatives, heatmapLoss's partly turned form).
+    double orientation_negatives_fraction = 1;
     std::uint64_t seed = 42;
     int steps_per_epoch = 0, val_batches = 0, early_stop = 0, checkpoint_every = 0, threads = 0;
     double time_limit_s = 0;
@@ -102,5 +108,10 @@ struct TrainConfig {
 // lr at step 0, lr * (1 + f) / 2 half way, lr * f from the horizon on. A function of the step only,
 // so a resumed run follows the same rates. horizon >= 1.
 double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon);
+
+// How many of a batch of `batch` samples get the orientation negatives at
+// train.orientation_negatives_fraction = `fraction`: round(fraction * batch), at least 1 and at
+// most batch (so fraction 1 is every sample). 0 < fraction <= 1, batch >= 1.
+std::int64_t turnedSamples(double fraction, std::int64_t batch);
 
 }  // namespace cvml::train

@@ -57,6 +57,19 @@ struct OrientationNegatives {
 };
 OrientationNegatives orientationNegatives(const torch::Tensor& ground, int negatives, Pcg32& rng,
                                           double right_angle_share = kUniformRightAngleShare);
+// Orientation negatives for part of a batch (train.orientation_negatives_fraction): the first
+// `turned` of the B samples have `maps` = 1 + K maps each (their aligned panorama and its K turned
+// copies), the other B - turned one map, so the rows are [turned * maps + (B - turned), ...] in
+// that order (the network's output for orientationNegatives(first `turned` panoramas) followed by
+// the other panoramas). The losses below are the mean over the B samples of each sample's loss as
+// above (its softmax over its own maps): (turned * loss(first part) + (B - turned) * loss(rest)) / B.
+// 0 <= turned <= B; turned = B is the [B, R, ...] form, turned = 0 the plain one.
+struct TurnedRows {
+  std::int64_t turned = 0, maps = 1;
+};
+torch::Tensor heatmapLoss(const torch::Tensor& logit_rows, const torch::Tensor& target, TurnedRows layout);
+torch::Tensor infoNceLoss(const torch::Tensor& matching_rows, const torch::Tensor& target, TurnedRows layout,
+                          double temperature = kDefaultTemperature, double floor = kPositiveWeightFloor);
 // CVR: prediction [B, 2], camera [B, 2] in satellite pixels, L the satellite side in px. Scalar.
 torch::Tensor cvrLoss(const torch::Tensor& prediction, const torch::Tensor& camera_px, std::int64_t satellite_size);
 // The offset target of CVR: (camera - L/2) / (L/2).

@@ -128,6 +128,11 @@ class CrossViewNetImpl : public torch::nn::Module {
   // rows b R .. b R + R - 1 go with patch b, whose features are computed once) -> outputs of R B
   // rows in the ground's order. R = 1 is the plain pairing.
   NetOutput forward(const torch::Tensor& ground, const torch::Tensor& satellite);
+  // The same with a ground-image count per patch: rows_per_patch[b] >= 1 ground rows go with patch
+  // b, in patch order (ground has their sum of rows; outputs too, in the ground's order). Where the
+  // counts are all equal this is the forward above.
+  NetOutput forward(const torch::Tensor& ground, const torch::Tensor& satellite,
+                    const std::vector<std::int64_t>& rows_per_patch);
   const ModelOptions& options() const { return o_; }
   // Convolutions on channels-last (NHWC) weights and activations: the same function up to float
   // rounding; see setChannelsLast below. Call after to(device).
