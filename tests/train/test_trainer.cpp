@@ -198,8 +198,8 @@ TEST_CASE("cvml-train: orientation negatives add turned panoramas to the heat-ma
   CHECK(half[0] < out2[0]);
   std::ifstream half_log("neg2half/log.txt");
   const std::string half_text((std::istreambuf_iterator<char>(half_log)), std::istreambuf_iterator<char>());
-  CHECK_THAT(half_text, Catch::Contains("2 turned copies of "));
-  CHECK_THAT(half_text, Catch::Contains(" of each batch's "));
+  CHECK_THAT(half_text,
+             Catch::Contains("2 turned copies of 2 of each batch's 4 panoramas as negatives (right-angle share 0.2)"));
 }
 
 TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_final over the horizon") {
