@@ -217,6 +217,84 @@ TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_fina
   // Symmetric about the half-way point: lr(s) + lr(H - s) = lr * (1 + f).
   CHECK(scheduledLr(o, 10, 100) + scheduledLr(o, 90, 100) == Approx(2e-4 * 1.05).epsilon(1e-14));
   CHECK_THROWS_WITH(scheduledLr(o, 0, 0), Catch::Contains("horizon of at least one step"));
+  // scheduledLr is scheduledLrAt at step / horizon.
+  for (std::int64_t s : {0, 7, 50, 99, 100, 250})
+    CHECK(scheduledLr(o, s, 100) == scheduledLrAt(o, static_cast<double>(std::min<std::int64_t>(s, 100)) / 100.0));
+}
+
+TEST_CASE("learning-rate schedules: a cosine over the horizon's tail after lr_decay_start") {
+  TrainConfig::Optim o;
+  o.lr = 8e-4;
+  o.lr_schedule = "cosine";
+  o.lr_final = 0.01;
+  o.lr_decay_start = 0.8;
+  // Held at lr up to the start, then the cosine over the remaining fifth: half way at 0.9.
+  for (double t : {-1.0, 0.0, 0.3, 0.79, 0.8}) CHECK(scheduledLrAt(o, t) == 8e-4);
+  CHECK(scheduledLrAt(o, 0.9) == Approx(8e-4 * (1 + 0.01) / 2).epsilon(1e-13));
+  CHECK(scheduledLrAt(o, 0.85) == Approx(8e-4 * (0.01 + 0.99 * (1 + std::sqrt(0.5)) / 2)).epsilon(1e-13));
+  CHECK(scheduledLrAt(o, 1.0) == Approx(8e-6).epsilon(1e-13));
+  CHECK(scheduledLrAt(o, 7.5) == scheduledLrAt(o, 1.0));  // held after the horizon
+  for (int i = 1; i <= 200; ++i) {
+    INFO(i);
+    const double t = i / 200.0, prev = (i - 1) / 200.0;
+    if (t <= 0.8)
+      CHECK(scheduledLrAt(o, t) == 8e-4);
+    else
+      CHECK(scheduledLrAt(o, t) < scheduledLrAt(o, prev));
+  }
+  // In steps: a horizon of 1000 holds lr for 800 steps; step 900 is half way down.
+  CHECK(scheduledLr(o, 800, 1000) == 8e-4);
+  CHECK(scheduledLr(o, 801, 1000) < 8e-4);
+  CHECK(scheduledLr(o, 900, 1000) == Approx(8e-4 * 1.01 / 2).epsilon(1e-13));
+  // Start 0 is the plain cosine; a NaN progress is an error, not a NaN rate.
+  TrainConfig::Optim plain = o;
+  plain.lr_decay_start = 0;
+  CHECK(scheduledLrAt(plain, 0.5) == Approx(8e-4 * 1.01 / 2).epsilon(1e-13));
+  CHECK_THROWS_WITH(scheduledLrAt(o, std::nan("")), Catch::Contains("progress is NaN"));
+  // The constant schedule ignores both.
+  TrainConfig::Optim constant = o;
+  constant.lr_schedule = "constant";
+  CHECK(scheduledLrAt(constant, 0.95) == 8e-4);
+}
+
+TEST_CASE("cvml-train: schedule_clock = time measures the cosine against the time limit") {
+  // Bounds that do not depend on the machine's speed. A limit of 1e6 s: a few steps are ~0 of the
+  // way, so the rate stays lr (to ~1e-9) where the steps clock (horizon 4 steps, decay from step 2)
+  // has fallen by step 3 to lr (1 + f) / 2. A limit of 1 microsecond: the first
+  // step is past the horizon, so it takes lr * lr_final.
+  writeConfig("run.toml", 1,
+              "steps_per_epoch = 4\nval_batches = 1\nlr_schedule = \"cosine\"\nlr_final = 0.01\n"
+              "lr_decay_start = 0.5\n");
+  trainOk("--config run.toml -o by-steps");
+  trainOk("--config run.toml --set train.schedule_clock=\"time\" --set train.time_limit_s=1e6 -o long");
+  trainOk("--config run.toml --set train.schedule_clock=\"time\" --set train.time_limit_s=1e-6 -o short");
+  const TrainConfig cfg = TrainConfig::load("run.toml", {});
+  const double lr0 = cfg.train.lr;
+  const auto steps = column("by-steps/metrics_steps.csv", "lr");
+  REQUIRE(steps.size() == 4);
+  for (std::size_t i = 0; i < 4; ++i) CHECK(steps[i] == scheduledLr(cfg.train, static_cast<std::int64_t>(i), 4));
+  CHECK(steps[2] == lr0);                                          // the decay starts half way, at step 2
+  CHECK(steps[3] == Approx(lr0 * (1 + 0.01) / 2).epsilon(1e-12));  // half way down at 3 / 4
+  const auto long_lr = column("long/metrics_steps.csv", "lr");
+  REQUIRE(long_lr.size() == 4);
+  for (std::size_t i = 0; i < 4; ++i) {
+    INFO(i);
+    CHECK(long_lr[i] <= lr0);
+    CHECK(long_lr[i] == Approx(lr0).epsilon(1e-9));
+    if (i > 0) CHECK(long_lr[i] <= long_lr[i - 1]);
+  }
+  const auto short_lr = column("short/metrics_steps.csv", "lr");
+  REQUIRE(short_lr.size() == 1);
+  CHECK(short_lr[0] == Approx(0.01 * lr0).epsilon(1e-12));
+  CHECK_THAT(
+      readFile("long/log.txt", "test"),
+      Catch::Contains(
+          "Adam's rate 0.0001, a cosine down to 1e-06 over 500000 to 1e+06 s of this session's 1e+06 s time limit"));
+  CHECK_THAT(readFile("by-steps/log.txt", "test"), Catch::Contains("over steps 2 to 4"));
+  // The keys are written back to the run folder's config.
+  const TrainConfig again = TrainConfig::load("long/config.toml", {});
+  CHECK(again.train.schedule_clock == "time");
+  CHECK(again.train.lr_decay_start == 0.5);
 }
 
 TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to an uninterrupted one") {
@@ -319,6 +397,13 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
       {"--config run.toml --set train.lr_final=0 -o r10", "cvml-train: train: train.lr_final must be in (0, 1]"},
       {"--config run.toml --set train.schedule_steps=-5 -o r11",
        "cvml-train: train: train.schedule_steps must be >= 0"},
+      {"--config run.toml --set train.lr_schedule=\"cosine\" --set train.lr_decay_start=1 -o r24",
+       "cvml-train: train: train.lr_decay_start must be in [0, 1)"},
+      {"--config run.toml --set train.schedule_clock=\"wall\" -o r25",
+       "cvml-train: train: train.schedule_clock must be steps or time"},
+      {"--config run.toml --set train.schedule_clock=\"time\" -o r26",
+       "cvml-train: train: train.schedule_clock = \"time\" measures the schedule against train.time_limit_s: set it > "
+       "0"},
       {"--config run.toml --set train.orientation_negatives=16 -o r12",
        "cvml-train: train: train.orientation_negatives must be within 0 .. 15"},
       {"--config run.toml --set data.dataset=robotcar --set data.map=m.tif --set train.orientation_negatives=1 -o r13",

@@ -158,6 +158,8 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "lr_schedule", c.train.lr_schedule);
   b.bind("train", "lr_final", c.train.lr_final);
   b.bind("train", "schedule_steps", c.train.schedule_steps);
+  b.bind("train", "lr_decay_start", c.train.lr_decay_start);
+  b.bind("train", "schedule_clock", c.train.schedule_clock);
   b.rejectUnknown();
   c.data.root = absolute(c.data.root);
   c.data.map = absolute(c.data.map);
@@ -233,6 +235,12 @@ void TrainConfig::check() const {
     bad("train.lr_schedule must be constant or cosine");
   if (!(train.lr_final > 0 && train.lr_final <= 1)) bad("train.lr_final must be in (0, 1] (a fraction of train.lr)");
   if (train.schedule_steps < 0) bad("train.schedule_steps must be >= 0 (0 = epochs x steps per epoch)");
+  if (!(train.lr_decay_start >= 0 && train.lr_decay_start < 1))
+    bad("train.lr_decay_start must be in [0, 1) (the share of the horizon before the decay)");
+  if (train.schedule_clock != "steps" && train.schedule_clock != "time")
+    bad("train.schedule_clock must be steps or time");
+  if (train.schedule_clock == "time" && !(train.time_limit_s > 0))
+    bad("train.schedule_clock = \"time\" measures the schedule against train.time_limit_s: set it > 0");
 }
 
 std::int64_t turnedSamples(double fraction, std::int64_t batch) {
@@ -241,12 +249,19 @@ std::int64_t turnedSamples(double fraction, std::int64_t batch) {
   return std::clamp<std::int64_t>(std::llround(fraction * static_cast<double>(batch)), 1, batch);
 }
 
+double scheduledLrAt(const TrainConfig::Optim& train, double progress) {
+  if (train.lr_schedule == "constant") return train.lr;
+  if (std::isnan(progress)) throw Error("train", "the learning-rate schedule's progress is NaN");
+  const double t = std::clamp(progress, 0.0, 1.0), d = train.lr_decay_start, f = train.lr_final;
+  const double u = t <= d ? 0.0 : (t - d) / (1 - d);
+  return train.lr * (f + (1 - f) * 0.5 * (1 + std::cos(M_PI * u)));
+}
+
 double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon) {
   if (train.lr_schedule == "constant") return train.lr;
   if (horizon < 1) throw Error("train", "the learning-rate schedule needs a horizon of at least one step");
-  const double t = static_cast<double>(std::clamp<std::int64_t>(step, 0, horizon)) / static_cast<double>(horizon);
-  const double f = train.lr_final;
-  return train.lr * (f + (1 - f) * 0.5 * (1 + std::cos(M_PI * t)));
+  return scheduledLrAt(train,
+                       static_cast<double>(std::clamp<std::int64_t>(step, 0, horizon)) / static_cast<double>(horizon));
 }
 
 std::string TrainConfig::toToml() const {
@@ -299,7 +314,9 @@ std::string TrainConfig::toToml() const {
                                       {"device", train.device},
                                       {"lr_schedule", train.lr_schedule},
                                       {"lr_final", train.lr_final},
-                                      {"schedule_steps", train.schedule_steps}}}};
+                                      {"schedule_steps", train.schedule_steps},
+                                      {"lr_decay_start", train.lr_decay_start},
+                                      {"schedule_clock", train.schedule_clock}}}};
   std::ostringstream out;
   out << t << "\n";
   return out.str();

@@ -268,10 +268,13 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   const bool uniform =
       std::adjacent_find(rows_per_patch.begin(), rows_per_patch.end(), std::not_equal_to<>()) == rows_per_patch.end();
   const std::int64_t R = uniform ? rows_per_patch[0] : 0;  // ground images per patch; 0: they differ
-  const torch::Tensor counts = uniform ? torch::Tensor() : torch::tensor(rows_per_patch, torch::kLong);
+  // The counts on the satellite's device once (repeat_interleave needs them beside the data; every
+  // tensor it repeats lives there).
+  const torch::Tensor counts =
+      uniform ? torch::Tensor() : torch::tensor(rows_per_patch, torch::kLong).to(satellite.device());
   // Patch b's rows, repeated for its ground images (row order of the ground batch).
   const auto perGround = [&](const torch::Tensor& x) {
-    return R == 1 ? x : R > 1 ? x.repeat_interleave(R, 0) : x.repeat_interleave(counts.to(x.device()), 0);
+    return R == 1 ? x : R > 1 ? x.repeat_interleave(R, 0) : x.repeat_interleave(counts, 0);
   };
   if (ground.size(2) != o_.ground_height || ground.size(3) != o_.ground_width ||
       satellite.size(2) != o_.satellite_size || satellite.size(3) != o_.satellite_size)
@@ -282,7 +285,7 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   const Vgg16Features g = vgg_ground->forward(ground.contiguous(fmt));
   const Vgg16Features s = vgg_sat->forward(satellite.contiguous(fmt));
   const torch::Tensor g5 = o_.ground_pool ? F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2)) : g.conv5_3;
-  const torch::Tensor gd = F::normalize(safa_ground->forward(g5), F::NormalizeFuncOptions().dim(1));  // [R B, D]
+  const torch::Tensor gd = F::normalize(safa_ground->forward(g5), F::NormalizeFuncOptions().dim(1));  // [RB, D]
   const auto C = s.conv5_3.size(1), N = static_cast<std::int64_t>(o_.cells), cell = s.conv5_3.size(2) / N;
   const torch::Tensor cells =
       s.conv5_3.view({B, C, N, cell, N, cell}).permute({0, 2, 4, 1, 3, 5}).reshape({B * N * N, C, cell, cell});

@@ -278,6 +278,15 @@ TrainResult runTraining(const TrainOptions& opt) {
   const std::int64_t horizon = c.train.schedule_steps > 0
                                    ? c.train.schedule_steps
                                    : static_cast<std::int64_t>(c.train.epochs) * static_cast<std::int64_t>(per_epoch);
+  if (c.train.lr_schedule == "cosine") {
+    const double d = c.train.lr_decay_start;
+    const std::string span =
+        c.train.schedule_clock == "time"
+            ? fmt::format("{:g} to {:g} s of this session's {:g} s time limit", d * c.train.time_limit_s,
+                          c.train.time_limit_s, c.train.time_limit_s)
+            : fmt::format("steps {} to {}", std::llround(d * static_cast<double>(horizon)), horizon);
+    out.info("train: Adam's rate {:g}, a cosine down to {:g} over {}", c.train.lr, c.train.lr * c.train.lr_final, span);
+  }
   const auto t_session = Clock::now();
   bool out_of_time = false;
   for (std::int64_t epoch = state.epoch; epoch < c.train.epochs && !out_of_time; ++epoch) {
@@ -324,8 +333,11 @@ TrainResult runTraining(const TrainOptions& opt) {
         }
         loss = l_out + c.train.beta * l_sim;
       }
-      // The rate of this step from the step count alone (a resumed run follows the same schedule).
-      const double lr = scheduledLr(c.train, state.step, horizon);
+      // The rate of this step: from the step count alone (a resumed run follows the same schedule),
+      // or on the time limit's clock (schedule_clock = "time").
+      const double lr = c.train.schedule_clock == "time"
+                            ? scheduledLrAt(c.train, since(t_session) / c.train.time_limit_s)
+                            : scheduledLr(c.train, state.step, horizon);
       for (auto& group : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
       adam.zero_grad();
       loss.backward();

@@ -34,7 +34,10 @@
 //   learning benchmark uses to give the network and CVR the same budget)
 //   lr_schedule = "constant" (| "cosine": from lr down to lr * lr_final over schedule_steps steps,
 //   then held; see scheduledLr)   lr_final = 0.01   schedule_steps = 0 (0 = epochs x steps per
-//   epoch: set it where train.time_limit_s ends the run first)
+//   epoch: set it where train.time_limit_s ends the run first)   lr_decay_start = 0 (cosine: the
+//   share of the horizon at the constant lr before the decay begins; 0.8 = a cosine over the last
+//   fifth)   schedule_clock = "steps" (| "time": the horizon is train.time_limit_s, progress the
+//   session's seconds; for runs that a time limit ends, whose step count is not known beforehand)
 
 #include <cstdint>
 #include <filesystem>
@@ -92,6 +95,12 @@ struct TrainConfig {
     std::string lr_schedule = "constant";  // constant | cosine (scheduledLr)
     double lr_final = 0.01;                // cosine: the rate at the horizon, as a fraction of lr
     std::int64_t schedule_steps = 0;       // cosine: the horizon in steps (0 = epochs x steps per epoch)
+    double lr_decay_start = 0;             // cosine: the horizon's share held at lr first, in [0, 1)
+    // What the horizon is measured in: "steps" (schedule_steps; a function of the step, so a
+    // resumed run follows the same rates) or "time" (train.time_limit_s; progress = wall seconds
+    // since this session's first step, validation included, the time limit's own clock: a resumed
+    // run starts its clock, and its schedule, afresh, as it does its time limit).
+    std::string schedule_clock = "steps";
   } train;
 
   // Reads `path` (empty: defaults only), applies the overrides ("section.key=value", the value in
@@ -102,11 +111,15 @@ struct TrainConfig {
   void check() const;
 };
 
-// The learning rate of optimiser step `step` (0-based: the number of steps already taken) for a
-// run whose schedule horizon is `horizon` steps: train.lr throughout for "constant"; for "cosine",
-// lr * (f + (1 - f) * (1 + cos(pi * min(step, horizon) / horizon)) / 2) with f = train.lr_final, so
-// lr at step 0, lr * (1 + f) / 2 half way, lr * f from the horizon on. A function of the step only,
-// so a resumed run follows the same rates. horizon >= 1.
+// The learning rate at `progress` through the schedule's horizon (0 = the first step, 1 = the
+// horizon; clamped to [0, 1]): train.lr throughout for "constant"; for "cosine", with
+// d = train.lr_decay_start, f = train.lr_final and u = max(0, progress - d) / (1 - d),
+// lr * (f + (1 - f) * (1 + cos(pi * u)) / 2): lr up to d, lr * (1 + f) / 2 half way from d to the
+// horizon, lr * f from the horizon on.
+double scheduledLrAt(const TrainConfig::Optim& train, double progress);
+// The rate of optimiser step `step` (0-based: the number of steps already taken) for a run whose
+// horizon is `horizon` steps: scheduledLrAt(train, step / horizon). A function of the step only, so
+// a resumed run follows the same rates. horizon >= 1.
 double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon);
 
 // How many of a batch of `batch` samples get the orientation negatives at
