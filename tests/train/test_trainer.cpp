@@ -404,6 +404,13 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
       {"--config run.toml --set train.schedule_clock=\"time\" -o r26",
        "cvml-train: train: train.schedule_clock = \"time\" measures the schedule against train.time_limit_s: set it > "
        "0"},
+      {"--config run.toml --set train.lr_decay_start=0.5 -o r27",
+       "cvml-train: train: train.lr_decay_start, schedule_steps and schedule_clock shape the cosine schedule: they "
+       "need train.lr_schedule = \"cosine\""},
+      {"--config run.toml --set train.lr_schedule=\"cosine\" --set train.schedule_clock=\"time\" --set "
+       "train.time_limit_s=60 --set train.schedule_steps=100 -o r28",
+       "cvml-train: train: train.schedule_steps is the horizon of the steps clock: with schedule_clock = \"time\" "
+       "the horizon is train.time_limit_s"},
       {"--config run.toml --set train.orientation_negatives=16 -o r12",
        "cvml-train: train: train.orientation_negatives must be within 0 .. 15"},
       {"--config run.toml --set data.dataset=robotcar --set data.map=m.tif --set train.orientation_negatives=1 -o r13",

@@ -241,6 +241,15 @@ void TrainConfig::check() const {
     bad("train.schedule_clock must be steps or time");
   if (train.schedule_clock == "time" && !(train.time_limit_s > 0))
     bad("train.schedule_clock = \"time\" measures the schedule against train.time_limit_s: set it > 0");
+  // Keys that would be silently ignored (as orientation_right_angle_share is refused without
+  // negatives): the cosine's shape without the cosine, a step horizon on the time clock.
+  if (train.lr_schedule == "constant" &&
+      (train.lr_decay_start != 0 || train.schedule_steps != 0 || train.schedule_clock != "steps"))
+    bad("train.lr_decay_start, schedule_steps and schedule_clock shape the cosine schedule: they need "
+        "train.lr_schedule = \"cosine\"");
+  if (train.schedule_clock == "time" && train.schedule_steps != 0)
+    bad("train.schedule_steps is the horizon of the steps clock: with schedule_clock = \"time\" the horizon is "
+        "train.time_limit_s");
 }
 
 std::int64_t turnedSamples(double fraction, std::int64_t batch) {
