@@ -579,3 +579,39 @@ TEST_CASE("cvml-train: a time limit ends the run early with validated weights") 
   CHECK(fs::is_regular_file("tl/last_weights.pt"));
   CHECK_THAT(readFile("tl/log.txt", "test"), Catch::Contains("the time limit of 1e-06 s is reached after 1 steps"));
 }
+
+TEST_CASE("cvml-train: the learning benchmark's configurations load and train") {
+  // bench/learn/*.toml are read only by bench/learn.sh, which CI does not run in full: a key that
+  // a later change renames or refuses must fail here, not an hour into the benchmark. Each trains
+  // one step (a 1 us time limit, as above) on the small synthetic tree, both models, with the
+  // data paths learn.sh sets.
+  const fs::path bench = test::dataDir().parent_path().parent_path() / "bench" / "learn";
+  const fs::path s = test::synthSmall();
+  const std::string vigor =
+      "--config " + quote(bench / "vigor.toml") + " --set data.root=" + quote(s / "vigor") +
+      " --set data.train=" + quote(s / "vigor/splits/NewYork/pano_label_balanced__corrected.txt") +
+      " --set data.val=" + quote(s / "vigor/splits/NewYork/same_area_balanced_test__corrected.txt") +
+      " --set train.time_limit_s=1e-6 --set train.val_batches=1 --threads 1";
+  const std::string robotcar = "--config " + quote(bench / "robotcar.toml") +
+                               " --set data.root=" + quote(s / "robotcar") +
+                               " --set data.map=" + quote(s / "world/satellite.tif") +
+                               " --set train.time_limit_s=1e-6 --set train.val_batches=1 --threads 1";
+  for (const auto& [name, args] :
+       std::vector<std::pair<std::string, std::string>>{{"vigor", vigor},
+                                                        {"vigor-cvr", vigor + " --set model.arch=cvr"},
+                                                        {"robotcar", robotcar},
+                                                        {"robotcar-cvr", robotcar + " --set model.arch=cvr"}}) {
+    INFO(name);
+    trainOk(args + " -o " + name);
+    CHECK(column(name + "/metrics_epochs.csv", "steps").at(0) == 1);
+    CHECK(fs::is_regular_file(fs::path(name) / "best_weights.pt"));
+  }
+  // The run folder holds the benchmark's own choices (README, "Learning benchmark").
+  const TrainConfig v = TrainConfig::load("vigor/config.toml", {});
+  CHECK(v.model.cells == 8);
+  CHECK(modelOptions(v).fusion == Fusion::kSMG);
+  CHECK(modelOptions(v).encoder_norm == Norm::kBatch);
+  CHECK(v.train.orientation_negatives == 1);
+  CHECK(v.train.schedule_clock == "time");
+  CHECK(TrainConfig::load("robotcar/config.toml", {}).model.cells == 4);
+}
