@@ -95,6 +95,9 @@ awk -F, '
          g("positives", "ours", "top10_median_m") / om <= 0.5)
     goal("orientation top-1 accuracy (16 classes)", g("orientation", "ours", "accuracy"), ">= 0.5",
          g("orientation", "ours", "accuracy") >= 0.5)
+    printf "learn: error shape: within 1 m ours %.1f %%, CVR %.1f %%; beyond 5 m ours %.1f %%, CVR %.1f %%\n",
+           100 * g("positives", "ours", "within_1m"), 100 * g("positives", "cvr", "within_1m"),
+           100 - 100 * g("positives", "ours", "within_5m"), 100 - 100 * g("positives", "cvr", "within_5m")
     printf "learn: ours closer than centre-only on %d of %d samples, one-sided sign test p = %.3g\n",
            g("positives", "ours", "wins_vs_centre"), g("positives", "ours", "pairs_vs_centre"), g("positives", "ours", "sign_test_p")
   }' "$out/report/metrics.csv"

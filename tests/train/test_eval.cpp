@@ -36,6 +36,19 @@ TEST_CASE("eval: summary statistics", "[eval]") {
   CHECK(std::isnan(summarize({}).mean));
 }
 
+TEST_CASE("eval: the share of samples within a radius", "[eval]") {
+  const std::vector<double> e = {0.5, 1.0, 1.5, 4.0, 5.0, 7.5, 12.0, 30.0};
+  CHECK(shareWithin(e, 1) == 2.0 / 8);  // exactly 1 m counts as within
+  CHECK(shareWithin(e, 5) == 5.0 / 8);
+  CHECK(shareWithin(e, 10) == 6.0 / 8);
+  CHECK(shareWithin(e, 0) == 0);
+  CHECK(shareWithin(e, 100) == 1);
+  CHECK(shareWithin({1.0, std::nan("")}, 5) == 0.5);  // a NaN error is not within any radius
+  CHECK(std::isnan(shareWithin({}, 1)));
+  CHECK_THROWS_WITH(shareWithin(e, -1), Catch::Contains("radius must be >= 0"));
+  CHECK_THROWS_AS(shareWithin(e, std::nan("")), Error);
+}
+
 TEST_CASE("eval: the confidence ranking keeps the most confident samples", "[eval]") {
   // Confidence 10..1 with errors 1..10: the top x % are the x/10 smallest errors.
   std::vector<double> err, conf;
@@ -266,11 +279,14 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
   for (const auto& [title, method] :
        std::vector<std::pair<std::string, std::string>>{{"ours", "ours"}, {"CVR", "cvr"}, {"centre-only", "centre"}}) {
     const auto cells = mdRow(md, "### Positives", title);
-    REQUIRE(cells.size() == 4);
+    REQUIRE(cells.size() == 7);
     CHECK(cells[0] == m("positives", method, "mean_m"));
     CHECK(cells[1] == m("positives", method, "median_m"));
     CHECK(cells[2] == m("positives", method, "mean_prob_gt"));
     CHECK(cells[3] == m("positives", method, "median_prob_gt"));
+    CHECK(cells[4] == m("positives", method, "within_1m"));
+    CHECK(cells[5] == m("positives", method, "within_5m"));
+    CHECK(cells[6] == m("positives", method, "within_10m"));
     const auto all = mdRow(md, "### Positives + semi-positives", title);
     CHECK(all[1] == m("all", method, "median_m"));
   }
@@ -285,14 +301,16 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
   const auto ccol = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "centre_error_m") - ps[0].begin());
   const auto tx = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "true_x") - ps[0].begin());
   const auto mpp = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "mpp") - ps[0].begin());
-  double sum = 0;
+  double sum = 0, within5 = 0;
   for (std::size_t i = 1; i < ps.size(); ++i) {
     sum += std::stod(ps[i][col]);
+    within5 += std::stod(ps[i][col]) <= 5;
     // centre-only's error is the truth's distance from (64, 64), in metres.
     const double dx = std::stod(ps[i][tx]) - 64, dy = std::stod(ps[i][tx + 1]) - 64;
     CHECK(std::stod(ps[i][ccol]) == Approx(std::hypot(dx, dy) * std::stod(ps[i][mpp])).epsilon(1e-5));
   }
   CHECK(sum / lines.size() == Approx(std::stod(m("positives", "ours", "mean_m"))).epsilon(1e-5));
+  CHECK(within5 / lines.size() == Approx(std::stod(m("positives", "ours", "within_5m"))).epsilon(1e-5));
 
   // Figures: valid PNGs of the expected size with more than a blank page in them.
   const std::map<std::string, cv::Size> expected = {{"errors_", {1200, 480}},

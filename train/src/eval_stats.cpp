@@ -29,6 +29,14 @@ Summary summarize(const std::vector<double>& values) {
   return s;
 }
 
+double shareWithin(const std::vector<double>& values, double radius) {
+  if (!(radius >= 0))
+    throw Error("eval", "share within a radius: the radius must be >= 0, got " + formatDouble(radius));
+  if (values.empty()) return std::nan("");
+  const auto within = std::count_if(values.begin(), values.end(), [&](double v) { return v <= radius; });
+  return static_cast<double>(within) / static_cast<double>(values.size());
+}
+
 std::vector<RankingPoint> rankingCurve(const std::vector<double>& errors, const std::vector<double>& confidence,
                                        const std::vector<double>& percents) {
   if (errors.size() != confidence.size())

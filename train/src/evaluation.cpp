@@ -316,6 +316,16 @@ struct MethodErrors {
 };
 
 const std::vector<double> kRankPercents = {100, 90, 80, 70, 60, 50, 40, 30, 20, 10};
+// The radii of the "within r" shares, metres.
+const std::vector<double> kWithinMetres = {1, 5, 10};
+std::string withinMetric(double r) {
+  return "within_" + num(r) + "m";
+}
+std::string repeatString(const std::string& s, std::size_t n) {
+  std::string out;
+  for (std::size_t i = 0; i < n; ++i) out += s;
+  return out;
+}
 
 std::string methodTitle(const std::string& m) {
   return m == "ours" ? "ours" : m == "cvr" ? "CVR" : m == "centre" ? "centre-only" : m;
@@ -364,6 +374,7 @@ void addLocalization(Table& t, const std::string& split, const std::string& subs
     t.add(split, subset, m.method, "median_m", e.median);
     t.add(split, subset, m.method, "mean_prob_gt", p.mean);
     t.add(split, subset, m.method, "median_prob_gt", p.median);
+    for (double r : kWithinMetres) t.add(split, subset, m.method, withinMetric(r), shareWithin(m.error_m, r));
   }
   t.add(split, subset, "uniform", "prob_gt", 1.0 / (static_cast<double>(L) * L));
   const auto centre = std::find_if(ms.begin(), ms.end(), [](const MethodErrors& m) { return m.method == "centre"; });
@@ -667,16 +678,22 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   md +=
       "- errors: metres between the true camera position and the prediction (our heat map's most probable cell); "
       "prob@GT: the probability of the cell holding the camera; centre-only predicts the patch centre (its Gaussian's "
-      "sigma fitted on the evaluated samples themselves); uniform = 1/L^2\n\n";
+      "sigma fitted on the evaluated samples themselves); uniform = 1/L^2; within r m: the share of samples whose "
+      "error is at most r metres\n\n";
   const auto locTable = [&](const std::string& label, const std::string& subset, const std::string& heading) {
     md += "### " + heading + " (" + table.get(label, subset, methods.front(), "samples") + " samples)\n\n";
-    md += "| method | mean error (m) | median error (m) | mean prob@GT | median prob@GT |\n|---|---|---|---|---|\n";
-    for (const auto& m : methods)
+    md += "| method | mean error (m) | median error (m) | mean prob@GT | median prob@GT |";
+    for (double r : kWithinMetres) md += " within " + num(r) + " m |";
+    md += "\n|---|---|---|---|---|" + repeatString("---|", kWithinMetres.size()) + "\n";
+    for (const auto& m : methods) {
       md += "| " + methodTitle(m) + " | " + table.get(label, subset, m, "mean_m") + " | " +
             table.get(label, subset, m, "median_m") + " | " + table.get(label, subset, m, "mean_prob_gt") + " | " +
-            table.get(label, subset, m, "median_prob_gt") + " |\n";
+            table.get(label, subset, m, "median_prob_gt") + " |";
+      for (double r : kWithinMetres) md += " " + table.get(label, subset, m, withinMetric(r)) + " |";
+      md += "\n";
+    }
     md += "| uniform | | | " + table.get(label, subset, "uniform", "prob_gt") + " | " +
-          table.get(label, subset, "uniform", "prob_gt") + " |\n\n";
+          table.get(label, subset, "uniform", "prob_gt") + " |" + repeatString(" |", kWithinMetres.size()) + "\n\n";
     for (const auto& m : methods)
       if (m != "centre")
         md += "- " + methodTitle(m) + " is closer than centre-only on " +

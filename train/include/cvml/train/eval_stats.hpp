@@ -19,6 +19,11 @@ struct Summary {
 };
 Summary summarize(const std::vector<double>& values);
 
+// The share of `values` at most `radius` (errors in metres: the fraction of samples localized
+// within that distance, "recall at r"; an error of exactly r counts as within), in [0, 1]; NaN for
+// no values. NaN values count as not within. Throws for a negative or NaN radius.
+double shareWithin(const std::vector<double>& values, double radius);
+
 // Fig. 5: the error statistics of the x % most confident samples (confidence = the heat map's peak
 // probability), for each fraction in `percents` (e.g. 100, 90, ..., 10). The top x % are the
 // ceil(x / 100 * n) samples of highest confidence; ties keep the lower sample index first.
