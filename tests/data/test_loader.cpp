@@ -194,6 +194,47 @@ TEST_CASE("loader: batch fields point into the shared region and slots come back
   CHECK(n == 7);
 }
 
+TEST_CASE("loader: a worker process runs OpenCV on one thread, the parent keeps its own setting") {
+  // What a sample sees after an OpenCV call that splits its rows across cv::getNumThreads()
+  // threads when it may (the VIGOR panorama's 2048 x 1024 -> 640 x 320 INTER_AREA resize).
+  class ThreadsDataset : public Dataset {
+   public:
+    std::size_t size() const override { return 4; }
+    std::vector<FieldSpec> fields() const override {
+      return {{"cv_threads", DType::kInt64, {1}}, {"tasks", DType::kInt64, {1}}};
+    }
+    void sample(const SampleContext&, const SampleOut& out) override {
+      const cv::Mat big(1024, 2048, CV_8UC3, cv::Scalar(10, 20, 30));
+      cv::Mat small;
+      cv::resize(big, small, cv::Size(640, 320), 0, 0, cv::INTER_AREA);
+      out.as<std::int64_t>(0)[0] = cv::getNumThreads();
+      const fs::directory_iterator tasks("/proc/self/task");  // one entry per thread of this process
+      out.as<std::int64_t>(1)[0] = std::distance(fs::begin(tasks), fs::end(tasks));
+    }
+  };
+  const auto ds = std::make_shared<ThreadsDataset>();
+  LoaderOptions o;
+  o.batch_size = 2;
+  for (int w : {1, 2}) {
+    o.workers = w;
+    Loader l(ds, o);
+    while (auto b = l.next())
+      for (int i = 0; i < b->size; ++i) {
+        CHECK(b->as<std::int64_t>("cv_threads")[i] == 1);
+        CHECK(b->as<std::int64_t>("tasks")[i] == 1);  // no pool started beside the worker's thread
+      }
+  }
+  // W = 0 runs in this process, with whatever it set (OpenCV's default here: the cores).
+  const int parent = cv::getNumThreads();
+  o.workers = 0;
+  Loader l(ds, o);
+  const auto b = l.next();
+  REQUIRE(b);
+  CHECK(b->as<std::int64_t>("cv_threads")[0] == parent);
+  CHECK(cv::getNumThreads() == parent);
+  if (std::thread::hardware_concurrency() < 2) WARN("one core: a worker's default pool would be one thread too");
+}
+
 TEST_CASE("loader: resuming from a saved position continues the same stream") {
   const auto ds = std::make_shared<CountingDataset>(61);
   LoaderOptions o;

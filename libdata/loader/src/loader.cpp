@@ -20,6 +20,7 @@
 #include <map>
 #include <mutex>
 #include <numeric>
+#include <opencv2/core/utility.hpp>
 
 #include "cvml/common/error.hpp"
 #include "cvml/common/log.hpp"
@@ -380,6 +381,11 @@ struct Loader::Impl {
     mallopt(M_MMAP_THRESHOLD, 32 << 20);
     mallopt(M_TRIM_THRESHOLD, 1 << 30);
     mallopt(M_TOP_PAD, 16 << 20);
+    // The worker processes are the loader's parallelism: one core each. OpenCV's own pool (TBB in
+    // Debian's build) would split every resize across all cores, so that one worker used ~1.15 of
+    // them (VIGOR: 52 samples/s, 46 pinned to one core) and W workers on W cores put two threads on
+    // each, next to the trainer's. The parent's setting is its own (W = 0 runs in it untouched).
+    cv::setNumThreads(1);
     const auto send = [&](Res r, const void* payload) {
       if (!writeAll(res_fd, &r, sizeof r) || (r.payload && !writeAll(res_fd, payload, r.payload))) _exit(1);
     };
