@@ -4,6 +4,8 @@
 # measured in this run. Not a test; run by hand:
 #   bash bench/learn.sh                  # VIGOR-style: 20000 New York panoramas, 2 x 25 min of training
 #   bash bench/learn.sh --minutes 10     # a shorter budget per model
+#   bash bench/learn.sh --seed 2         # another training seed (initialisation, sample order and
+#                                        # draws; the data stay those of seed 11): run-to-run spread
 #   bash bench/learn.sh --short          # what CI runs (minutes): RobotCar-style traversals, 600 steps,
 #                                        # FAILS unless the network beats centre-only (sign test p < 0.01)
 # Configurations: bench/learn/vigor.toml, bench/learn/robotcar.toml (README, "Learning benchmark").
@@ -15,6 +17,7 @@ panoramas=20000
 area=800
 minutes=25
 short=0
+seed=()  # empty: the configurations' train.seed
 while (($#)); do
   case "$1" in
     --short) short=1 ;;
@@ -22,6 +25,8 @@ while (($#)); do
     --panoramas) panoramas="$2"; shift ;;
     --area) area="$2"; shift ;;
     --out) out="$2"; shift ;;
+    --seed) [[ "${2:-}" =~ ^[0-9]+$ ]] || { echo "learn: --seed wants a non-negative integer, not '${2:-}'" >&2; exit 2; }
+            seed=(--set "train.seed=$2"); shift ;;
     *) echo "learn: unknown option $1" >&2; exit 2 ;;
   esac
   shift
@@ -35,7 +40,7 @@ if ((short)); then
   # epoch; 36 epochs of 17 steps for the network, 18 for CVR; the three test traversals.
   echo "learn: short (RobotCar-style synthetic traversals) on $threads cores, into $out/"
   "$bin/cvml-synth" -o "$out/synth-small" --size small --seed 3 --parts world,robotcar --threads "$threads" --overwrite --quiet
-  sets=(--set "data.root=\"$out/synth-small/robotcar\"" --set "data.map=\"$out/synth-small/world/satellite.tif\"")
+  sets=(--set "data.root=\"$out/synth-small/robotcar\"" --set "data.map=\"$out/synth-small/world/satellite.tif\"" "${seed[@]}")
   "$bin/cvml-train" --config bench/learn/robotcar.toml "${sets[@]}" --set train.epochs=36 --threads "$threads" \
     -o "$out/rc-ours" --overwrite --progress off
   "$bin/cvml-train" --config bench/learn/robotcar.toml "${sets[@]}" --set 'model.arch="cvr"' --set train.epochs=18 \
@@ -70,7 +75,7 @@ fi
 echo "learn: data ready ($((SECONDS - t0)) s)"
 splits="$out/splits/same_area"
 sets=(--set "data.root=\"$out/synth/vigor\"" --set "data.train=\"$splits/train.txt\"" --set "data.val=\"$splits/val.txt\""
-      --set "train.time_limit_s=$((minutes * 60))")
+      --set "train.time_limit_s=$((minutes * 60))" "${seed[@]}")
 "$bin/cvml-train" --config bench/learn/vigor.toml "${sets[@]}" --threads "$threads" -o "$out/ours" --overwrite --progress off
 "$bin/cvml-train" --config bench/learn/vigor.toml "${sets[@]}" --set 'model.arch="cvr"' --threads "$threads" \
   -o "$out/cvr" --overwrite --progress off
