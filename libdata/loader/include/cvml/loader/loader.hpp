@@ -10,6 +10,8 @@
 // anonymous shared mapping (memfd_create: no name in /dev/shm, so nothing can outlive the
 // processes); commands and results travel over one pipe pair per worker, so a dead worker is seen
 // at once as end-of-file and reported as cvml::Error naming the worker and the sample it was on.
+// A worker is one core's worth: it runs OpenCV on one thread (cv::setNumThreads(1)), so a
+// dataset's OpenCV calls do not start a pool per worker; with workers = 0 the caller's setting holds.
 //
 // Order and randomness. Epoch e visits the samples in the permutation shuffle(0..n-1) drawn from
 // Pcg32::forKey(seed, kEpochKey + e) (identity without shuffle), cut into batches of batch_size
