@@ -6,7 +6,7 @@
 #   bash bench/learn.sh --minutes 10     # a shorter budget per model
 #   bash bench/learn.sh --seed 2         # another training seed (initialisation, sample order and
 #                                        # draws; the data stay those of seed 11): run-to-run spread
-#   bash bench/learn.sh --short          # what CI runs (minutes): RobotCar-style traversals, 600 steps,
+#   bash bench/learn.sh --short          # minutes: RobotCar-style traversals, 612 steps (CI checks the demo),
 #                                        # FAILS unless the network beats centre-only (sign test p < 0.01)
 # Configurations: bench/learn/vigor.toml, bench/learn/robotcar.toml (README, "Learning benchmark").
 set -euo pipefail
