@@ -89,6 +89,105 @@ TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3
   CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 4, 4});
 }
 
+TEST_CASE("model: the atrous VGG16 has conv5_3 at stride 8 with a receptive field of 188 px") {
+  torch::manual_seed(5);
+  Vgg16 plain(1.0 / 16, 1.0), atrous(1.0 / 16, 1.0, Norm::kNone, true);
+  // The same parameters under the same names: weights load into either.
+  const auto pn = plain->named_parameters(), an = atrous->named_parameters();
+  REQUIRE(pn.size() == an.size());
+  for (const auto& p : pn) {
+    REQUIRE(an.contains(p.key()));
+    CHECK(an[p.key()].sizes() == p.value().sizes());
+  }
+  for (std::size_t c = 0; c < atrous->convs.size(); ++c)
+    CHECK(atrous->convs[c]->options.dilation()->at(0) == (c >= 10 ? 2 : 1));
+  {  // The networks' initialisation (He, zero biases): the default's shrinking activations would
+     // leave conv5_3 mostly its biases.
+    torch::NoGradGuard ng;
+    for (auto* v : {&plain, &atrous})
+      for (auto& conv : (*v)->convs) {
+        torch::nn::init::kaiming_normal_(conv->weight, 0, torch::kFanIn, torch::kReLU);
+        conv->bias.zero_();
+      }
+  }
+  atrous->eval();
+  plain->eval();
+  torch::NoGradGuard ng;
+  const torch::Tensor x = torch::randn({1, 3, 32, 512});
+  CHECK(plain->forward(x).conv5_3.sizes().vec() == std::vector<std::int64_t>{1, 32, 2, 32});
+  const torch::Tensor f = atrous->forward(x).conv5_3;
+  REQUIRE(f.sizes().vec() == std::vector<std::int64_t>{1, 32, 4, 64});
+  // Stride 8: the input moved right by 8 px moves conv5_3 by one position, exactly, wherever the
+  // receptive field stays inside the image (pools 1-3 stay aligned to a shift of 8).
+  const torch::Tensor moved = torch::zeros_like(x);
+  moved.narrow(3, 8, 504).copy_(x.narrow(3, 0, 504));
+  const torch::Tensor g = atrous->forward(moved).conv5_3;
+  const torch::Tensor a = f.narrow(3, 13, 37), b = g.narrow(3, 14, 37);
+  CHECK((a - b).abs().max().item<double>() <= 1e-4 * a.abs().max().item<double>());
+  // The receptive field: 92 px at conv4_3 (stride 8), + 3 x 2 x 2 x 8 for the three dilated convs:
+  // 188 px, columns 8p - 90 .. 8p + 97 for position p (centre 8p + 3.5). Undilated it would be
+  // 140 px (8p - 66 .. 8p + 73) and a change at 8p + 74 .. 8p + 97 would not reach position p
+  // (outside a receptive field the features stay bit for bit the same, as the first check shows;
+  // near its edge the influence is small, the field's weight falling off towards it).
+  const std::int64_t p = 30;
+  const auto at = [&](const torch::Tensor& in) { return atrous->forward(in).conv5_3.select(3, p); };
+  const torch::Tensor base = at(x);
+  torch::Tensor outside = x.clone();
+  outside.narrow(3, 8 * p + 98, 512 - (8 * p + 98)).normal_();
+  outside.narrow(3, 0, 8 * p - 90).normal_();
+  CHECK((at(outside) - base).abs().max().item<double>() == 0);
+  torch::Tensor edge = x.clone();
+  edge.narrow(3, 8 * p + 74, 24).normal_();
+  CHECK((at(edge) - base).abs().max().item<double>() > 1e-3 * base.abs().max().item<double>());
+}
+
+TEST_CASE("model: satellite_stride 8 gives the paper's network L/8 cells, CVR keeps VGG16") {
+  torch::manual_seed(6);
+  ModelOptions o = small(128, 16, Fusion::kSMG);
+  CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: cells (N) must divide satellite_size / "
+                                                       "satellite_stride (128 / 16)"));
+  o.satellite_stride = 12;
+  CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: satellite_stride must be 8 or 16 px"));
+  o.satellite_stride = 8;
+  CrossViewNet fine(o);
+  // log2(128 / 16) = 3 stages to 32, 64 and 128 px, their skips conv3_3, conv2_2, conv1_2; one
+  // conv5_3 position per cell.
+  REQUIRE(fine->stages.size() == 3);
+  CHECK(fine->stages[0].skip == 2);
+  CHECK(fine->stages[2].skip == 0);
+  CHECK(fine->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 1, 1});
+  fine->eval();
+  {
+    torch::NoGradGuard ng;
+    const auto out = fine->forward(torch::randn({2, 3, 64, 128}), torch::randn({2, 3, 128, 128}));
+    CHECK(out.logits.sizes().vec() == std::vector<std::int64_t>{2, 128, 128});
+    CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 16, 16});
+    CHECK(out.matching.abs().max().item<float>() <= 1.0f + 1e-5f);
+  }
+  // At N = 8 the stride changes only the satellite SAFA's positions (2 x 2 per cell instead of 1)
+  // and, with N = 4, drops the skip at L/16 (nothing is at that scale at stride 8).
+  ModelOptions c8 = small(128, 8, Fusion::kSMG), c16 = c8;
+  c8.satellite_stride = 8;
+  const auto safa = [](std::int64_t q) {  // 8 heads' w1, b1, w2, b2 over q positions
+    const std::int64_t hidden = std::max<std::int64_t>(1, q / 2);
+    return 8 * (2 * hidden * q + hidden + q);
+  };
+  CHECK(parameterCount(*CrossViewNet(c8)) - parameterCount(*CrossViewNet(c16)) == safa(4) - safa(1));
+  ModelOptions n4 = small(128, 4, Fusion::kSM);
+  CHECK(CrossViewNet(n4)->stages[0].skip == 4);
+  n4.satellite_stride = 8;
+  CrossViewNet coarse(n4);
+  CHECK(coarse->stages[0].skip == -1);
+  CHECK(coarse->stages[1].skip == 3);
+  coarse->eval();
+  torch::NoGradGuard ng;
+  CHECK(coarse->forward(torch::randn({1, 3, 64, 128}), torch::randn({1, 3, 128, 128})).logits.size(1) == 128);
+  // CVR ignores the option: its encoders are VGG16's.
+  CvrNet cvr(o);
+  for (const auto& conv : cvr->vgg_sat->convs) CHECK(conv->options.dilation()->at(0) == 1);
+  CHECK(parameterCount(*cvr) == parameterCount(*CvrNet(small(128, 8, Fusion::kSMG))));
+}
+
 TEST_CASE("model: decoder_norm = batch puts a BatchNorm between each decoder conv but the last and its ReLU") {
   ModelOptions o = small(128, 4, Fusion::kSMG);
   o.keep_prob = 1;  // no dropout: train-mode forwards below are deterministic

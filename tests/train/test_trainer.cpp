@@ -131,6 +131,10 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   CHECK(a.model.ground_pool);
   CHECK_FALSE(modelOptions(unpooled).ground_pool);
   CHECK_THAT(unpooled.toToml(), Catch::Contains("ground_pool = false"));
+  CHECK(modelOptions(a).satellite_stride == 16);
+  const TrainConfig atrous = TrainConfig::load("run.toml", {"model.satellite_stride=8"});
+  CHECK(modelOptions(atrous).satellite_stride == 8);
+  CHECK_THAT(atrous.toToml(), Catch::Contains("satellite_stride = 8"));
   CHECK(modelOptions(a).decoder_norm == Norm::kNone);
   const TrainConfig normed = TrainConfig::load("run.toml", {"model.decoder_norm=batch"});
   CHECK(modelOptions(normed).decoder_norm == Norm::kBatch);

@@ -129,6 +129,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("model", "arch", c.model.arch);
   b.bind("model", "satellite_size", c.model.satellite_size);
   b.bind("model", "cells", c.model.cells);
+  b.bind("model", "satellite_stride", c.model.satellite_stride);
   b.bind("model", "fusion", c.model.fusion);
   b.bind("model", "width", c.model.width);
   b.bind("model", "decoder_floor", c.model.decoder_floor);
@@ -295,6 +296,7 @@ std::string TrainConfig::toToml() const {
                 {"model", toml::table{{"arch", model.arch},
                                       {"satellite_size", model.satellite_size},
                                       {"cells", model.cells},
+                                      {"satellite_stride", model.satellite_stride},
                                       {"fusion", model.fusion},
                                       {"width", model.width},
                                       {"decoder_floor", model.decoder_floor},

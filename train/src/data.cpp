@@ -9,6 +9,7 @@ ModelOptions modelOptions(const TrainConfig& c) {
   ModelOptions m;
   m.satellite_size = c.model.satellite_size;
   m.cells = c.model.cells;
+  m.satellite_stride = c.model.satellite_stride;
   m.ground_height = c.data.ground_height;
   m.ground_width = c.data.ground_width;
   m.fusion = parseFusion(c.model.fusion);

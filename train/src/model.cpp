@@ -55,10 +55,13 @@ int scaled(int w, double m) {
 void ModelOptions::check() const {
   if (satellite_size < 32 || satellite_size % 32 != 0 || satellite_size > 4096)
     throw Error("train", "satellite_size must be a multiple of 32 within 32 .. 4096 px");
-  if (!(cells == 1 || cells == 2 || cells == 4 || cells == 8 || cells == 16))
-    throw Error("train", "cells (N) must be 1, 2, 4, 8 or 16");
-  if ((satellite_size / 16) % cells != 0 || !powerOfTwo(satellite_size / cells))
-    throw Error("train", "cells (N) must divide satellite_size / 16 and satellite_size / N must be a power of two");
+  if (!(cells == 1 || cells == 2 || cells == 4 || cells == 8 || cells == 16 || cells == 32))
+    throw Error("train", "cells (N) must be 1, 2, 4, 8, 16 or 32");
+  if (satellite_stride != 8 && satellite_stride != 16) throw Error("train", "satellite_stride must be 8 or 16 px");
+  if ((satellite_size / satellite_stride) % cells != 0 || !powerOfTwo(satellite_size / cells))
+    throw Error("train", "cells (N) must divide satellite_size / satellite_stride (" + std::to_string(satellite_size) +
+                             " / " + std::to_string(satellite_stride) +
+                             ") and satellite_size / N must be a power of two");
   if (ground_height < 64 || ground_width < 64 || ground_height % 32 != 0 || ground_width % 32 != 0)
     throw Error("train", "the ground image size must be a multiple of 32 px, at least 64");
   if (!(width > 0 && width <= 4)) throw Error("train", "width must be within (0, 4]");
@@ -102,14 +105,17 @@ const std::vector<int>& Vgg16Impl::torchvisionIndices() {
   return kIdx;
 }
 
-Vgg16Impl::Vgg16Impl(double width, double keep_prob, Norm norm) : keep_prob_(keep_prob) {
+Vgg16Impl::Vgg16Impl(double width, double keep_prob, Norm norm, bool atrous_conv5)
+    : keep_prob_(keep_prob), atrous_conv5_(atrous_conv5) {
   for (int w : {64, 128, 256, 512, 512}) widths_.push_back(scaled(w, width));
   const int per_block[5] = {2, 2, 3, 3, 3};
   int in = 3;
   for (int b = 0; b < 5; ++b)
     for (int j = 0; j < per_block[b]; ++j) {
-      auto conv = register_module("conv" + std::to_string(b + 1) + "_" + std::to_string(j + 1),
-                                  torch::nn::Conv2d(torch::nn::Conv2dOptions(in, widths_[b], 3).padding(1)));
+      const int dilation = atrous_conv5 && b == 4 ? 2 : 1;
+      auto conv = register_module(
+          "conv" + std::to_string(b + 1) + "_" + std::to_string(j + 1),
+          torch::nn::Conv2d(torch::nn::Conv2dOptions(in, widths_[b], 3).padding(dilation).dilation(dilation)));
       convs.push_back(conv);
       if (norm == Norm::kBatch)
         norms.push_back(register_module("norm" + std::to_string(b + 1) + "_" + std::to_string(j + 1),
@@ -125,7 +131,7 @@ Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
   std::size_t c = 0;
   torch::Tensor* out[5] = {&f.conv1_2, &f.conv2_2, &f.conv3_3, &f.conv4_3, &f.conv5_3};
   for (int b = 0; b < 5; ++b) {
-    if (b > 0) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
+    if (b > 0 && !(b == 4 && atrous_conv5_)) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
     for (int j = 0; j < per_block[b]; ++j, ++c) {
       x = convs[c]->forward(x);
       if (!norms.empty()) x = norms[c]->forward(x);
@@ -169,14 +175,14 @@ torch::Tensor SafaImpl::forward(const torch::Tensor& x) {
 CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
   o_.check();
   vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm));
-  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm));
+  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm, o_.satellite_stride == 8));
   const auto& w = vgg_sat->widths();
   const int C5 = w[4], D = o_.heads * C5;
   const int ground_stride = o_.ground_pool ? 32 : 16;
   safa_ground = register_module(
       "safa_ground",
       Safa((o_.ground_height / ground_stride) * (o_.ground_width / ground_stride), o_.heads, SafaImpl::Pool::kMean));
-  const int cell = o_.satellite_size / 16 / o_.cells;
+  const int cell = o_.satellite_size / o_.satellite_stride / o_.cells;
   safa_sat = register_module("safa_sat", Safa(cell * cell, o_.heads, SafaImpl::Pool::kMean));
   int in = 0;
   switch (o_.fusion) {
@@ -203,7 +209,10 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
     else
       a = b = c = dec(16 << level);
     Stage st;
-    st.skip = level <= 4 ? level : -1;
+    // The skip of output scale L / 2^level is the block whose output has that scale: conv1_2 ..
+    // conv5_3 at L .. L/16, but at satellite_stride 8 conv5_3 shares L/8 with conv4_3 (the skip
+    // there) and nothing is at L/16.
+    st.skip = level <= 3 || (level == 4 && o_.satellite_stride == 16) ? level : -1;
     const int skip_ch = st.skip >= 0 ? w[static_cast<std::size_t>(st.skip)] : 0;
     if (level == 0) c = 1;
     const std::string name = "stage" + std::to_string(s);

@@ -7,6 +7,7 @@
 //   dataset = "vigor"      # vigor|robotcar  arch = "cvml"           # cvml (the paper's) | cvr
 //   root = "VIGOR"         # VIGOR / Oxford  satellite_size = 512    # L, px
 //   train = "splits/same_area/train.txt"     cells = 8               # N
+//                                            satellite_stride = 16   # 16 | 8 (ModelOptions)
 //   val = "splits/same_area/val.txt"         fusion = "S+M"          # S+M | M | S+G | S+M+G
 //          # robotcar: split names            width = 1.0             # width multiplier
 //   city = ""              # vigor, see loader  decoder_floor = 16
@@ -63,6 +64,7 @@ struct TrainConfig {
   struct Model {
     std::string arch = "cvml";
     int satellite_size = 512, cells = 8;
+    int satellite_stride = 16;  // ModelOptions::satellite_stride (16 = the paper's VGG16)
     std::string fusion = "S+M";
     double width = 1.0;
     int decoder_floor = 16, heads = 8;

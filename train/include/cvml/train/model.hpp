@@ -14,7 +14,10 @@
 //   ground    conv5_3 -> 2x2 max pool -> SAFA (8 heads) -> 8 * 512 = 4096-d, L2-normalised (without
 //             the pool when ground_pool is false: SAFA over every conv5_3 position);
 //   satellite conv5_3 (L/16 per side) cut into N x N cells; ONE SAFA (8 heads) shared by all cells
-//             -> N x N x 4096, each L2-normalised;
+//             -> N x N x 4096, each L2-normalised; satellite_stride = 8 (not the paper's): the
+//             satellite encoder skips its pool4 and dilates its conv5 block by 2 (DeepLab's atrous
+//             VGG16: the same weights, a receptive field of 188 px against 196), so conv5_3 is L/8
+//             per side and N can be L/8 (one conv5_3 position per cell, cells half as wide);
 //   matching  M[i, j] = cosine similarity of the ground descriptor and cell (i, j): N x N;
 //   fusion    S+M (default): cell descriptors and M, 4097 channels at N x N; M: M alone; S+G: cell
 //             descriptors and the ground descriptor; S+M+G: all three; M enters the decoder times
@@ -55,8 +58,12 @@ std::string fusionName(Fusion f);
 
 struct ModelOptions {
   int satellite_size = 512;  // L: satellite input and heat-map side, px (a multiple of 16 * ... see check)
-  int cells = 8;             // N: satellite descriptors per side; 1, 2, 4, 8 or 16 (must divide L / 16)
-  int ground_height = 320;   // ground input, px (multiples of 32)
+  int cells = 8;             // N: satellite descriptors per side; 1, 2, 4, 8, 16 or 32 (must divide
+                             // L / satellite_stride)
+  // The satellite conv5_3's stride, px: 16 (VGG16's, the paper's) or 8 (pool4 skipped, conv5 dilated
+  // by 2; see the header comment). The paper's network only: CVR keeps VGG16 as it is.
+  int satellite_stride = 16;
+  int ground_height = 320;  // ground input, px (multiples of 32)
   int ground_width = 640;
   Fusion fusion = Fusion::kSM;
   double width = 1.0;      // multiplier of every VGG and decoder width (CPU runs: e.g. 0.125)
@@ -87,7 +94,11 @@ struct Vgg16Features {
 class Vgg16Impl : public torch::nn::Module {
  public:
   // norm = kBatch: a BatchNorm2d between every conv and its ReLU (torchvision's vgg16_bn layout).
-  Vgg16Impl(double width, double keep_prob, Norm norm = Norm::kNone);
+  // atrous_conv5: no max pool before block 5 and its three convs dilated by 2 (padding 2), so
+  // conv5_3 has stride 8 instead of 16 and, the dilation making up for the missing pool, nearly
+  // VGG16's receptive field: 188 px against 196 (DeepLab v2's conversion; the parameters and
+  // their names are unchanged).
+  Vgg16Impl(double width, double keep_prob, Norm norm = Norm::kNone, bool atrous_conv5 = false);
   Vgg16Features forward(const torch::Tensor& x);
   // Block widths after the multiplier: {64, 128, 256, 512, 512} * width.
   const std::vector<int>& widths() const { return widths_; }
@@ -99,6 +110,7 @@ class Vgg16Impl : public torch::nn::Module {
  private:
   std::vector<int> widths_;
   double keep_prob_;
+  bool atrous_conv5_;
 };
 TORCH_MODULE(Vgg16);
 
