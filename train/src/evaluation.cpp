@@ -321,12 +321,6 @@ const std::vector<double> kWithinMetres = {1, 5, 10};
 std::string withinMetric(double r) {
   return "within_" + num(r) + "m";
 }
-std::string repeatString(const std::string& s, std::size_t n) {
-  std::string out;
-  for (std::size_t i = 0; i < n; ++i) out += s;
-  return out;
-}
-
 std::string methodTitle(const std::string& m) {
   return m == "ours" ? "ours" : m == "cvr" ? "CVR" : m == "centre" ? "centre-only" : m;
 }
@@ -683,8 +677,13 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   const auto locTable = [&](const std::string& label, const std::string& subset, const std::string& heading) {
     md += "### " + heading + " (" + table.get(label, subset, methods.front(), "samples") + " samples)\n\n";
     md += "| method | mean error (m) | median error (m) | mean prob@GT | median prob@GT |";
-    for (double r : kWithinMetres) md += " within " + num(r) + " m |";
-    md += "\n|---|---|---|---|---|" + repeatString("---|", kWithinMetres.size()) + "\n";
+    std::string rule = "\n|---|---|---|---|---|", blank;  // the header's rule; the uniform row's empty cells
+    for (double r : kWithinMetres) {
+      md += " within " + num(r) + " m |";
+      rule += "---|";
+      blank += " |";
+    }
+    md += rule + "\n";
     for (const auto& m : methods) {
       md += "| " + methodTitle(m) + " | " + table.get(label, subset, m, "mean_m") + " | " +
             table.get(label, subset, m, "median_m") + " | " + table.get(label, subset, m, "mean_prob_gt") + " | " +
@@ -693,7 +692,7 @@ EvalSummary runEvaluation(const EvalOptions& o) {
       md += "\n";
     }
     md += "| uniform | | | " + table.get(label, subset, "uniform", "prob_gt") + " | " +
-          table.get(label, subset, "uniform", "prob_gt") + " |" + repeatString(" |", kWithinMetres.size()) + "\n\n";
+          table.get(label, subset, "uniform", "prob_gt") + " |" + blank + "\n\n";
     for (const auto& m : methods)
       if (m != "centre")
         md += "- " + methodTitle(m) + " is closer than centre-only on " +
