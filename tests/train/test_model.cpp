@@ -28,6 +28,11 @@ ModelOptions small(int L, int N, Fusion f) {
   o.decoder_floor = 4;
   return o;
 }
+// Parameters of an 8-head SAFA over q positions (w1, b1, w2, b2; hidden width q / 2, at least 1).
+std::int64_t safaParameters(std::int64_t q) {
+  const std::int64_t hidden = std::max<std::int64_t>(1, q / 2);
+  return 8 * (2 * hidden * q + hidden + q);
+}
 }  // namespace
 
 TEST_CASE("model: 79,696,881 parameters at L = 512, N = 8, ground 320 x 640 (the paper's configuration)") {
@@ -80,8 +85,7 @@ TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3
   CHECK(unpooled->safa_ground->w1.sizes().vec() == std::vector<std::int64_t>{8, 16, 32});
   CHECK(pooled->safa_ground->w1.sizes().vec() == std::vector<std::int64_t>{8, 4, 8});
   // Nothing else changes: the parameter counts differ by the ground SAFA's size alone.
-  const auto safa = [](std::int64_t p) { return 8 * (2 * (p / 2) * p + p / 2 + p); };
-  CHECK(parameterCount(*unpooled) - parameterCount(*pooled) == safa(32) - safa(8));
+  CHECK(parameterCount(*unpooled) - parameterCount(*pooled) == safaParameters(32) - safaParameters(8));
   unpooled->eval();
   torch::NoGradGuard ng;
   const auto out = unpooled->forward(torch::randn({2, 3, 64, 128}), torch::randn({2, 3, 128, 128}));
@@ -168,11 +172,8 @@ TEST_CASE("model: satellite_stride 8 gives the paper's network L/8 cells, CVR ke
   // and, with N = 4, drops the skip at L/16 (nothing is at that scale at stride 8).
   ModelOptions c8 = small(128, 8, Fusion::kSMG), c16 = c8;
   c8.satellite_stride = 8;
-  const auto safa = [](std::int64_t q) {  // 8 heads' w1, b1, w2, b2 over q positions
-    const std::int64_t hidden = std::max<std::int64_t>(1, q / 2);
-    return 8 * (2 * hidden * q + hidden + q);
-  };
-  CHECK(parameterCount(*CrossViewNet(c8)) - parameterCount(*CrossViewNet(c16)) == safa(4) - safa(1));
+  CHECK(parameterCount(*CrossViewNet(c8)) - parameterCount(*CrossViewNet(c16)) ==
+        safaParameters(4) - safaParameters(1));
   ModelOptions n4 = small(128, 4, Fusion::kSM);
   CHECK(CrossViewNet(n4)->stages[0].skip == 4);
   n4.satellite_stride = 8;
