@@ -384,6 +384,41 @@ TEST_CASE("loader: Gaussian target sums to 1 and peaks at the camera, and the no
   CHECK(defaultTargetSigma(512) == 4.0);
   CHECK(defaultTargetSigma(256) == 2.0);
 
+  // A narrow sigma with the camera outside the grid (a semi-positive's, or train.target_sigma_px
+  // well below 1 px): every exp(-d^2 / 2 sigma^2) underflows in double (d >= 30.5 px, sigma
+  // 0.25 px: exp(-7442)), but the target is still the normalised Gaussian: all its mass on the
+  // row and column nearest the camera, in the closed-form ratios of the cells beside them.
+  gaussianTarget(t.data(), 64, -30.0, 10.3, 0.25);  // 30 px left of column 0; row 10's centre is 10.5
+  sum = 0;
+  int non_finite = 0;
+  for (float v : t) {
+    non_finite += !std::isfinite(v);
+    sum += v;
+  }
+  CHECK(non_finite == 0);
+  CHECK(sum == Approx(1.0).epsilon(1e-5));
+  const auto outside_peak = std::max_element(t.begin(), t.end()) - t.begin();
+  CHECK(outside_peak == 10 * 64 + 0);
+  // Column 1 against column 0: exp(-((31.5^2 - 30.5^2)) / (2 * 0.0625)) = exp(-496): 0 in float.
+  CHECK(t[10 * 64 + 1] == 0.0f);
+  // Rows 9 and 11 against 10 (their centres 0.8, 1.2 and 0.2 px from y = 10.3):
+  CHECK(t[11 * 64] / t[10 * 64] == Approx(std::exp(-(1.2 * 1.2 - 0.2 * 0.2) / 0.125)).epsilon(1e-4));
+  CHECK(t[9 * 64] / t[10 * 64] == Approx(std::exp(-(0.8 * 0.8 - 0.2 * 0.2) / 0.125)).epsilon(1e-4));
+  // The same target as the direct formula where that does not underflow (sigma 2, inside):
+  std::vector<float> direct(64 * 64);
+  gaussianTarget(t.data(), 64, 33.7, 12.2, 2.0);
+  double dsum = 0;
+  for (int i = 0; i < 64; ++i)
+    for (int j = 0; j < 64; ++j)
+      dsum += std::exp(-((j + 0.5 - 33.7) * (j + 0.5 - 33.7) + (i + 0.5 - 12.2) * (i + 0.5 - 12.2)) / 8.0);
+  for (int i = 0; i < 64; ++i)
+    for (int j = 0; j < 64; ++j)
+      direct[i * 64 + j] = static_cast<float>(
+          std::exp(-((j + 0.5 - 33.7) * (j + 0.5 - 33.7) + (i + 0.5 - 12.2) * (i + 0.5 - 12.2)) / 8.0) / dsum);
+  double worst = 0;
+  for (int c = 0; c < 64 * 64; ++c) worst = std::max(worst, std::abs(double(t[c]) - direct[c]));
+  CHECK(worst < 1e-8);  // the peak is ~0.04
+
   const std::uint8_t rgb[6] = {255, 0, 128, 10, 20, 30};
   float out[6];
   storeImage(rgb, 2, 1, {Storage::kFloat32, Normalization::kImageNet}, out);

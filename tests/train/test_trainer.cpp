@@ -356,6 +356,46 @@ TEST_CASE("cvml-train: data.augment reaches the training loader") {
   CHECK_THAT(readFile("turned/config.toml", "test"), Catch::Contains("augment = 'dihedral'"));
 }
 
+TEST_CASE("cvml-train: train.target_sigma_px sets the heat-map target's Gaussian") {
+  // The dataset a run's configuration makes (training and evaluation alike: train/src/data.cpp)
+  // gives the target exp(-d^2 / 2 sigma^2) around its camera, normalised: read sigma back from
+  // the ratio of two cells of the camera's row. 0 is the paper's 4 px at L = 512, 1 px at 128.
+  writeConfig("run.toml", 1);
+  const auto sigmaOf = [](const TrainConfig& c) {
+    const auto d = makeDataset(c, {c.data.val});
+    const auto fields = d->fields();
+    std::vector<std::vector<std::uint8_t>> buf;
+    loader::SampleOut out;
+    for (const auto& f : fields) {
+      buf.emplace_back(f.bytes());
+      out.field.push_back(buf.back().data());
+    }
+    d->sample(loader::SampleContext{}, out);
+    const auto* target = reinterpret_cast<const float*>(buf[2].data());  // fields: ground, satellite, target, cam
+    const auto* cam = reinterpret_cast<const float*>(buf[3].data());
+    REQUIRE(fields[2].name == "target");
+    REQUIRE(fields[3].name == "cam");
+    const int L = c.model.satellite_size, row = static_cast<int>(cam[1]), col = static_cast<int>(cam[0]);
+    REQUIRE(col >= 1);
+    REQUIRE(col + 1 < L);
+    // With u the camera's offset from the centre of its cell, the cells beside it are at u - 1 and
+    // u + 1: log(t[col - 1] t[col + 1] / t[col]^2) = (2 u^2 - (u - 1)^2 - (u + 1)^2) / 2 sigma^2
+    // = -1 / sigma^2, whatever u.
+    const float* t = target + static_cast<std::ptrdiff_t>(row) * L + col;
+    return 1 / std::sqrt(-std::log(double(t[-1]) * t[1] / (double(t[0]) * t[0])));
+  };
+  const TrainConfig paper = TrainConfig::load("run.toml", {});
+  CHECK(paper.train.target_sigma_px == 0);
+  CHECK(sigmaOf(paper) == Approx(1.0).epsilon(1e-3));
+  const TrainConfig narrow = TrainConfig::load("run.toml", {"train.target_sigma_px=0.5"});
+  CHECK(sigmaOf(narrow) == Approx(0.5).epsilon(1e-3));
+  CHECK_THAT(narrow.toToml(), Catch::Contains("target_sigma_px = 0.5"));
+  CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.target_sigma_px=0.05"}),
+                    Catch::Contains("train.target_sigma_px must be 0"));
+  CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.target_sigma_px=-1"}),
+                    Catch::Contains("train.target_sigma_px must be 0"));
+}
+
 TEST_CASE("cvml-train: the scheduled rate is the one Adam steps with") {
   // Same seed and data: a cosine to lr_final = 1 is the constant rate, step for step; to 0.001
   // over 3 steps the first loss (before any update) is the same and the later ones are not.

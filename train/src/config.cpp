@@ -145,6 +145,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "lr", c.train.lr);
   b.bind("train", "beta", c.train.beta);
   b.bind("train", "temperature", c.train.temperature);
+  b.bind("train", "target_sigma_px", c.train.target_sigma_px);
   b.bind("train", "orientation_negatives", c.train.orientation_negatives);
   b.bind("train", "orientation_right_angle_share", c.train.orientation_right_angle_share);
   b.bind("train", "orientation_negatives_fraction", c.train.orientation_negatives_fraction);
@@ -210,6 +211,9 @@ void TrainConfig::check() const {
   if (!(train.lr > 0)) bad("train.lr must be > 0");
   if (!(train.beta >= 0)) bad("train.beta must be >= 0");
   if (!(train.temperature > 0)) bad("train.temperature must be > 0");
+  if (!(train.target_sigma_px == 0 || (train.target_sigma_px >= 0.1 && train.target_sigma_px <= model.satellite_size)))
+    bad("train.target_sigma_px must be 0 (the paper's 4 px at L = 512, scaled) or within 0.1 .. model.satellite_size "
+        "px");
   if (train.orientation_negatives < 0 || train.orientation_negatives > 15)
     bad("train.orientation_negatives must be within 0 .. 15");
   if (train.orientation_negatives > 0 && data.dataset != "vigor")
@@ -312,6 +316,7 @@ std::string TrainConfig::toToml() const {
                                       {"lr", train.lr},
                                       {"beta", train.beta},
                                       {"temperature", train.temperature},
+                                      {"target_sigma_px", train.target_sigma_px},
                                       {"orientation_negatives", train.orientation_negatives},
                                       {"orientation_right_angle_share", train.orientation_right_angle_share},
                                       {"orientation_negatives_fraction", train.orientation_negatives_fraction},

@@ -44,6 +44,7 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
     o.pano_height = c.data.ground_height;
     o.satellite_size = c.model.satellite_size;
     o.satellite_cache_mb = c.data.satellite_cache_mb;
+    o.target_sigma_px = c.train.target_sigma_px;  // 0 = the paper's, scaled to L (the loader's default)
     o.format = fmt;
     return std::make_shared<loader::VigorDataset>(o);
   }
@@ -61,6 +62,7 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
   o.sampler.edge = parseEnum(data::kEdgePolicyNames, c.data.edge, "train", "data.edge");  // error | pad (check())
   o.ground_width = c.data.ground_width;
   o.ground_height = c.data.ground_height;
+  o.target_sigma_px = c.train.target_sigma_px;
   o.format = fmt;
   return std::make_shared<loader::RobotCarDataset>(o);
 }

@@ -1,5 +1,6 @@
 #include "cvml/loader/datasets.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <list>
@@ -75,13 +76,18 @@ void storeImage(const std::uint8_t* rgb, int width, int height, const ImageForma
 }
 
 void gaussianTarget(float* out, int size, double x, double y, double sigma_px) {
-  // Separable: exp(-d^2 / 2 sigma^2) = gx(col) * gy(row), each at the cell centres (j + 0.5).
+  // Separable: exp(-d^2 / 2 sigma^2) = gx(col) * gy(row), each at the cell centres (j + 0.5). Each
+  // factor is taken relative to the grid's nearest centre (exp(-(d^2 - d_min^2) / 2 sigma^2), the
+  // same after normalising), so a narrow sigma or a camera outside the grid (a semi-positive's)
+  // cannot underflow every cell to 0.
   std::vector<double> gx(static_cast<std::size_t>(size)), gy(static_cast<std::size_t>(size));
   double sx = 0, sy = 0;
   const double k = -0.5 / (sigma_px * sigma_px);
+  const auto nearest = [size](double v) { return std::clamp(std::floor(v), 0.0, size - 1.0) + 0.5; };
+  const double dx0 = nearest(x) - x, dy0 = nearest(y) - y;
   for (int j = 0; j < size; ++j) {
-    gx[j] = std::exp(k * (j + 0.5 - x) * (j + 0.5 - x));
-    gy[j] = std::exp(k * (j + 0.5 - y) * (j + 0.5 - y));
+    gx[j] = std::exp(k * ((j + 0.5 - x) * (j + 0.5 - x) - dx0 * dx0));
+    gy[j] = std::exp(k * ((j + 0.5 - y) * (j + 0.5 - y) - dy0 * dy0));
     sx += gx[j];
     sy += gy[j];
   }

@@ -23,6 +23,8 @@
 //   labels = "corrected"   # vigor: corrected labels' per-city m/px | "original" (VIGOR's 0.114)
 //   [train]
 //   epochs = 10   batch_size = 8   lr = 1e-5   beta = 1e4   temperature = 0.1   seed = 42
+//   target_sigma_px = 0 (the heat-map target's Gaussian sigma in network pixels; 0 = the paper's
+//   4 px at L = 512, scaled to L: loader::defaultTargetSigma)
 //   orientation_negatives = 0 (VIGOR: turned copies of each panorama as negatives, see Optim)
 //   orientation_right_angle_share = 0.2 (how often those turns are 90, 180 or 270 deg, see Optim)
 //   orientation_negatives_fraction = 1 (the share of each batch's samples that get them, see Optim)
@@ -78,6 +80,12 @@ struct TrainConfig {
   struct Optim {
     int epochs = 10, batch_size = 8;
     double lr = 1e-5, beta = 1e4, temperature = 0.1;
+    // The sigma of the Gaussian around the camera that L_out's target is (losses.hpp), in pixels of
+    // the network's L x L map; 0 = the paper's 4 px at L = 512 scaled to L (4 L / 512: 1 px at
+    // L = 128). It also sets L_sim's positive cells (those within 3.03 sigma of the camera). The
+    // optimum of L_out is the target itself, so sigma bounds how much probability a perfect network
+    // puts on the camera's cell (about 1 / (2 pi sigma^2) for sigma >= 1 px).
+    double target_sigma_px = 0;
     // VIGOR, the paper's network: K copies of each training panorama turned by distinct random
     // multiples of 22.5 deg, scored against the same patch, one softmax over all 1 + K maps with
     // the target on the aligned one (losses.hpp); 0 = the paper's training. CVR ignores it.

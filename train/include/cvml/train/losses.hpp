@@ -2,8 +2,9 @@
 // The paper's losses (Xia et al., ECCV 2022, Sec. 3.3): L = L_out + beta * L_sim, beta = 1e4.
 //
 // L_out: cross-entropy over the L x L cells between the predicted heat map softmax(logits) and the
-//   target -- the one-hot camera cell smoothed by a Gaussian (sigma = 4 px at L = 512), normalised
-//   to sum 1 (loader::gaussianTarget): mean over the batch of -sum_ij target_ij log p_ij.
+//   target -- the one-hot camera cell smoothed by a Gaussian (the paper's sigma = 4 px at L = 512,
+//   scaled to L; train.target_sigma_px sets another), normalised to sum 1 (loader::gaussianTarget):
+//   mean over the batch of -sum_ij target_ij log p_ij.
 // L_sim: infoNCE on the N x N matching scores M with temperature tau = 0.1. Each cell's weight w is
 //   the target max-pooled to N x N (kernel L / N); positives are the cells whose w is at least 1e-2
 //   of the target's own peak (the others get weight 0); w is renormalised to sum 1 per sample, and
