@@ -405,18 +405,15 @@ TEST_CASE("loader: Gaussian target sums to 1 and peaks at the camera, and the no
   CHECK(t[11 * 64] / t[10 * 64] == Approx(std::exp(-(1.2 * 1.2 - 0.2 * 0.2) / 0.125)).epsilon(1e-4));
   CHECK(t[9 * 64] / t[10 * 64] == Approx(std::exp(-(0.8 * 0.8 - 0.2 * 0.2) / 0.125)).epsilon(1e-4));
   // The same target as the direct formula where that does not underflow (sigma 2, inside):
-  std::vector<float> direct(64 * 64);
   gaussianTarget(t.data(), 64, 33.7, 12.2, 2.0);
+  std::vector<double> direct(64 * 64);
   double dsum = 0;
   for (int i = 0; i < 64; ++i)
     for (int j = 0; j < 64; ++j)
-      dsum += std::exp(-((j + 0.5 - 33.7) * (j + 0.5 - 33.7) + (i + 0.5 - 12.2) * (i + 0.5 - 12.2)) / 8.0);
-  for (int i = 0; i < 64; ++i)
-    for (int j = 0; j < 64; ++j)
-      direct[i * 64 + j] = static_cast<float>(
-          std::exp(-((j + 0.5 - 33.7) * (j + 0.5 - 33.7) + (i + 0.5 - 12.2) * (i + 0.5 - 12.2)) / 8.0) / dsum);
+      dsum += direct[i * 64 + j] =
+          std::exp(-((j + 0.5 - 33.7) * (j + 0.5 - 33.7) + (i + 0.5 - 12.2) * (i + 0.5 - 12.2)) / 8.0);
   double worst = 0;
-  for (int c = 0; c < 64 * 64; ++c) worst = std::max(worst, std::abs(double(t[c]) - direct[c]));
+  for (int c = 0; c < 64 * 64; ++c) worst = std::max(worst, std::abs(t[c] - direct[c] / dsum));
   CHECK(worst < 1e-8);  // the peak is ~0.04
 
   const std::uint8_t rgb[6] = {255, 0, 128, 10, 20, 30};

@@ -359,7 +359,8 @@ TEST_CASE("cvml-train: data.augment reaches the training loader") {
 TEST_CASE("cvml-train: train.target_sigma_px sets the heat-map target's Gaussian") {
   // The dataset a run's configuration makes (training and evaluation alike: train/src/data.cpp)
   // gives the target exp(-d^2 / 2 sigma^2) around its camera, normalised: read sigma back from
-  // the ratio of two cells of the camera's row. 0 is the paper's 4 px at L = 512, 1 px at 128.
+  // the camera's cell and its two neighbours in the camera's row (below). 0 is the paper's 4 px
+  // at L = 512, 1 px at 128.
   writeConfig("run.toml", 1);
   const auto sigmaOf = [](const TrainConfig& c) {
     const auto d = makeDataset(c, {c.data.val});
