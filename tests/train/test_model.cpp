@@ -1,5 +1,7 @@
 // The paper's network and the CVR baseline: parameter count, shapes of every variant, the losses
 // against finite differences and hand-made targets.
+#include <ATen/autocast_mode.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -380,6 +382,114 @@ TEST_CASE("model: channels-last networks compute what NCHW ones do, and save NCH
     CHECK(kv.value().is_contiguous());
   }
   std::remove("cl.pt");
+}
+
+TEST_CASE("model: under Bf16Autocast the convolutions run in bfloat16, descriptors, matching and logits in float32") {
+  // The benchmark's layout (atrous satellite encoder, N = L / 8, S+M+G, BatchNorm encoders, NHWC).
+  ModelOptions o = small(128, 16, Fusion::kSMG);
+  o.satellite_stride = 8;
+  o.encoder_norm = Norm::kBatch;
+  torch::manual_seed(11);
+  CrossViewNet net(o);
+  net->setChannelsLast(true);
+  net->eval();
+  torch::manual_seed(12);
+  const auto ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+  torch::NoGradGuard ng;
+  const NetOutput ref = net->forward(ground, sat);
+  NetOutput off, mixed;
+  {
+    const Bf16Autocast guard(false, torch::kCPU);
+    off = net->forward(ground, sat);
+  }
+  CHECK(torch::equal(off.logits, ref.logits));  // on = false changes nothing
+  {
+    const Bf16Autocast guard(true, torch::kCPU);
+    CHECK(at::autocast::is_cpu_enabled());
+    // What the guard makes of a convolution: bfloat16.
+    CHECK(net->vgg_sat->convs[0]->forward(sat).scalar_type() == torch::kBFloat16);
+    mixed = net->forward(ground, sat);
+  }
+  CHECK_FALSE(at::autocast::is_cpu_enabled());  // restored
+  CHECK(mixed.logits.scalar_type() == torch::kFloat);
+  CHECK(mixed.matching.scalar_type() == torch::kFloat);
+  // The same function up to bfloat16's rounding (8 significant bits, ~0.4 %): not equal, but close
+  // relative to the logits' spread, and the cosines within a few hundredths.
+  const double spread = ref.logits.std().item<double>();
+  const double d_logits = (mixed.logits - ref.logits).abs().max().item<double>();
+  const double d_match = (mixed.matching - ref.matching).abs().max().item<double>();
+  INFO("logit spread " << spread << ", max logit difference " << d_logits << ", max cosine difference " << d_match);
+  CHECK(d_logits > 0);
+  CHECK(d_logits < 0.1 * spread);
+  CHECK(d_match < 0.03);
+  // The matching is float32 arithmetic on the (rounded) features: its cosines are cosines.
+  CHECK(mixed.matching.abs().max().item<double>() <= 1 + 1e-6);
+  // A plain pass after the guard is float32 again, bit for bit.
+  CHECK(torch::equal(net->forward(ground, sat).logits, ref.logits));
+  // The guard drops autocast's cast weights when it ends: a pass under a new guard after the
+  // weights change sees the new weights (a stale cache would repeat `mixed`).
+  net->vgg_sat->convs[0]->weight.mul_(0.5);
+  NetOutput changed;
+  {
+    const Bf16Autocast guard(true, torch::kCPU);
+    changed = net->forward(ground, sat);
+  }
+  CHECK_FALSE(torch::allclose(changed.logits, mixed.logits, 1e-3, 1e-3));
+  // CVR: float32 regression output, close to the float32 pass.
+  torch::manual_seed(13);
+  CvrNet cvr(small(128, 4, Fusion::kSM));
+  cvr->setChannelsLast(true);
+  cvr->eval();
+  const torch::Tensor cref = cvr->forward(ground, sat);
+  torch::Tensor cmix;
+  {
+    const Bf16Autocast guard(true, torch::kCPU);
+    cmix = cvr->forward(ground, sat);
+  }
+  CHECK(cmix.scalar_type() == torch::kFloat);
+  CHECK((cmix - cref).abs().max().item<double>() < 0.05 * cref.abs().max().item<double>() + 1e-3);
+}
+
+TEST_CASE("model: a training step under Bf16Autocast gives float32 gradients close to float32's") {
+  torch::manual_seed(21);
+  CrossViewNet net(small(128, 4, Fusion::kSM));
+  net->setChannelsLast(true);
+  net->train();
+  torch::manual_seed(22);
+  const auto ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+  const torch::Tensor target = torch::softmax(torch::randn({2, 128 * 128}), 1).view({2, 128, 128});
+  const auto gradients = [&](bool bf16, std::uint64_t dropout_seed) {
+    net->zero_grad();
+    torch::manual_seed(dropout_seed);
+    NetOutput o;
+    {
+      const Bf16Autocast guard(bf16, torch::kCPU);
+      o = net->forward(ground, sat);
+    }
+    (heatmapLoss(o.logits, target) + 10 * infoNceLoss(o.matching, target)).backward();
+    std::vector<torch::Tensor> g;
+    for (const auto& p : net->parameters()) {
+      REQUIRE(p.scalar_type() == torch::kFloat);
+      REQUIRE(p.grad().defined());
+      CHECK(p.grad().scalar_type() == torch::kFloat);
+      g.push_back(p.grad().flatten().clone());
+    }
+    return torch::cat(g);
+  };
+  const torch::Tensor g32 = gradients(false, 23), g16 = gradients(true, 23), other = gradients(false, 24);
+  const auto cosine = [](const torch::Tensor& a, const torch::Tensor& b) {
+    return (a * b).sum().item<double>() / (a.norm() * b.norm()).item<double>();
+  };
+  // bfloat16's rounding of the activations moves the gradient less than training's own noise
+  // does: other dropout masks on the same batch (in float32) turn it further than autocast does
+  // with the same masks; and its length stays within a few per cent (measured: cosine 0.978
+  // against 0.654 for the other masks, lengths within 1.3 %).
+  const double c16 = cosine(g32, g16), c_other = cosine(g32, other);
+  INFO("cosine to bf16 " << c16 << ", to other dropout masks " << c_other << ", norms " << g32.norm().item<double>()
+                         << " / " << g16.norm().item<double>());
+  CHECK(c16 > 0.95);
+  CHECK(c16 > c_other);
+  CHECK(g16.norm().item<double>() == Approx(g32.norm().item<double>()).epsilon(0.05));
 }
 
 namespace {

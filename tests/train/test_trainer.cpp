@@ -397,6 +397,60 @@ TEST_CASE("cvml-train: train.target_sigma_px sets the heat-map target's Gaussian
                     Catch::Contains("train.target_sigma_px must be 0"));
 }
 
+TEST_CASE("cvml-train: train.precision = bf16 trains in mixed precision, auto follows the CPU's instructions") {
+  // One step from the same weights and batch in float32 and in bfloat16 autocast: the same loss up
+  // to bfloat16's rounding, float32 weights written, the choice in the log and the config.
+  writeConfig("mp.toml", 1, "steps_per_epoch = 1\nval_batches = 1\n",
+              "satellite_stride = 8\nencoder_norm = \"batch\"\nfusion = \"S+M+G\"\n");
+  trainOk("--config mp.toml --set model.cells=16 -o mp32");  // the benchmark's grid, N = L / 8
+  trainOk("--config mp.toml --set model.cells=16 --set train.precision=\"bf16\" -o mp16");
+  const double l32 = column("mp32/metrics_steps.csv", "loss").at(0),
+               l16 = column("mp16/metrics_steps.csv", "loss").at(0);
+  CHECK(l16 != l32);
+  CHECK(l16 == Approx(l32).epsilon(0.02));
+  CHECK_THAT(readFile("mp16/log.txt", "test"),
+             Catch::Contains("mixed precision, bfloat16 autocast in the training passes"));
+  CHECK_THAT(readFile("mp32/log.txt", "test"), !Catch::Contains("precision"));
+  for (const auto& kv : readStateDict("mp16/last_weights.pt"))
+    if (kv.value().is_floating_point()) CHECK(kv.value().scalar_type() == torch::kFloat);
+  const TrainConfig c16 = TrainConfig::load("mp16/config.toml", {});
+  CHECK(c16.train.precision == "bf16");
+  CHECK(TrainConfig::load("mp32/config.toml", {}).train.precision == "fp32");
+  // CVR too.
+  trainOk("--config mp.toml --set model.arch=cvr --set train.precision=\"bf16\" -o mpcvr");
+  CHECK(std::isfinite(column("mpcvr/metrics_steps.csv", "loss").at(0)));
+  // auto: bfloat16 exactly where the CPU has AVX512-BF16 or AMX-BF16, read here independently
+  // from the kernel's /proc/cpuinfo flags; float32 on CUDA.
+  std::ifstream cpuinfo("/proc/cpuinfo");
+  std::string line, flags;
+  while (std::getline(cpuinfo, line))
+    if (line.rfind("flags", 0) == 0) {
+      flags = " " + line.substr(line.find(':') + 1) + " ";
+      break;
+    }
+  if (flags.empty()) {
+    WARN("no flags line in /proc/cpuinfo: cpuHasNativeBf16 not cross-checked");
+  } else {
+    const bool listed =
+        flags.find(" avx512_bf16 ") != std::string::npos || flags.find(" amx_bf16 ") != std::string::npos;
+    INFO("/proc/cpuinfo lists bfloat16 instructions: " << listed);
+    CHECK(cpuHasNativeBf16() == listed);
+  }
+  TrainConfig::Optim o;
+  CHECK_FALSE(trainsInBf16(o, "cpu"));
+  o.precision = "bf16";
+  CHECK(trainsInBf16(o, "cpu"));
+  CHECK(trainsInBf16(o, "cuda"));
+  o.precision = "auto";
+  CHECK(trainsInBf16(o, "cpu") == cpuHasNativeBf16());
+  CHECK_FALSE(trainsInBf16(o, "cuda"));
+  trainOk("--config mp.toml --set train.precision=\"auto\" -o mpauto");
+  CHECK_THAT(readFile("mpauto/log.txt", "test"),
+             Catch::Contains(cpuHasNativeBf16() ? "bfloat16 autocast in the training passes (this CPU has bfloat16 "
+                                                  "instructions)"
+                                                : "float32 (precision auto: no bfloat16 instructions on this CPU)"));
+}
+
 TEST_CASE("cvml-train: the scheduled rate is the one Adam steps with") {
   // Same seed and data: a cosine to lr_final = 1 is the constant rate, step for step; to 0.001
   // over 3 steps the first loss (before any update) is the same and the later ones are not.
@@ -446,6 +500,8 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
        "cvml-train: train: train.lr_decay_start must be in [0, 1)"},
       {"--config run.toml --set train.schedule_clock=\"wall\" -o r25",
        "cvml-train: train: train.schedule_clock must be steps or time"},
+      {"--config run.toml --set train.precision=\"fp16\" -o r31",
+       "cvml-train: train: train.precision must be fp32, bf16 or auto"},
       {"--config run.toml --set train.schedule_clock=\"time\" -o r26",
        "cvml-train: train: train.schedule_clock = \"time\" measures the schedule against train.time_limit_s: set it > "
        "0"},
@@ -659,5 +715,6 @@ TEST_CASE("cvml-train: the learning benchmark's configurations load and train") 
   CHECK(modelOptions(v).encoder_norm == Norm::kBatch);
   CHECK(v.train.orientation_negatives == 1);
   CHECK(v.train.schedule_clock == "time");
+  CHECK(v.train.precision == "auto");
   CHECK(TrainConfig::load("robotcar/config.toml", {}).model.cells == 4);
 }

@@ -1,6 +1,9 @@
 #include "cvml/train/config.hpp"
 
 #include <toml++/toml.h>
+#if defined(__x86_64__) || defined(__i386__)
+#include <cpuid.h>
+#endif
 
 #include <algorithm>
 #include <cmath>
@@ -162,6 +165,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "schedule_steps", c.train.schedule_steps);
   b.bind("train", "lr_decay_start", c.train.lr_decay_start);
   b.bind("train", "schedule_clock", c.train.schedule_clock);
+  b.bind("train", "precision", c.train.precision);
   b.rejectUnknown();
   c.data.root = absolute(c.data.root);
   c.data.map = absolute(c.data.map);
@@ -255,6 +259,26 @@ void TrainConfig::check() const {
   if (train.schedule_clock == "time" && train.schedule_steps != 0)
     bad("train.schedule_steps is the horizon of the steps clock: with schedule_clock = \"time\" the horizon is "
         "train.time_limit_s");
+  if (train.precision != "fp32" && train.precision != "bf16" && train.precision != "auto")
+    bad("train.precision must be fp32, bf16 or auto");
+}
+
+bool cpuHasNativeBf16() {
+#if defined(__x86_64__) || defined(__i386__)
+  unsigned a = 0, b = 0, c = 0, d = 0;
+  if (!__get_cpuid_count(7, 0, &a, &b, &c, &d)) return false;
+  const bool amx_bf16 = (d >> 22) & 1U;
+  const unsigned max_subleaf = a;
+  bool avx512_bf16 = false;
+  if (max_subleaf >= 1 && __get_cpuid_count(7, 1, &a, &b, &c, &d)) avx512_bf16 = (a >> 5) & 1U;
+  return amx_bf16 || avx512_bf16;
+#else
+  return false;
+#endif
+}
+
+bool trainsInBf16(const TrainConfig::Optim& train, const std::string& device) {
+  return train.precision == "bf16" || (train.precision == "auto" && device == "cpu" && cpuHasNativeBf16());
 }
 
 std::int64_t turnedSamples(double fraction, std::int64_t batch) {
@@ -332,7 +356,8 @@ std::string TrainConfig::toToml() const {
                                       {"lr_final", train.lr_final},
                                       {"schedule_steps", train.schedule_steps},
                                       {"lr_decay_start", train.lr_decay_start},
-                                      {"schedule_clock", train.schedule_clock}}}};
+                                      {"schedule_clock", train.schedule_clock},
+                                      {"precision", train.precision}}}};
   std::ostringstream out;
   out << t << "\n";
   return out.str();

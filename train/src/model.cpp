@@ -1,5 +1,6 @@
 #include "cvml/train/model.hpp"
 
+#include <ATen/autocast_mode.h>
 #include <dlfcn.h>
 #include <malloc.h>
 
@@ -96,7 +97,56 @@ void convertWeights(torch::nn::Module& m, torch::MemoryFormat fmt) {
 torch::MemoryFormat formatOf(bool channels_last) {
   return channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
 }
+// Autocast off (CPU and CUDA) for its lifetime, restored after: the float32 parts of a pass under
+// Bf16Autocast; their inputs are cast with toFloat. Outside autocast it changes nothing.
+class FloatRegion {
+ public:
+  FloatRegion() : cpu_(at::autocast::is_cpu_enabled()), gpu_(at::autocast::is_enabled()) {
+    if (cpu_) at::autocast::set_cpu_enabled(false);
+    if (gpu_) at::autocast::set_enabled(false);
+  }
+  ~FloatRegion() {
+    if (cpu_) at::autocast::set_cpu_enabled(true);
+    if (gpu_) at::autocast::set_enabled(true);
+  }
+  FloatRegion(const FloatRegion&) = delete;
+  FloatRegion& operator=(const FloatRegion&) = delete;
+
+ private:
+  bool cpu_, gpu_;
+};
+torch::Tensor toFloat(const torch::Tensor& x) {
+  return x.scalar_type() == torch::kFloat ? x : x.to(torch::kFloat);
+}
 }  // namespace
+
+Bf16Autocast::Bf16Autocast(bool on, const torch::Device& device) : on_(on), cuda_(device.is_cuda()) {
+  if (!on_) return;
+  if (cuda_) {
+    was_enabled_ = at::autocast::is_enabled();
+    was_dtype_ = at::autocast::get_autocast_gpu_dtype();
+    at::autocast::set_autocast_gpu_dtype(at::kBFloat16);
+    at::autocast::set_enabled(true);
+  } else {
+    was_enabled_ = at::autocast::is_cpu_enabled();
+    was_dtype_ = at::autocast::get_autocast_cpu_dtype();
+    at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
+    at::autocast::set_cpu_enabled(true);
+  }
+  at::autocast::increment_nesting();
+}
+
+Bf16Autocast::~Bf16Autocast() {
+  if (!on_) return;
+  if (cuda_) {
+    at::autocast::set_enabled(was_enabled_);
+    at::autocast::set_autocast_gpu_dtype(was_dtype_);
+  } else {
+    at::autocast::set_cpu_enabled(was_enabled_);
+    at::autocast::set_autocast_cpu_dtype(was_dtype_);
+  }
+  if (at::autocast::decrement_nesting() == 0) at::autocast::clear_cache();
+}
 
 // ---------------------------------------------------------------- VGG16
 
@@ -293,18 +343,25 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   const torch::MemoryFormat fmt = formatOf(channels_last_);
   const Vgg16Features g = vgg_ground->forward(ground.contiguous(fmt));
   const Vgg16Features s = vgg_sat->forward(satellite.contiguous(fmt));
-  const torch::Tensor g5 = o_.ground_pool ? F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2)) : g.conv5_3;
-  const torch::Tensor gd = F::normalize(safa_ground->forward(g5), F::NormalizeFuncOptions().dim(1));  // [RB, D]
   const auto C = s.conv5_3.size(1), N = static_cast<std::int64_t>(o_.cells), cell = s.conv5_3.size(2) / N;
-  const torch::Tensor cells =
-      s.conv5_3.view({B, C, N, cell, N, cell}).permute({0, 2, 4, 1, 3, 5}).reshape({B * N * N, C, cell, cell});
-  torch::Tensor sd =
-      F::normalize(safa_sat->forward(cells), F::NormalizeFuncOptions().dim(1)).view({B, N, N, -1});  // [B, N, N, D]
-  // More than one ground image per patch: each patch's features computed once, then one copy per
-  // ground image, here and at the decoder's skips.
-  sd = perGround(sd);
   NetOutput out;
-  out.matching = torch::einsum("bd,bijd->bij", {gd, sd});
+  torch::Tensor gd, sd;  // [RB, D], [RB, N, N, D]
+  {
+    // The descriptors and their matching in float32 (under Bf16Autocast the cosines would be
+    // rounded by ~0.4 %, 0.04 after the matching loss's temperature of 0.1).
+    const FloatRegion fp32;
+    const torch::Tensor g5 = toFloat(o_.ground_pool ? F::max_pool2d(g.conv5_3, F::MaxPool2dFuncOptions(2)) : g.conv5_3);
+    gd = F::normalize(safa_ground->forward(g5), F::NormalizeFuncOptions().dim(1));
+    const torch::Tensor cells = toFloat(s.conv5_3)
+                                    .view({B, C, N, cell, N, cell})
+                                    .permute({0, 2, 4, 1, 3, 5})
+                                    .reshape({B * N * N, C, cell, cell});
+    sd = F::normalize(safa_sat->forward(cells), F::NormalizeFuncOptions().dim(1)).view({B, N, N, -1});
+    // More than one ground image per patch: each patch's features computed once, then one copy per
+    // ground image, here and at the decoder's skips.
+    sd = perGround(sd);
+    out.matching = torch::einsum("bd,bijd->bij", {gd, sd});
+  }
   std::vector<torch::Tensor> parts;
   if (o_.fusion != Fusion::kM) parts.push_back(sd.permute({0, 3, 1, 2}));
   if (o_.fusion != Fusion::kSG)
@@ -319,9 +376,15 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     if (st.skip >= 0) x = torch::cat({x, R == 1 ? *skips[st.skip] : perGround(*skips[st.skip]).contiguous(fmt)}, 1);
     x = st.conv1->forward(x);
     if (st.norm1) x = st.norm1->forward(x);
-    x = st.conv2->forward(torch::relu(x));
-    if (st.norm2) x = st.norm2->forward(x);
-    if (i + 1 < stages.size()) x = torch::relu(x);
+    x = torch::relu(x);
+    if (i + 1 < stages.size()) {
+      x = st.conv2->forward(x);
+      if (st.norm2) x = st.norm2->forward(x);
+      x = torch::relu(x);
+    } else {
+      const FloatRegion fp32;  // the output conv (1 channel, the logits) in float32
+      x = st.conv2->forward(toFloat(x));
+    }
   }
   out.logits = x.squeeze(1);
   return out;
@@ -360,12 +423,13 @@ void CvrNetImpl::setChannelsLast(bool on) {
 torch::Tensor CvrNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
   const auto pool = F::MaxPool2dFuncOptions(2);
   const torch::MemoryFormat fmt = formatOf(channels_last_);
+  const torch::Tensor g5 = vgg_ground->forward(ground.contiguous(fmt)).conv5_3;
+  const torch::Tensor s5 = vgg_sat->forward(satellite.contiguous(fmt)).conv5_3;
+  const FloatRegion fp32;  // descriptors and regression in float32 (Bf16Autocast)
   const torch::Tensor g =
-      F::normalize(safa_ground->forward(F::max_pool2d(vgg_ground->forward(ground.contiguous(fmt)).conv5_3, pool)),
-                   F::NormalizeFuncOptions().dim(1));
+      F::normalize(safa_ground->forward(F::max_pool2d(toFloat(g5), pool)), F::NormalizeFuncOptions().dim(1));
   const torch::Tensor s =
-      F::normalize(safa_sat->forward(F::max_pool2d(vgg_sat->forward(satellite.contiguous(fmt)).conv5_3, pool)),
-                   F::NormalizeFuncOptions().dim(1));
+      F::normalize(safa_sat->forward(F::max_pool2d(toFloat(s5), pool)), F::NormalizeFuncOptions().dim(1));
   return fc2->forward(torch::relu(fc1->forward(torch::cat({g, s}, 1))));
 }
 

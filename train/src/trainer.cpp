@@ -287,6 +287,13 @@ TrainResult runTraining(const TrainOptions& opt) {
             : fmt::format("steps {} to {}", std::llround(d * static_cast<double>(horizon)), horizon);
     out.info("train: Adam's rate {:g}, a cosine down to {:g} over {}", c.train.lr, c.train.lr * c.train.lr_final, span);
   }
+  // Mixed precision (train.precision): the training forward passes only; validation in float32.
+  const bool bf16 = trainsInBf16(c.train, c.train.device);
+  if (c.train.precision != "fp32")
+    out.info("train: {}", bf16 ? fmt::format("mixed precision, bfloat16 autocast in the training passes{}",
+                                             c.train.precision == "auto" ? " (this CPU has bfloat16 instructions)" : "")
+                               : std::string("float32 (precision auto: no bfloat16 instructions on this ") +
+                                     (cuda ? "run's device, CUDA: ask for bf16 explicitly)" : "CPU)"));
   const auto t_session = Clock::now();
   bool out_of_time = false;
   for (std::int64_t epoch = state.epoch; epoch < c.train.epochs && !out_of_time; ++epoch) {
@@ -306,7 +313,12 @@ TrainResult runTraining(const TrainOptions& opt) {
       const torch::Tensor sat = normaliseImages(tb["satellite"], norm).to(device);
       torch::Tensor loss, l_out, l_sim;
       if (cvr) {
-        loss = l_out = cvrLoss(cvr_net->forward(ground, sat), tb["cam"].to(device).to(torch::kFloat), L);
+        torch::Tensor pred;
+        {
+          const Bf16Autocast mixed(bf16, device);
+          pred = cvr_net->forward(ground, sat);
+        }
+        loss = l_out = cvrLoss(pred, tb["cam"].to(device).to(torch::kFloat), L);
         l_sim = torch::zeros({});
       } else {
         const torch::Tensor target = tb["target"].to(device);
@@ -323,11 +335,17 @@ TrainResult runTraining(const TrainOptions& opt) {
           if (turned < B) rows = torch::cat({rows, ground.narrow(0, turned, B - turned)});
           std::vector<std::int64_t> per_patch(static_cast<std::size_t>(B), 1);
           std::fill_n(per_patch.begin(), turned, K + 1);
-          o = net->forward(rows, sat, per_patch);
+          {
+            const Bf16Autocast mixed(bf16, device);
+            o = net->forward(rows, sat, per_patch);
+          }
           l_out = heatmapLoss(o.logits, target, TurnedRows{turned, K + 1});
           l_sim = infoNceLoss(o.matching, target, TurnedRows{turned, K + 1}, c.train.temperature);
         } else {
-          o = net->forward(ground, sat);
+          {
+            const Bf16Autocast mixed(bf16, device);
+            o = net->forward(ground, sat);
+          }
           l_out = heatmapLoss(o.logits, target);
           l_sim = infoNceLoss(o.matching, target, c.train.temperature);
         }

@@ -41,6 +41,8 @@
 //   share of the horizon at the constant lr before the decay begins; 0.8 = a cosine over the last
 //   fifth)   schedule_clock = "steps" (| "time": the horizon is train.time_limit_s, progress the
 //   session's seconds; for runs that a time limit ends, whose step count is not known beforehand)
+//   precision = "fp32" (| "bf16": mixed precision, the training forward passes under bfloat16
+//   autocast | "auto": bf16 where the CPU has bfloat16 instructions, fp32 otherwise; see Optim)
 
 #include <cstdint>
 #include <filesystem>
@@ -111,6 +113,14 @@ struct TrainConfig {
     // since this session's first step, validation included, the time limit's own clock: a resumed
     // run starts its clock, and its schedule, afresh, as it does its time limit).
     std::string schedule_clock = "steps";
+    // The arithmetic of training's forward passes (both models): "fp32", or "bf16" (mixed
+    // precision: PyTorch's autocast to bfloat16 around each training forward pass, so the
+    // convolutions and matrix products run in bfloat16 while the weights, their gradients, Adam's
+    // state, the losses and CrossViewNet's descriptors, matching scores and output conv stay float32;
+    // see Bf16Autocast in model.hpp), or "auto": bf16 on a CPU with bfloat16 instructions
+    // (AVX512-BF16 or AMX-BF16: cpuHasNativeBf16), fp32 otherwise and on CUDA (where "bf16" is for the
+    // user to choose on GPUs that have it). Validation and cvml-eval run in float32 either way.
+    std::string precision = "fp32";
   } train;
 
   // Reads `path` (empty: defaults only), applies the overrides ("section.key=value", the value in
@@ -126,6 +136,15 @@ struct TrainConfig {
 // d = train.lr_decay_start, f = train.lr_final and u = max(0, progress - d) / (1 - d),
 // lr * (f + (1 - f) * (1 + cos(pi * u)) / 2): lr up to d, lr * (1 + f) / 2 half way from d to the
 // horizon, lr * f from the horizon on.
+// Whether this CPU executes bfloat16 arithmetic natively: AVX512-BF16 (CPUID leaf 7 sub-leaf 1,
+// EAX bit 5) or AMX-BF16 (leaf 7 sub-leaf 0, EDX bit 22), the instructions oneDNN's bfloat16
+// convolutions use; false on other architectures. Without them PyTorch emulates bfloat16 and a
+// mixed-precision step is slower, not faster.
+bool cpuHasNativeBf16();
+// Whether train.precision means bfloat16 autocast on `device` ("bf16"; "auto" on a CPU with
+// native bfloat16 instructions).
+bool trainsInBf16(const TrainConfig::Optim& train, const std::string& device);
+
 double scheduledLrAt(const TrainConfig::Optim& train, double progress);
 // The rate of optimiser step `step` (0-based: the number of steps already taken) for a run whose
 // horizon is `horizon` steps: scheduledLrAt(train, step / horizon). A function of the step only, so

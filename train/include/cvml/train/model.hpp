@@ -212,6 +212,29 @@ torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tens
 
 std::int64_t parameterCount(const torch::nn::Module& m);
 
+// Mixed precision (train.precision, config.hpp): while a Bf16Autocast made with on = true lives,
+// forward passes on `device` run under PyTorch's autocast to bfloat16: convolutions and matrix
+// products in bfloat16 (their float32 weights cast once per pass), the parameters, their
+// gradients and the optimiser's state float32 as ever; the backward pass follows the casts it
+// recorded, so it needs no guard. Inside it both networks switch autocast off again
+// where precision decides the output: their descriptors (SAFA, L2 normalisation), CrossViewNet's
+// matching scores and 1-channel output conv (the logits of an L x L softmax), CVR's two fully
+// connected layers; their outputs are float32 either way. on = false changes nothing. Not
+// reentrant across threads (autocast state is per thread: make it on the thread that runs the
+// pass). On its destruction the cast weights are dropped (autocast's cache), so the next pass casts
+// the weights the optimiser has just updated.
+class Bf16Autocast {
+ public:
+  Bf16Autocast(bool on, const torch::Device& device);
+  ~Bf16Autocast();
+  Bf16Autocast(const Bf16Autocast&) = delete;
+  Bf16Autocast& operator=(const Bf16Autocast&) = delete;
+
+ private:
+  bool on_, cuda_, was_enabled_ = false;
+  at::ScalarType was_dtype_ = at::kFloat;
+};
+
 }  // namespace cvml::train
 
 namespace cvml::train {
