@@ -448,7 +448,7 @@ TEST_CASE("cvml-train: train.precision = bf16 trains in mixed precision, auto fo
   CHECK_THAT(readFile("mpauto/log.txt", "test"),
              Catch::Contains(cpuHasNativeBf16() ? "bfloat16 autocast in the training passes (this CPU has bfloat16 "
                                                   "instructions)"
-                                                : "float32 (precision auto: no bfloat16 instructions on this CPU)"));
+                                                : "float32 (precision auto: this CPU has no bfloat16 instructions)"));
 }
 
 TEST_CASE("cvml-train: the scheduled rate is the one Adam steps with") {

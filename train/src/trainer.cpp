@@ -292,8 +292,8 @@ TrainResult runTraining(const TrainOptions& opt) {
   if (c.train.precision != "fp32")
     out.info("train: {}", bf16 ? fmt::format("mixed precision, bfloat16 autocast in the training passes{}",
                                              c.train.precision == "auto" ? " (this CPU has bfloat16 instructions)" : "")
-                               : std::string("float32 (precision auto: no bfloat16 instructions on this ") +
-                                     (cuda ? "run's device, CUDA: ask for bf16 explicitly)" : "CPU)"));
+                               : std::string(cuda ? "float32 (precision auto stays float32 on CUDA: ask for bf16)"
+                                                  : "float32 (precision auto: this CPU has no bfloat16 instructions)"));
   const auto t_session = Clock::now();
   bool out_of_time = false;
   for (std::int64_t epoch = state.epoch; epoch < c.train.epochs && !out_of_time; ++epoch) {

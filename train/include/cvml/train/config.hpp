@@ -131,11 +131,6 @@ struct TrainConfig {
   void check() const;
 };
 
-// The learning rate at `progress` through the schedule's horizon (0 = the first step, 1 = the
-// horizon; clamped to [0, 1]): train.lr throughout for "constant"; for "cosine", with
-// d = train.lr_decay_start, f = train.lr_final and u = max(0, progress - d) / (1 - d),
-// lr * (f + (1 - f) * (1 + cos(pi * u)) / 2): lr up to d, lr * (1 + f) / 2 half way from d to the
-// horizon, lr * f from the horizon on.
 // Whether this CPU executes bfloat16 arithmetic natively: AVX512-BF16 (CPUID leaf 7 sub-leaf 1,
 // EAX bit 5) or AMX-BF16 (leaf 7 sub-leaf 0, EDX bit 22), the instructions oneDNN's bfloat16
 // convolutions use; false on other architectures. Without them PyTorch emulates bfloat16 and a
@@ -145,6 +140,11 @@ bool cpuHasNativeBf16();
 // native bfloat16 instructions).
 bool trainsInBf16(const TrainConfig::Optim& train, const std::string& device);
 
+// The learning rate at `progress` through the schedule's horizon (0 = the first step, 1 = the
+// horizon; clamped to [0, 1]): train.lr throughout for "constant"; for "cosine", with
+// d = train.lr_decay_start, f = train.lr_final and u = max(0, progress - d) / (1 - d),
+// lr * (f + (1 - f) * (1 + cos(pi * u)) / 2): lr up to d, lr * (1 + f) / 2 half way from d to the
+// horizon, lr * f from the horizon on.
 double scheduledLrAt(const TrainConfig::Optim& train, double progress);
 // The rate of optimiser step `step` (0-based: the number of steps already taken) for a run whose
 // horizon is `horizon` steps: scheduledLrAt(train, step / horizon). A function of the step only, so
