@@ -714,6 +714,7 @@ TEST_CASE("cvml-train: the learning benchmark's configurations load and train") 
   CHECK(modelOptions(v).fusion == Fusion::kSMG);
   CHECK(modelOptions(v).encoder_norm == Norm::kBatch);
   CHECK(v.train.orientation_negatives == 1);
+  CHECK(v.train.orientation_negatives_fraction == 0.125);
   CHECK(v.train.schedule_clock == "time");
   CHECK(v.train.precision == "auto");
   CHECK(TrainConfig::load("robotcar/config.toml", {}).model.cells == 4);
