@@ -97,7 +97,7 @@ TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3
 
 TEST_CASE("model: the atrous VGG16 has conv5_3 at stride 8 with a receptive field of 188 px") {
   torch::manual_seed(5);
-  Vgg16 plain(1.0 / 16, 1.0), atrous(1.0 / 16, 1.0, Norm::kNone, true);
+  Vgg16 plain(1.0 / 16, 1.0), atrous(1.0 / 16, 1.0, Norm::kNone, 8);
   // The same parameters under the same names: weights load into either.
   const auto pn = plain->named_parameters(), an = atrous->named_parameters();
   REQUIRE(pn.size() == an.size());
@@ -147,13 +147,93 @@ TEST_CASE("model: the atrous VGG16 has conv5_3 at stride 8 with a receptive fiel
   CHECK((at(edge) - base).abs().max().item<double>() > 1e-3 * base.abs().max().item<double>());
 }
 
+TEST_CASE("model: the VGG16 at output stride 4 has conv5_3 at stride 4 with a receptive field of 184 px") {
+  torch::manual_seed(7);
+  CHECK_THROWS_WITH(Vgg16(1.0 / 16, 1.0, Norm::kNone, 1),
+                    Catch::StartsWith("train: the VGG16's output stride must be 4, 8 or 16 px, not 1"));
+  Vgg16 v(1.0 / 16, 1.0, Norm::kNone, 4);
+  // conv1_1 .. conv3_3 undilated, conv4_x dilated by 2, conv5_x by 4 (padding = dilation).
+  for (std::size_t c = 0; c < v->convs.size(); ++c) {
+    const std::int64_t d = c >= 10 ? 4 : c >= 7 ? 2 : 1;
+    CHECK(v->convs[c]->options.dilation()->at(0) == d);
+    CHECK(c10::get<torch::ExpandingArray<2>>(v->convs[c]->options.padding())->at(0) == d);
+  }
+  {
+    torch::NoGradGuard ng;
+    for (auto& conv : v->convs) {
+      torch::nn::init::kaiming_normal_(conv->weight, 0, torch::kFanIn, torch::kReLU);
+      conv->bias.zero_();
+    }
+  }
+  v->eval();
+  torch::NoGradGuard ng;
+  const torch::Tensor x = torch::randn({1, 3, 32, 512});
+  const Vgg16Features out = v->forward(x);
+  CHECK(out.conv3_3.sizes().vec() == std::vector<std::int64_t>{1, 16, 8, 128});
+  CHECK(out.conv4_3.sizes().vec() == std::vector<std::int64_t>{1, 32, 8, 128});
+  const torch::Tensor f = out.conv5_3;
+  REQUIRE(f.sizes().vec() == std::vector<std::int64_t>{1, 32, 8, 128});
+  // Stride 4: the input moved right by 4 px moves conv5_3 by one position, exactly, away from the
+  // borders (pools 1 and 2 stay aligned to a shift of 4).
+  const torch::Tensor moved = torch::zeros_like(x);
+  moved.narrow(3, 4, 508).copy_(x.narrow(3, 0, 508));
+  const torch::Tensor a = f.narrow(3, 25, 75), b = v->forward(moved).conv5_3.narrow(3, 26, 75);
+  CHECK((a - b).abs().max().item<double>() <= 1e-4 * a.abs().max().item<double>());
+  // The receptive field: 40 px at conv3_3 (stride 4, columns 4p - 18 .. 4p + 21), + 3 x 2 x 2 x 4
+  // for conv4 and + 3 x 2 x 4 x 4 for conv5: 184 px, columns 4p - 90 .. 4p + 93. Undilated blocks 4
+  // and 5 would reach 4p - 42 .. 4p + 45 only: a change at 4p + 70 .. 4p + 93 must reach p.
+  const std::int64_t p = 60;
+  const auto at = [&](const torch::Tensor& in) { return v->forward(in).conv5_3.select(3, p); };
+  const torch::Tensor base = at(x);
+  torch::Tensor outside = x.clone();
+  outside.narrow(3, 4 * p + 94, 512 - (4 * p + 94)).normal_();
+  outside.narrow(3, 0, 4 * p - 90).normal_();
+  CHECK((at(outside) - base).abs().max().item<double>() == 0);
+  torch::Tensor edge = x.clone();
+  edge.narrow(3, 4 * p + 70, 24).normal_();
+  CHECK((at(edge) - base).abs().max().item<double>() > 1e-3 * base.abs().max().item<double>());
+}
+
+TEST_CASE("model: satellite_stride 4 gives the paper's network N = L/4 cells of one conv5_3 position") {
+  torch::manual_seed(8);
+  ModelOptions o = small(128, 32, Fusion::kSMG);
+  CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: cells (N) must divide satellite_size / "
+                                                       "satellite_stride (128 / 16)"));
+  o.satellite_stride = 4;
+  CrossViewNet fine(o);
+  // log2(128 / 32) = 2 stages to 64 and 128 px, their skips conv2_2 and conv1_2.
+  REQUIRE(fine->stages.size() == 2);
+  CHECK(fine->stages[0].skip == 1);
+  CHECK(fine->stages[1].skip == 0);
+  CHECK(fine->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 1, 1});
+  fine->eval();
+  {
+    torch::NoGradGuard ng;
+    const auto out = fine->forward(torch::randn({2, 3, 64, 128}), torch::randn({2, 3, 128, 128}));
+    CHECK(out.logits.sizes().vec() == std::vector<std::int64_t>{2, 128, 128});
+    CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 32, 32});
+    CHECK(out.matching.abs().max().item<float>() <= 1.0f + 1e-5f);
+  }
+  // N = 8 at stride 4: 4 x 4 conv5_3 positions per cell, and the decoder's first stage (output
+  // L/8) has no skip (nothing is at L/8 at stride 4), its next (L/4) conv3_3.
+  ModelOptions n8 = small(128, 8, Fusion::kSM);
+  n8.satellite_stride = 4;
+  CrossViewNet coarse(n8);
+  CHECK(coarse->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 8, 16});
+  CHECK(coarse->stages[0].skip == -1);
+  CHECK(coarse->stages[1].skip == 2);
+  coarse->eval();
+  torch::NoGradGuard ng;
+  CHECK(coarse->forward(torch::randn({1, 3, 64, 128}), torch::randn({1, 3, 128, 128})).logits.size(1) == 128);
+}
+
 TEST_CASE("model: satellite_stride 8 gives the paper's network L/8 cells, CVR keeps VGG16") {
   torch::manual_seed(6);
   ModelOptions o = small(128, 16, Fusion::kSMG);
   CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: cells (N) must divide satellite_size / "
                                                        "satellite_stride (128 / 16)"));
   o.satellite_stride = 12;
-  CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: satellite_stride must be 8 or 16 px"));
+  CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: satellite_stride must be 4, 8 or 16 px"));
   o.satellite_stride = 8;
   CrossViewNet fine(o);
   // log2(128 / 16) = 3 stages to 32, 64 and 128 px, their skips conv3_3, conv2_2, conv1_2; one

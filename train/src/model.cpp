@@ -58,7 +58,8 @@ void ModelOptions::check() const {
     throw Error("train", "satellite_size must be a multiple of 32 within 32 .. 4096 px");
   if (!(cells == 1 || cells == 2 || cells == 4 || cells == 8 || cells == 16 || cells == 32))
     throw Error("train", "cells (N) must be 1, 2, 4, 8, 16 or 32");
-  if (satellite_stride != 8 && satellite_stride != 16) throw Error("train", "satellite_stride must be 8 or 16 px");
+  if (satellite_stride != 4 && satellite_stride != 8 && satellite_stride != 16)
+    throw Error("train", "satellite_stride must be 4, 8 or 16 px");
   if ((satellite_size / satellite_stride) % cells != 0 || !powerOfTwo(satellite_size / cells))
     throw Error("train", "cells (N) must divide satellite_size / satellite_stride (" + std::to_string(satellite_size) +
                              " / " + std::to_string(satellite_stride) +
@@ -155,14 +156,17 @@ const std::vector<int>& Vgg16Impl::torchvisionIndices() {
   return kIdx;
 }
 
-Vgg16Impl::Vgg16Impl(double width, double keep_prob, Norm norm, bool atrous_conv5)
-    : keep_prob_(keep_prob), atrous_conv5_(atrous_conv5) {
+Vgg16Impl::Vgg16Impl(double width, double keep_prob, Norm norm, int output_stride)
+    : keep_prob_(keep_prob), output_stride_(output_stride) {
+  if (output_stride != 4 && output_stride != 8 && output_stride != 16)
+    throw Error("train", "the VGG16's output stride must be 4, 8 or 16 px, not " + std::to_string(output_stride));
   for (int w : {64, 128, 256, 512, 512}) widths_.push_back(scaled(w, width));
   const int per_block[5] = {2, 2, 3, 3, 3};
   int in = 3;
   for (int b = 0; b < 5; ++b)
     for (int j = 0; j < per_block[b]; ++j) {
-      const int dilation = atrous_conv5 && b == 4 ? 2 : 1;
+      // Block b runs at stride 2^b in VGG16; where its pool is dropped, a dilation of the ratio.
+      const int dilation = std::max(1, (1 << b) / output_stride);
       auto conv = register_module(
           "conv" + std::to_string(b + 1) + "_" + std::to_string(j + 1),
           torch::nn::Conv2d(torch::nn::Conv2dOptions(in, widths_[b], 3).padding(dilation).dilation(dilation)));
@@ -181,7 +185,7 @@ Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
   std::size_t c = 0;
   torch::Tensor* out[5] = {&f.conv1_2, &f.conv2_2, &f.conv3_3, &f.conv4_3, &f.conv5_3};
   for (int b = 0; b < 5; ++b) {
-    if (b > 0 && !(b == 4 && atrous_conv5_)) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
+    if (b > 0 && (1 << b) <= output_stride_) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
     for (int j = 0; j < per_block[b]; ++j, ++c) {
       x = convs[c]->forward(x);
       if (!norms.empty()) x = norms[c]->forward(x);
@@ -225,7 +229,7 @@ torch::Tensor SafaImpl::forward(const torch::Tensor& x) {
 CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
   o_.check();
   vgg_ground = register_module("vgg_ground", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm));
-  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm, o_.satellite_stride == 8));
+  vgg_sat = register_module("vgg_sat", Vgg16(o_.width, o_.keep_prob, o_.encoder_norm, o_.satellite_stride));
   const auto& w = vgg_sat->widths();
   const int C5 = w[4], D = o_.heads * C5;
   const int ground_stride = o_.ground_pool ? 32 : 16;
@@ -261,8 +265,9 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
     Stage st;
     // The skip of output scale L / 2^level is the block whose output has that scale: conv1_2 ..
     // conv5_3 at L .. L/16, but at satellite_stride 8 conv5_3 shares L/8 with conv4_3 (the skip
-    // there) and nothing is at L/16.
-    st.skip = level <= 3 || (level == 4 && o_.satellite_stride == 16) ? level : -1;
+    // there) and nothing is at L/16; at 4 conv3_3 .. conv5_3 share L/4 (conv3_3 the skip) and
+    // nothing is at L/8 or L/16.
+    st.skip = (1 << level) <= o_.satellite_stride ? level : -1;
     const int skip_ch = st.skip >= 0 ? w[static_cast<std::size_t>(st.skip)] : 0;
     if (level == 0) c = 1;
     const std::string name = "stage" + std::to_string(s);

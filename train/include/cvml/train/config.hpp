@@ -7,7 +7,7 @@
 //   dataset = "vigor"      # vigor|robotcar  arch = "cvml"           # cvml (the paper's) | cvr
 //   root = "VIGOR"         # VIGOR / Oxford  satellite_size = 512    # L, px
 //   train = "splits/same_area/train.txt"     cells = 8               # N
-//                                            satellite_stride = 16   # 16 | 8 (ModelOptions)
+//                                            satellite_stride = 16   # 16 | 8 | 4 (ModelOptions)
 //   val = "splits/same_area/val.txt"         fusion = "S+M"          # S+M | M | S+G | S+M+G
 //          # robotcar: split names            width = 1.0             # width multiplier
 //   city = ""              # vigor, see loader  decoder_floor = 16

@@ -18,6 +18,7 @@
 //             satellite encoder skips its pool4 and dilates its conv5 block by 2 (DeepLab's atrous
 //             VGG16: the same weights, a receptive field of 188 px against 196), so conv5_3 is L/8
 //             per side and N can be L/8 (one conv5_3 position per cell, cells half as wide);
+//             satellite_stride = 4: pool3 skipped too, conv4 dilated by 2 and conv5 by 4, N = L/4;
 //   matching  M[i, j] = cosine similarity of the ground descriptor and cell (i, j): N x N;
 //   fusion    S+M (default): cell descriptors and M, 4097 channels at N x N; M: M alone; S+G: cell
 //             descriptors and the ground descriptor; S+M+G: all three; M enters the decoder times
@@ -60,8 +61,9 @@ struct ModelOptions {
   int satellite_size = 512;  // L: satellite input and heat-map side, px (a multiple of 16 * ... see check)
   int cells = 8;             // N: satellite descriptors per side; 1, 2, 4, 8, 16 or 32 (must divide
                              // L / satellite_stride)
-  // The satellite conv5_3's stride, px: 16 (VGG16's, the paper's) or 8 (pool4 skipped, conv5 dilated
-  // by 2; see the header comment). The paper's network only: CVR keeps VGG16 as it is.
+  // The satellite conv5_3's stride, px: 16 (VGG16's, the paper's), 8 (pool4 skipped, conv5 dilated
+  // by 2; see the header comment) or 4 (pool3 and pool4 skipped, conv4 dilated by 2, conv5 by 4:
+  // N = L / 4, e.g. 32 at L = 128). The paper's network only: CVR keeps VGG16 as it is.
   int satellite_stride = 16;
   int ground_height = 320;  // ground input, px (multiples of 32)
   int ground_width = 640;
@@ -94,11 +96,13 @@ struct Vgg16Features {
 class Vgg16Impl : public torch::nn::Module {
  public:
   // norm = kBatch: a BatchNorm2d between every conv and its ReLU (torchvision's vgg16_bn layout).
-  // atrous_conv5: no max pool before block 5 and its three convs dilated by 2 (padding 2), so
-  // conv5_3 has stride 8 instead of 16 and, the dilation making up for the missing pool, nearly
-  // VGG16's receptive field: 188 px against 196 (DeepLab v2's conversion; the parameters and
-  // their names are unchanged).
-  Vgg16Impl(double width, double keep_prob, Norm norm = Norm::kNone, bool atrous_conv5 = false);
+  // output_stride: conv5_3's stride, px. 16 is VGG16's. 8: no max pool before block 5 and its
+  // three convs dilated by 2 (padding 2), so that the dilation makes up for the missing pool:
+  // nearly VGG16's receptive field, 188 px against 196 (DeepLab v2's conversion). 4: no pool before
+  // blocks 4 and 5 either, block 4 dilated by 2 and block 5 by 4 (conv3_3 .. conv5_3 all at
+  // stride 4; receptive field 184 px). The parameters and their names are the same at every
+  // stride; any other stride throws.
+  Vgg16Impl(double width, double keep_prob, Norm norm = Norm::kNone, int output_stride = 16);
   Vgg16Features forward(const torch::Tensor& x);
   // Block widths after the multiplier: {64, 128, 256, 512, 512} * width.
   const std::vector<int>& widths() const { return widths_; }
@@ -110,7 +114,7 @@ class Vgg16Impl : public torch::nn::Module {
  private:
   std::vector<int> widths_;
   double keep_prob_;
-  bool atrous_conv5_;
+  int output_stride_;
 };
 TORCH_MODULE(Vgg16);
 
