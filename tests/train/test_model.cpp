@@ -429,6 +429,49 @@ TEST_CASE("model: upsample2x is the stride-2 transposed conv exactly, forward an
     }
 }
 
+TEST_CASE("model: upsample2x's constant channels give what concatenating them does, forward and gradients") {
+  torch::manual_seed(9);
+  struct Shape {
+    int cx, cg, co, h, w;
+  };
+  for (const Shape sh : {Shape{5, 3, 4, 4, 7}, Shape{9, 16, 8, 16, 16}, Shape{2, 6, 3, 1, 1}, Shape{1, 4, 2, 3, 2}})
+    for (bool nhwc : {false, true}) {
+      INFO(sh.cx << " + " << sh.cg << " constant -> " << sh.co << " channels at " << sh.h << " x " << sh.w
+                 << (nhwc ? ", NHWC" : ", NCHW"));
+      torch::nn::ConvTranspose2d up(
+          torch::nn::ConvTranspose2dOptions(sh.cx + sh.cg, sh.co, 3).stride(2).padding(1).output_padding(1));
+      {
+        torch::NoGradGuard ng;
+        up->bias.normal_();
+      }
+      const auto fmt = nhwc ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+      const torch::Tensor x0 = torch::randn({3, sh.cx, sh.h, sh.w}).contiguous(fmt);
+      const torch::Tensor g0 = torch::randn({3, sh.cg});
+      const torch::Tensor seed = torch::randn({3, sh.co, 2 * sh.h, 2 * sh.w});
+      const auto run = [&](bool split) {
+        up->zero_grad();
+        const torch::Tensor x = x0.clone().requires_grad_(true), g = g0.clone().requires_grad_(true);
+        const torch::Tensor y =
+            split
+                ? upsample2x(up, x, g)
+                : upsample2x(
+                      up, torch::cat({x, g.view({3, sh.cg, 1, 1}).expand({3, sh.cg, sh.h, sh.w})}, 1).contiguous(fmt));
+        (y * seed).sum().backward();
+        return std::vector<torch::Tensor>{y.detach(), x.grad().clone(), g.grad().clone(), up->weight.grad().clone(),
+                                          up->bias.grad().clone()};
+      };
+      const auto want = run(false), got = run(true);
+      REQUIRE(got[0].sizes() == want[0].sizes());
+      for (std::size_t i = 0; i < want.size(); ++i) {
+        INFO("output, d/dx, d/dconstant, d/dweight, d/dbias: " << i);
+        CHECK(torch::allclose(got[i], want[i], 1e-4, 1e-5));
+      }
+    }
+  torch::nn::ConvTranspose2d up(torch::nn::ConvTranspose2dOptions(6, 2, 3).stride(2).padding(1).output_padding(1));
+  CHECK_THROWS_WITH(upsample2x(up, torch::randn({1, 4, 3, 3}), torch::randn({1, 3})),
+                    "train: upsample2x: 4 + 3 input channels for a transposed conv of 6");
+}
+
 TEST_CASE("model: channels-last networks compute what NCHW ones do, and save NCHW state dicts") {
   const auto ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
   torch::manual_seed(6);

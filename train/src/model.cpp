@@ -73,17 +73,48 @@ void ModelOptions::check() const {
   if (!(matching_gain > 0 && matching_gain <= 1000)) throw Error("train", "matching_gain must be within (0, 1000]");
 }
 
-torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x) {
-  const auto& w = up->weight;  // [Ci, Co, 3, 3]
+namespace {
+// The transposed conv's weight [Ci, Co, 3, 3] as the 2x2 kernel of upsample2x: [(o, a, b), Ci, di, dj].
+torch::Tensor phaseKernel(const torch::Tensor& w) {
   const std::int64_t ci = w.size(0), co = w.size(1);
   // Kernel index of (output phase a, input offset d) along one axis; 3 = a zero tap appended.
   const torch::Tensor taps = torch::tensor({1, 3, 2, 0}, torch::TensorOptions().dtype(torch::kLong).device(w.device()));
   torch::Tensor k = F::pad(w, F::PadFuncOptions({0, 1, 0, 1}));  // [Ci, Co, 4, 4]
   k = k.index_select(2, taps).index_select(3, taps);             // [Ci, Co, (a, di), (b, dj)]
-  k = k.view({ci, co, 2, 2, 2, 2}).permute({1, 2, 4, 0, 3, 5}).reshape({co * 4, ci, 2, 2});  // [(o, a, b), Ci, di, dj]
-  if (x.is_contiguous(torch::MemoryFormat::ChannelsLast)) k = k.contiguous(torch::MemoryFormat::ChannelsLast);
-  const torch::Tensor y = F::conv2d(F::pad(x, F::PadFuncOptions({0, 1, 0, 1})), k,
-                                    F::Conv2dFuncOptions().bias(up->bias.repeat_interleave(4)));
+  return k.view({ci, co, 2, 2, 2, 2}).permute({1, 2, 4, 0, 3, 5}).reshape({co * 4, ci, 2, 2});
+}
+}  // namespace
+
+torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x, const torch::Tensor& constant) {
+  const auto& w = up->weight;  // [Ci, Co, 3, 3]
+  const std::int64_t cx = x.size(1), cg = constant.defined() ? constant.size(1) : 0;
+  if (w.size(0) != cx + cg)
+    throw Error("train", "upsample2x: " + std::to_string(cx) + " + " + std::to_string(cg) +
+                             " input channels for a transposed conv of " + std::to_string(w.size(0)));
+  torch::Tensor k = phaseKernel(w);
+  const bool nhwc = x.is_contiguous(torch::MemoryFormat::ChannelsLast);
+  torch::Tensor kx = cg > 0 ? k.narrow(1, 0, cx) : k;
+  if (nhwc) kx = kx.contiguous(torch::MemoryFormat::ChannelsLast);
+  torch::Tensor y = F::conv2d(F::pad(x, F::PadFuncOptions({0, 1, 0, 1})), kx,
+                              F::Conv2dFuncOptions().bias(up->bias.repeat_interleave(4)));
+  if (cg > 0) {
+    // The constant channels hold one value per sample at every position, so what they add to an
+    // output depends only on whether its 2x2 window reaches the zero row below or the zero column
+    // right of the input: four cases, the four positions of the same conv on a 2x2 map, spread to
+    // the H x W positions (row H - 1 and column W - 1 take the cases with the pad).
+    const std::int64_t B = x.size(0), H = x.size(2), W = x.size(3);
+    const torch::Tensor four =
+        F::conv2d(F::pad(constant.reshape({B, cg, 1, 1}).expand({B, cg, 2, 2}), F::PadFuncOptions({0, 1, 0, 1})),
+                  k.narrow(1, cx, cg));  // [B, 4 Co, 2, 2]
+    const auto lastIs1 = [&](std::int64_t n) {
+      std::vector<std::int64_t> i(static_cast<std::size_t>(n), 0);
+      i.back() = 1;
+      return torch::tensor(i, torch::kLong).to(x.device());
+    };
+    torch::Tensor spread = four.index_select(2, lastIs1(H)).index_select(3, lastIs1(W));
+    if (nhwc) spread = spread.contiguous(torch::MemoryFormat::ChannelsLast);
+    y = y + spread;
+  }
   return torch::pixel_shuffle(y, 2);
 }
 
@@ -367,17 +398,20 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     sd = perGround(sd);
     out.matching = torch::einsum("bd,bijd->bij", {gd, sd});
   }
+  // The fused N x N input: cell descriptors, M, and (S+G, S+M+G) the ground descriptor at every
+  // cell, the last in that channel order. The ground descriptor's channels are the same at every
+  // cell: the first stage takes them as upsample2x's constant channels (the same result as
+  // concatenating them, at a 2 x 2 map's cost).
   std::vector<torch::Tensor> parts;
   if (o_.fusion != Fusion::kM) parts.push_back(sd.permute({0, 3, 1, 2}));
   if (o_.fusion != Fusion::kSG)
     parts.push_back(o_.matching_gain == 1 ? out.matching.unsqueeze(1) : out.matching.unsqueeze(1) * o_.matching_gain);
-  if (o_.fusion == Fusion::kSG || o_.fusion == Fusion::kSMG)
-    parts.push_back(gd.view({RB, -1, 1, 1}).expand({RB, gd.size(1), N, N}));
+  const torch::Tensor ground_channels = o_.fusion == Fusion::kSG || o_.fusion == Fusion::kSMG ? gd : torch::Tensor();
   torch::Tensor x = torch::cat(parts, 1).contiguous(fmt);
   const torch::Tensor* skips[5] = {&s.conv1_2, &s.conv2_2, &s.conv3_3, &s.conv4_3, &s.conv5_3};
   for (std::size_t i = 0; i < stages.size(); ++i) {
     Stage& st = stages[i];
-    x = torch::relu(upsample2x(st.up, x));
+    x = torch::relu(upsample2x(st.up, x, i == 0 ? ground_channels : torch::Tensor()));
     if (st.skip >= 0) x = torch::cat({x, R == 1 ? *skips[st.skip] : perGround(*skips[st.skip]).contiguous(fmt)}, 1);
     x = st.conv1->forward(x);
     if (st.norm1) x = st.norm1->forward(x);

@@ -205,7 +205,13 @@ TORCH_MODULE(CvrNet);
 // convolution has no NHWC fast path (Debian's python3-torch 1.13, same kernels, 16 -> 16 channels,
 // 64^2 -> 128^2 px, batch 8, fwd + bwd: 48 ms NHWC, 31 ms NCHW; this form 9 ms NHWC): this form
 // runs on oneDNN's NHWC convolution like the rest of the network (channels-last note below).
-torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x);
+// constant (optional, [B, Cg]): Cg more input channels after x's, each the same value at every
+// position (the ground descriptor in S+G / S+M+G): the result equals upsample2x of x and constant
+// concatenated (up to float rounding; up's Ci = Cx + Cg), but their share is computed on a 2 x 2
+// map, not on H x W (at bench/learn's N = 16, 512 of the first stage's 1025 input channels: half its
+// multiply-adds, about a quarter of the decoder's).
+torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x,
+                         const torch::Tensor& constant = torch::Tensor());
 
 // Channels-last on CPU: LibTorch 1.13 runs NHWC convolutions on oneDNN directly, NCHW ones
 // through slower kernels. cvml-bench-train at bench/learn's configuration (L 128, N 4, width 1/8,
