@@ -209,7 +209,8 @@ TORCH_MODULE(CvrNet);
 // position (the ground descriptor in S+G / S+M+G): the result equals upsample2x of x and constant
 // concatenated (up to float rounding; up's Ci = Cx + Cg), but their share is computed on a 2 x 2
 // map, not on H x W (at bench/learn's N = 16, 512 of the first stage's 1025 input channels: half its
-// multiply-adds, about a quarter of the decoder's).
+// multiply-adds, about a quarter of the decoder's; yet only ~3 % of a bfloat16 training step's time
+// and ~5 % of a float32 one's, README).
 torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x,
                          const torch::Tensor& constant = torch::Tensor());
 
