@@ -95,6 +95,44 @@ TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3
   CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 4, 4});
 }
 
+namespace {
+// The networks' initialisation (He, zero biases) for a bare VGG16: the default's shrinking
+// activations would leave conv5_3 mostly its biases.
+void heInit(Vgg16& v) {
+  torch::NoGradGuard ng;
+  for (auto& conv : v->convs) {
+    torch::nn::init::kaiming_normal_(conv->weight, 0, torch::kFanIn, torch::kReLU);
+    conv->bias.zero_();
+  }
+}
+// conv5_3's geometry for an eval-mode VGG16 of output stride s on x [1, 3, 32, 512]:
+// - the input moved right by s px moves conv5_3 by one position, exactly, wherever the receptive
+//   field stays inside the image (positions first .. first + count - 1 against one further right);
+// - position p's receptive field is columns s p - left .. s p + right: a change outside it leaves
+//   the features bit for bit the same, one at columns edge .. edge + 23 (inside it, but outside
+//   the field the network would have undilated) reaches them (near a field's edge the influence is
+//   small, the field's weight falling off towards it, hence the 1e-3).
+void checkConv5Geometry(Vgg16& v, const torch::Tensor& x, std::int64_t s, std::int64_t first, std::int64_t count,
+                        std::int64_t p, std::int64_t left, std::int64_t right, std::int64_t edge) {
+  torch::NoGradGuard ng;
+  const std::int64_t W = x.size(3);
+  const torch::Tensor moved = torch::zeros_like(x);
+  moved.narrow(3, s, W - s).copy_(x.narrow(3, 0, W - s));
+  const torch::Tensor a = v->forward(x).conv5_3.narrow(3, first, count);
+  const torch::Tensor b = v->forward(moved).conv5_3.narrow(3, first + 1, count);
+  CHECK((a - b).abs().max().item<double>() <= 1e-4 * a.abs().max().item<double>());
+  const auto at = [&](const torch::Tensor& in) { return v->forward(in).conv5_3.select(3, p); };
+  const torch::Tensor base = at(x);
+  torch::Tensor outside = x.clone();
+  outside.narrow(3, s * p + right + 1, W - (s * p + right + 1)).normal_();
+  outside.narrow(3, 0, s * p - left).normal_();
+  CHECK((at(outside) - base).abs().max().item<double>() == 0);
+  torch::Tensor near_edge = x.clone();
+  near_edge.narrow(3, edge, 24).normal_();
+  CHECK((at(near_edge) - base).abs().max().item<double>() > 1e-3 * base.abs().max().item<double>());
+}
+}  // namespace
+
 TEST_CASE("model: the atrous VGG16 has conv5_3 at stride 8 with a receptive field of 188 px") {
   torch::manual_seed(5);
   Vgg16 plain(1.0 / 16, 1.0), atrous(1.0 / 16, 1.0, Norm::kNone, 8);
@@ -107,44 +145,20 @@ TEST_CASE("model: the atrous VGG16 has conv5_3 at stride 8 with a receptive fiel
   }
   for (std::size_t c = 0; c < atrous->convs.size(); ++c)
     CHECK(atrous->convs[c]->options.dilation()->at(0) == (c >= 10 ? 2 : 1));
-  {  // The networks' initialisation (He, zero biases): the default's shrinking activations would
-     // leave conv5_3 mostly its biases.
-    torch::NoGradGuard ng;
-    for (auto* v : {&plain, &atrous})
-      for (auto& conv : (*v)->convs) {
-        torch::nn::init::kaiming_normal_(conv->weight, 0, torch::kFanIn, torch::kReLU);
-        conv->bias.zero_();
-      }
-  }
+  heInit(plain);
+  heInit(atrous);
   atrous->eval();
   plain->eval();
   torch::NoGradGuard ng;
   const torch::Tensor x = torch::randn({1, 3, 32, 512});
   CHECK(plain->forward(x).conv5_3.sizes().vec() == std::vector<std::int64_t>{1, 32, 2, 32});
-  const torch::Tensor f = atrous->forward(x).conv5_3;
-  REQUIRE(f.sizes().vec() == std::vector<std::int64_t>{1, 32, 4, 64});
-  // Stride 8: the input moved right by 8 px moves conv5_3 by one position, exactly, wherever the
-  // receptive field stays inside the image (pools 1-3 stay aligned to a shift of 8).
-  const torch::Tensor moved = torch::zeros_like(x);
-  moved.narrow(3, 8, 504).copy_(x.narrow(3, 0, 504));
-  const torch::Tensor g = atrous->forward(moved).conv5_3;
-  const torch::Tensor a = f.narrow(3, 13, 37), b = g.narrow(3, 14, 37);
-  CHECK((a - b).abs().max().item<double>() <= 1e-4 * a.abs().max().item<double>());
-  // The receptive field: 92 px at conv4_3 (stride 8), + 3 x 2 x 2 x 8 for the three dilated convs:
-  // 188 px, columns 8p - 90 .. 8p + 97 for position p (centre 8p + 3.5). Undilated it would be
-  // 140 px (8p - 66 .. 8p + 73) and a change at 8p + 74 .. 8p + 97 would not reach position p
-  // (outside a receptive field the features stay bit for bit the same, as the first check shows;
-  // near its edge the influence is small, the field's weight falling off towards it).
+  REQUIRE(atrous->forward(x).conv5_3.sizes().vec() == std::vector<std::int64_t>{1, 32, 4, 64});
+  // Stride 8 (pools 1-3 stay aligned to a shift of 8). The receptive field: 92 px at conv4_3
+  // (stride 8), + 3 x 2 x 2 x 8 for the three dilated convs: 188 px, columns 8p - 90 .. 8p + 97 for
+  // position p (centre 8p + 3.5). Undilated it would be 140 px (8p - 66 .. 8p + 73): a change at
+  // 8p + 74 .. 8p + 97 must reach position p.
   const std::int64_t p = 30;
-  const auto at = [&](const torch::Tensor& in) { return atrous->forward(in).conv5_3.select(3, p); };
-  const torch::Tensor base = at(x);
-  torch::Tensor outside = x.clone();
-  outside.narrow(3, 8 * p + 98, 512 - (8 * p + 98)).normal_();
-  outside.narrow(3, 0, 8 * p - 90).normal_();
-  CHECK((at(outside) - base).abs().max().item<double>() == 0);
-  torch::Tensor edge = x.clone();
-  edge.narrow(3, 8 * p + 74, 24).normal_();
-  CHECK((at(edge) - base).abs().max().item<double>() > 1e-3 * base.abs().max().item<double>());
+  checkConv5Geometry(atrous, x, 8, 13, 37, p, 90, 97, 8 * p + 74);
 }
 
 TEST_CASE("model: the VGG16 at output stride 4 has conv5_3 at stride 4 with a receptive field of 184 px") {
@@ -158,40 +172,20 @@ TEST_CASE("model: the VGG16 at output stride 4 has conv5_3 at stride 4 with a re
     CHECK(v->convs[c]->options.dilation()->at(0) == d);
     CHECK(c10::get<torch::ExpandingArray<2>>(v->convs[c]->options.padding())->at(0) == d);
   }
-  {
-    torch::NoGradGuard ng;
-    for (auto& conv : v->convs) {
-      torch::nn::init::kaiming_normal_(conv->weight, 0, torch::kFanIn, torch::kReLU);
-      conv->bias.zero_();
-    }
-  }
+  heInit(v);
   v->eval();
   torch::NoGradGuard ng;
   const torch::Tensor x = torch::randn({1, 3, 32, 512});
   const Vgg16Features out = v->forward(x);
   CHECK(out.conv3_3.sizes().vec() == std::vector<std::int64_t>{1, 16, 8, 128});
   CHECK(out.conv4_3.sizes().vec() == std::vector<std::int64_t>{1, 32, 8, 128});
-  const torch::Tensor f = out.conv5_3;
-  REQUIRE(f.sizes().vec() == std::vector<std::int64_t>{1, 32, 8, 128});
-  // Stride 4: the input moved right by 4 px moves conv5_3 by one position, exactly, away from the
-  // borders (pools 1 and 2 stay aligned to a shift of 4).
-  const torch::Tensor moved = torch::zeros_like(x);
-  moved.narrow(3, 4, 508).copy_(x.narrow(3, 0, 508));
-  const torch::Tensor a = f.narrow(3, 25, 75), b = v->forward(moved).conv5_3.narrow(3, 26, 75);
-  CHECK((a - b).abs().max().item<double>() <= 1e-4 * a.abs().max().item<double>());
-  // The receptive field: 40 px at conv3_3 (stride 4, columns 4p - 18 .. 4p + 21), + 3 x 2 x 2 x 4
-  // for conv4 and + 3 x 2 x 4 x 4 for conv5: 184 px, columns 4p - 90 .. 4p + 93. Undilated blocks 4
-  // and 5 would reach 4p - 42 .. 4p + 45 only: a change at 4p + 70 .. 4p + 93 must reach p.
+  REQUIRE(out.conv5_3.sizes().vec() == std::vector<std::int64_t>{1, 32, 8, 128});
+  // Stride 4 (pools 1 and 2 stay aligned to a shift of 4). The receptive field: 40 px at conv3_3
+  // (stride 4, columns 4p - 18 .. 4p + 21), + 3 x 2 x 2 x 4 for conv4 and + 3 x 2 x 4 x 4 for conv5:
+  // 184 px, columns 4p - 90 .. 4p + 93. Undilated blocks 4 and 5 would reach 4p - 42 .. 4p + 45
+  // only: a change at 4p + 70 .. 4p + 93 must reach position p.
   const std::int64_t p = 60;
-  const auto at = [&](const torch::Tensor& in) { return v->forward(in).conv5_3.select(3, p); };
-  const torch::Tensor base = at(x);
-  torch::Tensor outside = x.clone();
-  outside.narrow(3, 4 * p + 94, 512 - (4 * p + 94)).normal_();
-  outside.narrow(3, 0, 4 * p - 90).normal_();
-  CHECK((at(outside) - base).abs().max().item<double>() == 0);
-  torch::Tensor edge = x.clone();
-  edge.narrow(3, 4 * p + 70, 24).normal_();
-  CHECK((at(edge) - base).abs().max().item<double>() > 1e-3 * base.abs().max().item<double>());
+  checkConv5Geometry(v, x, 4, 25, 75, p, 90, 93, 4 * p + 70);
 }
 
 TEST_CASE("model: satellite_stride 4 gives the paper's network N = L/4 cells of one conv5_3 position") {
