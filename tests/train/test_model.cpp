@@ -188,61 +188,47 @@ TEST_CASE("model: the VGG16 at output stride 4 has conv5_3 at stride 4 with a re
   checkConv5Geometry(v, x, 4, 25, 75, p, 90, 93, 4 * p + 70);
 }
 
-TEST_CASE("model: satellite_stride 4 gives the paper's network N = L/4 cells of one conv5_3 position") {
-  torch::manual_seed(8);
-  ModelOptions o = small(128, 32, Fusion::kSMG);
-  CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: cells (N) must divide satellite_size / "
-                                                       "satellite_stride (128 / 16)"));
-  o.satellite_stride = 4;
-  CrossViewNet fine(o);
-  // log2(128 / 32) = 2 stages to 64 and 128 px, their skips conv2_2 and conv1_2.
-  REQUIRE(fine->stages.size() == 2);
-  CHECK(fine->stages[0].skip == 1);
-  CHECK(fine->stages[1].skip == 0);
-  CHECK(fine->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 1, 1});
-  fine->eval();
-  {
-    torch::NoGradGuard ng;
-    const auto out = fine->forward(torch::randn({2, 3, 64, 128}), torch::randn({2, 3, 128, 128}));
-    CHECK(out.logits.sizes().vec() == std::vector<std::int64_t>{2, 128, 128});
-    CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 32, 32});
-    CHECK(out.matching.abs().max().item<float>() <= 1.0f + 1e-5f);
-  }
-  // N = 8 at stride 4: 4 x 4 conv5_3 positions per cell, and the decoder's first stage (output
-  // L/8) has no skip (nothing is at L/8 at stride 4), its next (L/4) conv3_3.
-  ModelOptions n8 = small(128, 8, Fusion::kSM);
-  n8.satellite_stride = 4;
-  CrossViewNet coarse(n8);
-  CHECK(coarse->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 8, 16});
-  CHECK(coarse->stages[0].skip == -1);
-  CHECK(coarse->stages[1].skip == 2);
-  coarse->eval();
-  torch::NoGradGuard ng;
-  CHECK(coarse->forward(torch::randn({1, 3, 64, 128}), torch::randn({1, 3, 128, 128})).logits.size(1) == 128);
-}
-
-TEST_CASE("model: satellite_stride 8 gives the paper's network L/8 cells, CVR keeps VGG16") {
+TEST_CASE("model: satellite_stride 8 and 4 give the paper's network L/8 and L/4 cells, CVR keeps VGG16") {
   torch::manual_seed(6);
   ModelOptions o = small(128, 16, Fusion::kSMG);
   CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: cells (N) must divide satellite_size / "
                                                        "satellite_stride (128 / 16)"));
   o.satellite_stride = 12;
   CHECK_THROWS_WITH(CrossViewNet(o), Catch::StartsWith("train: satellite_stride must be 4, 8 or 16 px"));
-  o.satellite_stride = 8;
-  CrossViewNet fine(o);
-  // log2(128 / 16) = 3 stages to 32, 64 and 128 px, their skips conv3_3, conv2_2, conv1_2; one
-  // conv5_3 position per cell.
-  REQUIRE(fine->stages.size() == 3);
-  CHECK(fine->stages[0].skip == 2);
-  CHECK(fine->stages[2].skip == 0);
-  CHECK(fine->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 1, 1});
-  fine->eval();
-  {
+  // One conv5_3 position per cell: at stride 8 N = 16 and log2(128 / 16) = 3 decoder stages to 32,
+  // 64 and 128 px, their skips conv3_3, conv2_2, conv1_2; at stride 4 N = 32 and 2 stages to 64 and
+  // 128 px, skips conv2_2 and conv1_2.
+  struct Case {
+    int stride, cells;
+    std::vector<int> skips;
+  };
+  for (const Case& c : {Case{8, 16, {2, 1, 0}}, Case{4, 32, {1, 0}}}) {
+    INFO("stride " << c.stride << ", N = " << c.cells);
+    o.satellite_stride = c.stride;
+    o.cells = c.cells;
+    CrossViewNet fine(o);
+    REQUIRE(fine->stages.size() == c.skips.size());
+    for (std::size_t i = 0; i < c.skips.size(); ++i) CHECK(fine->stages[i].skip == c.skips[i]);
+    CHECK(fine->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 1, 1});
+    fine->eval();
     torch::NoGradGuard ng;
     const auto out = fine->forward(torch::randn({2, 3, 64, 128}), torch::randn({2, 3, 128, 128}));
     CHECK(out.logits.sizes().vec() == std::vector<std::int64_t>{2, 128, 128});
-    CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, 16, 16});
+    CHECK(out.matching.sizes().vec() == std::vector<std::int64_t>{2, c.cells, c.cells});
     CHECK(out.matching.abs().max().item<float>() <= 1.0f + 1e-5f);
+  }
+  // N = 8 at stride 4: 4 x 4 conv5_3 positions per cell, and the decoder's first stage (output
+  // L/8) has no skip (nothing is at L/8 at stride 4), its next (L/4) conv3_3.
+  ModelOptions n8 = small(128, 8, Fusion::kSM);
+  n8.satellite_stride = 4;
+  CrossViewNet coarse8(n8);
+  CHECK(coarse8->safa_sat->w1.sizes().vec() == std::vector<std::int64_t>{8, 8, 16});
+  CHECK(coarse8->stages[0].skip == -1);
+  CHECK(coarse8->stages[1].skip == 2);
+  coarse8->eval();
+  {
+    torch::NoGradGuard ng;
+    CHECK(coarse8->forward(torch::randn({1, 3, 64, 128}), torch::randn({1, 3, 128, 128})).logits.size(1) == 128);
   }
   // At N = 8 the stride changes only the satellite SAFA's positions (2 x 2 per cell instead of 1)
   // and, with N = 4, drops the skip at L/16 (nothing is at that scale at stride 8).
@@ -260,9 +246,13 @@ TEST_CASE("model: satellite_stride 8 gives the paper's network L/8 cells, CVR ke
   torch::NoGradGuard ng;
   CHECK(coarse->forward(torch::randn({1, 3, 64, 128}), torch::randn({1, 3, 128, 128})).logits.size(1) == 128);
   // CVR ignores the option: its encoders are VGG16's.
-  CvrNet cvr(o);
-  for (const auto& conv : cvr->vgg_sat->convs) CHECK(conv->options.dilation()->at(0) == 1);
-  CHECK(parameterCount(*cvr) == parameterCount(*CvrNet(small(128, 8, Fusion::kSMG))));
+  for (const int stride : {8, 4}) {
+    o.satellite_stride = stride;
+    o.cells = 128 / stride;
+    CvrNet cvr(o);
+    for (const auto& conv : cvr->vgg_sat->convs) CHECK(conv->options.dilation()->at(0) == 1);
+    CHECK(parameterCount(*cvr) == parameterCount(*CvrNet(small(128, 8, Fusion::kSMG))));
+  }
 }
 
 TEST_CASE("model: decoder_norm = batch puts a BatchNorm between each decoder conv but the last and its ReLU") {
