@@ -25,7 +25,9 @@
 //             matching_gain (1, the paper's, by default; not the matching loss's M);
 //   decoder   log2(L / N) stages, each a 3x3 stride-2 transposed conv (padding 1, output padding 1:
 //             exactly doubling; computed as upsample2x below) and two 3x3 convs; a stage whose output is L/16, L/8,
-//             L/4, L/2, L per side first concatenates the satellite's conv5_3, conv4_3, conv3_3, conv2_2, conv1_2.
+//             L/4, L/2, L per side first concatenates the satellite's conv5_3, conv4_3, conv3_3, conv2_2, conv1_2
+//             (at satellite_stride s only the stages whose output is L/s or finer have a skip: the first
+//             block at that scale, conv4_3 at L/8 for s = 8, conv3_3 at L/4 for s = 4).
 //             Widths by output scale: L/32 and coarser 1024 -> 512 -> 512, L/16 256, L/8 128, L/4 64, L/2 32, L 16 ->
 //             16 -> 1. ReLU after every conv but the last. decoder_norm = batch (not the paper's):
 //             a BatchNorm2d between each decoder conv but the last and its ReLU (the conv's bias
