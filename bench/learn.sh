@@ -77,8 +77,11 @@ splits="$out/splits/same_area"
 sets=(--set "data.root=\"$out/synth/vigor\"" --set "data.train=\"$splits/train.txt\"" --set "data.val=\"$splits/val.txt\""
       --set "train.time_limit_s=$((minutes * 60))" "${seed[@]}")
 "$bin/cvml-train" --config bench/learn/vigor.toml "${sets[@]}" --threads "$threads" -o "$out/ours" --overwrite --progress off
-"$bin/cvml-train" --config bench/learn/vigor.toml "${sets[@]}" --set 'model.arch="cvr"' --threads "$threads" \
-  -o "$out/cvr" --overwrite --progress off
+# Each model at the rate its own screening chose (README, 2026-12-20): the network at vigor.toml's
+# 1.6e-3, CVR at 8e-4 (at 1.6e-3 its test median was 1.956 m against 1.698 m at 8e-4: one rate for
+# both would handicap the baseline and flatter the ratio goal).
+"$bin/cvml-train" --config bench/learn/vigor.toml "${sets[@]}" --set 'model.arch="cvr"' --set train.lr=8e-4 \
+  --threads "$threads" -o "$out/cvr" --overwrite --progress off
 "$bin/cvml-eval" "$out/ours" --cvr "$out/cvr" --split "$splits/test.txt" --orientation --orientation-samples 500 \
   --threads "$threads" -o "$out/report" --overwrite --progress off
 

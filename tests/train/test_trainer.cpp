@@ -717,5 +717,6 @@ TEST_CASE("cvml-train: the learning benchmark's configurations load and train") 
   CHECK(v.train.orientation_negatives_fraction == 0.125);
   CHECK(v.train.schedule_clock == "time");
   CHECK(v.train.precision == "auto");
+  CHECK(v.train.lr == 1.6e-3);  // the network's; learn.sh gives CVR 8e-4
   CHECK(TrainConfig::load("robotcar/config.toml", {}).model.cells == 4);
 }
