@@ -152,7 +152,8 @@ train_stage train "$out/run" train/configs/demo_robotcar.toml "$out/oxford.tif" 
 train_stage train-cvr "$out/run_cvr" train/configs/demo_robotcar.toml "$out/oxford.tif" "$synth" -- "${data_sets[@]}" \
   --set 'model.arch="cvr"' --set "train.epochs=$cvr_epochs"
 
-stage eval "$out/report" "$out/run/best_weights.pt" "$out/run_cvr/best_weights.pt" "$out/run_cvr/metrics_epochs.csv" -- \
+stage eval "$out/report" "$out/run/best_weights.pt" "$out/run/metrics_epochs.csv" "$out/run_cvr/best_weights.pt" \
+  "$out/run_cvr/metrics_epochs.csv" -- \
   "$bin/cvml-eval" "$out/run" --cvr "$out/run_cvr" --split test1 --split test2 --split test3 --max-samples "$eval_max" \
   --orientation --orientation-samples "$orient_max" --geotiff --threads "$threads" -o "$out/report" --overwrite
 

@@ -103,6 +103,8 @@ awk -F, '
          g("positives", "ours", "top10_median_m") / om <= 0.5)
     goal("orientation top-1 accuracy (16 classes)", g("orientation", "ours", "accuracy"), ">= 0.5",
          g("orientation", "ours", "accuracy") >= 0.5)
+    printf "learn: ours at T = %.3g (its maximum-likelihood temperature on the validation split, as CVR'"'"'s sigma is fitted there); raw maps (T = 1): mean prob@GT %.3g = %.3g x CVR'"'"'s Gaussian\n",
+           g("positives", "ours", "temperature"), g("positives", "ours", "mean_prob_gt_raw"), g("positives", "ours", "mean_prob_gt_raw") / cp
     printf "learn: error shape: within 1 m ours %.1f %%, CVR %.1f %%; beyond 5 m ours %.1f %%, CVR %.1f %%\n",
            100 * g("positives", "ours", "within_1m"), 100 * g("positives", "cvr", "within_1m"),
            100 - 100 * g("positives", "ours", "within_5m"), 100 - 100 * g("positives", "cvr", "within_5m")

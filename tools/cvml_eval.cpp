@@ -50,6 +50,10 @@ int main(int argc, char** argv) {
   app.add_option("--orientation-samples", o.orientation_samples,
                  "The orientation test's panoramas / poses (16 passes each; 0 = as --max-samples)")
       ->capture_default_str();
+  app.add_option("--temperature", o.temperature,
+                 "Heat maps as softmax(logits / T) with this T (default 0: the run's maximum-likelihood T on its "
+                 "validation split; 1: the raw maps)")
+      ->capture_default_str();
   app.add_option("--batch-size", o.batch_size, "Samples per forward pass")->capture_default_str();
   app.add_option("--workers", o.workers, "Loader worker processes (0 = in this process)")->capture_default_str();
   app.add_option("--device", o.device, "cpu or cuda")->check(CLI::IsMember({"cpu", "cuda"}))->capture_default_str();

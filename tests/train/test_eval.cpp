@@ -338,6 +338,63 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
   CHECK(seen["ranking_"] == 1);
   CHECK(seen["orientation_"] == 1);
   CHECK(seen["noise_"] == 1);
+  // The heat maps' temperature is the one cvml-train fitted on the validation of the best epoch
+  // (the lowest validation mean error), and report.md says so.
+  {
+    const auto ep = readCsv("ours/metrics_epochs.csv");
+    const auto vm = static_cast<std::size_t>(std::find(ep[0].begin(), ep[0].end(), "val_mean_m") - ep[0].begin());
+    const auto vt = static_cast<std::size_t>(std::find(ep[0].begin(), ep[0].end(), "val_temperature") - ep[0].begin());
+    REQUIRE(vt < ep[0].size());
+    std::size_t best = 1;
+    for (std::size_t i = 2; i < ep.size(); ++i)
+      if (std::stod(ep[i][vm]) < std::stod(ep[best][vm])) best = i;
+    const double t = std::stod(m("positives", "ours", "temperature"));
+    CHECK(t == Approx(std::stod(ep[best][vt])).epsilon(1e-5));
+    CHECK(t > 0);
+    CHECK(md.find("T = " + m("positives", "ours", "temperature") + " (the run's maximum-likelihood temperature") !=
+          std::string::npos);
+  }
+  // The raw maps (--temperature 1): the same errors; on this split, which is also the run's
+  // validation split, the calibrated maps' mean log-probability at the truth is at least theirs.
+  {
+    const auto raw = test::runCommand(tool("cvml-eval", "ours --split '" + runs.test_split.string() +
+                                                            "' --temperature 1 --no-figures --workers 1 --threads 1 "
+                                                            "-o raw"));
+    INFO(raw.err);
+    REQUIRE(raw.exit_code == 0);
+    const auto rs = readCsv("raw/per_sample.csv");
+    REQUIRE(rs.size() == ps.size());
+    const auto pcol = static_cast<std::size_t>(std::find(ps[0].begin(), ps[0].end(), "ours_prob_gt") - ps[0].begin());
+    double log_cal = 0, log_raw = 0;
+    for (std::size_t i = 1; i < ps.size(); ++i) {
+      CHECK(rs[i][col] == ps[i][col]);  // ours_error_m
+      log_cal += std::log(std::stod(ps[i][pcol]));
+      log_raw += std::log(std::stod(rs[i][pcol]));
+    }
+    CHECK(log_cal >= log_raw - 1e-4 * std::abs(log_raw));
+    // The calibrated report's raw-map row is what the raw run reports.
+    std::map<std::string, std::string> raw_metric;
+    for (const auto& row : readCsv("raw/metrics.csv")) raw_metric[row[1] + "|" + row[2] + "|" + row[3]] = row[4];
+    CHECK(std::stod(m("positives", "ours", "mean_prob_gt_raw")) ==
+          Approx(std::stod(raw_metric.at("positives|ours|mean_prob_gt"))).epsilon(1e-5));
+    CHECK(mdRow(md, "### Positives", "ours, raw maps (T = 1)")[2] == m("positives", "ours", "mean_prob_gt_raw"));
+  }
+  // The same weights given as a file: cvml-eval fits the temperature itself on the run's
+  // validation split, and finds what cvml-train found there.
+  {
+    const auto file = test::runCommand(tool("cvml-eval", "ours --weights ours/best_weights.pt --split '" +
+                                                             runs.test_split.string() +
+                                                             "' --no-figures --workers 1 --threads 1 -o file"));
+    INFO(file.err);
+    REQUIRE(file.exit_code == 0);
+    std::map<std::string, std::string> fm;
+    for (const auto& row : readCsv("file/metrics.csv")) fm[row[1] + "|" + row[2] + "|" + row[3]] = row[4];
+    CHECK(std::stod(fm.at("positives|ours|temperature")) ==
+          Approx(std::stod(m("positives", "ours", "temperature"))).epsilon(1e-3));
+    CHECK(readFile("file/report.md", "test").find("fitted by cvml-eval on the run's validation split") !=
+          std::string::npos);
+    CHECK(readFile("raw/report.md", "test").find("T = 1 (--temperature 1: the raw maps") != std::string::npos);
+  }
   CHECK(seen["heatmap_"] == 3);  // best, median, worst
   // The heat-map figure's right half is coloured (the inferno palette under the patch), not grey.
   for (const auto& e : fs::directory_iterator("report/figures")) {
@@ -369,7 +426,23 @@ TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool
       {"ours --split " + split + " --cvr ours -o r4", "cvml-eval: eval: ours: --cvr needs a CVR run"},
       {"ours --split " + split + " --geotiff -o r5",
        "cvml-eval: eval: --geotiff needs samples cut from a georeferenced mosaic"},
+      {"cvr --split " + split + " --temperature 2 -o r7", "cvml-eval: eval: --temperature scales heat maps"},
+      {"ours --split " + split + " --temperature -1 -o r8", "cvml-eval: eval: --temperature must be within 0 .. 1000"},
+      // A weights file has no recorded temperature: it is fitted on the run's validation split,
+      // which here is damaged.
+      {"noval --weights ours/best_weights.pt --split " + split + " -o r9",
+       "cvml-eval: eval: " + fs::absolute("bad_val.txt").string() +
+           ": the run's validation split, needed to fit its heat maps' temperature"},
   };
+  fs::copy("ours", "noval");
+  std::ofstream("bad_val.txt") << "not a VIGOR split line\n";
+  {
+    std::string cfg = readFile("noval/config.toml", "test");
+    const auto at = cfg.find("\nval = ");
+    REQUIRE(at != std::string::npos);
+    cfg.replace(at, cfg.find('\n', at + 1) - at, "\nval = \"" + fs::absolute("bad_val.txt").string() + "\"");
+    std::ofstream("noval/config.toml", std::ios::trunc) << cfg;
+  }
   for (const auto& c : cases) {
     const auto r = test::runCommand(tool("cvml-eval", c.args));
     INFO(c.args);
@@ -377,7 +450,7 @@ TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool
     CHECK_THAT(r.err, Catch::StartsWith(c.message));
     CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
   }
-  for (const char* d : {"r1", "r2", "r3", "r4", "r5"}) CHECK_FALSE(fs::exists(d));
+  for (const char* d : {"r1", "r2", "r3", "r4", "r5", "r7", "r8", "r9"}) CHECK_FALSE(fs::exists(d));
   // An unreadable panorama, found in the middle of the evaluation: the error names it, and no
   // report (not even a partial one) is left.
   const auto lines = data::readVigorSplitFile(runs.test_split);

@@ -1,8 +1,10 @@
-#include <catch2/catch.hpp>
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "cvml/common/error.hpp"
 #include "cvml/train/metrics.hpp"
+#include "torch_catch.hpp"
 
 using namespace cvml::train;
 
@@ -51,4 +53,97 @@ TEST_CASE("orientation accuracy", "[metrics]") {
   const at::Tensor labels = at::tensor({3, 5, 1, 15}, at::kLong);
   CHECK(orientationAccuracy(logits, labels) == Approx(0.75));
   CHECK_THROWS_AS(orientationAccuracy(logits, at::tensor({0, 16, 0, 0}, at::kLong)), cvml::Error);
+}
+
+namespace {
+
+// Squared distance of cell (i, j) of an n x n map from its middle cell.
+double r2(int i, int j, int n) {
+  const int c = n / 2;
+  return static_cast<double>((i - c) * (i - c) + (j - c) * (j - c));
+}
+
+// Logits of a discretised isotropic Gaussian of variance s2 around the middle cell of an n x n map
+// (softmax(z / T) is that Gaussian with variance s2 * T), repeated once per truth: the truths put
+// round(total * q) samples on each cell, q the discretised Gaussian of variance v2. Returns the
+// fit; `expected` gets the exact maximum-likelihood T: softmax(z / T) is an exponential family in
+// r^2, so its likelihood is largest where the model's mean r^2 equals the samples' (bisection).
+TemperatureFit fitGaussianFamily(double s2, double v2, int n, double total, double& expected) {
+  std::vector<double> q(static_cast<std::size_t>(n * n));
+  double qs = 0;
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j < n; ++j) qs += q[static_cast<std::size_t>(i * n + j)] = std::exp(-r2(i, j, n) / (2 * v2));
+  at::Tensor z = at::empty({n, n}, at::kFloat);
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j < n; ++j) z[i][j] = static_cast<float>(-r2(i, j, n) / (2 * s2));
+  std::vector<double> gt;
+  double count = 0, sum_r2 = 0;
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j < n; ++j) {
+      const int c = static_cast<int>(std::lround(total * q[static_cast<std::size_t>(i * n + j)] / qs));
+      for (int k = 0; k < c; ++k) gt.insert(gt.end(), {j + 0.25, i + 0.75});  // anywhere inside the cell
+      count += c;
+      sum_r2 += c * r2(i, j, n);
+    }
+  const auto b = static_cast<int64_t>(gt.size() / 2);
+  TemperatureFit fit;
+  const at::Tensor logits = z.unsqueeze(0).expand({b, n, n}).contiguous();
+  const at::Tensor truth = at::tensor(gt, at::kDouble).reshape({b, 2});
+  for (int64_t first = 0; first < b; first += 500) {  // in batches, as a validation pass adds them
+    const int64_t e = std::min(b, first + 500);
+    fit.add(logits.slice(0, first, e).unsqueeze(1), truth.slice(0, first, e));  // B x 1 x H x W
+  }
+  const auto modelMeanR2 = [&](double t) {
+    double w = 0, m = 0;
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n; ++j) {
+        const double p = std::exp(-r2(i, j, n) / (2 * s2 * t));
+        w += p;
+        m += p * r2(i, j, n);
+      }
+    return m / w;
+  };
+  double lo = 1e-3, hi = 100;
+  for (int it = 0; it < 200; ++it) {
+    const double mid = std::sqrt(lo * hi);
+    (modelMeanR2(mid) < sum_r2 / count ? lo : hi) = mid;
+  }
+  expected = std::sqrt(lo * hi);
+  return fit;
+}
+
+}  // namespace
+
+TEST_CASE("temperature calibration: the maximum-likelihood T of a Gaussian family", "[metrics]") {
+  double expected = 0;
+  // Maps twice as wide as the truths' spread (the network's trained-in blur): T ~ 1.2 / 4 = 0.3.
+  const TemperatureFit sharpen = fitGaussianFamily(4.0, 1.2, 41, 4000, expected);
+  CHECK(expected == Approx(0.3).epsilon(0.03));
+  CHECK(sharpen.temperature() == Approx(expected).epsilon(0.01));
+  CHECK(sharpen.samples() > 3900);
+  // Over-confident maps are softened: T ~ 6 / 4 = 1.5 (1.45: rounding the counts to whole samples
+  // empties the wider Gaussian's far tail).
+  const TemperatureFit soften = fitGaussianFamily(4.0, 6.0, 41, 4000, expected);
+  CHECK(expected == Approx(1.5).epsilon(0.05));
+  CHECK(soften.temperature() == Approx(expected).epsilon(0.01));
+  // The mean negative log-likelihood on the grid is lowest at the grid point nearest the fit.
+  const auto nll = soften.meanNll();
+  const auto& grid = soften.grid();
+  REQUIRE(nll.size() == grid.size());
+  const auto best = std::min_element(nll.begin(), nll.end()) - nll.begin();
+  CHECK(std::abs(std::log(grid[static_cast<std::size_t>(best)] / soften.temperature())) <= std::log(2.0) / 8 + 1e-9);
+  // Beyond the grid (maps 40x narrower in variance than the truths): its edge, 4.
+  CHECK(fitGaussianFamily(0.1, 4.0, 41, 500, expected).temperature() == 4.0);
+}
+
+TEST_CASE("temperature calibration skips truths outside the map and refuses malformed input", "[metrics]") {
+  TemperatureFit fit;
+  CHECK(std::isnan(fit.temperature()));
+  const at::Tensor z = at::zeros({2, 4, 4});
+  fit.add(z, at::tensor({1.5, 1.5, -0.5, 2.0}, at::kDouble).reshape({2, 2}));  // the second is a semi-positive's
+  CHECK(fit.samples() == 1);
+  // A flat map's likelihood does not depend on T: every grid value is log 16.
+  for (double v : fit.meanNll()) CHECK(v == Approx(std::log(16.0)));
+  CHECK_THROWS_AS(fit.add(at::zeros({2, 16}), at::zeros({2, 2})), cvml::Error);
+  CHECK_THROWS_AS(fit.add(z, at::zeros({3, 2})), cvml::Error);
 }

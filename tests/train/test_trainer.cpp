@@ -123,6 +123,8 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   const auto val = column("run/metrics_epochs.csv", "val_mean_m");
   CHECK(val.size() == 6);
   for (double v : val) CHECK(std::isfinite(v));
+  // The heat maps' maximum-likelihood temperature on each epoch's validation (metrics.hpp).
+  for (double t : column("run/metrics_epochs.csv", "val_temperature")) CHECK((t > 0 && t <= 4));
   // The resolved config reads back as the same configuration.
   const TrainConfig a = TrainConfig::load("run.toml", {}), b = TrainConfig::load("run/config.toml", {});
   CHECK(a.toToml() == b.toToml());
@@ -299,6 +301,34 @@ TEST_CASE("cvml-train: schedule_clock = time measures the cosine against the tim
   const TrainConfig again = TrainConfig::load("long/config.toml", {});
   CHECK(again.train.schedule_clock == "time");
   CHECK(again.train.lr_decay_start == 0.5);
+}
+
+TEST_CASE("cvml-train: resuming a run whose metrics_epochs.csv predates a column brings the file up to date") {
+  writeConfig("old.toml", 1);
+  trainOk("--config old.toml -o old");
+  // As cvml-train wrote it before val_temperature: the same rows without that column.
+  const auto lines = readLines("old/metrics_epochs.csv", "test");
+  REQUIRE(lines.size() == 2);
+  const auto header = cvml::parseCsvRecord(lines[0], "test", "csv");
+  const auto vt = static_cast<std::size_t>(std::find(header.begin(), header.end(), "val_temperature") - header.begin());
+  REQUIRE(vt < header.size());
+  std::string old;
+  for (const auto& l : lines) {
+    auto f = cvml::parseCsvRecord(l, "test", "csv");
+    f.erase(f.begin() + static_cast<std::ptrdiff_t>(vt));
+    std::string row;
+    for (const auto& x : f) row += (row.empty() ? "" : ",") + x;
+    old += row + "\n";
+  }
+  std::ofstream("old/metrics_epochs.csv", std::ios::trunc) << old;
+  const double mean0 = column("old/metrics_epochs.csv", "val_mean_m").at(0);
+  trainOk("-o old --resume --set train.epochs=2");
+  CHECK(readLines("old/metrics_epochs.csv", "test").at(0) == lines[0]);  // today's header
+  const auto t = column("old/metrics_epochs.csv", "val_temperature");
+  REQUIRE(t.size() == 2);
+  CHECK(std::isnan(t[0]));  // the older row: not recorded
+  CHECK(t[1] > 0);
+  CHECK(column("old/metrics_epochs.csv", "val_mean_m").at(0) == mean0);
 }
 
 TEST_CASE("cvml-train: a run killed mid-epoch and resumed ends bit-identical to an uninterrupted one") {

@@ -39,6 +39,8 @@ void EvalOptions::check() const {
   for (double x : heading_noise)
     if (!(x > 0 && x <= 180)) throw Error("eval", "--heading-noise values must be within (0, 180] deg");
   if (device != "cpu" && device != "cuda") throw Error("eval", "--device must be cpu or cuda");
+  if (!(temperature >= 0 && temperature <= 1000))
+    throw Error("eval", "--temperature must be within 0 .. 1000 (0: the run's own)");
 }
 
 namespace {
@@ -52,6 +54,9 @@ struct RunModel {
   CrossViewNet net{nullptr};
   CvrNet cvr_net{nullptr};
   double sigma_px = std::nan("");  // CVR: its validation sigma
+  // The network: its heat maps are softmax(logits / temperature); where the value came from.
+  double temperature = 1;
+  std::string temperature_source = "uncalibrated";
   torch::Device device{torch::kCPU};
 
   RunModel(const fs::path& run, const std::string& weights, torch::Device dev) : dir(run), device(dev) {
@@ -77,7 +82,10 @@ struct RunModel {
       cvr_net->to(device);
       cvr_net->setChannelsLast(device.is_cpu());
       cvr_net->eval();
-      sigma_px = readCvrSigma(weights == "last");
+      sigma_px = readEpochValue("cvr_sigma_px", weights == "last");
+      if (!(sigma_px > 0) || !std::isfinite(sigma_px))
+        throw Error("eval", (dir / "metrics_epochs.csv").string() +
+                                ": no validation sigma for CVR (train it with a validation split)");
     } else {
       net = CrossViewNet(mo);
       loadStateDict(*net, weights_file);
@@ -87,26 +95,32 @@ struct RunModel {
     }
   }
 
-  // The CVR Gaussian's sigma: metrics_epochs.csv's cvr_sigma_px of the epoch whose weights these are
-  // (best: the lowest validation mean error; last: the last epoch).
-  double readCvrSigma(bool last) const {
+  // A metrics_epochs.csv value of the epoch whose weights these are (best: the lowest validation
+  // mean error; last: the last epoch); NaN where the column is absent (an older run) or the epoch
+  // recorded none. CVR's Gaussian sigma (cvr_sigma_px) and the network's temperature come from it.
+  double readEpochValue(const std::string& column, bool last) const {
     const fs::path csv = dir / "metrics_epochs.csv";
-    if (!fs::is_regular_file(csv)) throw Error("eval", csv.string() + ": missing (CVR's sigma comes from it)");
+    if (!fs::is_regular_file(csv)) throw Error("eval", csv.string() + ": missing (the run's validation figures)");
     const CsvTable t = CsvTable::read(csv, "eval");
-    t.require({"val_mean_m", "cvr_sigma_px"});
-    double best = std::numeric_limits<double>::infinity(), sigma = std::nan("");
+    t.require({"val_mean_m"});
+    if (!t.has(column)) return std::nan("");
+    double best = std::numeric_limits<double>::infinity(), value = std::nan("");
     for (std::size_t r = 0; r < t.rows(); ++r) {
-      double m = 0, s = 0;  // "nan" (an epoch without validation) is skipped
-      if (!tryParseDouble(t.text(r, "val_mean_m"), m) || !tryParseDouble(t.text(r, "cvr_sigma_px"), s)) continue;
-      if (last || m < best) best = m, sigma = s;
+      double m = 0, x = 0;  // "nan" (an epoch without validation) is skipped
+      if (!tryParseDouble(t.text(r, "val_mean_m"), m) || !std::isfinite(m)) continue;
+      if (!tryParseDouble(t.text(r, column), x)) x = std::nan("");
+      if (last || m < best) best = m, value = x;
     }
-    if (!(sigma > 0) || !std::isfinite(sigma))
-      throw Error("eval", csv.string() + ": no validation sigma for CVR (train it with a validation split)");
-    return sigma;
+    return value;
   }
 
-  torch::Tensor logits(const torch::Tensor& g, const torch::Tensor& s) {
+  torch::Tensor rawLogits(const torch::Tensor& g, const torch::Tensor& s) {
     return net->forward(g.to(device), s.to(device)).logits.to(torch::kCPU);
+  }
+  // The calibrated logits: every heat map cvml-eval reports is their softmax.
+  torch::Tensor logits(const torch::Tensor& g, const torch::Tensor& s) {
+    const torch::Tensor z = rawLogits(g, s);
+    return temperature == 1 ? z : z / temperature;
   }
   // CVR's point in satellite pixels [B, 2] (float64).
   torch::Tensor point(const torch::Tensor& g, const torch::Tensor& s) {
@@ -133,6 +147,7 @@ struct Sample {
   double tx = 0, ty = 0, mpp = 0, heading = 0;
   std::int64_t orientation = -1;
   double ox = std::nan(""), oy = std::nan(""), prob = std::nan(""), peak = std::nan("");  // ours
+  double prob_raw = std::nan("");  // ours, the uncalibrated map's (T = 1)
   double cx = std::nan(""), cy = std::nan("");                                            // CVR
 };
 
@@ -164,6 +179,59 @@ loader::LoaderOptions loaderOptions(const EvalOptions& o, const TrainConfig& c, 
   lo.drop_last = false;
   lo.seed = c.train.seed;
   return lo;
+}
+
+// The network's temperature: --temperature if given; else the val_temperature cvml-train recorded
+// for the epoch of the weights evaluated; else (a run from before 2026-12-20, or weights given as a
+// file) fitted here on the run's own validation split, as cvml-train fits it; else (no validation
+// split) 1, the raw maps.
+void calibrate(RunModel& m, const EvalOptions& o) {
+  if (o.temperature > 0) {
+    m.temperature = o.temperature;
+    m.temperature_source = o.temperature == 1 ? "--temperature 1: the raw maps" : "--temperature";
+    return;
+  }
+  if (o.weights == "best" || o.weights == "last") {
+    const double t = m.readEpochValue("val_temperature", o.weights == "last");
+    if (t > 0 && std::isfinite(t)) {
+      m.temperature = t;
+      m.temperature_source = "the run's maximum-likelihood temperature on its validation split (metrics_epochs.csv)";
+      return;
+    }
+  }
+  const TrainConfig& c = m.config;
+  if (c.data.val.empty()) {
+    m.temperature = 1;
+    m.temperature_source = "uncalibrated: the run has no validation split";
+    return;
+  }
+  std::shared_ptr<loader::Dataset> d;
+  try {
+    d = makeDataset(c, {c.data.val, false});
+  } catch (const Error& e) {
+    throw Error("eval", c.data.val +
+                            ": the run's validation split, needed to fit its heat maps' temperature (or "
+                            "give --temperature 1 for the raw maps): " +
+                            e.what());
+  }
+  loader::Loader ld(d, loaderOptions(o, c, o.batch_size));
+  const auto norm = loader::parseNormalization(c.data.normalization);
+  Progress progress("eval temperature on validation", d->size());
+  torch::NoGradGuard no_grad;
+  TemperatureFit fit;
+  std::size_t nb = 0;
+  while (auto batch = ld.next()) {
+    if (c.train.val_batches > 0 && nb++ >= static_cast<std::size_t>(c.train.val_batches)) break;
+    const TorchBatch tb = toTorch(*batch);
+    fit.add(m.rawLogits(normaliseImages(tb["ground"], norm), normaliseImages(tb["satellite"], norm)),
+            tb["cam"].to(torch::kDouble));
+    progress.add(static_cast<std::uint64_t>(batch->size));
+  }
+  progress.finish();
+  const double t = fit.temperature();
+  m.temperature = t > 0 && std::isfinite(t) ? t : 1;
+  m.temperature_source = "maximum-likelihood temperature fitted by cvml-eval on the run's validation split (" +
+                         std::to_string(fit.samples()) + " samples)";
 }
 
 struct Nets {
@@ -203,8 +271,10 @@ std::vector<Sample> localize(Nets nets, const EvalOptions& o, const DatasetReque
       out.push_back(r);
     }
     if (nets.ours) {
-      const torch::Tensor lg = nets.ours->logits(g, s);
-      const torch::Tensor maps = torch::softmax(lg.flatten(1).to(torch::kDouble), 1).view(lg.sizes());
+      const torch::Tensor z = nets.ours->rawLogits(g, s).to(torch::kDouble);
+      const double t = nets.ours->temperature;
+      const torch::Tensor maps = torch::softmax((t == 1 ? z : z / t).flatten(1), 1).view(z.sizes());
+      const torch::Tensor raw = t == 1 ? maps : torch::softmax(z.flatten(1), 1).view(z.sizes());
       const torch::Tensor mode = heatmapMode(maps);
       const torch::Tensor peak = std::get<0>(maps.flatten(1).max(1));
       const std::int64_t L = maps.size(1);
@@ -214,8 +284,9 @@ std::vector<Sample> localize(Nets nets, const EvalOptions& o, const DatasetReque
         r.oy = mode[i][1].item<double>();
         // A semi-positive's camera may lie a few pixels outside its image: no cell, probability 0.
         const bool inside = r.tx >= 0 && r.tx < L && r.ty >= 0 && r.ty < L;
-        r.prob =
-            inside ? maps[i][static_cast<std::int64_t>(r.ty)][static_cast<std::int64_t>(r.tx)].item<double>() : 0.0;
+        const std::int64_t row = static_cast<std::int64_t>(r.ty), col = static_cast<std::int64_t>(r.tx);
+        r.prob = inside ? maps[i][row][col].item<double>() : 0.0;
+        r.prob_raw = inside ? raw[i][row][col].item<double>() : 0.0;
         r.peak = peak[i].item<double>();
       }
     }
@@ -380,8 +451,11 @@ void addLocalization(Table& t, const std::string& split, const std::string& subs
     t.add(split, subset, m.method, "sign_test_p", st.p_value);
   }
   if (!ms.empty() && ms.front().method == "ours") {
-    std::vector<double> peak;
-    for (const auto& r : s) peak.push_back(r.peak);
+    std::vector<double> peak, raw;
+    for (const auto& r : s) peak.push_back(r.peak), raw.push_back(r.prob_raw);
+    const Summary pr = summarize(raw);
+    t.add(split, subset, "ours", "mean_prob_gt_raw", pr.mean);
+    t.add(split, subset, "ours", "median_prob_gt_raw", pr.median);
     for (const auto& pt : rankingCurve(ms.front().error_m, peak, kRankPercents)) {
       const std::string x = "top" + num(pt.percent);
       t.add(split, subset, "ours", x + "_mean_m", pt.errors.mean);
@@ -517,6 +591,8 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   if (!vigor && (o.semi_positives || !o.heading_noise.empty()))
     throw Error("eval", "--semi-positives and --heading-noise are VIGOR tests (this run is RobotCar)");
   if (o.orientation && !nets.ours) throw Error("eval", "the orientation test needs a heat-map run (this one is CVR)");
+  if (o.temperature > 0 && !nets.ours)
+    throw Error("eval", "--temperature scales heat maps; this run is CVR (its Gaussian's sigma is its validation RMS)");
   if (o.geotiff && vigor)
     throw Error("eval", "--geotiff needs samples cut from a georeferenced mosaic (RobotCar runs)");
   // Every split must open as the run's dataset before any work (a VIGOR split file given to a
@@ -528,6 +604,7 @@ EvalSummary runEvaluation(const EvalOptions& o) {
       throw Error("eval", s + ": not a split of this run's dataset (" + c.data.dataset + "): " + e.what());
     }
   }
+  if (!first.cvr) calibrate(first, o);
 
   AtomicDirectory out(o.output, o.overwrite, "eval", "report.md");
   const fs::path fig_dir = out.tempPath() / "figures";
@@ -550,6 +627,7 @@ EvalSummary runEvaluation(const EvalOptions& o) {
     const std::vector<Sample> s = localize(nets, o, {split, false}, "positives", label);
     const auto ms = methodErrors(s, L, nets.ours != nullptr, nets.cvr);
     addLocalization(table, label, "positives", ms, L, s);
+    if (nets.ours) table.add(label, "positives", "ours", "temperature", nets.ours->temperature);
     for (std::size_t i = 0; i < s.size(); ++i) {
       const Sample& r = s[i];
       per_sample += csvField(label) + "," + std::to_string(r.index) + "," + csvField(r.name) + "," + num(r.tx) + "," +
@@ -667,6 +745,9 @@ EvalSummary runEvaluation(const EvalOptions& o) {
     md += "- CVR baseline: `" + fs::absolute(o.cvr_run).string() + "` (Gaussian sigma " + num(second->sigma_px) +
           " px)\n";
   if (first.cvr) md += "- CVR's Gaussian sigma: " + num(first.sigma_px) + " px (its validation errors)\n";
+  if (!first.cvr)
+    md += "- ours' heat maps: softmax(logits / T), T = " + num(first.temperature) + " (" + first.temperature_source +
+          "; T moves no argmax, so no error)\n";
   md += "- dataset: " + c.data.dataset + ", satellite " + std::to_string(L) + " px, ground " +
         std::to_string(c.data.ground_width) + " x " + std::to_string(c.data.ground_height) + " px\n";
   md +=
@@ -691,6 +772,9 @@ EvalSummary runEvaluation(const EvalOptions& o) {
       for (double r : kWithinMetres) md += " " + table.get(label, subset, m, withinMetric(r)) + " |";
       md += "\n";
     }
+    if (nets.ours)
+      md += "| ours, raw maps (T = 1) | | | " + table.get(label, subset, "ours", "mean_prob_gt_raw") + " | " +
+            table.get(label, subset, "ours", "median_prob_gt_raw") + " |" + blank + "\n";
     md += "| uniform | | | " + table.get(label, subset, "uniform", "prob_gt") + " | " +
           table.get(label, subset, "uniform", "prob_gt") + " |" + blank + "\n\n";
     for (const auto& m : methods)

@@ -3,6 +3,7 @@
 #include <ATen/CPUGeneratorImpl.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -113,7 +114,10 @@ Checkpoint loadCheckpoint(const fs::path& path, torch::nn::Module& model, torch:
 // Resume: keeps the CSV's header and the rows whose `key` column is <= limit (those the checkpoint
 // has seen), bytes unchanged. A torn last line (no final '\n': the run was killed while appending
 // it) goes too; any other malformed row is an error naming file:line (CsvTable's rules).
-void truncateCsv(const fs::path& path, std::string_view key, std::int64_t limit) {
+// Cuts a metrics CSV back to the rows whose `key` <= limit (resume). A file written by an older
+// cvml-train whose columns are fewer than `header`'s is brought up to it: every kept row gets "nan"
+// in the columns it lacks (metrics_epochs.csv's val_temperature, since 2026-12-20).
+void truncateCsv(const fs::path& path, std::string_view key, std::int64_t limit, std::string_view header) {
   if (!fs::is_regular_file(path)) return;
   std::string text = readFile(path, "train");
   if (!text.empty() && text.back() != '\n') {
@@ -124,17 +128,19 @@ void truncateCsv(const fs::path& path, std::string_view key, std::int64_t limit)
   if (text.find_first_not_of(" \t\r\n") == std::string::npos) return;  // empty: openCsv writes the header
   const CsvTable table = CsvTable::read(path, "train");
   table.require({key});
-  std::vector<std::string_view> lines;  // lines[i] = line i + 1, without its '\n'
-  for (std::size_t at = 0; at < text.size();) {
-    const std::size_t end = text.find('\n', at);
-    lines.push_back(std::string_view(text).substr(at, end - at));
-    at = end + 1;
+  std::vector<std::string> columns;
+  for (const auto c : split(header, ',')) columns.emplace_back(c);
+  for (const auto& c : table.columns())
+    if (std::find(columns.begin(), columns.end(), c) == columns.end())
+      throw Error("train",
+                  path.string() + ": column " + c + " is not one this cvml-train writes; not resuming over it");
+  std::string out = std::string(header) + "\n";
+  for (std::size_t r = 0; r < table.rows(); ++r) {
+    if (table.integer(r, key) > limit) continue;
+    for (std::size_t i = 0; i < columns.size(); ++i)
+      out += (i ? "," : "") + (table.has(columns[i]) ? csvField(table.text(r, columns[i])) : std::string("nan"));
+    out += "\n";
   }
-  std::string out;
-  for (const auto& c : table.columns()) out += (out.empty() ? "" : ",") + c;
-  out += "\n";
-  for (std::size_t r = 0; r < table.rows(); ++r)
-    if (table.integer(r, key) <= limit) out += std::string(lines.at(table.line(r) - 1)) + "\n";
   writeFileAtomic(path, out, true, "train");
 }
 
@@ -155,7 +161,12 @@ class Log {
 
 struct Validation {
   double mean_m = std::nan(""), median_m = std::nan(""), mean_prob = std::nan(""), cvr_sigma_px = std::nan("");
+  double temperature = std::nan("");  // the network's: metrics.hpp, TemperatureFit
 };
+
+constexpr const char* kStepsHeader = "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall,lr";
+constexpr const char* kEpochsHeader =
+    "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,val_temperature,seconds";
 
 }  // namespace
 
@@ -226,8 +237,8 @@ TrainResult runTraining(const TrainOptions& opt) {
   Checkpoint state;
   if (opt.resume) {
     state = loadCheckpoint(ckpt_path, *model, adam);
-    truncateCsv(dir / "metrics_steps.csv", "step", state.step);
-    truncateCsv(dir / "metrics_epochs.csv", "epoch", state.epoch - 1);
+    truncateCsv(dir / "metrics_steps.csv", "step", state.step, kStepsHeader);
+    truncateCsv(dir / "metrics_epochs.csv", "epoch", state.epoch - 1, kEpochsHeader);
     out.info("train: resuming {} at epoch {}, batch {} (step {})", dir.string(), state.epoch, state.batch, state.step);
   }
   // Headers whenever a file is new or empty (a run killed before its first flush left none).
@@ -237,11 +248,8 @@ TrainResult runTraining(const TrainOptions& opt) {
     if (fresh) f << header << "\n" << std::flush;
     return f;
   };
-  std::ofstream steps_csv =
-      openCsv(dir / "metrics_steps.csv", "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall,lr");
-  std::ofstream epochs_csv =
-      openCsv(dir / "metrics_epochs.csv",
-              "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds");
+  std::ofstream steps_csv = openCsv(dir / "metrics_steps.csv", kStepsHeader);
+  std::ofstream epochs_csv = openCsv(dir / "metrics_epochs.csv", kEpochsHeader);
   out.info("train: {} ({} parameters), {} training samples in {} batches of {}{}{}",
            cvr ? "CVR" : "the paper's network", parameterCount(*model),
            train_loader.batchesPerEpoch() * static_cast<std::size_t>(lo.batch_size), train_loader.batchesPerEpoch(),
@@ -405,6 +413,7 @@ TrainResult runTraining(const TrainOptions& opt) {
       torch::NoGradGuard ng;
       val_loader->start({0, 0});
       std::vector<double> errors, probs;
+      TemperatureFit temperature;
       double sq = 0;
       std::size_t nb = 0;
       while (auto batch = val_loader->next()) {
@@ -426,6 +435,7 @@ TrainResult runTraining(const TrainOptions& opt) {
           const LocalizationMetrics m = localizationMetrics(maps, cam, mpp);
           errors.insert(errors.end(), m.error_m.begin(), m.error_m.end());
           probs.insert(probs.end(), m.prob_at_gt.begin(), m.prob_at_gt.end());
+          temperature.add(logits, cam);
         }
       }
       if (!errors.empty()) {
@@ -442,15 +452,17 @@ TrainResult runTraining(const TrainOptions& opt) {
           v.mean_prob = p / probs.size();
         }
         if (cvr) v.cvr_sigma_px = std::sqrt(sq / errors.size() / 2);  // per-axis RMS: an isotropic Gaussian's sigma
+        v.temperature = temperature.temperature();
       }
     }
     const double train_loss = state.loss_n ? state.loss_sum / state.loss_n : std::nan("");
     epochs_csv << epoch << "," << state.step << "," << formatDouble(train_loss) << "," << formatDouble(v.mean_m) << ","
                << formatDouble(v.median_m) << "," << formatDouble(v.mean_prob) << "," << formatDouble(v.cvr_sigma_px)
-               << "," << formatDouble(since(t_epoch)) << "\n";
+               << "," << formatDouble(v.temperature) << "," << formatDouble(since(t_epoch)) << "\n";
     epochs_csv.flush();
-    out.info("train: epoch {}: train loss {:.5g}; validation mean {:.3f} m, median {:.3f} m, prob@GT {:.3g}", epoch,
-             train_loss, v.mean_m, v.median_m, v.mean_prob);
+    out.info("train: epoch {}: train loss {:.5g}; validation mean {:.3f} m, median {:.3f} m, prob@GT {:.3g}{}", epoch,
+             train_loss, v.mean_m, v.median_m, v.mean_prob,
+             std::isfinite(v.temperature) ? fmt::format(", temperature {:.3g}", v.temperature) : std::string());
     if (std::isfinite(v.mean_m) && v.mean_m < state.best) {
       state.best = v.mean_m;
       state.best_epoch = epoch;

@@ -13,8 +13,13 @@
 //   geotiff/*.tif    (--geotiff, RobotCar) those cases' heat maps on the patch's georeference
 //
 // Definitions (units: metres; positions in the network's satellite pixels, see eval_stats.hpp):
-// - ours: the heat map softmax(logits) over the L x L cells; the prediction is its most probable
+// - ours: the heat map softmax(logits / T) over the L x L cells; the prediction is its most probable
 //   cell's centre; prob@GT its value in the cell holding the camera; confidence its peak value.
+//   T: the run's maximum-likelihood temperature on its validation split (metrics.hpp,
+//   TemperatureFit; metrics_epochs.csv's val_temperature of the epoch of the weights, or fitted here
+//   on the run's validation split for older runs and weights files), --temperature to override (1:
+//   the raw maps). T moves no argmax: errors, orientation classes and the heat maps' modes do not
+//   depend on it; prob@GT and the peaks (so the confidence ranking's order) do.
 // - CVR: its regressed point; prob@GT from an isotropic Gaussian around it with sigma = the CVR
 //   run's validation cvr_sigma_px (metrics_epochs.csv, the epoch of the weights used), discretised
 //   on the map (eval_stats.hpp: gaussianCellProbability).
@@ -48,6 +53,7 @@ struct EvalOptions {
   bool geotiff = false;                 // RobotCar: the figure cases' heat maps as GeoTIFFs
   std::size_t max_samples = 0;          // per split and subset, the first n samples (0 = all)
   std::size_t orientation_samples = 0;  // the orientation test's lines / poses (0 = as max_samples)
+  double temperature = 0;               // the heat maps' temperature (0: the run's calibrated one)
   int batch_size = 8, workers = 2;
   int threads = 0;  // LibTorch threads (0 = all cores)
   std::string device = "cpu";

@@ -6,15 +6,19 @@
 //   config.toml          the resolved configuration (TrainConfig::toToml)
 //   log.txt              what was printed
 //   metrics_steps.csv    epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall,lr (the step's rate)
-//   metrics_epochs.csv   epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,seconds
+//   metrics_epochs.csv   epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,
+//                        val_temperature,seconds
 //   checkpoint.pt        model, Adam state, torch's CPU generator, loader position, epoch/step,
 //                        best-so-far (a LibTorch archive; written atomically at every epoch end and
 //                        every train.checkpoint_every steps)
 //   best_weights.pt      the state dict of the epoch with the lowest validation mean error
 //   last_weights.pt      the state dict after the last epoch   (both readable by Python's torch.load)
 // Units: errors in metres (the argmax cell's centre vs the camera pixel, times the sample's m/px);
-// prob_gt = the heat map's value in the camera's cell. CVR: its offset prediction's error, and
-// cvr_sigma_px = the RMS of its validation errors in pixels (its Gaussian's sigma, paper Sec. 4.2).
+// prob_gt = the raw heat map's (softmax(logits)) value in the camera's cell. CVR: its offset
+// prediction's error, and cvr_sigma_px = the RMS of its validation errors in pixels (its
+// Gaussian's sigma, paper Sec. 4.2).
+// The network: val_temperature = the maximum-likelihood temperature of its heat maps on that
+// validation (metrics.hpp, TemperatureFit; cvml-eval applies the one of the weights it evaluates).
 //
 // Resume: the loader restarts at the saved (epoch, batch), the generator and Adam state are
 // restored, and metrics_steps.csv is cut back to the checkpoint's step, so a killed and resumed run
