@@ -214,7 +214,8 @@ void calibrate(RunModel& m, const EvalOptions& o) {
                             "give --temperature 1 for the raw maps): " +
                             e.what());
   }
-  loader::Loader ld(d, loaderOptions(o, c, o.batch_size));
+  // In the trainer's batches, so that train.val_batches limits it to the samples its validation saw.
+  loader::Loader ld(d, loaderOptions(o, c, c.train.batch_size));
   const auto norm = loader::parseNormalization(c.data.normalization);
   Progress progress("eval temperature on validation", d->size());
   torch::NoGradGuard no_grad;
@@ -229,7 +230,12 @@ void calibrate(RunModel& m, const EvalOptions& o) {
   }
   progress.finish();
   const double t = fit.temperature();
-  m.temperature = t > 0 && std::isfinite(t) ? t : 1;
+  if (!(t > 0 && std::isfinite(t))) {
+    m.temperature = 1;
+    m.temperature_source = "uncalibrated: no validation sample with its camera inside the map";
+    return;
+  }
+  m.temperature = t;
   m.temperature_source = "maximum-likelihood temperature fitted by cvml-eval on the run's validation split (" +
                          std::to_string(fit.samples()) + " samples)";
 }
