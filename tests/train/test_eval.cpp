@@ -382,9 +382,9 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
   // The same weights given as a file: cvml-eval fits the temperature itself on the run's
   // validation split, and finds what cvml-train found there.
   {
-    const auto file = test::runCommand(tool("cvml-eval", "ours --weights ours/best_weights.pt --split '" +
-                                                             runs.test_split.string() +
-                                                             "' --no-figures --workers 1 --threads 1 -o file"));
+    const auto file =
+        test::runCommand(tool("cvml-eval", "ours --weights ours/best_weights.pt --split '" + runs.test_split.string() +
+                                               "' --no-figures --workers 1 --threads 1 -o file"));
     INFO(file.err);
     REQUIRE(file.exit_code == 0);
     std::map<std::string, std::string> fm;

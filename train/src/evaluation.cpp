@@ -147,8 +147,8 @@ struct Sample {
   double tx = 0, ty = 0, mpp = 0, heading = 0;
   std::int64_t orientation = -1;
   double ox = std::nan(""), oy = std::nan(""), prob = std::nan(""), peak = std::nan("");  // ours
-  double prob_raw = std::nan("");  // ours, the uncalibrated map's (T = 1)
-  double cx = std::nan(""), cy = std::nan("");                                            // CVR
+  double prob_raw = std::nan("");               // ours, the uncalibrated map's (T = 1)
+  double cx = std::nan(""), cy = std::nan("");  // CVR
 };
 
 std::string sampleName(const loader::Dataset& d, std::size_t index) {
