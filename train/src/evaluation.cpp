@@ -117,11 +117,9 @@ struct RunModel {
   torch::Tensor rawLogits(const torch::Tensor& g, const torch::Tensor& s) {
     return net->forward(g.to(device), s.to(device)).logits.to(torch::kCPU);
   }
-  // The calibrated logits: every heat map cvml-eval reports is their softmax.
-  torch::Tensor logits(const torch::Tensor& g, const torch::Tensor& s) {
-    const torch::Tensor z = rawLogits(g, s);
-    return temperature == 1 ? z : z / temperature;
-  }
+  // Raw logits to calibrated ones: every heat map cvml-eval reports is the softmax of these.
+  torch::Tensor calibrated(const torch::Tensor& z) const { return temperature == 1 ? z : z / temperature; }
+  torch::Tensor logits(const torch::Tensor& g, const torch::Tensor& s) { return calibrated(rawLogits(g, s)); }
   // CVR's point in satellite pixels [B, 2] (float64).
   torch::Tensor point(const torch::Tensor& g, const torch::Tensor& s) {
     const double half = config.model.satellite_size / 2.0;
@@ -278,9 +276,8 @@ std::vector<Sample> localize(Nets nets, const EvalOptions& o, const DatasetReque
     }
     if (nets.ours) {
       const torch::Tensor z = nets.ours->rawLogits(g, s).to(torch::kDouble);
-      const double t = nets.ours->temperature;
-      const torch::Tensor maps = torch::softmax((t == 1 ? z : z / t).flatten(1), 1).view(z.sizes());
-      const torch::Tensor raw = t == 1 ? maps : torch::softmax(z.flatten(1), 1).view(z.sizes());
+      const torch::Tensor maps = torch::softmax(nets.ours->calibrated(z).flatten(1), 1).view(z.sizes());
+      const torch::Tensor raw = nets.ours->temperature == 1 ? maps : torch::softmax(z.flatten(1), 1).view(z.sizes());
       const torch::Tensor mode = heatmapMode(maps);
       const torch::Tensor peak = std::get<0>(maps.flatten(1).max(1));
       const std::int64_t L = maps.size(1);

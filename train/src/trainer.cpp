@@ -111,12 +111,13 @@ Checkpoint loadCheckpoint(const fs::path& path, torch::nn::Module& model, torch:
   return c;
 }
 
-// Resume: keeps the CSV's header and the rows whose `key` column is <= limit (those the checkpoint
-// has seen), bytes unchanged. A torn last line (no final '\n': the run was killed while appending
-// it) goes too; any other malformed row is an error naming file:line (CsvTable's rules).
-// Cuts a metrics CSV back to the rows whose `key` <= limit (resume). A file written by an older
-// cvml-train whose columns are fewer than `header`'s is brought up to it: every kept row gets "nan"
-// in the columns it lacks (metrics_epochs.csv's val_temperature, since 2026-12-20).
+// Resume: rewrites the CSV with `header` (today's columns) and the rows whose `key` column is <=
+// limit (those the checkpoint has seen), each field's text as it was (these files hold numbers
+// only, so their bytes are unchanged). A file written by an older cvml-train that lacks some of
+// today's columns is brought up to them: its rows get "nan" there (metrics_epochs.csv's
+// val_temperature, since 2026-12-20); a column today's cvml-train does not write is an error. A
+// torn last line (no final '\n': the run was killed while appending it) goes too; any other
+// malformed row is an error naming file:line (CsvTable's rules).
 void truncateCsv(const fs::path& path, std::string_view key, std::int64_t limit, std::string_view header) {
   if (!fs::is_regular_file(path)) return;
   std::string text = readFile(path, "train");
