@@ -15,7 +15,8 @@ if(NOT CVML_TORCH_ONLY)
     src/eval_stats.cpp
     src/evaluation.cpp
     src/figures.cpp
-    src/trainer.cpp)
+    src/trainer.cpp
+    src/weight_average.cpp)
   target_link_libraries(cvml_train PUBLIC cvml::train_core cvml::data cvml::loader
                         PRIVATE tomlplusplus::tomlplusplus ${CMAKE_DL_LIBS})
 endif()

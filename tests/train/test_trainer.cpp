@@ -370,6 +370,57 @@ TEST_CASE("cvml-train: a run with batch norms killed and resumed ends bit-identi
   CHECK((w.at("vgg_sat.norm1_1.running_var") - 1).abs().max().item<float>() > 1e-3f);  // the statistics moved
 }
 
+TEST_CASE(
+    "cvml-train: train.ema_decay validates and saves a weight average, trains as without, resumes bit-identically") {
+  // Killed and resumed: the checkpoint carries the average (last_weights.pt is the average's and
+  // must come out the same), with batch norms, whose running statistics are averaged too.
+  writeConfig("ema.toml", 2, "checkpoint_every = 2\nema_decay = 0.8\n", "encoder_norm = \"batch\"\n");
+  killResumeAndCompare("ema.toml");
+  std::ifstream log("full/log.txt");
+  const std::string text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  CHECK_THAT(text, Catch::Contains("an exponential moving average of the weights (decay 0.8, ~5 steps)"));
+  // The same run without the average: every step's loss is the same (validation swapped the
+  // average in and the raw weights back, bit for bit), the saved weights are not.
+  writeConfig("plain.toml", 2, "checkpoint_every = 2\n", "encoder_norm = \"batch\"\n");
+  trainOk("--config plain.toml -o plain");
+  CHECK(column("plain/metrics_steps.csv", "loss") == column("full/metrics_steps.csv", "loss"));
+  const auto raw = readStateDict("plain/last_weights.pt"), avg = readStateDict("full/last_weights.pt");
+  REQUIRE(raw.size() == avg.size());
+  double moved = 0;
+  for (const auto& kv : raw) {
+    INFO(kv.key());
+    const torch::Tensor a = avg.at(kv.key());
+    if (!torch::isFloatingType(a.scalar_type())) {
+      CHECK(torch::equal(a, kv.value()));  // num_batches_tracked: copied, 12 in both
+      continue;
+    }
+    REQUIRE(torch::isfinite(a).all().item<bool>());
+    moved = std::max(moved, (a - kv.value()).abs().max().item<double>());
+  }
+  CHECK(moved > 1e-6);
+  // Validation saw the average (12 steps leave every argmax where it was: the errors agree, the maps not).
+  CHECK(column("plain/metrics_epochs.csv", "val_mean_prob_gt") !=
+        column("full/metrics_epochs.csv", "val_mean_prob_gt"));
+  // A decay near 0 is no average (d_n = 1e-9: each update takes the new weights): the saved weights
+  // are then the raw ones.
+  writeConfig("tiny.toml", 2, "checkpoint_every = 2\nema_decay = 1e-9\n", "encoder_norm = \"batch\"\n");
+  trainOk("--config tiny.toml -o tiny");
+  const auto same = readStateDict("tiny/last_weights.pt");
+  for (const auto& kv : raw) {
+    INFO(kv.key());
+    CHECK(torch::allclose(same.at(kv.key()).to(torch::kDouble), kv.value().to(torch::kDouble), 1e-6, 1e-8));
+  }
+  // A checkpoint without the average (the run configured without it) is refused by name.
+  std::string cfg = readFile("plain/config.toml", "t");
+  const auto at = cfg.find("ema_decay = ");
+  REQUIRE(at != std::string::npos);
+  cfg.replace(at, cfg.find('\n', at) - at, "ema_decay = 0.5");
+  std::ofstream("plain/config.toml") << cfg;
+  const auto r = test::runCommand(trainCmd("-o plain --resume"));
+  CHECK(r.exit_code == 1);
+  CHECK_THAT(r.err, Catch::Contains("checkpoint.pt: the checkpoint has no weight average (train.ema_decay)"));
+}
+
 TEST_CASE("cvml-train: data.augment reaches the training loader") {
   // Same seed and weights: the same losses step for step, unless the training samples are
   // mirrored and turned. (Validation and evaluation datasets are built with no augmentation:
@@ -532,6 +583,8 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
        "cvml-train: train: train.schedule_clock must be steps or time"},
       {"--config run.toml --set train.precision=\"fp16\" -o r31",
        "cvml-train: train: train.precision must be fp32, bf16 or auto"},
+      {"--config run.toml --set train.ema_decay=1 -o r32",
+       "cvml-train: train: train.ema_decay must be 0 (off) or in (0, 1)"},
       {"--config run.toml --set train.schedule_clock=\"time\" -o r26",
        "cvml-train: train: train.schedule_clock = \"time\" measures the schedule against train.time_limit_s: set it > "
        "0"},

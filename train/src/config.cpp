@@ -166,6 +166,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "lr_decay_start", c.train.lr_decay_start);
   b.bind("train", "schedule_clock", c.train.schedule_clock);
   b.bind("train", "precision", c.train.precision);
+  b.bind("train", "ema_decay", c.train.ema_decay);
   b.rejectUnknown();
   c.data.root = absolute(c.data.root);
   c.data.map = absolute(c.data.map);
@@ -261,6 +262,8 @@ void TrainConfig::check() const {
         "train.time_limit_s");
   if (train.precision != "fp32" && train.precision != "bf16" && train.precision != "auto")
     bad("train.precision must be fp32, bf16 or auto");
+  if (!(train.ema_decay == 0 || (train.ema_decay > 0 && train.ema_decay < 1)))
+    bad("train.ema_decay must be 0 (off) or in (0, 1) (the weight average's decay per step)");
 }
 
 bool cpuHasNativeBf16() {
@@ -357,7 +360,8 @@ std::string TrainConfig::toToml() const {
                                       {"schedule_steps", train.schedule_steps},
                                       {"lr_decay_start", train.lr_decay_start},
                                       {"schedule_clock", train.schedule_clock},
-                                      {"precision", train.precision}}}};
+                                      {"precision", train.precision},
+                                      {"ema_decay", train.ema_decay}}}};
   std::ostringstream out;
   out << t << "\n";
   return out.str();

@@ -10,6 +10,8 @@
 #include <csignal>
 #include <fstream>
 #include <limits>
+#include <memory>
+#include <optional>
 
 #include "cvml/common/atomic_output.hpp"
 #include "cvml/common/csv.hpp"
@@ -25,6 +27,7 @@
 #include "cvml/train/metrics.hpp"
 #include "cvml/train/model.hpp"
 #include "cvml/train/torch_batch.hpp"
+#include "cvml/train/weight_average.hpp"
 #include "cvml/train/weights.hpp"
 
 namespace fs = std::filesystem;
@@ -54,12 +57,19 @@ at::Generator cpuGenerator() {
   return at::detail::getDefaultCPUGenerator();
 }
 
-void saveCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim::Optimizer& opt, const Checkpoint& c) {
+// `average`: the run's weight average (train.ema_decay), or null.
+void saveCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim::Optimizer& opt,
+                    const WeightAverage* average, const Checkpoint& c) {
   torch::serialize::OutputArchive archive, m, o;
   model.save(m);
   opt.save(o);
   archive.write("model", m);
   archive.write("optim", o);
+  if (average) {
+    torch::serialize::OutputArchive a;
+    average->save(a);
+    archive.write("weight_average", a);
+  }
   archive.write("meta", torch::tensor({c.epoch, c.batch, c.step, c.best_epoch, c.bad_epochs, c.loss_n}, torch::kLong));
   archive.write("best", torch::tensor({c.best, c.loss_sum}, torch::kDouble));
   {
@@ -72,7 +82,8 @@ void saveCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim
   out.commit();
 }
 
-Checkpoint loadCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim::Optimizer& opt) {
+Checkpoint loadCheckpoint(const fs::path& path, torch::nn::Module& model, torch::optim::Optimizer& opt,
+                          WeightAverage* average) {
   torch::serialize::InputArchive archive, m, o;
   try {
     archive.load_from(path.string());
@@ -90,6 +101,12 @@ Checkpoint loadCheckpoint(const fs::path& path, torch::nn::Module& model, torch:
                              what.substr(0, what.find('\n')) + ")");
   }
   opt.load(o);
+  if (average) {
+    torch::serialize::InputArchive a;
+    if (!archive.try_read("weight_average", a))
+      throw Error("train", path.string() + ": the checkpoint has no weight average (train.ema_decay)");
+    average->load(a, path.string());
+  }
   torch::Tensor meta, best, rng;
   archive.read("meta", meta);
   archive.read("best", best);
@@ -165,6 +182,22 @@ struct Validation {
   double temperature = std::nan("");  // the network's: metrics.hpp, TemperatureFit
 };
 
+// Holds a weight average's values in the model while it lives (no average: does nothing).
+class AverageSwapped {
+ public:
+  explicit AverageSwapped(WeightAverage* average) : average_(average) {
+    if (average_) average_->swap();
+  }
+  ~AverageSwapped() {
+    if (average_) average_->swap();
+  }
+  AverageSwapped(const AverageSwapped&) = delete;
+  AverageSwapped& operator=(const AverageSwapped&) = delete;
+
+ private:
+  WeightAverage* average_;
+};
+
 constexpr const char* kStepsHeader = "epoch,step,batch,loss,loss_out,loss_sim,samples_per_s,stall,lr";
 constexpr const char* kEpochsHeader =
     "epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,val_temperature,seconds";
@@ -235,9 +268,12 @@ TrainResult runTraining(const TrainOptions& opt) {
   else
     net->setChannelsLast(!cuda);
   torch::optim::Adam adam(model->parameters(), torch::optim::AdamOptions(c.train.lr));
+  // train.ema_decay: validation and the saved weights are the average's, Adam steps the raw weights.
+  std::unique_ptr<WeightAverage> average;
+  if (c.train.ema_decay > 0) average = std::make_unique<WeightAverage>(*model, c.train.ema_decay);
   Checkpoint state;
   if (opt.resume) {
-    state = loadCheckpoint(ckpt_path, *model, adam);
+    state = loadCheckpoint(ckpt_path, *model, adam, average.get());
     truncateCsv(dir / "metrics_steps.csv", "step", state.step, kStepsHeader);
     truncateCsv(dir / "metrics_epochs.csv", "epoch", state.epoch - 1, kEpochsHeader);
     out.info("train: resuming {} at epoch {}, batch {} (step {})", dir.string(), state.epoch, state.batch, state.step);
@@ -303,6 +339,11 @@ TrainResult runTraining(const TrainOptions& opt) {
                                              c.train.precision == "auto" ? " (this CPU has bfloat16 instructions)" : "")
                                : std::string(cuda ? "float32 (precision auto stays float32 on CUDA: ask for bf16)"
                                                   : "float32 (precision auto: this CPU has no bfloat16 instructions)"));
+  if (average)
+    out.info(
+        "train: validation and the saved weights are an exponential moving average of the weights (decay {:g}, "
+        "~{:.0f} steps)",
+        c.train.ema_decay, 1 / (1 - c.train.ema_decay));
   const auto t_session = Clock::now();
   bool out_of_time = false;
   for (std::int64_t epoch = state.epoch; epoch < c.train.epochs && !out_of_time; ++epoch) {
@@ -369,6 +410,7 @@ TrainResult runTraining(const TrainOptions& opt) {
       adam.zero_grad();
       loss.backward();
       adam.step();
+      if (average) average->update(state.step);  // state.step: the steps taken before this one
       const double secs = since(t0);
       wait_total += wait;
       time_total += secs;
@@ -393,7 +435,7 @@ TrainResult runTraining(const TrainOptions& opt) {
       if ((c.train.checkpoint_every > 0 && state.step % c.train.checkpoint_every == 0) || stop) {
         steps_csv.flush();
         state.epoch = epoch;
-        saveCheckpoint(ckpt_path, *model, adam, state);
+        saveCheckpoint(ckpt_path, *model, adam, average.get(), state);
       }
       if (stop) {
         progress.finish();
@@ -407,7 +449,10 @@ TrainResult runTraining(const TrainOptions& opt) {
     }
     progress.finish();
 
-    // Validation: mean / median metres, probability at the ground truth (CVR: its RMS error too).
+    // Validation: mean / median metres, probability at the ground truth (CVR: its RMS error too), of
+    // the weights that are saved: the average's with train.ema_decay (swapped in up to best_weights.pt).
+    std::optional<AverageSwapped> averaged;
+    averaged.emplace(average.get());
     Validation v;
     if (val_loader) {
       model->eval();
@@ -472,10 +517,11 @@ TrainResult runTraining(const TrainOptions& opt) {
     } else {
       ++state.bad_epochs;
     }
+    averaged.reset();  // the raw weights again: the checkpoint's, and the next epoch's to step
     state.epoch = epoch + 1;
     state.batch = 0;
     steps_csv.flush();
-    saveCheckpoint(ckpt_path, *model, adam, state);
+    saveCheckpoint(ckpt_path, *model, adam, average.get(), state);
     if (out_of_time)
       out.info("train: the time limit of {} s is reached after {} steps (epoch {} ended early)", c.train.time_limit_s,
                state.step, epoch);
@@ -484,6 +530,7 @@ TrainResult runTraining(const TrainOptions& opt) {
       break;
     }
   }
+  if (average) average->swap();  // the saved weights are the average's; the model is not stepped again
   saveStateDict(*model, dir / "last_weights.pt");
   if (state.best_epoch < 0 && !fs::exists(dir / "best_weights.pt")) saveStateDict(*model, dir / "best_weights.pt");
   result.epochs = static_cast<int>(state.epoch);

@@ -43,6 +43,8 @@
 //   session's seconds; for runs that a time limit ends, whose step count is not known beforehand)
 //   precision = "fp32" (| "bf16": mixed precision, the training forward passes under bfloat16
 //   autocast | "auto": bf16 where the CPU has bfloat16 instructions, fp32 otherwise; see Optim)
+//   ema_decay = 0 (0 = off; in (0, 1): validation and the saved weights are an exponential moving
+//   average of the weights, weight_average.hpp)
 
 #include <cstdint>
 #include <filesystem>
@@ -121,6 +123,11 @@ struct TrainConfig {
     // (AVX512-BF16 or AMX-BF16: cpuHasNativeBf16), fp32 otherwise and on CUDA (where "bf16" is for the
     // user to choose on GPUs that have it). Validation and cvml-eval run in float32 either way.
     std::string precision = "fp32";
+    // 0, or the decay d of an exponential moving average of the weights (WeightAverage: d_n =
+    // min(d, (1 + n) / (10 + n)) at step n; ~1 / (1 - d) steps averaged): validation, the best
+    // epoch's choice, val_temperature, best_weights.pt and last_weights.pt use the average, the
+    // optimiser steps the raw weights (checkpoint.pt holds both).
+    double ema_decay = 0;
   } train;
 
   // Reads `path` (empty: defaults only), applies the overrides ("section.key=value", the value in

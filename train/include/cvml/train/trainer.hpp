@@ -9,10 +9,12 @@
 //   metrics_epochs.csv   epoch,steps,train_loss,val_mean_m,val_median_m,val_mean_prob_gt,cvr_sigma_px,
 //                        val_temperature,seconds
 //   checkpoint.pt        model, Adam state, torch's CPU generator, loader position, epoch/step,
-//                        best-so-far (a LibTorch archive; written atomically at every epoch end and
-//                        every train.checkpoint_every steps)
+//                        best-so-far, the weight average if any (a LibTorch archive; written
+//                        atomically at every epoch end and every train.checkpoint_every steps)
 //   best_weights.pt      the state dict of the epoch with the lowest validation mean error
 //   last_weights.pt      the state dict after the last epoch   (both readable by Python's torch.load)
+// With train.ema_decay (weight_average.hpp) validation sees, and both weights files hold, the
+// exponential moving average of the weights; Adam steps the raw ones (checkpoint.pt's model).
 // Units: errors in metres (the argmax cell's centre vs the camera pixel, times the sample's m/px);
 // prob_gt = the raw heat map's (softmax(logits)) value in the camera's cell. CVR: its offset
 // prediction's error, and cvr_sigma_px = the RMS of its validation errors in pixels (its
