@@ -802,6 +802,71 @@ TEST_CASE("model: ground-image counts per patch give each patch's rows as its ow
   CHECK_THROWS_WITH(net->forward(ground, sat, {3, 3}), Catch::Contains("each of the 3 satellite patches"));
 }
 
+TEST_CASE("model: repeatRows is repeat_interleave by counts, keeps channels-last, and sums the copies' gradients") {
+  torch::manual_seed(3);
+  const std::vector<std::int64_t> counts{2, 1, 1, 3, 3};
+  const torch::Tensor idx = torch::tensor(counts, torch::kLong);
+  for (bool nhwc : {false, true}) {
+    INFO((nhwc ? "channels-last" : "contiguous") << " [5, 6, 4, 3]");
+    const auto fmt = nhwc ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+    const torch::Tensor x0 = torch::randn({5, 6, 4, 3}).contiguous(fmt);
+    const torch::Tensor seed = torch::randn({10, 6, 4, 3});
+    const torch::Tensor x = x0.clone().requires_grad_(true);
+    const torch::Tensor y = repeatRows(x, counts);
+    CHECK(torch::equal(y, x0.repeat_interleave(idx, 0)));
+    CHECK(y.is_contiguous(fmt));
+    (y * seed).sum().backward();
+    // Row b's gradient: the sum of its copies' seeds.
+    std::int64_t row = 0;
+    for (std::int64_t b = 0; b < 5; ++b) {
+      const std::int64_t n = counts[static_cast<std::size_t>(b)];
+      CHECK(torch::allclose(x.grad()[b], seed.narrow(0, row, n).sum(0), 1e-6, 1e-6));
+      row += n;
+    }
+  }
+  // Other ranks (the [B, N, N, D] cell descriptors, 2-D rows), a single run, counts of 1.
+  const torch::Tensor d = torch::randn({3, 2, 2, 5});
+  CHECK(torch::equal(repeatRows(d, {4, 4, 4}), d.repeat_interleave(4, 0)));
+  CHECK(torch::equal(repeatRows(d, {1, 1, 1}), d));
+  const torch::Tensor m = torch::randn({2, 7});
+  CHECK(torch::equal(repeatRows(m, {1, 2}), torch::cat({m[0].unsqueeze(0), m[1].unsqueeze(0).expand({2, 7})})));
+  CHECK_THROWS_WITH(repeatRows(m, {1}), "train: repeatRows: one count >= 1 for each of the 2 rows, not 1 counts");
+  CHECK_THROWS_WITH(repeatRows(m, {1, 0}), "train: repeatRows: one count >= 1 for each of the 2 rows, not 2 counts");
+}
+
+TEST_CASE("model: mixed ground-image counts per patch train the weights as the patches repeated would") {
+  // Eval mode (running BatchNorm statistics, no dropout): a forward with rows_per_patch {3, 1, 2}
+  // is the same function of the weights as one with each patch repeated for its ground images, so
+  // every parameter's gradient must agree; channels-last, as the CPU trains.
+  torch::manual_seed(11);
+  ModelOptions o = small(64, 4, Fusion::kSMG);
+  o.encoder_norm = Norm::kBatch;
+  CrossViewNet net(o);
+  net->setChannelsLast(true);
+  net->eval();
+  const torch::Tensor sat = torch::randn({3, 3, 64, 64}), ground = torch::randn({6, 3, 64, 128});
+  const std::vector<std::int64_t> counts{3, 1, 2};
+  const torch::Tensor seed = torch::randn({6, 64, 64}), seed_m = torch::randn({6, 4, 4});
+  const auto grads = [&](bool repeated) {
+    net->zero_grad();
+    const NetOutput out = repeated ? net->forward(ground, sat.repeat_interleave(torch::tensor(counts), 0))
+                                   : net->forward(ground, sat, counts);
+    ((out.logits * seed).sum() + (out.matching * seed_m).sum()).backward();
+    std::vector<torch::Tensor> g;
+    for (const auto& p : net->parameters()) g.push_back(p.grad().defined() ? p.grad().clone() : torch::zeros_like(p));
+    return g;
+  };
+  const auto want = grads(true), got = grads(false);
+  REQUIRE(want.size() == got.size());
+  int nonzero = 0;
+  for (std::size_t i = 0; i < want.size(); ++i) {
+    INFO("parameter " << i);
+    CHECK(torch::allclose(got[i], want[i], 1e-3, 1e-5));
+    nonzero += want[i].abs().max().item<double>() > 0;
+  }
+  CHECK(nonzero > static_cast<int>(want.size()) / 2);
+}
+
 TEST_CASE("losses: orientation negatives are the panorama turned by distinct multiples of 22.5 deg") {
   // Column c of panorama b holds 1000 b + c in every row and channel, so a copy's columns say
   // exactly which shift made them.

@@ -75,13 +75,25 @@ void ModelOptions::check() const {
 
 namespace {
 // The transposed conv's weight [Ci, Co, 3, 3] as the 2x2 kernel of upsample2x: [(o, a, b), Ci, di, dj].
+// Along each axis the kernel tap of (output phase a, input offset d), (a, d) = (0, 0), (0, 1),
+// (1, 0), (1, 1), is 1, none, 2, 0: a 0/1 selection matrix P [4, 3] (a zero row for "none"), so
+// the taps are P w P^T. As products, not index_selects: the same values exactly (each a sum of
+// one weight and zeros), and a backward of two small matrix products instead of index_add_'s.
 torch::Tensor phaseKernel(const torch::Tensor& w) {
   const std::int64_t ci = w.size(0), co = w.size(1);
-  // Kernel index of (output phase a, input offset d) along one axis; 3 = a zero tap appended.
-  const torch::Tensor taps = torch::tensor({1, 3, 2, 0}, torch::TensorOptions().dtype(torch::kLong).device(w.device()));
-  torch::Tensor k = F::pad(w, F::PadFuncOptions({0, 1, 0, 1}));  // [Ci, Co, 4, 4]
-  k = k.index_select(2, taps).index_select(3, taps);             // [Ci, Co, (a, di), (b, dj)]
+  const torch::Tensor P =
+      torch::tensor({0.f, 1.f, 0.f, 0.f, 0.f, 0.f, 0.f, 0.f, 1.f, 1.f, 0.f, 0.f}, w.options().requires_grad(false))
+          .view({4, 3});
+  const torch::Tensor k = torch::matmul(torch::matmul(P, w), P.t());  // [Ci, Co, (a, di), (b, dj)]
   return k.view({ci, co, 2, 2, 2, 2}).permute({1, 2, 4, 0, 3, 5}).reshape({co * 4, ci, 2, 2});
+}
+// [n, 2]: rows 0 .. n - 2 one-hot at column 0, row n - 1 at column 1 (upsample2x's spread of its four
+// cases to the n positions of an axis).
+torch::Tensor lastRowApart(std::int64_t n, const torch::TensorOptions& options) {
+  torch::Tensor e = torch::zeros({n, 2}, options.requires_grad(false));
+  e.narrow(0, 0, n - 1).select(1, 0).fill_(1);
+  e[n - 1][1] = 1;
+  return e;
 }
 }  // namespace
 
@@ -96,7 +108,7 @@ torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tens
   torch::Tensor kx = cg > 0 ? k.narrow(1, 0, cx) : k;
   if (nhwc) kx = kx.contiguous(torch::MemoryFormat::ChannelsLast);
   torch::Tensor y = F::conv2d(F::pad(x, F::PadFuncOptions({0, 1, 0, 1})), kx,
-                              F::Conv2dFuncOptions().bias(up->bias.repeat_interleave(4)));
+                              F::Conv2dFuncOptions().bias(up->bias.unsqueeze(1).expand({w.size(1), 4}).reshape(-1)));
   if (cg > 0) {
     // The constant channels hold one value per sample at every position, so what they add to an
     // output depends only on whether its 2x2 window reaches the zero row below or the zero column
@@ -106,16 +118,41 @@ torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tens
     const torch::Tensor four =
         F::conv2d(F::pad(constant.reshape({B, cg, 1, 1}).expand({B, cg, 2, 2}), F::PadFuncOptions({0, 1, 0, 1})),
                   k.narrow(1, cx, cg));  // [B, 4 Co, 2, 2]
-    const auto lastIs1 = [&](std::int64_t n) {
-      std::vector<std::int64_t> i(static_cast<std::size_t>(n), 0);
-      i.back() = 1;
-      return torch::tensor(i, torch::kLong).to(x.device());
-    };
-    torch::Tensor spread = four.index_select(2, lastIs1(H)).index_select(3, lastIs1(W));
+    torch::Tensor spread = torch::matmul(torch::matmul(lastRowApart(H, four.options()), four),
+                                         lastRowApart(W, four.options()).t());  // [B, 4 Co, H, W]
     if (nhwc) spread = spread.contiguous(torch::MemoryFormat::ChannelsLast);
     y = y + spread;
   }
   return torch::pixel_shuffle(y, 2);
+}
+
+torch::Tensor repeatRows(const torch::Tensor& x, const std::vector<std::int64_t>& counts) {
+  if (x.dim() < 1 || static_cast<std::int64_t>(counts.size()) != x.size(0) ||
+      (!counts.empty() && *std::min_element(counts.begin(), counts.end()) < 1))
+    throw Error("train", "repeatRows: one count >= 1 for each of the " + std::to_string(x.dim() < 1 ? 0 : x.size(0)) +
+                             " rows, not " + std::to_string(counts.size()) + " counts");
+  // A channels-last 4-D x as its NHWC view (row-major), whose rows are contiguous blocks.
+  const bool nhwc =
+      x.dim() == 4 && x.size(1) > 1 && x.is_contiguous(torch::MemoryFormat::ChannelsLast) && !x.is_contiguous();
+  const torch::Tensor v = nhwc ? x.permute({0, 2, 3, 1}) : x;
+  std::vector<torch::Tensor> parts;
+  for (std::size_t b = 0; b < counts.size();) {
+    std::size_t e = b + 1;
+    while (e < counts.size() && counts[e] == counts[b]) ++e;
+    const std::int64_t n = static_cast<std::int64_t>(e - b), r = counts[b];
+    torch::Tensor run = v.narrow(0, static_cast<std::int64_t>(b), n);
+    if (r > 1) {
+      std::vector<std::int64_t> shape = run.sizes().vec();
+      shape.insert(shape.begin() + 1, r);
+      std::vector<std::int64_t> flat = run.sizes().vec();
+      flat[0] = n * r;
+      run = run.unsqueeze(1).expand(shape).reshape(flat);
+    }
+    parts.push_back(run);
+    b = e;
+  }
+  torch::Tensor out = parts.size() == 1 ? parts[0] : torch::cat(parts, 0);
+  return nhwc ? out.permute({0, 3, 1, 2}) : out;
 }
 
 namespace {
@@ -363,14 +400,8 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   const bool uniform =
       std::adjacent_find(rows_per_patch.begin(), rows_per_patch.end(), std::not_equal_to<>()) == rows_per_patch.end();
   const std::int64_t R = uniform ? rows_per_patch[0] : 0;  // ground images per patch; 0: they differ
-  // The counts on the satellite's device once (repeat_interleave needs them beside the data; every
-  // tensor it repeats lives there).
-  const torch::Tensor counts =
-      uniform ? torch::Tensor() : torch::tensor(rows_per_patch, torch::kLong).to(satellite.device());
-  // Patch b's rows, repeated for its ground images (row order of the ground batch).
-  const auto perGround = [&](const torch::Tensor& x) {
-    return R == 1 ? x : R > 1 ? x.repeat_interleave(R, 0) : x.repeat_interleave(counts, 0);
-  };
+  // Patch b's rows, repeated for its ground images (row order of the ground batch), in x's format.
+  const auto perGround = [&](const torch::Tensor& x) { return R == 1 ? x : repeatRows(x, rows_per_patch); };
   if (ground.size(2) != o_.ground_height || ground.size(3) != o_.ground_width ||
       satellite.size(2) != o_.satellite_size || satellite.size(3) != o_.satellite_size)
     throw Error("train", "input sizes differ from the model's (ground " + std::to_string(o_.ground_height) + " x " +
@@ -402,17 +433,21 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
   // cell, the last in that channel order. The ground descriptor's channels are the same at every
   // cell: the first stage takes them as upsample2x's constant channels (the same result as
   // concatenating them, at a 2 x 2 map's cost).
+  // Built channels-last ([RB, N, N, channels], concatenated along the last dim, then viewed as
+  // [RB, channels, N, N]): sd is laid out so already, whereas concatenating its NCHW view with the
+  // 1-channel M gives an NCHW map (LibTorch takes a 1-channel tensor for NCHW), two transposing
+  // copies of the RB x 513 x N x N map forward and two backward (op profile, README 2026-12-21).
   std::vector<torch::Tensor> parts;
-  if (o_.fusion != Fusion::kM) parts.push_back(sd.permute({0, 3, 1, 2}));
+  if (o_.fusion != Fusion::kM) parts.push_back(sd);
   if (o_.fusion != Fusion::kSG)
-    parts.push_back(o_.matching_gain == 1 ? out.matching.unsqueeze(1) : out.matching.unsqueeze(1) * o_.matching_gain);
+    parts.push_back(o_.matching_gain == 1 ? out.matching.unsqueeze(3) : out.matching.unsqueeze(3) * o_.matching_gain);
   const torch::Tensor ground_channels = o_.fusion == Fusion::kSG || o_.fusion == Fusion::kSMG ? gd : torch::Tensor();
-  torch::Tensor x = torch::cat(parts, 1).contiguous(fmt);
+  torch::Tensor x = (parts.size() == 1 ? parts[0] : torch::cat(parts, 3)).permute({0, 3, 1, 2}).contiguous(fmt);
   const torch::Tensor* skips[5] = {&s.conv1_2, &s.conv2_2, &s.conv3_3, &s.conv4_3, &s.conv5_3};
   for (std::size_t i = 0; i < stages.size(); ++i) {
     Stage& st = stages[i];
     x = torch::relu(upsample2x(st.up, x, i == 0 ? ground_channels : torch::Tensor()));
-    if (st.skip >= 0) x = torch::cat({x, R == 1 ? *skips[st.skip] : perGround(*skips[st.skip]).contiguous(fmt)}, 1);
+    if (st.skip >= 0) x = torch::cat({x, perGround(*skips[st.skip]).contiguous(fmt)}, 1);
     x = st.conv1->forward(x);
     if (st.norm1) x = st.norm1->forward(x);
     x = torch::relu(x);

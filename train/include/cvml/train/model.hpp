@@ -216,6 +216,15 @@ TORCH_MODULE(CvrNet);
 torch::Tensor upsample2x(const torch::nn::ConvTranspose2d& up, const torch::Tensor& x,
                          const torch::Tensor& constant = torch::Tensor());
 
+// Row b of x (dim 0) repeated counts[b] times, in order (the satellite side's features for each
+// patch's ground images, CrossViewNet::forward with rows_per_patch). Keeps x's memory format (a
+// channels-last 4-D x gives a channels-last result) and builds each run of equal counts as one
+// broadcast copy, so the backward is a sum over the copies. Tensor::repeat_interleave(counts)
+// would be an index_select: its result is NCHW whatever x's format (one more transposing copy
+// before the channels-last decoder) and its backward an index_add_. counts.size() == x.size(0),
+// each count >= 1.
+torch::Tensor repeatRows(const torch::Tensor& x, const std::vector<std::int64_t>& counts);
+
 // Channels-last on CPU: LibTorch 1.13 runs NHWC convolutions on oneDNN directly, NCHW ones
 // through slower kernels. cvml-bench-train at bench/learn's configuration (L 128, N 4, width 1/8,
 // batch 8, 2 threads) measured a training step of 0.135 s NCHW with ConvTranspose2d, 0.136 s NCHW
