@@ -491,6 +491,61 @@ TEST_CASE("model: channels-last networks compute what NCHW ones do, and save NCH
   std::remove("cl.pt");
 }
 
+TEST_CASE("model: BatchNorm VGG16s train alike channels-last and NCHW, narrow blocks' norms included") {
+  // Width 1/16: the blocks have 4, 8, 16, 32 and 32 channels, so a channels-last VGG16 runs the
+  // norms of blocks 1 and 2 in NCHW (LibTorch's channels-last BatchNorm is slow below 16 channels)
+  // and those of blocks 3 to 5 channels-last. Training mode: batch statistics, running statistics
+  // updated, gradients through both. (The whole network is not compared in training mode: there a
+  // relative change of 1e-5 in its input moves some weights' gradients by ~2 %, so two layouts'
+  // different rounding cannot be told from a wrong gradient.)
+  torch::manual_seed(8);
+  Vgg16 a(1.0 / 16, 1, Norm::kBatch), b(1.0 / 16, 1, Norm::kBatch);
+  REQUIRE(a->widths()[1] < 16);
+  REQUIRE(a->widths()[2] >= 16);
+  {
+    torch::NoGradGuard ng;
+    for (std::size_t i = 0; i < a->parameters().size(); ++i) b->parameters()[i].copy_(a->parameters()[i]);
+    for (auto& p : b->parameters())
+      if (p.dim() == 4) p.set_data(p.data().contiguous(torch::MemoryFormat::ChannelsLast));
+  }
+  const torch::Tensor x = torch::randn({3, 3, 64, 64});
+  const torch::Tensor g1 = torch::randn({3, 4, 64, 64}), g2 = torch::randn({3, 8, 32, 32}),
+                      g3 = torch::randn({3, 16, 16, 16}), g5 = torch::randn({3, 32, 4, 4});
+  const auto loss = [&](const Vgg16Features& f) {
+    return (f.conv1_2 * g1).sum() + (f.conv2_2 * g2).sum() + (f.conv3_3 * g3).sum() + (f.conv5_3 * g5).sum();
+  };
+  const Vgg16Features fa = a->forward(x), fb = b->forward(x.contiguous(torch::MemoryFormat::ChannelsLast));
+  loss(fa).backward();
+  loss(fb).backward();
+  for (const torch::Tensor* f : {&fb.conv1_2, &fb.conv2_2, &fb.conv3_3, &fb.conv5_3})
+    CHECK(f->is_contiguous(torch::MemoryFormat::ChannelsLast));  // what the next conv and the decoder's skips get
+  CHECK(torch::allclose(fa.conv2_2, fb.conv2_2, 1e-4, 1e-5));
+  CHECK(torch::allclose(fa.conv5_3, fb.conv5_3, 1e-4, 1e-5));
+  const auto pa = a->named_parameters(), pb = b->named_parameters();
+  for (const auto& kv : pa) {
+    INFO(kv.key());
+    const torch::Tensor ga = kv.value().grad(), gb = pb[kv.key()].grad();
+    const bool conv_bias = kv.key().rfind("conv", 0) == 0 && kv.key().find(".bias") != std::string::npos;
+    if (conv_bias) {
+      // A conv's bias before a BatchNorm has a gradient of exactly 0 (the norm subtracts the batch
+      // mean): both only rounding, small against the same conv's weight gradient.
+      const std::string weight = kv.key().substr(0, kv.key().find(".bias")) + ".weight";
+      const double wscale = pa[weight].grad().abs().max().item<double>();
+      CHECK(ga.abs().max().item<double>() <= 1e-4 * wscale);
+      CHECK(gb.abs().max().item<double>() <= 1e-4 * wscale);
+      continue;
+    }
+    const double scale = ga.abs().max().item<double>();
+    CHECK(scale > 1e-3);
+    CHECK((ga - gb).abs().max().item<double>() <= 1e-4 * scale);
+  }
+  const auto ba = a->named_buffers(), bb = b->named_buffers();
+  for (const auto& kv : ba) {
+    INFO(kv.key());
+    CHECK(torch::allclose(kv.value().to(torch::kDouble), bb[kv.key()].to(torch::kDouble), 1e-5, 1e-6));
+  }
+}
+
 TEST_CASE("model: under Bf16Autocast the convolutions run in bfloat16, descriptors, matching and logits in float32") {
   // The benchmark's layout (atrous satellite encoder, N = L / 8, S+M+G, BatchNorm encoders, NHWC).
   ModelOptions o = small(128, 16, Fusion::kSMG);

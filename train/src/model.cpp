@@ -246,6 +246,14 @@ Vgg16Impl::Vgg16Impl(double width, double keep_prob, Norm norm, int output_strid
     }
 }
 
+namespace {
+// Below this many channels a channels-last BatchNorm runs in NCHW (Vgg16Impl::forward). Forward +
+// backward in bfloat16 on the 2-core AMD EPYC VM of README's 2026-12-21 figures, LibTorch 1.13:
+// [8, 8, 128, 128] 4.8 ms channels-last against 0.45 ms NCHW; [8, 16, 64, 64] 0.40 ms
+// channels-last (the slow path is below 16 channels only).
+constexpr std::int64_t kChannelsLastNormMinChannels = 16;
+}  // namespace
+
 Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
   Vgg16Features f;
   torch::Tensor x = input;
@@ -256,8 +264,16 @@ Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
     if (b > 0 && (1 << b) <= output_stride_) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
     for (int j = 0; j < per_block[b]; ++j, ++c) {
       x = convs[c]->forward(x);
-      if (!norms.empty()) x = norms[c]->forward(x);
-      x = torch::relu(x);
+      if (norms.empty()) {
+        x = torch::relu(x);
+      } else if (x.size(1) < kChannelsLastNormMinChannels && x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
+                 !x.is_contiguous()) {
+        // LibTorch 1.13's channels-last BatchNorm is ~10x slower per element below 16 channels
+        // than its NCHW one (block 1 at width 1/8 has 8): normalised NCHW, back to channels-last.
+        x = torch::relu(norms[c]->forward(x.contiguous())).contiguous(torch::MemoryFormat::ChannelsLast);
+      } else {
+        x = torch::relu(norms[c]->forward(x));
+      }
     }
     if (b >= 3 && keep_prob_ < 1) x = torch::dropout(x, 1 - keep_prob_, is_training());
     *out[b] = x;
