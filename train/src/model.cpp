@@ -268,8 +268,8 @@ Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
         x = torch::relu(x);
       } else if (x.size(1) < kChannelsLastNormMinChannels && x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
                  !x.is_contiguous()) {
-        // LibTorch 1.13's channels-last BatchNorm is ~10x slower per element below 16 channels
-        // than its NCHW one (block 1 at width 1/8 has 8): normalised NCHW, back to channels-last.
+        // LibTorch 1.13's channels-last BatchNorm is ~10x slower than its NCHW one at 8 channels
+        // (block 1 at width 1/8; kChannelsLastNormMinChannels): normalised NCHW, back to channels-last.
         x = torch::relu(norms[c]->forward(x.contiguous())).contiguous(torch::MemoryFormat::ChannelsLast);
       } else {
         x = torch::relu(norms[c]->forward(x));
