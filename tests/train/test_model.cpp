@@ -546,6 +546,74 @@ TEST_CASE("model: BatchNorm VGG16s train alike channels-last and NCHW, narrow bl
   }
 }
 
+TEST_CASE("model: decoder_norm networks compute alike channels-last and NCHW, narrow stages' norms included") {
+  // small(): decoder_floor 4 at width 1/16, so the first stage's norms have 16 channels (run
+  // channels-last) and the later stages' fewer (the NCHW detour of normRelu in model.cpp). Eval mode with
+  // non-trivial statistics and affine weights (the norms do something): logits and every
+  // parameter's gradient alike. Train mode, forward only: the batch statistics the decoder's norms
+  // record alike. (Whole-network gradients in train mode are too sensitive to compare layouts: see
+  // the VGG16 test above.)
+  ModelOptions o = small(128, 4, Fusion::kSMG);
+  o.keep_prob = 1;
+  o.decoder_norm = Norm::kBatch;
+  torch::manual_seed(21);
+  CrossViewNet a(o);
+  torch::manual_seed(21);
+  CrossViewNet b(o);
+  REQUIRE(a->stages.size() == 5);
+  REQUIRE(a->stages[0].conv1->options.out_channels() >= 16);
+  {
+    torch::NoGradGuard ng;
+    torch::manual_seed(22);
+    for (auto& st : a->stages) {
+      if (&st != &a->stages[0]) REQUIRE(st.conv1->options.out_channels() < 16);
+      for (auto* n : {&st.norm1, &st.norm2})
+        if (*n) {
+          (*n)->running_mean.normal_(0, 0.3);
+          (*n)->running_var.uniform_(0.5, 2);
+          (*n)->weight.uniform_(0.5, 1.5);
+          (*n)->bias.normal_(0, 0.2);
+        }
+    }
+    const auto pa = a->named_parameters(), ba = a->named_buffers();
+    for (auto& kv : b->named_parameters()) kv.value().copy_(pa[kv.key()]);
+    for (auto& kv : b->named_buffers()) kv.value().copy_(ba[kv.key()]);
+  }
+  b->setChannelsLast(true);
+  torch::manual_seed(23);
+  const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+  const torch::Tensor w = torch::randn({2, 128, 128});
+  a->eval();
+  b->eval();
+  const torch::Tensor la = a->forward(ground, sat).logits, lb = b->forward(ground, sat).logits;
+  CHECK(la.std().item<double>() > 0);
+  CHECK(torch::allclose(la, lb, 1e-4, 1e-5 * la.abs().max().item<double>()));
+  (la * w).sum().backward();
+  (lb * w).sum().backward();
+  const auto pa = a->named_parameters(), pb = b->named_parameters();
+  for (const auto& kv : pa) {
+    INFO(kv.key());
+    const torch::Tensor ga = kv.value().grad(), gb = pb[kv.key()].grad();
+    const double scale = ga.abs().max().item<double>();
+    CHECK(scale > 0);
+    CHECK((ga - gb).abs().max().item<double>() <= 1e-4 * scale);
+  }
+  a->train();
+  b->train();
+  torch::NoGradGuard ng;
+  a->forward(ground, sat);
+  b->forward(ground, sat);
+  const auto ba = a->named_buffers(), bb = b->named_buffers();
+  int decoder_norms = 0;
+  for (const auto& kv : ba) {
+    if (kv.key().rfind("stage", 0) != 0 || kv.key().find("num_batches") != std::string::npos) continue;
+    INFO(kv.key());
+    ++decoder_norms;
+    CHECK(torch::allclose(kv.value().to(torch::kDouble), bb[kv.key()].to(torch::kDouble), 1e-4, 1e-5));
+  }
+  CHECK(decoder_norms == 2 * 9);  // running_mean and running_var of 5 norm1 and 4 norm2
+}
+
 TEST_CASE("model: under Bf16Autocast the convolutions run in bfloat16, descriptors, matching and logits in float32") {
   // The benchmark's layout (atrous satellite encoder, N = L / 8, S+M+G, BatchNorm encoders, NHWC).
   ModelOptions o = small(128, 16, Fusion::kSMG);

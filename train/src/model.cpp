@@ -247,11 +247,23 @@ Vgg16Impl::Vgg16Impl(double width, double keep_prob, Norm norm, int output_strid
 }
 
 namespace {
-// Below this many channels a channels-last BatchNorm runs in NCHW (Vgg16Impl::forward). Forward +
+// Below this many channels a channels-last BatchNorm runs in NCHW (normRelu below). Forward +
 // backward in bfloat16 on the 2-core AMD EPYC VM of README's 2026-12-21 figures, LibTorch 1.13:
 // [8, 8, 128, 128] 4.8 ms channels-last against 0.45 ms NCHW; [8, 16, 64, 64] 0.40 ms
 // channels-last (the slow path is below 16 channels only).
 constexpr std::int64_t kChannelsLastNormMinChannels = 16;
+
+// relu(norm(x)), or relu(x) where norm is null; the encoders' and the decoder stages' one path. A
+// channels-last x under kChannelsLastNormMinChannels channels is normalised as an NCHW copy
+// (LibTorch 1.13's channels-last BatchNorm is ~10x slower than its NCHW one at 8 channels: block 1
+// at width 1/8, decoder stages at decoder_floor 8) and returned channels-last, as it came.
+torch::Tensor normRelu(torch::nn::BatchNorm2d& norm, const torch::Tensor& x) {
+  if (!norm) return torch::relu(x);
+  if (x.size(1) < kChannelsLastNormMinChannels && x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
+      !x.is_contiguous())
+    return torch::relu(norm->forward(x.contiguous())).contiguous(torch::MemoryFormat::ChannelsLast);
+  return torch::relu(norm->forward(x));
+}
 }  // namespace
 
 Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
@@ -264,16 +276,7 @@ Vgg16Features Vgg16Impl::forward(const torch::Tensor& input) {
     if (b > 0 && (1 << b) <= output_stride_) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2));
     for (int j = 0; j < per_block[b]; ++j, ++c) {
       x = convs[c]->forward(x);
-      if (norms.empty()) {
-        x = torch::relu(x);
-      } else if (x.size(1) < kChannelsLastNormMinChannels && x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
-                 !x.is_contiguous()) {
-        // LibTorch 1.13's channels-last BatchNorm is ~10x slower than its NCHW one at 8 channels
-        // (block 1 at width 1/8; kChannelsLastNormMinChannels): normalised NCHW, back to channels-last.
-        x = torch::relu(norms[c]->forward(x.contiguous())).contiguous(torch::MemoryFormat::ChannelsLast);
-      } else {
-        x = torch::relu(norms[c]->forward(x));
-      }
+      x = norms.empty() ? torch::relu(x) : normRelu(norms[c], x);
     }
     if (b >= 3 && keep_prob_ < 1) x = torch::dropout(x, 1 - keep_prob_, is_training());
     *out[b] = x;
@@ -464,13 +467,9 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     Stage& st = stages[i];
     x = torch::relu(upsample2x(st.up, x, i == 0 ? ground_channels : torch::Tensor()));
     if (st.skip >= 0) x = torch::cat({x, perGround(*skips[st.skip]).contiguous(fmt)}, 1);
-    x = st.conv1->forward(x);
-    if (st.norm1) x = st.norm1->forward(x);
-    x = torch::relu(x);
+    x = normRelu(st.norm1, st.conv1->forward(x));
     if (i + 1 < stages.size()) {
-      x = st.conv2->forward(x);
-      if (st.norm2) x = st.norm2->forward(x);
-      x = torch::relu(x);
+      x = normRelu(st.norm2, st.conv2->forward(x));
     } else {
       const FloatRegion fp32;  // the output conv (1 channel, the logits) in float32
       x = st.conv2->forward(toFloat(x));
