@@ -794,7 +794,7 @@ TEST_CASE("cvml-train: the learning benchmark's configurations load and train") 
   const TrainConfig v = TrainConfig::load("vigor/config.toml", {});
   CHECK(v.model.cells == 16);
   CHECK(v.data.ground_width == 256);
-  CHECK(v.data.ground_height == 64);
+  CHECK(v.data.ground_height == 128);
   CHECK(modelOptions(v).satellite_stride == 8);
   CHECK(modelOptions(v).fusion == Fusion::kSMG);
   CHECK(modelOptions(v).encoder_norm == Norm::kBatch);

@@ -74,6 +74,12 @@ void ModelOptions::check() const {
 }
 
 namespace {
+// True for a 4-D tensor in channels-last (NHWC) strides that is not also NCHW-contiguous (a tensor
+// with one channel, or 1 x 1 positions, is both: no layout to respect).
+bool channelsLastOnly(const torch::Tensor& x) {
+  return x.dim() == 4 && x.is_contiguous(torch::MemoryFormat::ChannelsLast) && !x.is_contiguous();
+}
+
 // The transposed conv's weight [Ci, Co, 3, 3] as the 2x2 kernel of upsample2x: [(o, a, b), Ci, di, dj].
 // Along each axis the kernel tap of (output phase a, input offset d), (a, d) = (0, 0), (0, 1),
 // (1, 0), (1, 1), is 1, none, 2, 0: a 0/1 selection matrix P [4, 3] (a zero row for "none"), so
@@ -132,8 +138,7 @@ torch::Tensor repeatRows(const torch::Tensor& x, const std::vector<std::int64_t>
     throw Error("train", "repeatRows: one count >= 1 for each of the " + std::to_string(x.dim() < 1 ? 0 : x.size(0)) +
                              " rows, not " + std::to_string(counts.size()) + " counts");
   // A channels-last 4-D x as its NHWC view (row-major), whose rows are contiguous blocks.
-  const bool nhwc =
-      x.dim() == 4 && x.size(1) > 1 && x.is_contiguous(torch::MemoryFormat::ChannelsLast) && !x.is_contiguous();
+  const bool nhwc = channelsLastOnly(x);
   const torch::Tensor v = nhwc ? x.permute({0, 2, 3, 1}) : x;
   std::vector<torch::Tensor> parts;
   for (std::size_t b = 0; b < counts.size();) {
@@ -254,13 +259,11 @@ namespace {
 constexpr std::int64_t kChannelsLastNormMinChannels = 16;
 
 // relu(norm(x)), or relu(x) where norm is null; the encoders' and the decoder stages' one path. A
-// channels-last x under kChannelsLastNormMinChannels channels is normalised as an NCHW copy
-// (LibTorch 1.13's channels-last BatchNorm is ~10x slower than its NCHW one at 8 channels: block 1
-// at width 1/8, decoder stages at decoder_floor 8) and returned channels-last, as it came.
+// channels-last x under kChannelsLastNormMinChannels channels (block 1 at width 1/8, decoder
+// stages at decoder_floor 8) is normalised as an NCHW copy and returned channels-last, as it came.
 torch::Tensor normRelu(torch::nn::BatchNorm2d& norm, const torch::Tensor& x) {
   if (!norm) return torch::relu(x);
-  if (x.size(1) < kChannelsLastNormMinChannels && x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
-      !x.is_contiguous())
+  if (x.size(1) < kChannelsLastNormMinChannels && channelsLastOnly(x))
     return torch::relu(norm->forward(x.contiguous())).contiguous(torch::MemoryFormat::ChannelsLast);
   return torch::relu(norm->forward(x));
 }
