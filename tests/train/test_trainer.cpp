@@ -746,7 +746,45 @@ TEST_CASE("cvml-train: early stop ends the run once validation stops improving")
   const auto val = column("es/metrics_epochs.csv", "val_mean_m");
   REQUIRE(val.size() == 2);
   CHECK(val[0] == val[1]);
-  CHECK_THAT(readFile("es/log.txt", "test"), Catch::Contains("early stop after 1 epochs"));
+  CHECK_THAT(readFile("es/log.txt", "test"), Catch::Contains("early stop after 1 validations"));
+}
+
+TEST_CASE("cvml-train: val_every validates every k-th epoch and always the last") {
+  // 5 epochs at val_every = 2: epochs 1 and 3 by the period, 4 as the run's last; 0 and 2 not.
+  writeConfig("run.toml", 5, "val_every = 2\nsteps_per_epoch = 2\n");
+  trainOk("--config run.toml -o ve");
+  const auto val = column("ve/metrics_epochs.csv", "val_mean_m");
+  const auto prob = column("ve/metrics_epochs.csv", "val_mean_prob_gt");
+  REQUIRE(val.size() == 5);
+  for (std::size_t e = 0; e < val.size(); ++e) {
+    INFO("epoch " << e);
+    const bool expected = e == 1 || e == 3 || e == 4;
+    CHECK(std::isfinite(val[e]) == expected);
+    CHECK(std::isfinite(prob[e]) == expected);
+  }
+  CHECK(column("ve/metrics_epochs.csv", "steps") == std::vector<double>{2, 4, 6, 8, 10});
+  const std::string log = readFile("ve/log.txt", "test");
+  CHECK_THAT(log, Catch::Contains("epoch 0: train loss") && Catch::Contains("(validation every 2 epochs)"));
+  // The best epoch is the validated one with the lowest validation mean.
+  std::size_t best = 1;
+  for (std::size_t e : {3, 4})
+    if (val[e] < val[best]) best = e;
+  CHECK_THAT(log, Catch::Contains("(epoch " + std::to_string(best) + ")"));
+  const TrainConfig saved = TrainConfig::load("ve/config.toml", {});
+  CHECK(saved.train.val_every == 2);
+  // A time limit ends the run in its first epoch (1 us: after one step): validated although
+  // epoch 0 is not on the period.
+  writeConfig("run.toml", 50, "val_every = 3\ntime_limit_s = 1e-6\n");
+  trainOk("--config run.toml -o ve-tl");
+  const auto tl = column("ve-tl/metrics_epochs.csv", "val_mean_m");
+  REQUIRE(tl.size() == 1);
+  CHECK(std::isfinite(tl[0]));
+  CHECK(fs::is_regular_file("ve-tl/best_weights.pt"));
+  // And 0 is refused, naming the key.
+  const auto r = test::runCommand(trainCmd("--config run.toml --set train.val_every=0 -o ve0"));
+  CHECK(r.exit_code != 0);
+  CHECK_THAT(r.err, Catch::Contains("train.val_every must be >= 1"));
+  CHECK_FALSE(fs::exists("ve0"));
 }
 
 TEST_CASE("cvml-train: a time limit ends the run early with validated weights") {

@@ -155,6 +155,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "seed", c.train.seed);
   b.bind("train", "steps_per_epoch", c.train.steps_per_epoch);
   b.bind("train", "val_batches", c.train.val_batches);
+  b.bind("train", "val_every", c.train.val_every);
   b.bind("train", "early_stop", c.train.early_stop);
   b.bind("train", "checkpoint_every", c.train.checkpoint_every);
   b.bind("train", "time_limit_s", c.train.time_limit_s);
@@ -239,6 +240,7 @@ void TrainConfig::check() const {
   if (train.steps_per_epoch < 0 || train.val_batches < 0 || train.early_stop < 0 || train.checkpoint_every < 0 ||
       train.threads < 0)
     bad("train.steps_per_epoch, val_batches, early_stop, checkpoint_every and threads must be >= 0");
+  if (train.val_every < 1) bad("train.val_every must be >= 1 (1 = validate after every epoch)");
   if (train.device != "cpu" && train.device != "cuda") bad("train.device must be cpu or cuda");
   if (!(train.time_limit_s >= 0) || !std::isfinite(train.time_limit_s)) bad("train.time_limit_s must be >= 0");
   if (train.lr_schedule != "constant" && train.lr_schedule != "cosine")
@@ -350,6 +352,7 @@ std::string TrainConfig::toToml() const {
                                       {"seed", static_cast<std::int64_t>(train.seed)},
                                       {"steps_per_epoch", train.steps_per_epoch},
                                       {"val_batches", train.val_batches},
+                                      {"val_every", train.val_every},
                                       {"early_stop", train.early_stop},
                                       {"checkpoint_every", train.checkpoint_every},
                                       {"time_limit_s", train.time_limit_s},

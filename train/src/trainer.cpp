@@ -451,10 +451,14 @@ TrainResult runTraining(const TrainOptions& opt) {
 
     // Validation: mean / median metres, probability at the ground truth (CVR: its RMS error too), of
     // the weights that are saved: the average's with train.ema_decay (swapped in up to best_weights.pt).
+    // train.val_every: every val_every-th epoch, and always the run's last (its epochs count or the
+    // time limit reached), so that the last and best weights are validated ones.
+    const bool last_epoch = out_of_time || epoch + 1 >= c.train.epochs;
+    const bool validated = val_loader && (last_epoch || (epoch + 1) % c.train.val_every == 0);
     std::optional<AverageSwapped> averaged;
     averaged.emplace(average.get());
     Validation v;
-    if (val_loader) {
+    if (validated) {
       model->eval();
       torch::NoGradGuard ng;
       val_loader->start({0, 0});
@@ -506,16 +510,19 @@ TrainResult runTraining(const TrainOptions& opt) {
                << formatDouble(v.median_m) << "," << formatDouble(v.mean_prob) << "," << formatDouble(v.cvr_sigma_px)
                << "," << formatDouble(v.temperature) << "," << formatDouble(since(t_epoch)) << "\n";
     epochs_csv.flush();
-    out.info("train: epoch {}: train loss {:.5g}; validation mean {:.3f} m, median {:.3f} m, prob@GT {:.3g}{}", epoch,
-             train_loss, v.mean_m, v.median_m, v.mean_prob,
-             std::isfinite(v.temperature) ? fmt::format(", temperature {:.3g}", v.temperature) : std::string());
+    if (val_loader && !validated)
+      out.info("train: epoch {}: train loss {:.5g} (validation every {} epochs)", epoch, train_loss, c.train.val_every);
+    else
+      out.info("train: epoch {}: train loss {:.5g}; validation mean {:.3f} m, median {:.3f} m, prob@GT {:.3g}{}", epoch,
+               train_loss, v.mean_m, v.median_m, v.mean_prob,
+               std::isfinite(v.temperature) ? fmt::format(", temperature {:.3g}", v.temperature) : std::string());
     if (std::isfinite(v.mean_m) && v.mean_m < state.best) {
       state.best = v.mean_m;
       state.best_epoch = epoch;
       state.bad_epochs = 0;
       saveStateDict(*model, dir / "best_weights.pt");
-    } else {
-      ++state.bad_epochs;
+    } else if (validated || !val_loader) {
+      ++state.bad_epochs;  // early_stop counts validations (and epochs, without a validation split)
     }
     averaged.reset();  // the raw weights again: the checkpoint's, and the next epoch's to step
     state.epoch = epoch + 1;
@@ -526,7 +533,7 @@ TrainResult runTraining(const TrainOptions& opt) {
       out.info("train: the time limit of {} s is reached after {} steps (epoch {} ended early)", c.train.time_limit_s,
                state.step, epoch);
     if (c.train.early_stop > 0 && state.bad_epochs >= c.train.early_stop) {
-      out.info("train: early stop after {} epochs without a better validation error", state.bad_epochs);
+      out.info("train: early stop after {} validations without a better validation error", state.bad_epochs);
       break;
     }
   }

@@ -28,7 +28,8 @@
 //   orientation_negatives = 0 (VIGOR: turned copies of each panorama as negatives, see Optim)
 //   orientation_right_angle_share = 0.2 (how often those turns are 90, 180 or 270 deg, see Optim)
 //   orientation_negatives_fraction = 1 (the share of each batch's samples that get them, see Optim)
-//   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   early_stop = 0 (epochs
+//   steps_per_epoch = 0 (0 = the whole split)   val_batches = 0 (0 = all)   val_every = 1 (validate
+//   after every val_every-th epoch and after the run's last, see Optim)   early_stop = 0 (validations
 //   without improvement of the validation mean error; 0 = off)   checkpoint_every = 0 (steps; 0 =
 //   at each epoch's end only)   threads = 0 (0 = all cores)   device = "cpu" (cpu | cuda)
 //   time_limit_s = 0 (wall seconds since this session's first step, validation included; 0 =
@@ -104,6 +105,12 @@ struct TrainConfig {
     double orientation_negatives_fraction = 1;
     std::uint64_t seed = 42;
     int steps_per_epoch = 0, val_batches = 0, early_stop = 0, checkpoint_every = 0, threads = 0;
+    // Validation after epochs val_every - 1, 2 val_every - 1, ... (0-based) and always after the
+    // run's last epoch (the epochs count or the time limit reached), so the last and the best
+    // weights are always validated ones; the epochs between write NaN validation figures and are
+    // not candidates for best_weights.pt. 1 = every epoch. Validation is part of the time limit's
+    // clock: a time-limited run with fewer validations trains more steps in the same budget.
+    int val_every = 1;
     double time_limit_s = 0;
     std::string device = "cpu";
     std::string lr_schedule = "constant";  // constant | cosine (scheduledLr)
