@@ -836,6 +836,8 @@ TEST_CASE("cvml-train: the learning benchmark's configurations load and train") 
   CHECK(modelOptions(v).satellite_stride == 8);
   CHECK(modelOptions(v).fusion == Fusion::kSMG);
   CHECK(modelOptions(v).encoder_norm == Norm::kBatch);
+  CHECK(modelOptions(v).keep_prob == 1.0);  // no dropout before the encoders' norms (both models)
+  CHECK(v.train.val_every == 4);
   CHECK(v.train.orientation_negatives == 1);
   CHECK(v.train.orientation_negatives_fraction == 0.125);
   CHECK(v.train.schedule_clock == "time");
