@@ -228,6 +228,29 @@ TEST_CASE("learning-rate schedules: constant, and cosine from lr to lr * lr_fina
     CHECK(scheduledLr(o, s, 100) == scheduledLrAt(o, static_cast<double>(std::min<std::int64_t>(s, 100)) / 100.0));
 }
 
+TEST_CASE("target sigma schedule: constant, or the rate's cosine from sigma0 down to target_sigma_final_px") {
+  TrainConfig::Optim o;
+  for (double t : {0.0, 0.5, 1.0}) CHECK(scheduledTargetSigmaAt(o, t, 1.0) == 1.0);  // final 0: constant
+  o.lr_schedule = "cosine";
+  o.lr_final = 0.01;
+  o.lr_decay_start = 0.8;
+  CHECK(scheduledTargetSigmaAt(o, 0.9, 1.0) == 1.0);
+  o.target_sigma_final_px = 0.5;
+  // sigma0 up to the decay's start, their mean half way through it, the final sigma from the
+  // horizon on; the same cosine as the rate: (sigma - s1) / (sigma0 - s1) = (lr / lr0 - f) / (1 - f).
+  for (double t : {-1.0, 0.0, 0.5, 0.8}) CHECK(scheduledTargetSigmaAt(o, t, 1.0) == 1.0);
+  CHECK(scheduledTargetSigmaAt(o, 0.9, 1.0) == Approx(0.75).epsilon(1e-14));
+  CHECK(scheduledTargetSigmaAt(o, 1.0, 1.0) == Approx(0.5).epsilon(1e-14));
+  CHECK(scheduledTargetSigmaAt(o, 7.0, 1.0) == Approx(0.5).epsilon(1e-14));
+  for (double t : {0.82, 0.85, 0.93, 0.99}) {
+    const double lr_share = (scheduledLrAt(o, t) / o.lr - o.lr_final) / (1 - o.lr_final);
+    CHECK((scheduledTargetSigmaAt(o, t, 2.0) - 0.5) / 1.5 == Approx(lr_share).epsilon(1e-12));
+  }
+  CHECK_THROWS_WITH(scheduledTargetSigmaAt(o, std::nan(""), 1.0), Catch::Contains("NaN"));
+  o.lr_schedule = "constant";
+  CHECK_THROWS_WITH(scheduledTargetSigmaAt(o, 0.5, 1.0), Catch::Contains("cosine"));
+}
+
 TEST_CASE("learning-rate schedules: a cosine over the horizon's tail after lr_decay_start") {
   TrainConfig::Optim o;
   o.lr = 8e-4;
@@ -476,6 +499,15 @@ TEST_CASE("cvml-train: train.target_sigma_px sets the heat-map target's Gaussian
                     Catch::Contains("train.target_sigma_px must be 0"));
   CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.target_sigma_px=-1"}),
                     Catch::Contains("train.target_sigma_px must be 0"));
+  // The schedule's final sigma: within range, and only with the cosine whose shape it follows.
+  CHECK(paper.train.target_sigma_final_px == 0);
+  const TrainConfig coarse_to_fine =
+      TrainConfig::load("run.toml", {"train.target_sigma_final_px=0.5", "train.lr_schedule=\"cosine\""});
+  CHECK_THAT(coarse_to_fine.toToml(), Catch::Contains("target_sigma_final_px = 0.5"));
+  CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.target_sigma_final_px=0.5"}),
+                    Catch::Contains("needs train.lr_schedule = \"cosine\""));
+  CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.target_sigma_final_px=0.01", "train.lr_schedule=\"cosine\""}),
+                    Catch::Contains("train.target_sigma_final_px must be 0"));
 }
 
 TEST_CASE("cvml-train: train.precision = bf16 trains in mixed precision, auto follows the CPU's instructions") {
@@ -550,6 +582,40 @@ TEST_CASE("cvml-train: the scheduled rate is the one Adam steps with") {
   CHECK(decayed[2] != constant[2]);
   CHECK(decayed[3] != constant[3]);
   CHECK(column("decayed/metrics_steps.csv", "lr").back() == Approx(1e-7).epsilon(1e-9));
+}
+
+TEST_CASE("cvml-train: target_sigma_final_px trains towards the scheduled sigma's target") {
+  // At a constant rate (a cosine to lr_final = 1) so that only the target differs. The trainer's
+  // own target (heatmapTargets) at a constant 0.5 px trains as the loader's target at 0.5 px, step
+  // for step; a schedule from 1 px down to 0.5 px within one step has the 1-px run's loss at step
+  // 0 and, after it, the 0.5-px run's loss (the one small step before it differs) rather than the
+  // 1-px run's.
+  writeConfig("run.toml", 1, "steps_per_epoch = 3\nval_batches = 1\nlr_schedule = \"cosine\"\nlr_final = 1\n");
+  trainOk("--config run.toml -o wide");
+  trainOk("--config run.toml --set train.target_sigma_px=0.5 -o narrow");
+  trainOk("--config run.toml --set train.target_sigma_px=0.5 --set train.target_sigma_final_px=0.5 -o narrow-own");
+  trainOk("--config run.toml --set train.target_sigma_final_px=0.5 --set train.schedule_steps=1 -o to-narrow");
+  const auto wide = column("wide/metrics_steps.csv", "loss_out"),
+             narrow = column("narrow/metrics_steps.csv", "loss_out");
+  const auto own = column("narrow-own/metrics_steps.csv", "loss_out");
+  const auto to_narrow = column("to-narrow/metrics_steps.csv", "loss_out");
+  REQUIRE(wide.size() == 3);
+  REQUIRE(narrow.size() == 3);
+  REQUIRE(own.size() == 3);
+  REQUIRE(to_narrow.size() == 3);
+  for (std::size_t i = 0; i < 3; ++i) {
+    INFO("step " << i);
+    CHECK(own[i] == Approx(narrow[i]).epsilon(1e-5));
+  }
+  CHECK(wide[0] != Approx(narrow[0]).epsilon(1e-3));  // the two sigmas' targets differ
+  CHECK(to_narrow[0] == Approx(wide[0]).epsilon(1e-5));
+  for (std::size_t i = 1; i < 3; ++i) {
+    INFO("step " << i);
+    CHECK(std::abs(to_narrow[i] - narrow[i]) * 10 < std::abs(to_narrow[i] - wide[i]));
+  }
+  CHECK_THAT(readFile("to-narrow/log.txt", "test"),
+             Catch::Contains("the heat-map target's sigma 1 px, then with the rate's cosine down to 0.5 px"));
+  CHECK_THAT(readFile("wide/log.txt", "test"), !Catch::Contains("heat-map target's sigma"));
 }
 
 TEST_CASE("cvml-train: bad input is one clear line before any training") {

@@ -149,6 +149,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "beta", c.train.beta);
   b.bind("train", "temperature", c.train.temperature);
   b.bind("train", "target_sigma_px", c.train.target_sigma_px);
+  b.bind("train", "target_sigma_final_px", c.train.target_sigma_final_px);
   b.bind("train", "orientation_negatives", c.train.orientation_negatives);
   b.bind("train", "orientation_right_angle_share", c.train.orientation_right_angle_share);
   b.bind("train", "orientation_negatives_fraction", c.train.orientation_negatives_fraction);
@@ -220,6 +221,12 @@ void TrainConfig::check() const {
   if (!(train.target_sigma_px == 0 || (train.target_sigma_px >= 0.1 && train.target_sigma_px <= model.satellite_size)))
     bad("train.target_sigma_px must be 0 (the paper's 4 px at L = 512, scaled) or within 0.1 .. model.satellite_size "
         "px");
+  if (!(train.target_sigma_final_px == 0 ||
+        (train.target_sigma_final_px >= 0.1 && train.target_sigma_final_px <= model.satellite_size)))
+    bad("train.target_sigma_final_px must be 0 (sigma constant) or within 0.1 .. model.satellite_size px");
+  if (train.target_sigma_final_px != 0 && train.lr_schedule != "cosine")
+    bad("train.target_sigma_final_px narrows the target with the rate's cosine: it needs train.lr_schedule = "
+        "\"cosine\"");
   if (train.orientation_negatives < 0 || train.orientation_negatives > 15)
     bad("train.orientation_negatives must be within 0 .. 15");
   if (train.orientation_negatives > 0 && data.dataset != "vigor")
@@ -300,11 +307,23 @@ double scheduledLrAt(const TrainConfig::Optim& train, double progress) {
   return train.lr * (f + (1 - f) * 0.5 * (1 + std::cos(M_PI * u)));
 }
 
+double scheduleProgress(std::int64_t step, std::int64_t horizon) {
+  if (horizon < 1) throw Error("train", "the learning-rate schedule needs a horizon of at least one step");
+  return static_cast<double>(std::clamp<std::int64_t>(step, 0, horizon)) / static_cast<double>(horizon);
+}
+
 double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon) {
   if (train.lr_schedule == "constant") return train.lr;
-  if (horizon < 1) throw Error("train", "the learning-rate schedule needs a horizon of at least one step");
-  return scheduledLrAt(train,
-                       static_cast<double>(std::clamp<std::int64_t>(step, 0, horizon)) / static_cast<double>(horizon));
+  return scheduledLrAt(train, scheduleProgress(step, horizon));
+}
+
+double scheduledTargetSigmaAt(const TrainConfig::Optim& train, double progress, double sigma0) {
+  if (train.target_sigma_final_px == 0) return sigma0;
+  if (train.lr_schedule != "cosine") throw Error("train", "the target's sigma schedule needs the cosine schedule");
+  if (std::isnan(progress)) throw Error("train", "the target sigma schedule's progress is NaN");
+  const double t = std::clamp(progress, 0.0, 1.0), d = train.lr_decay_start, s1 = train.target_sigma_final_px;
+  const double u = t <= d ? 0.0 : (t - d) / (1 - d);
+  return s1 + (sigma0 - s1) * 0.5 * (1 + std::cos(M_PI * u));
 }
 
 std::string TrainConfig::toToml() const {
@@ -346,6 +365,7 @@ std::string TrainConfig::toToml() const {
                                       {"beta", train.beta},
                                       {"temperature", train.temperature},
                                       {"target_sigma_px", train.target_sigma_px},
+                                      {"target_sigma_final_px", train.target_sigma_final_px},
                                       {"orientation_negatives", train.orientation_negatives},
                                       {"orientation_right_angle_share", train.orientation_right_angle_share},
                                       {"orientation_negatives_fraction", train.orientation_negatives_fraction},

@@ -332,6 +332,12 @@ TrainResult runTraining(const TrainOptions& opt) {
             : fmt::format("steps {} to {}", std::llround(d * static_cast<double>(horizon)), horizon);
     out.info("train: Adam's rate {:g}, a cosine down to {:g} over {}", c.train.lr, c.train.lr * c.train.lr_final, span);
   }
+  // The heat-map target's sigma: constant (the loader's target) or narrowing with the rate.
+  const double sigma0 = c.train.target_sigma_px > 0 ? c.train.target_sigma_px : loader::defaultTargetSigma(L);
+  const bool sigma_scheduled = !cvr && c.train.target_sigma_final_px > 0;
+  if (sigma_scheduled)
+    out.info("train: the heat-map target's sigma {:g} px, then with the rate's cosine down to {:g} px", sigma0,
+             c.train.target_sigma_final_px);
   // Mixed precision (train.precision): the training forward passes only; validation in float32.
   const bool bf16 = trainsInBf16(c.train, c.train.device);
   if (c.train.precision != "fp32")
@@ -359,6 +365,12 @@ TrainResult runTraining(const TrainOptions& opt) {
       if (!batch) break;
       const double wait = since(t0);
       const TorchBatch tb = toTorch(*batch);
+      // This step's place in the schedules (the rate's, the target's sigma): from the step count
+      // alone (a resumed run follows the same schedule), or on the time limit's clock
+      // (schedule_clock = "time").
+      const double schedule_at = c.train.lr_schedule == "constant"  ? 0.0
+                                 : c.train.schedule_clock == "time" ? since(t_session) / c.train.time_limit_s
+                                                                    : scheduleProgress(state.step, horizon);
       const torch::Tensor ground = normaliseImages(tb["ground"], norm).to(device);
       const torch::Tensor sat = normaliseImages(tb["satellite"], norm).to(device);
       torch::Tensor loss, l_out, l_sim;
@@ -371,7 +383,11 @@ TrainResult runTraining(const TrainOptions& opt) {
         loss = l_out = cvrLoss(pred, tb["cam"].to(device).to(torch::kFloat), L);
         l_sim = torch::zeros({});
       } else {
-        const torch::Tensor target = tb["target"].to(device);
+        // The loader's target, or (target_sigma_final_px) one at this step's sigma from the cameras.
+        const torch::Tensor target =
+            sigma_scheduled
+                ? heatmapTargets(tb["cam"], L, scheduledTargetSigmaAt(c.train, schedule_at, sigma0)).to(device)
+                : tb["target"].to(device);
         const int K = c.train.orientation_negatives;
         NetOutput o;
         if (K > 0) {
@@ -401,11 +417,7 @@ TrainResult runTraining(const TrainOptions& opt) {
         }
         loss = l_out + c.train.beta * l_sim;
       }
-      // The rate of this step: from the step count alone (a resumed run follows the same schedule),
-      // or on the time limit's clock (schedule_clock = "time").
-      const double lr = c.train.schedule_clock == "time"
-                            ? scheduledLrAt(c.train, since(t_session) / c.train.time_limit_s)
-                            : scheduledLr(c.train, state.step, horizon);
+      const double lr = scheduledLrAt(c.train, schedule_at);
       for (auto& group : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
       adam.zero_grad();
       loss.backward();

@@ -24,7 +24,9 @@
 //   [train]
 //   epochs = 10   batch_size = 8   lr = 1e-5   beta = 1e4   temperature = 0.1   seed = 42
 //   target_sigma_px = 0 (the heat-map target's Gaussian sigma in network pixels; 0 = the paper's
-//   4 px at L = 512, scaled to L: loader::defaultTargetSigma)
+//   4 px at L = 512, scaled to L: loader::defaultTargetSigma)   target_sigma_final_px = 0 (0 = that
+//   sigma throughout; > 0, cosine schedule only: the sigma follows the rate's cosine down to this,
+//   see scheduledTargetSigmaAt)
 //   orientation_negatives = 0 (VIGOR: turned copies of each panorama as negatives, see Optim)
 //   orientation_right_angle_share = 0.2 (how often those turns are 90, 180 or 270 deg, see Optim)
 //   orientation_negatives_fraction = 1 (the share of each batch's samples that get them, see Optim)
@@ -91,6 +93,13 @@ struct TrainConfig {
     // optimum of L_out is the target itself, so sigma bounds how much probability a perfect network
     // puts on the camera's cell (about 1 / (2 pi sigma^2) for sigma >= 1 px).
     double target_sigma_px = 0;
+    // 0, or the target's sigma at the schedule's horizon (px, 0.1 .. L; lr_schedule = "cosine"
+    // only): coarse to fine, the sigma above while the rate is constant, then the rate's cosine
+    // from it down to this one (scheduledTargetSigmaAt), on the schedule's clock. The trainer then
+    // makes each step's target from the batch's cameras (heatmapTargets in losses.hpp) instead of
+    // taking the loader's; L_sim's positive cells narrow with it. Validation and cvml-eval are
+    // unaffected (their metrics take no target); CVR, which regresses the offset, ignores it.
+    double target_sigma_final_px = 0;
     // VIGOR, the paper's network: K copies of each training panorama turned by distinct random
     // multiples of 22.5 deg, scored against the same patch, one softmax over all 1 + K maps with
     // the target on the aligned one (losses.hpp); 0 = the paper's training. CVR ignores it.
@@ -160,10 +169,19 @@ bool trainsInBf16(const TrainConfig::Optim& train, const std::string& device);
 // lr * (f + (1 - f) * (1 + cos(pi * u)) / 2): lr up to d, lr * (1 + f) / 2 half way from d to the
 // horizon, lr * f from the horizon on.
 double scheduledLrAt(const TrainConfig::Optim& train, double progress);
+// The steps clock's progress of optimiser step `step` (0-based) towards a horizon of `horizon`
+// steps: clamp(step, 0, horizon) / horizon. horizon >= 1 (else cvml::Error).
+double scheduleProgress(std::int64_t step, std::int64_t horizon);
 // The rate of optimiser step `step` (0-based: the number of steps already taken) for a run whose
-// horizon is `horizon` steps: scheduledLrAt(train, step / horizon). A function of the step only, so
-// a resumed run follows the same rates. horizon >= 1.
+// horizon is `horizon` steps: scheduledLrAt(train, scheduleProgress(step, horizon)). A function of
+// the step only, so a resumed run follows the same rates. horizon >= 1.
 double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int64_t horizon);
+// The heat-map target's sigma at `progress` (as scheduledLrAt's) for a run whose constant sigma is
+// `sigma0` (train.target_sigma_px resolved: 0 means the paper's, the caller passes its value):
+// sigma0 throughout when train.target_sigma_final_px is 0; otherwise, with u as in scheduledLrAt,
+// s1 + (sigma0 - s1) (1 + cos(pi u)) / 2 for s1 = target_sigma_final_px: sigma0 up to
+// lr_decay_start, their mean half way from there to the horizon, s1 from the horizon on.
+double scheduledTargetSigmaAt(const TrainConfig::Optim& train, double progress, double sigma0);
 
 // How many of a batch of `batch` samples get the orientation negatives at
 // train.orientation_negatives_fraction = `fraction`: round(fraction * batch), at least 1 and at
