@@ -1,5 +1,9 @@
 // The loader's LibTorch adapter: tensors view the shared slots (zero copy), keep them leased, and
 // the trainer-side normalisation equals the workers' float32 storage.
+#include <array>
+#include <cmath>
+#include <vector>
+
 #include "cvml/common/error.hpp"
 #include "cvml/loader/datasets.hpp"
 #include "cvml/loader/loader.hpp"
@@ -80,4 +84,38 @@ TEST_CASE("torch adapter: trainer-side normalisation of uint8 equals the workers
   CHECK_THROWS_AS(train::normaliseImages(at::zeros({2, 3}), Normalization::kImageNet), Error);
   CHECK_THROWS_WITH(train::normaliseImages(at::zeros({2, 4, 4, 1}, at::kByte), Normalization::kImageNet),
                     Catch::Contains("expected uint8 [B, H, W, 3]"));
+}
+
+TEST_CASE("heatmapTargets: each row the loader's Gaussian target of its camera") {
+  // Cameras inside cells, on a cell border, on the map's corner and off the map (a semi-positive's),
+  // at the sigmas a run uses: row b is loader::gaussianTarget of camera b (x, then y), cell by cell.
+  const std::vector<std::array<double, 2>> cams = {{3.3, 9.7}, {8.0, 8.0}, {0.0, 0.0}, {15.9, 0.2}, {-3.5, 20.25}};
+  torch::Tensor cam = torch::empty({static_cast<std::int64_t>(cams.size()), 2}, torch::kFloat);
+  for (std::size_t b = 0; b < cams.size(); ++b) {
+    cam[static_cast<std::int64_t>(b)][0] = cams[b][0];
+    cam[static_cast<std::int64_t>(b)][1] = cams[b][1];
+  }
+  for (const double sigma : {0.3, 0.5, 1.0, 4.0}) {
+    INFO("sigma " << sigma);
+    const torch::Tensor t = train::heatmapTargets(cam, 16, sigma);
+    REQUIRE(t.sizes() == torch::IntArrayRef({5, 16, 16}));
+    CHECK(t.scalar_type() == torch::kFloat);
+    for (std::size_t b = 0; b < cams.size(); ++b) {
+      INFO("camera " << cams[b][0] << ", " << cams[b][1]);
+      torch::Tensor ref = torch::empty({16, 16}, torch::kFloat);
+      cvml::loader::gaussianTarget(ref.data_ptr<float>(), 16, cams[b][0], cams[b][1], sigma);
+      CHECK((t[static_cast<std::int64_t>(b)] - ref).abs().max().item<double>() < 1e-6);
+      CHECK(t[static_cast<std::int64_t>(b)].sum().item<double>() == Approx(1.0).epsilon(1e-5));
+    }
+  }
+  // Closed form: (8, 8) lies on the corner of four cells, which share the peak; at sigma = 0.5 the
+  // next cells along an axis (1.5 px away against 0.5) get exp(-(1.5^2 - 0.5^2) / 0.5) = e^-4 of it.
+  const torch::Tensor t = train::heatmapTargets(cam, 16, 0.5);
+  CHECK(t[1][7][7].item<double>() == Approx(t[1][8][8].item<double>()));
+  CHECK(t[1][7][8].item<double>() == Approx(t[1][8][7].item<double>()));
+  CHECK(t[1][7][9].item<double>() / t[1][7][8].item<double>() == Approx(std::exp(-4.0)).epsilon(1e-5));
+  CHECK_THROWS_WITH(train::heatmapTargets(cam, 16, 0), Catch::Contains("sigma > 0"));
+  CHECK_THROWS_WITH(train::heatmapTargets(cam.narrow(1, 0, 1), 16, 1), Catch::Contains("[B, 2]"));
+  cam[0][0] = std::nan("");
+  CHECK_THROWS_WITH(train::heatmapTargets(cam, 16, 1), Catch::Contains("not finite"));
 }

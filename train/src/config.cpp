@@ -299,12 +299,23 @@ std::int64_t turnedSamples(double fraction, std::int64_t batch) {
   return std::clamp<std::int64_t>(std::llround(fraction * static_cast<double>(batch)), 1, batch);
 }
 
+namespace {
+
+// The cosine schedule's share left at `progress`: 1 up to lr_decay_start, then (1 + cos(pi u)) / 2
+// with u = (progress - d) / (1 - d), 0 from the horizon on (scheduledLrAt, scheduledTargetSigmaAt).
+double cosineShare(const TrainConfig::Optim& train, double progress, const char* what) {
+  if (std::isnan(progress)) throw Error("train", std::string("the ") + what + " schedule's progress is NaN");
+  const double t = std::clamp(progress, 0.0, 1.0), d = train.lr_decay_start;
+  const double u = t <= d ? 0.0 : (t - d) / (1 - d);
+  return 0.5 * (1 + std::cos(M_PI * u));
+}
+
+}  // namespace
+
 double scheduledLrAt(const TrainConfig::Optim& train, double progress) {
   if (train.lr_schedule == "constant") return train.lr;
-  if (std::isnan(progress)) throw Error("train", "the learning-rate schedule's progress is NaN");
-  const double t = std::clamp(progress, 0.0, 1.0), d = train.lr_decay_start, f = train.lr_final;
-  const double u = t <= d ? 0.0 : (t - d) / (1 - d);
-  return train.lr * (f + (1 - f) * 0.5 * (1 + std::cos(M_PI * u)));
+  const double f = train.lr_final;
+  return train.lr * (f + (1 - f) * cosineShare(train, progress, "learning-rate"));
 }
 
 double scheduleProgress(std::int64_t step, std::int64_t horizon) {
@@ -320,10 +331,8 @@ double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int6
 double scheduledTargetSigmaAt(const TrainConfig::Optim& train, double progress, double sigma0) {
   if (train.target_sigma_final_px == 0) return sigma0;
   if (train.lr_schedule != "cosine") throw Error("train", "the target's sigma schedule needs the cosine schedule");
-  if (std::isnan(progress)) throw Error("train", "the target sigma schedule's progress is NaN");
-  const double t = std::clamp(progress, 0.0, 1.0), d = train.lr_decay_start, s1 = train.target_sigma_final_px;
-  const double u = t <= d ? 0.0 : (t - d) / (1 - d);
-  return s1 + (sigma0 - s1) * 0.5 * (1 + std::cos(M_PI * u));
+  const double s1 = train.target_sigma_final_px;
+  return s1 + (sigma0 - s1) * cosineShare(train, progress, "target sigma");
 }
 
 std::string TrainConfig::toToml() const {

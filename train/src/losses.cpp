@@ -66,19 +66,6 @@ torch::Tensor heatmapLoss(const torch::Tensor& logits, const torch::Tensor& targ
   return firstMapCrossEntropy(withMaps(logits), target);
 }
 
-torch::Tensor heatmapTargets(const torch::Tensor& camera_px, std::int64_t size, double sigma_px) {
-  if (camera_px.dim() != 2 || camera_px.size(1) != 2 || size < 1 || !(sigma_px > 0))
-    throw Error("train", "heatmapTargets: cameras must be [B, 2], the size >= 1 and sigma > 0");
-  const torch::Tensor cam = camera_px.to(torch::kFloat64);
-  if (!torch::isfinite(cam).all().item<bool>()) throw Error("train", "heatmapTargets: a camera is not finite");
-  const torch::Tensor centres = torch::arange(size, cam.options()) + 0.5;  // [L]
-  const auto axis = [&](std::int64_t k) {  // [B, L]: the Gaussian along x (k = 0) or y (k = 1)
-    const torch::Tensor d = centres.unsqueeze(0) - cam.select(1, k).unsqueeze(1);
-    return torch::softmax(d * d * (-0.5 / (sigma_px * sigma_px)), 1);
-  };
-  return (axis(1).unsqueeze(2) * axis(0).unsqueeze(1)).to(torch::kFloat32);
-}
-
 torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, double floor) {
   if (target.dim() != 3 || target.size(1) % cells != 0 || target.size(2) != target.size(1))
     throw Error("train", "infoNceWeights: target must be [B, L, L] with N dividing L");

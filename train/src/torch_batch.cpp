@@ -78,4 +78,17 @@ bool pinLoaderMemory(const loader::Loader& loader) {
   return true;
 }
 
+at::Tensor heatmapTargets(const at::Tensor& camera_px, std::int64_t size, double sigma_px) {
+  if (camera_px.dim() != 2 || camera_px.size(1) != 2 || size < 1 || !(sigma_px > 0))
+    throw Error("train", "heatmapTargets: cameras must be [B, 2], the size >= 1 and sigma > 0");
+  const at::Tensor cam = camera_px.to(at::kDouble).contiguous();
+  if (!at::isfinite(cam).all().item<bool>()) throw Error("train", "heatmapTargets: a camera is not finite");
+  const std::int64_t B = cam.size(0);
+  at::Tensor out = at::empty({B, size, size}, at::kFloat);
+  const double* xy = cam.data_ptr<double>();
+  for (std::int64_t b = 0; b < B; ++b)
+    loader::gaussianTarget(out[b].data_ptr<float>(), static_cast<int>(size), xy[2 * b], xy[2 * b + 1], sigma_px);
+  return out;
+}
+
 }  // namespace cvml::train

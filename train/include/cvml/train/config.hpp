@@ -96,7 +96,7 @@ struct TrainConfig {
     // 0, or the target's sigma at the schedule's horizon (px, 0.1 .. L; lr_schedule = "cosine"
     // only): coarse to fine, the sigma above while the rate is constant, then the rate's cosine
     // from it down to this one (scheduledTargetSigmaAt), on the schedule's clock. The trainer then
-    // makes each step's target from the batch's cameras (heatmapTargets in losses.hpp) instead of
+    // makes each step's target from the batch's cameras (heatmapTargets in torch_batch.hpp) instead of
     // taking the loader's; L_sim's positive cells narrow with it. Validation and cvml-eval are
     // unaffected (their metrics take no target); CVR, which regresses the offset, ignores it.
     double target_sigma_final_px = 0;

@@ -33,13 +33,6 @@ inline constexpr double kPositiveWeightFloor = 1e-2;
 
 // logits [B, L, L] or [B, R, L, L], target [B, L, L] (each sums to 1). Scalar.
 torch::Tensor heatmapLoss(const torch::Tensor& logits, const torch::Tensor& target);
-// The heat-map targets [B, L, L] (float32, each sums to 1) of cameras camera_px [B, 2] (x, y in
-// the L x L map's pixel-corner frame: cell (i, j) spans x in [j, j + 1), y in [i, i + 1)): the
-// loader's target (loader::gaussianTarget) made in torch, exp(-d^2 / 2 sigma^2) from the camera to
-// each cell's centre, normalised; separable, each axis a softmax, so a narrow sigma or a camera off
-// the map (a semi-positive's) cannot underflow. For a sigma that changes during training
-// (train.target_sigma_final_px). sigma > 0.
-torch::Tensor heatmapTargets(const torch::Tensor& camera_px, std::int64_t size, double sigma_px);
 // The infoNCE weights [B, N, N] of a target [B, L, L] (see above; floor is relative to each
 // sample's peak).
 torch::Tensor infoNceWeights(const torch::Tensor& target, std::int64_t cells, double floor = kPositiveWeightFloor);

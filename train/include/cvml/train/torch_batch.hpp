@@ -28,6 +28,13 @@ TorchBatch toTorch(const loader::Batch& batch);
 // kFloat32 storage. A float32 [B, 3, H, W] input is returned unchanged.
 at::Tensor normaliseImages(const at::Tensor& images, loader::Normalization n);
 
+// The heat-map targets [B, L, L] (float32, each sums to 1) of cameras camera_px [B, 2] (x, y in
+// the L x L map's pixel-corner frame: cell (i, j) spans x in [j, j + 1), y in [i, i + 1)): each
+// row the loader's own target (loader::gaussianTarget: exp(-d^2 / 2 sigma^2) from the camera to
+// each cell's centre, normalised, safe for a narrow sigma or a camera off the map), for a sigma
+// that changes during training (train.target_sigma_final_px). sigma > 0; cameras finite.
+at::Tensor heatmapTargets(const at::Tensor& camera_px, std::int64_t size, double sigma_px);
+
 // Page-locks the loader's slot region for fast host-to-device copies when this LibTorch has CUDA
 // (through the CUDA runtime's cudaHostRegister, found at run time); false when there is no CUDA.
 bool pinLoaderMemory(const loader::Loader& loader);
