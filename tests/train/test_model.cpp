@@ -379,6 +379,80 @@ TEST_CASE("model: matching_gain g is the paper's network with the decoder's weig
   CHECK_THROWS_WITH(CrossViewNet(bad), Catch::StartsWith("train: matching_gain must be within (0, 1000]"));
 }
 
+TEST_CASE("model: ground_every_stage adds W_s g to each later stage's first conv, zero at initialisation") {
+  for (Fusion f : {Fusion::kSG, Fusion::kSMG}) {
+    INFO("fusion " << fusionName(f));
+    ModelOptions o = small(128, 4, f);
+    o.keep_prob = 1;
+    torch::manual_seed(8);
+    CrossViewNet plain(o);
+    o.ground_every_stage = true;
+    torch::manual_seed(8);
+    CrossViewNet staged(o);
+    const std::int64_t D = o.heads * plain->vgg_sat->widths()[4];
+    // log2(128 / 4) = 5 stages; W_s in stages 1 .. 4, [conv1's out channels, D].
+    REQUIRE(staged->stages.size() == 5);
+    CHECK_FALSE(staged->stages[0].ground.defined());
+    CHECK_FALSE(plain->stages[1].ground.defined());
+    std::int64_t extra = 0;
+    for (std::size_t s = 1; s < 5; ++s) {
+      const auto& st = staged->stages[s];
+      REQUIRE(st.ground.defined());
+      CHECK(st.ground.sizes().vec() == std::vector<std::int64_t>{st.conv1->options.out_channels(), D});
+      CHECK(st.ground.abs().max().item<float>() == 0.0f);
+      extra += st.ground.numel();
+    }
+    CHECK(parameterCount(*staged) - parameterCount(*plain) == extra);
+    CHECK(staged->named_parameters().contains("stage3_ground"));
+    const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+    // At zero W_s a gradient still reaches it (g times the gradient of conv1's output's sum over
+    // positions), so it learns from the first step.
+    staged->train();
+    staged->forward(ground, sat).logits.pow(2).mean().backward();
+    for (std::size_t s = 1; s < 5; ++s) CHECK(staged->stages[s].ground.grad().abs().max().item<float>() > 0);
+    plain->eval();
+    staged->eval();
+    torch::NoGradGuard ng;
+    // Zeros drawn from no generator: every other weight is the plain network's of the same seed,
+    // so at initialisation the function is the plain network's, bit for bit.
+    const NetOutput a = plain->forward(ground, sat), b = staged->forward(ground, sat);
+    CHECK(torch::equal(a.logits, b.logits));
+    REQUIRE(b.ground.sizes().vec() == std::vector<std::int64_t>{2, D});
+    CHECK(torch::allclose(b.ground.norm(2, 1), torch::ones({2}), 1e-5, 1e-6));
+    CHECK(torch::equal(a.ground, b.ground));
+    // W_2 = delta e_c g_0^T: ground row 0 gets delta |g_0|^2 = delta on stage 2's conv1 channel c,
+    // row 1 delta g_0 . g_1, which is what adding those to conv1's bias does to the plain network.
+    const std::int64_t c = 1;
+    const double delta = 0.7, cos01 = (b.ground[0] * b.ground[1]).sum().item<double>();
+    staged->stages[2].ground[c].copy_(delta * b.ground[0]);
+    const torch::Tensor shifted = staged->forward(ground, sat).logits;
+    CHECK((shifted - b.logits).abs().max().item<double>() > 1e-4);
+    for (int row : {0, 1}) {
+      INFO("ground row " << row);
+      const double shift = row == 0 ? delta : delta * cos01;
+      plain->stages[2].conv1->bias[c].add_(shift);
+      const torch::Tensor ref = plain->forward(ground, sat).logits[row];
+      plain->stages[2].conv1->bias[c].sub_(shift);
+      CHECK((shifted[row] - ref).abs().max().item<double>() <= 1e-5 * ref.abs().max().item<double>() + 1e-6);
+    }
+    // Channels-last and bfloat16 autocast, W_s of every stage non-zero: the same function.
+    for (std::size_t s = 1; s < 5; ++s) staged->stages[s].ground.normal_(0, 0.5);
+    const torch::Tensor ref = staged->forward(ground, sat).logits;
+    staged->setChannelsLast(true);
+    CHECK(torch::allclose(staged->forward(ground, sat).logits, ref, 1e-4, 1e-5));
+    torch::Tensor mixed;
+    {
+      const Bf16Autocast guard(true, torch::kCPU);
+      mixed = staged->forward(ground, sat).logits;
+    }
+    CHECK(mixed.scalar_type() == torch::kFloat);
+    CHECK((mixed - ref).abs().max().item<double>() < 0.1 * ref.std().item<double>());
+  }
+  ModelOptions bad = small(128, 4, Fusion::kSM);
+  bad.ground_every_stage = true;
+  CHECK_THROWS_WITH(CrossViewNet(bad), Catch::StartsWith("train: ground_every_stage needs a fusion with the ground"));
+}
+
 TEST_CASE("model: upsample2x is the stride-2 transposed conv exactly, forward and gradients, NCHW and NHWC") {
   torch::manual_seed(5);
   struct Shape {

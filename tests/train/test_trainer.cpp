@@ -145,6 +145,10 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   const TrainConfig enc = TrainConfig::load("run.toml", {"model.encoder_norm=batch"});
   CHECK(modelOptions(enc).encoder_norm == Norm::kBatch);
   CHECK_THAT(enc.toToml(), Catch::Contains("encoder_norm = 'batch'"));
+  CHECK_FALSE(modelOptions(a).ground_every_stage);
+  const TrainConfig staged = TrainConfig::load("run.toml", {"model.ground_every_stage=true", "model.fusion=S+M+G"});
+  CHECK(modelOptions(staged).ground_every_stage);
+  CHECK_THAT(staged.toToml(), Catch::Contains("ground_every_stage = true"));
   CHECK(modelOptions(a).matching_gain == 1);
   const TrainConfig gained = TrainConfig::load("run.toml", {"model.matching_gain=10"});
   CHECK(modelOptions(gained).matching_gain == 10);
@@ -683,6 +687,8 @@ TEST_CASE("cvml-train: bad input is one clear line before any training") {
        "cvml-train: train: model.matching_gain must be within (0, 1000]"},
       {"--config run.toml --set model.fusion=S+G --set model.matching_gain=2 -o r19",
        "cvml-train: train: model.matching_gain scales the matching scores in the decoder: fusion S+G has none"},
+      {"--config run.toml --set model.ground_every_stage=true -o r33",
+       "cvml-train: train: model.ground_every_stage needs a fusion with the ground descriptor (S+G or S+M+G)"},
       {"--config run.toml --set model.encoder_norm=layer -o r20",
        "cvml-train: train: model.encoder_norm must be none or batch"},
       {"--config run.toml --set model.encoder_norm=batch --set model.weights=run.toml -o r21",

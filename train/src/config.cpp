@@ -138,6 +138,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("model", "decoder_floor", c.model.decoder_floor);
   b.bind("model", "heads", c.model.heads);
   b.bind("model", "ground_pool", c.model.ground_pool);
+  b.bind("model", "ground_every_stage", c.model.ground_every_stage);
   b.bind("model", "decoder_norm", c.model.decoder_norm);
   b.bind("model", "encoder_norm", c.model.encoder_norm);
   b.bind("model", "matching_gain", c.model.matching_gain);
@@ -213,6 +214,8 @@ void TrainConfig::check() const {
   if (!(model.matching_gain > 0 && model.matching_gain <= 1000)) bad("model.matching_gain must be within (0, 1000]");
   if (model.fusion == "S+G" && model.matching_gain != Model{}.matching_gain)
     bad("model.matching_gain scales the matching scores in the decoder: fusion S+G has none");
+  if (model.ground_every_stage && model.fusion != "S+G" && model.fusion != "S+M+G")
+    bad("model.ground_every_stage needs a fusion with the ground descriptor (S+G or S+M+G)");
   if (train.epochs < 1) bad("train.epochs must be >= 1");
   if (train.batch_size < 1) bad("train.batch_size must be >= 1");
   if (!(train.lr > 0)) bad("train.lr must be > 0");
@@ -363,6 +366,7 @@ std::string TrainConfig::toToml() const {
                                       {"decoder_floor", model.decoder_floor},
                                       {"heads", model.heads},
                                       {"ground_pool", model.ground_pool},
+                                      {"ground_every_stage", model.ground_every_stage},
                                       {"decoder_norm", model.decoder_norm},
                                       {"encoder_norm", model.encoder_norm},
                                       {"matching_gain", model.matching_gain},

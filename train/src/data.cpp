@@ -17,6 +17,7 @@ ModelOptions modelOptions(const TrainConfig& c) {
   m.decoder_floor = c.model.decoder_floor;
   m.heads = c.model.heads;
   m.ground_pool = c.model.ground_pool;
+  m.ground_every_stage = c.model.ground_every_stage;
   m.decoder_norm = parseNorm(c.model.decoder_norm);
   m.matching_gain = c.model.matching_gain;
   m.encoder_norm = parseNorm(c.model.encoder_norm);

@@ -68,6 +68,8 @@ void ModelOptions::check() const {
     throw Error("train", "the ground image size must be a multiple of 32 px, at least 64");
   if (!(width > 0 && width <= 4)) throw Error("train", "width must be within (0, 4]");
   if (decoder_floor < 1) throw Error("train", "decoder_floor must be >= 1");
+  if (ground_every_stage && fusion != Fusion::kSG && fusion != Fusion::kSMG)
+    throw Error("train", "ground_every_stage needs a fusion with the ground descriptor (S+G or S+M+G)");
   if (heads < 1 || heads > 64) throw Error("train", "heads must be within 1 .. 64");
   if (!(keep_prob > 0 && keep_prob <= 1)) throw Error("train", "keep_prob must be within (0, 1]");
   if (!(matching_gain > 0 && matching_gain <= 1000)) throw Error("train", "matching_gain must be within (0, 1000]");
@@ -367,6 +369,9 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
     st.conv1 =
         register_module(name + "_conv1", torch::nn::Conv2d(torch::nn::Conv2dOptions(a + skip_ch, b, 3).padding(1)));
     st.conv2 = register_module(name + "_conv2", torch::nn::Conv2d(torch::nn::Conv2dOptions(b, c, 3).padding(1)));
+    // Zeros, drawn from no generator: the other modules' weights stay those of the same seed
+    // without the option.
+    if (o_.ground_every_stage && s > 0) st.ground = register_parameter(name + "_ground", torch::zeros({b, D}));
     if (o_.decoder_norm == Norm::kBatch) {
       st.norm1 = register_module(name + "_norm1", torch::nn::BatchNorm2d(b));
       if (level > 0) st.norm2 = register_module(name + "_norm2", torch::nn::BatchNorm2d(c));
@@ -398,6 +403,8 @@ void CrossViewNetImpl::initialise() {
       safa->b2.fill_(0.1);
     }
   }
+  for (auto& st : stages)
+    if (st.ground.defined()) st.ground.zero_();
 }
 
 NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
@@ -470,7 +477,11 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     Stage& st = stages[i];
     x = torch::relu(upsample2x(st.up, x, i == 0 ? ground_channels : torch::Tensor()));
     if (st.skip >= 0) x = torch::cat({x, perGround(*skips[st.skip]).contiguous(fmt)}, 1);
-    x = normRelu(st.norm1, st.conv1->forward(x));
+    x = st.conv1->forward(x);
+    // ground_every_stage: W_s g per ground row as a per-channel shift ([RB, b, 1, 1] broadcast;
+    // in x's dtype, so bfloat16 activations under Bf16Autocast stay bfloat16).
+    if (st.ground.defined()) x = x + torch::matmul(gd, st.ground.t()).to(x.scalar_type()).unsqueeze(2).unsqueeze(3);
+    x = normRelu(st.norm1, x);
     if (i + 1 < stages.size()) {
       x = normRelu(st.norm2, st.conv2->forward(x));
     } else {
@@ -479,6 +490,7 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     }
   }
   out.logits = x.squeeze(1);
+  out.ground = gd;
   return out;
 }
 

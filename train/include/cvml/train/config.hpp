@@ -12,6 +12,7 @@
 //          # robotcar: split names            width = 1.0             # width multiplier
 //   city = ""              # vigor, see loader  decoder_floor = 16
 //   map = ""               # robotcar mosaic    heads = 8   ground_pool = true  # see ModelOptions
+//                                            ground_every_stage = false   # see ModelOptions
 //   semi_positives = false                   keep_prob = 0.8   decoder_norm = "none" # | batch
 //                                            matching_gain = 1.0   encoder_norm = "none" # | batch
 //   orientation_noise_deg = 0.0              weights = ""            # torchvision vgg16 .pth
@@ -78,6 +79,7 @@ struct TrainConfig {
     double width = 1.0;
     int decoder_floor = 16, heads = 8;
     bool ground_pool = true;
+    bool ground_every_stage = false;    // ModelOptions::ground_every_stage (false = the paper's)
     std::string decoder_norm = "none";  // none (the paper's) | batch (ModelOptions::decoder_norm)
     std::string encoder_norm = "none";  // none (the paper's) | batch (ModelOptions::encoder_norm)
     double matching_gain = 1;           // ModelOptions::matching_gain (1 = the paper's)

@@ -29,7 +29,12 @@
 //             (at satellite_stride s only the stages whose output is L/s or finer have a skip: the first
 //             block at that scale, conv4_3 at L/8 for s = 8, conv3_3 at L/4 for s = 4).
 //             Widths by output scale: L/32 and coarser 1024 -> 512 -> 512, L/16 256, L/8 128, L/4 64, L/2 32, L 16 ->
-//             16 -> 1. ReLU after every conv but the last. decoder_norm = batch (not the paper's):
+//             16 -> 1. ReLU after every conv but the last. ground_every_stage (not the paper's;
+//             fusions with G): every stage after the first adds W_s g to its first conv's output,
+//             g the ground descriptor and W_s [conv1's width, D] learned (zero at initialisation,
+//             so the network starts as without it): a per-channel shift, the same at every
+//             position, as if g were also constant input channels of that conv (but at the map's
+//             borders, where zero padding drops taps). decoder_norm = batch (not the paper's):
 //             a BatchNorm2d between each decoder conv but the last and its ReLU (the conv's bias
 //             then redundant but kept, so names stay); none (default) is the paper's decoder.
 //   output    logits [B, L, L]; the heat map is their softmax over all L * L cells.
@@ -41,9 +46,9 @@
 // Parameter names (state dicts): vgg_ground / vgg_sat "convK_J.weight|bias" (K block, J layer; with
 // encoder_norm = batch also "normK_J.weight|bias|running_mean|running_var|num_batches_tracked"),
 // safa_ground / safa_sat "w1" [heads, hw/2, hw], "b1" [heads, hw/2], "w2" [heads, hw, hw/2],
-// "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine)
-// and, with decoder_norm = batch, "stageS_norm1|stageS_norm2.weight|bias|running_mean|running_var|
-// num_batches_tracked".
+// "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine),
+// with ground_every_stage "stageS_ground" [conv1's width, D] (S from 1) and, with decoder_norm =
+// batch, "stageS_norm1|stageS_norm2.weight|bias|running_mean|running_var|num_batches_tracked".
 
 #include <torch/torch.h>
 
@@ -75,6 +80,9 @@ struct ModelOptions {
   // The 2x2 max pool between the ground's conv5_3 and SAFA (the seed's). false: SAFA attends over
   // all Hg/16 x Wg/16 conv5_3 positions, twice the bearing resolution (CVR keeps its pool).
   bool ground_pool = true;
+  // The ground descriptor at every decoder stage, not only the first's input (see the header
+  // comment); needs a fusion with G (S+G or S+M+G). false is the paper's decoder.
+  bool ground_every_stage = false;
   // Normalisation between the decoder's convs and their ReLUs (see the header comment).
   Norm decoder_norm = Norm::kNone;
   // Normalisation in both VGG16 encoders (both networks'): kBatch puts a BatchNorm2d between every
@@ -137,6 +145,7 @@ TORCH_MODULE(Safa);
 struct NetOutput {
   torch::Tensor logits;    // [B, L, L]
   torch::Tensor matching;  // [B, N, N] cosine similarities
+  torch::Tensor ground;    // [B, D] the ground descriptors (L2-normalised; matching is their cosines)
 };
 
 class CrossViewNetImpl : public torch::nn::Module {
@@ -156,7 +165,8 @@ class CrossViewNetImpl : public torch::nn::Module {
   // rounding; see setChannelsLast below. Call after to(device).
   void setChannelsLast(bool on);
   // He (Kaiming normal, fan-in, ReLU gain) for every conv and transposed conv, zero biases; SAFA
-  // weights N(0, 0.005), biases 0.1 (VIGOR's SAFA initialisation). Deterministic given the
+  // weights N(0, 0.005), biases 0.1 (VIGOR's SAFA initialisation); ground_every_stage's W_s zero.
+  // Deterministic given the
   // torch::manual_seed set before construction.
   void initialise();
 
@@ -168,6 +178,8 @@ class CrossViewNetImpl : public torch::nn::Module {
     // decoder_norm = batch: after conv1 and (but in the last stage) conv2; null otherwise.
     torch::nn::BatchNorm2d norm1{nullptr}, norm2{nullptr};
     int skip = -1;  // 0 = conv1_2 ... 4 = conv5_3, -1 = none
+    // ground_every_stage, stages after the first: W_s [conv1's out channels, D]; undefined otherwise.
+    torch::Tensor ground;
   };
   std::vector<Stage> stages;
 
