@@ -166,8 +166,7 @@ class CrossViewNetImpl : public torch::nn::Module {
   void setChannelsLast(bool on);
   // He (Kaiming normal, fan-in, ReLU gain) for every conv and transposed conv, zero biases; SAFA
   // weights N(0, 0.005), biases 0.1 (VIGOR's SAFA initialisation); ground_every_stage's W_s zero.
-  // Deterministic given the
-  // torch::manual_seed set before construction.
+  // Deterministic given the torch::manual_seed set before construction.
   void initialise();
 
   Vgg16 vgg_ground{nullptr}, vgg_sat{nullptr};
