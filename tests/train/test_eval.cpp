@@ -468,6 +468,37 @@ TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool
   CHECK(hidden == 0);
 }
 
+// A memory-bounds regression: cvml-eval kept each sample's name string, allocated in the loop between
+// each batch's transient tensors, and glibc's heap grew ~110 KB per sample at this tiny
+// configuration (~1 MB at the benchmark's: 12.5 GB for its 10000 test samples) for well under 1 KB
+// of records. Peak RSS, the tool's own in one process (--workers 0), at 40 and at 1240 samples:
+// the broken loop added ~140 MB between them; fixed, the two differ by the peak's noise (~10 MB).
+TEST_CASE("eval: memory does not grow with the samples evaluated", "[eval][tool][limits]") {
+  const Runs runs;
+  {
+    // 1248 lines: the test split 104 times over (a panorama may be listed again; each is evaluated).
+    const std::string lines = readFile(runs.test_split, "test");
+    std::ofstream f("repeated.txt");
+    for (int i = 0; i < 104; ++i) f << lines;
+  }
+  const auto peak_mb = [&](int samples) {
+    fs::remove("rss.txt");
+    const std::string cmd = (test::toolsDir() / "cvml-test-peak-rss").string() + " rss.txt " +
+                            tool("cvml-eval",
+                                 "ours --split repeated.txt --no-figures --workers 0 --threads 1 "
+                                 "--overwrite -o mem --max-samples " +
+                                     std::to_string(samples));
+    const auto r = test::runCommand(cmd);
+    INFO(r.err);
+    REQUIRE(r.exit_code == 0);
+    REQUIRE(readCsv("mem/per_sample.csv").size() == static_cast<std::size_t>(samples) + 1);
+    return std::stod(readFile("rss.txt", "test")) / 1024.0;
+  };
+  const double few = peak_mb(40), many = peak_mb(1240);
+  INFO("peak RSS " << few << " MB at 40 samples, " << many << " MB at 1240");
+  CHECK(many - few < 40.0);
+}
+
 TEST_CASE("eval: a RobotCar run over several traversals, with heat maps as GeoTIFFs on the patches' georeference",
           "[eval][tool]") {
   const fs::path s = test::synthSmall();

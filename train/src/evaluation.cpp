@@ -266,7 +266,6 @@ std::vector<Sample> localize(Nets nets, const EvalOptions& o, const DatasetReque
     for (int i = 0; i < batch->size; ++i) {
       Sample r;
       r.index = index[i].item<std::int64_t>();
-      r.name = sampleName(*base, static_cast<std::size_t>(r.index));
       r.tx = cam[i][0].item<double>();
       r.ty = cam[i][1].item<double>();
       r.mpp = mpp[i].item<double>();
@@ -303,6 +302,11 @@ std::vector<Sample> localize(Nets nets, const EvalOptions& o, const DatasetReque
     progress.add(static_cast<std::uint64_t>(batch->size));
   }
   progress.finish();
+  // The names after the loop, not in it: a string allocated per sample, kept, between each batch's
+  // transient tensors pinned the heap's freed holes apart, and glibc's aligned allocations (LibTorch
+  // and OpenCV ask for 64-byte alignment) did not fit them again: the heap grew ~1 MB per sample
+  // (10000 samples, 12.5 GB). Test "eval: memory does not grow with the samples evaluated".
+  for (Sample& r : out) r.name = sampleName(*base, static_cast<std::size_t>(r.index));
   return out;
 }
 
@@ -324,6 +328,8 @@ Orientation orientationTest(RunModel& ours, const EvalOptions& o, const std::str
   loader::Loader ld(dataset, loaderOptions(o, c, 16));
   const auto norm = loader::parseNormalization(c.data.normalization);
   Orientation out;
+  for (auto* v : {&out.predicted, &out.truth}) v->reserve(dataset->size() / 16);
+  for (auto* v : {&out.angle_error_deg, &out.joint_error_m}) v->reserve(dataset->size() / 16);
   Progress progress("eval " + split_label + " orientation", dataset->size() / 16);
   torch::NoGradGuard no_grad;
   const std::int64_t L = c.model.satellite_size;
