@@ -2,7 +2,7 @@
 # The learning benchmark (issue: cvml-eval): synthetic data with known truth (fixed seed) ->
 # cvml-train, the paper's network and CVR -> cvml-eval -> the figures against the goals, as ratios
 # measured in this run. Not a test; run by hand:
-#   bash bench/learn.sh                  # VIGOR-style: 20000 New York panoramas, 2 x 25 min of training
+#   bash bench/learn.sh                  # VIGOR-style: 40000 New York panoramas, 2 x 23 min of training
 #   bash bench/learn.sh --minutes 10     # a shorter budget per model
 #   bash bench/learn.sh --seed 2         # another training seed (initialisation, sample order and
 #                                        # draws; the data stay those of seed 11): run-to-run spread
@@ -13,9 +13,12 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bin="${CVML_BIN:-build/bin}"
 out=out/bench-learn
-panoramas=20000
+# 40000 panoramas (16000 training pairs) and 23 minutes per model since 2026-12-25: against 20000
+# and 25 minutes the network's test median fell 0.646 -> 0.583 m while CVR's stayed (0.959 ->
+# 0.951 m), and the whole script still ends within the issue's hour (3408 s; README).
+panoramas=40000
 area=800
-minutes=25
+minutes=23
 short=0
 seed=()  # empty: the configurations' train.seed
 while (($#)); do
