@@ -4,12 +4,14 @@ written from the paper and train/include/cvml/train/model.hpp's description, not
 Used by tests/train/test_trainer.cpp: it loads cvml's exported state dict and inputs, runs the
 network in eval mode and writes its heat maps back for comparison.
 
-    reference_net.py WEIGHTS INPUTS OUTPUT L N HEADS FUSION [DECODER_NORM [ENCODER_NORM]]
+    reference_net.py WEIGHTS INPUTS OUTPUT L N HEADS FUSION [DECODER_NORM [ENCODER_NORM [SUBPIXELS]]]
 DECODER_NORM: none (default) or batch: a batch norm (eval mode: the running statistics, eps 1e-5)
 after each decoder conv but the last, before its ReLU (model.hpp's decoder_norm). ENCODER_NORM: the
-same after every VGG16 conv (vgg16_bn's layout; encoder_norm).
+same after every VGG16 conv (vgg16_bn's layout; encoder_norm). SUBPIXELS k: 1 (default), or the
+output_subpixels of model.hpp: the last conv's k * k channels through PyTorch's pixel_shuffle into a
+kL x kL map.
 INPUTS: a torch.save'd dict {"ground": [B,3,H,W], "satellite": [B,3,L,L]}; OUTPUT gets
-{"heatmap": [B,L,L], "matching": [B,N,N]}.
+{"heatmap": [B,kL,kL], "matching": [B,N,N]}.
 """
 import math, sys
 
@@ -21,6 +23,7 @@ L, N, HEADS = int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
 FUSION = sys.argv[7]
 DECODER_NORM = sys.argv[8] if len(sys.argv) > 8 else "none"
 ENCODER_NORM = sys.argv[9] if len(sys.argv) > 9 else "none"
+SUBPIXELS = int(sys.argv[10]) if len(sys.argv) > 10 else 1
 W = torch.load(weights_path)
 x = torch.load(inputs_path)
 
@@ -93,6 +96,6 @@ with torch.no_grad():
         h = F.conv2d(h, W[f"stage{st}_conv2.weight"], W[f"stage{st}_conv2.bias"], padding=1)
         if st + 1 < stages:
             h = F.relu(norm(f"stage{st}_norm2", h, DECODER_NORM))
-    logits = h.squeeze(1)
-    heat = torch.softmax(logits.reshape(B, -1), dim=1).reshape(B, L, L)
+    logits = F.pixel_shuffle(h, SUBPIXELS).squeeze(1)
+    heat = torch.softmax(logits.reshape(B, -1), dim=1).reshape(B, SUBPIXELS * L, SUBPIXELS * L)
     torch.save({"heatmap": heat, "matching": matching}, output_path)

@@ -17,8 +17,12 @@
 #include "cvml/data/vigor.hpp"
 #include "cvml/geo/crs.hpp"
 #include "cvml/loader/datasets.hpp"
+#include "cvml/train/config.hpp"
+#include "cvml/train/data.hpp"
 #include "cvml/train/eval_stats.hpp"
 #include "cvml/train/metrics.hpp"
+#include "cvml/train/model.hpp"
+#include "cvml/train/weights.hpp"
 #include "test_support.hpp"
 #include "torch_catch.hpp"
 
@@ -192,7 +196,9 @@ namespace {
 
 // A CPU-sized run on the synthetic New York panoramas (as test_trainer's) on a private copy of the
 // VIGOR folder (so one image can be damaged later).
-void writeConfig(const fs::path& path, const fs::path& root, const std::string& arch) {
+// extra_model: more [model] lines.
+void writeConfig(const fs::path& path, const fs::path& root, const std::string& arch,
+                 const std::string& extra_model = "") {
   const fs::path v = test::synthSmall() / "vigor";
   std::ofstream(path) << "[data]\n"
                       << "dataset = \"vigor\"\nroot = \"" << fs::absolute(root).string() << "\"\n"
@@ -201,7 +207,7 @@ void writeConfig(const fs::path& path, const fs::path& root, const std::string& 
                       << "city = \"NewYork\"\nground_width = 128\nground_height = 64\nworkers = 1\n"
                       << "[model]\narch = \"" << arch
                       << "\"\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
-                      << "[train]\nepochs = 2\nbatch_size = 4\nlr = 1e-4\nseed = 7\nthreads = 1\n";
+                      << extra_model << "[train]\nepochs = 2\nbatch_size = 4\nlr = 1e-4\nseed = 7\nthreads = 1\n";
 }
 
 std::string tool(const std::string& name, const std::string& args) {
@@ -227,12 +233,13 @@ std::vector<std::string> mdRow(const std::string& md, const std::string& heading
 }
 
 struct Runs {
-  Runs() {
+  // ours_model: more [model] lines for the heat-map run.
+  explicit Runs(const std::string& ours_model = "") {
     const fs::path src = test::synthSmall() / "vigor";
     fs::create_directories("vigor/NewYork");
     fs::create_directory_symlink(src / "NewYork" / "satellite", "vigor/NewYork/satellite");
     fs::copy(src / "NewYork" / "panorama", "vigor/NewYork/panorama");
-    writeConfig("ours.toml", "vigor", "cvml");
+    writeConfig("ours.toml", "vigor", "cvml", ours_model);
     writeConfig("cvr.toml", "vigor", "cvr");
     auto r = test::runCommand(tool("cvml-train", "--config ours.toml -o ours"));
     REQUIRE(r.exit_code == 0);
@@ -409,6 +416,120 @@ TEST_CASE("eval: cvml-eval writes a report whose numbers, files and figures agre
   }
 }
 
+TEST_CASE("eval: output_subpixels = 2 reports positions in pixels and probabilities of half-pixel cells",
+          "[eval][tool]") {
+  const Runs runs("output_subpixels = 2\n");
+  const std::string split = "'" + runs.test_split.string() + "'";
+  const auto col = [](const std::vector<std::string>& header, const std::string& name) {
+    const auto it = std::find(header.begin(), header.end(), name);
+    REQUIRE(it != header.end());
+    return static_cast<std::size_t>(it - header.begin());
+  };
+  const auto metrics = [](const fs::path& csv) {
+    std::map<std::string, std::string> m;
+    for (const auto& row : readCsv(csv)) m[row[1] + "|" + row[2] + "|" + row[3]] = row[4];
+    return m;
+  };
+  // The trained run: its errors are cvml-train's own validation errors on this split (its
+  // validation split too), both measured on the 256 x 256 map; the argmax lies on the half-pixel
+  // lattice; CVR's prob@GT is its Gaussian's mass in the truth's half-pixel cell.
+  {
+    const auto r = test::runCommand(
+        tool("cvml-eval", "ours --cvr cvr --split " + split + " --workers 1 --threads 1 --figure-cases 1 -o trained"));
+    INFO(r.err);
+    REQUIRE(r.exit_code == 0);
+    auto m = metrics("trained/metrics.csv");
+    CHECK(m.at("positives|uniform|prob_gt") == "1.52588e-05");  // 1 / 256^2
+    const std::string md = readFile("trained/report.md", "test");
+    CHECK(md.find("heat map: 256 x 256 cells of 1/2 px (model.output_subpixels = 2)") != std::string::npos);
+    const auto ep = readCsv("ours/metrics_epochs.csv");
+    const auto vm = col(ep[0], "val_mean_m");
+    std::size_t best = 1;
+    for (std::size_t i = 2; i < ep.size(); ++i)
+      if (std::stod(ep[i][vm]) < std::stod(ep[best][vm])) best = i;
+    CHECK(std::stod(m.at("positives|ours|mean_m")) == Approx(std::stod(ep[best][vm])).epsilon(1e-3));
+    const auto cvr_ep = readCsv("cvr/metrics_epochs.csv");
+    const auto cm = col(cvr_ep[0], "val_mean_m"), cs = col(cvr_ep[0], "cvr_sigma_px");
+    std::size_t cbest = 1;
+    for (std::size_t i = 2; i < cvr_ep.size(); ++i)
+      if (std::stod(cvr_ep[i][cm]) < std::stod(cvr_ep[cbest][cm])) cbest = i;
+    const double sigma = std::stod(cvr_ep[cbest][cs]);
+    const auto ps = readCsv("trained/per_sample.csv");
+    REQUIRE(ps.size() > 1);
+    const std::size_t ox = col(ps[0], "ours_x"), tx = col(ps[0], "true_x"), cx = col(ps[0], "cvr_x"),
+                      cp = col(ps[0], "cvr_prob_gt");
+    double fine = 0, coarse = 0;
+    for (std::size_t i = 1; i < ps.size(); ++i) {
+      for (std::size_t a = 0; a < 2; ++a) {  // (j + 0.5) / 2: 4 x - 1 an even integer
+        const double q = 4 * std::stod(ps[i][ox + a]) - 1;
+        CHECK(q == Approx(std::round(q)).margin(1e-4));
+        CHECK(std::fmod(std::round(q), 2.0) == 0);
+      }
+      const double x = std::stod(ps[i][cx]), y = std::stod(ps[i][cx + 1]);
+      const double t = std::stod(ps[i][tx]), u = std::stod(ps[i][tx + 1]);
+      const double p = gaussianCellProbability(2 * x, 2 * y, 2 * sigma, 2 * t, 2 * u, 256);
+      CHECK(std::stod(ps[i][cp]) == Approx(p).epsilon(2e-3));
+      fine += p;
+      coarse += gaussianCellProbability(x, y, sigma, t, u, 128);
+    }
+    // A cell of a quarter of the area holds about a quarter of the Gaussian's mass.
+    CHECK(fine / coarse == Approx(0.25).epsilon(0.1));
+    // The heat-map figures render (the map drawn at its half-pixel spacing over the patch).
+    int heatmaps = 0;
+    for (const auto& e : fs::directory_iterator("trained/figures")) {
+      if (!startsWith(e.path().filename().string(), "heatmap_")) continue;
+      ++heatmaps;
+      const cv::Mat img = cv::imread(e.path().string(), cv::IMREAD_COLOR);
+      REQUIRE(!img.empty());
+      CHECK(img.size() == cv::Size(1500, 640));
+    }
+    CHECK(heatmaps == 3);
+  }
+  // Known answers: the last conv's weights zero and its biases (0, 0, 5, 0), so every pixel's cell
+  // (a, b) = (1, 0) -- its lower left quarter -- has logit 5 and the others 0. The argmax is the
+  // first such cell in row-major order, (row 1, column 0), centre (0.25, 0.75) px; a truth in a
+  // lower left quarter has probability e^5 / Z, any other 1 / Z, Z = 128^2 (e^5 + 3).
+  {
+    const TrainConfig c = TrainConfig::load("ours/config.toml", {});
+    torch::manual_seed(0);
+    CrossViewNet net(modelOptions(c));
+    loadStateDict(*net, "ours/best_weights.pt");
+    {
+      torch::NoGradGuard ng;
+      auto& last = net->stages.back().conv2;
+      REQUIRE(last->bias.size(0) == 4);
+      last->weight.zero_();
+      last->bias.zero_();
+      last->bias[2] = 5.0f;
+    }
+    saveStateDict(*net, "quarter.pt");
+    const auto r = test::runCommand(tool("cvml-eval", "ours --weights quarter.pt --temperature 1 --split " + split +
+                                                          " --no-figures --workers 1 --threads 1 -o quarter"));
+    INFO(r.err);
+    REQUIRE(r.exit_code == 0);
+    const auto ps = readCsv("quarter/per_sample.csv");
+    REQUIRE(ps.size() > 1);
+    const std::size_t ox = col(ps[0], "ours_x"), tx = col(ps[0], "true_x"), mpp = col(ps[0], "mpp"),
+                      err = col(ps[0], "ours_error_m"), prob = col(ps[0], "ours_prob_gt"),
+                      peak = col(ps[0], "ours_peak");
+    const double z = 128.0 * 128.0 * (std::exp(5.0) + 3);
+    int in_quarter = 0;
+    for (std::size_t i = 1; i < ps.size(); ++i) {
+      CHECK(std::stod(ps[i][ox]) == Approx(0.25));
+      CHECK(std::stod(ps[i][ox + 1]) == Approx(0.75));
+      const double t = std::stod(ps[i][tx]), u = std::stod(ps[i][tx + 1]);
+      CHECK(std::stod(ps[i][err]) == Approx(std::hypot(t - 0.25, u - 0.75) * std::stod(ps[i][mpp])).epsilon(1e-5));
+      const bool quarter = static_cast<int>(std::floor(2 * u)) % 2 == 1 && static_cast<int>(std::floor(2 * t)) % 2 == 0;
+      in_quarter += quarter;
+      CHECK(std::stod(ps[i][prob]) == Approx((quarter ? std::exp(5.0) : 1.0) / z).epsilon(1e-5));
+      CHECK(std::stod(ps[i][peak]) == Approx(std::exp(5.0) / z).epsilon(1e-5));
+    }
+    INFO(in_quarter << " of " << ps.size() - 1 << " truths in a lower left quarter");
+    CHECK(in_quarter > 0);  // both branches of the probability checked
+    CHECK(in_quarter < static_cast<int>(ps.size()) - 1);
+  }
+}
+
 TEST_CASE("eval: bad input is one clear line and leaves no report", "[eval][tool]") {
   const Runs runs;
   const std::string split = "'" + runs.test_split.string() + "'";
@@ -501,13 +622,19 @@ TEST_CASE("eval: memory does not grow with the samples evaluated", "[eval][tool]
 
 TEST_CASE("eval: a RobotCar run over several traversals, with heat maps as GeoTIFFs on the patches' georeference",
           "[eval][tool]") {
+  // k = model.output_subpixels: the GeoTIFF then has k L x k L cells, each 1 / k of a patch pixel.
+  const int k = GENERATE(1, 2);
+  INFO("output_subpixels " << k);
+  const int side = 128 * k;
   const fs::path s = test::synthSmall();
+  fs::remove_all("rc");
+  fs::remove_all("rcr");
   std::ofstream("rc.toml")
       << "[data]\ndataset = \"robotcar\"\nroot = \"" << (s / "robotcar").string() << "\"\n"
       << "train = \"training\"\nval = \"validation\"\nmap = \"" << (s / "world/satellite.tif").string()
       << "\"\nground_width = 96\nground_height = 64\nworkers = 1\n"
-      << "[model]\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\n"
-      << "[train]\nepochs = 1\nsteps_per_epoch = 4\nval_batches = 1\nbatch_size = 4\nlr = 1e-4\nthreads = 1\n";
+      << "[model]\nsatellite_size = 128\ncells = 4\nwidth = 0.0625\ndecoder_floor = 8\noutput_subpixels = " << k
+      << "\n[train]\nepochs = 1\nsteps_per_epoch = 4\nval_batches = 1\nbatch_size = 4\nlr = 1e-4\nthreads = 1\n";
   REQUIRE(test::runCommand(tool("cvml-train", "--config rc.toml -o rc")).exit_code == 0);
   const auto r = test::runCommand(tool("cvml-eval",
                                        "rc --split test1 --split test2 --max-samples 12 --geotiff "
@@ -539,10 +666,12 @@ TEST_CASE("eval: a RobotCar run over several traversals, with heat maps as GeoTI
   for (const auto& e : fs::directory_iterator("rcr/geotiff")) {
     GDALDataset* ds = static_cast<GDALDataset*>(GDALOpen(e.path().c_str(), GA_ReadOnly));
     REQUIRE(ds);
-    CHECK(ds->GetRasterXSize() == 128);
+    CHECK(ds->GetRasterXSize() == side);
+    CHECK(ds->GetRasterYSize() == side);
     CHECK(ds->GetRasterBand(1)->GetRasterDataType() == GDT_Float32);
-    std::vector<float> p(128 * 128);
-    REQUIRE(ds->GetRasterBand(1)->RasterIO(GF_Read, 0, 0, 128, 128, p.data(), 128, 128, GDT_Float32, 0, 0) == CE_None);
+    std::vector<float> p(static_cast<std::size_t>(side * side));
+    REQUIRE(ds->GetRasterBand(1)->RasterIO(GF_Read, 0, 0, side, side, p.data(), side, side, GDT_Float32, 0, 0) ==
+            CE_None);
     double sum = 0;
     for (float x : p) sum += x;
     CHECK(sum == Approx(1.0).epsilon(1e-4));
@@ -558,7 +687,9 @@ TEST_CASE("eval: a RobotCar run over several traversals, with heat maps as GeoTI
       if (key.rfind(split + "|", 0) != 0) continue;
       const data::Pose& pose = poses.at(key.substr(split.size() + 1));
       const geo::Vec2 w = utm_to_map.apply({pose.x, pose.y});
-      const double wx = gt[0] + gt[1] * px.first + gt[2] * px.second, wy = gt[3] + gt[4] * px.first + gt[5] * px.second;
+      // The true pixel in the heat map's cells (k per pixel), through the file's geotransform.
+      const double cx = k * px.first, cy = k * px.second;
+      const double wx = gt[0] + gt[1] * cx + gt[2] * cy, wy = gt[3] + gt[4] * cx + gt[5] * cy;
       if (std::hypot(wx - w.x, wy - w.y) < 0.05) matched = true;  // 5 cm (0.5 px at the mosaic's 0.09 m)
     }
     CHECK(matched);

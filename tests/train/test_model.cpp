@@ -77,6 +77,54 @@ TEST_CASE("model: output shapes for every N and fusion variant") {
                     Catch::StartsWith("train: input sizes differ"));
 }
 
+TEST_CASE("model: output_subpixels k gives a k L x k L map, channel a k + b of a position its cell (a, b)") {
+  torch::manual_seed(2);
+  const auto ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 64, 64});
+  for (int k : {2, 4}) {
+    INFO("k = " << k);
+    ModelOptions o = small(64, 4, Fusion::kSMG);
+    o.output_subpixels = k;
+    CrossViewNet net(o);
+    net->eval();
+    // The last conv outputs k * k channels; with its weights zero each channel is its bias, so the map
+    // shows where every channel lands: cell (k i + a, k j + b) holds channel a k + b.
+    auto& last = net->stages.back().conv2;
+    REQUIRE(last->weight.size(0) == k * k);
+    torch::NoGradGuard ng;
+    last->weight.zero_();
+    for (int ch = 0; ch < k * k; ++ch) last->bias[ch] = static_cast<float>(ch);
+    const torch::Tensor logits = net->forward(ground, sat).logits;
+    REQUIRE(logits.sizes().vec() == std::vector<std::int64_t>{2, 64 * k, 64 * k});
+    const auto z = logits.accessor<float, 3>();
+    bool layout = true;
+    for (int b = 0; b < 2; ++b)
+      for (int y = 0; y < 64 * k; ++y)
+        for (int x = 0; x < 64 * k; ++x) layout = layout && z[b][y][x] == static_cast<float>((y % k) * k + x % k);
+    CHECK(layout);
+  }
+  // Everything before the last conv is the k = 1 network's: with its weights copied in, and its last
+  // conv's first filter as the k = 1 network's one filter, the cells (2 i, 2 j) of channel 0 are the
+  // k = 1 network's logits.
+  ModelOptions o1 = small(64, 4, Fusion::kSMG), o2 = o1;
+  o2.output_subpixels = 2;
+  torch::manual_seed(5);
+  CrossViewNet n1(o1);
+  torch::manual_seed(5);
+  CrossViewNet n2(o2);
+  n1->eval();
+  n2->eval();
+  torch::NoGradGuard ng;
+  {
+    auto p1 = n1->named_parameters(), p2 = n2->named_parameters();
+    for (const auto& p : p1) p2[p.key()].narrow(0, 0, p.value().size(0)).copy_(p.value());
+  }
+  const torch::Tensor z1 = n1->forward(ground, sat).logits, z2 = n2->forward(ground, sat).logits;
+  CHECK(torch::allclose(z2.slice(1, 0, 128, 2).slice(2, 0, 128, 2), z1, 1e-5, 1e-5));
+  ModelOptions bad = o1;
+  bad.output_subpixels = 3;
+  CHECK_THROWS_WITH(CrossViewNet(bad), Catch::StartsWith("train: output_subpixels must be 1, 2 or 4"));
+}
+
 TEST_CASE("model: without the ground pool SAFA attends over every ground conv5_3 position") {
   torch::manual_seed(2);
   ModelOptions o = small(128, 4, Fusion::kSMG);

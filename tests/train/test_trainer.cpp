@@ -743,10 +743,11 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
   struct Variant {
     Fusion fusion;
     Norm norm, encoder_norm;
+    int subpixels;
   };
   for (const Variant v :
-       {Variant{Fusion::kSM, Norm::kNone, Norm::kNone}, Variant{Fusion::kSMG, Norm::kNone, Norm::kNone},
-        Variant{Fusion::kSMG, Norm::kBatch, Norm::kBatch}})
+       {Variant{Fusion::kSM, Norm::kNone, Norm::kNone, 1}, Variant{Fusion::kSMG, Norm::kNone, Norm::kNone, 1},
+        Variant{Fusion::kSMG, Norm::kBatch, Norm::kBatch, 1}, Variant{Fusion::kSMG, Norm::kBatch, Norm::kBatch, 2}})
     for (bool nhwc : {false, true}) {  // cvml-train's CPU runs are NHWC (model.hpp)
       const Fusion f = v.fusion;
       ModelOptions o;
@@ -758,6 +759,7 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
       o.fusion = f;
       o.decoder_norm = v.norm;
       o.encoder_norm = v.encoder_norm;
+      o.output_subpixels = v.subpixels;
       torch::manual_seed(11);
       CrossViewNet net(o);
       net->setChannelsLast(nhwc);
@@ -782,17 +784,23 @@ TEST_CASE("model: an independent PyTorch implementation gives the same heat maps
       torch::NoGradGuard ng;
       const NetOutput out = net->forward(ground, sat);
       const torch::Tensor heat = torch::softmax(out.logits.flatten(1), 1).view(out.logits.sizes());
-      const auto r = test::runCommand(
-          "/usr/bin/python3 " + quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" / "reference_net.py") +
-          " w.pt in.pt out.pt 128 4 8 " + fusionName(f) + " " + normName(v.norm) + " " + normName(v.encoder_norm));
+      const auto r = test::runCommand("/usr/bin/python3 " +
+                                      quote(fs::path(CVML_TEST_DATA_DIR).parent_path() / "train" / "reference_net.py") +
+                                      " w.pt in.pt out.pt 128 4 8 " + fusionName(f) + " " + normName(v.norm) + " " +
+                                      normName(v.encoder_norm) + " " + std::to_string(v.subpixels));
       INFO(r.err);
       REQUIRE(r.exit_code == 0);
       const auto ref = readStateDict("out.pt");
       INFO("fusion " << fusionName(f) << ", decoder_norm " << normName(v.norm) << ", encoder_norm "
-                     << normName(v.encoder_norm) << (nhwc ? ", NHWC" : ", NCHW"));
+                     << normName(v.encoder_norm) << ", output_subpixels " << v.subpixels
+                     << (nhwc ? ", NHWC" : ", NCHW"));
+      const std::int64_t side = 128 * v.subpixels;
+      REQUIRE(heat.sizes() == torch::IntArrayRef{2, side, side});
+      REQUIRE(ref.at("heatmap").sizes() == heat.sizes());
       CHECK((ref.at("heatmap") - heat).abs().max().item<float>() < 1e-4f);
       CHECK((ref.at("matching") - out.matching).abs().max().item<float>() < 1e-5f);
-      CHECK(heat.max().item<float>() > 2.0f / (128 * 128));  // not a flat map: the comparison means something
+      CHECK(heat.max().item<float>() >
+            2.0f / static_cast<float>(side * side));  // not flat: the comparison means something
     }
 }
 

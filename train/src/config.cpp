@@ -142,6 +142,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("model", "decoder_norm", c.model.decoder_norm);
   b.bind("model", "encoder_norm", c.model.encoder_norm);
   b.bind("model", "matching_gain", c.model.matching_gain);
+  b.bind("model", "output_subpixels", c.model.output_subpixels);
   b.bind("model", "keep_prob", c.model.keep_prob);
   b.bind("model", "weights", c.model.weights);
   b.bind("train", "epochs", c.train.epochs);
@@ -212,6 +213,8 @@ void TrainConfig::check() const {
   if (model.encoder_norm != "none" && !model.weights.empty())
     bad("model.weights are torchvision's vgg16, without batch norms: they need model.encoder_norm = none");
   if (!(model.matching_gain > 0 && model.matching_gain <= 1000)) bad("model.matching_gain must be within (0, 1000]");
+  if (model.output_subpixels != 1 && model.output_subpixels != 2 && model.output_subpixels != 4)
+    bad("model.output_subpixels must be 1, 2 or 4 (heat-map cells per satellite pixel and axis)");
   if (model.fusion == "S+G" && model.matching_gain != Model{}.matching_gain)
     bad("model.matching_gain scales the matching scores in the decoder: fusion S+G has none");
   if (model.ground_every_stage && model.fusion != "S+G" && model.fusion != "S+M+G")
@@ -370,6 +373,7 @@ std::string TrainConfig::toToml() const {
                                       {"decoder_norm", model.decoder_norm},
                                       {"encoder_norm", model.encoder_norm},
                                       {"matching_gain", model.matching_gain},
+                                      {"output_subpixels", model.output_subpixels},
                                       {"keep_prob", model.keep_prob},
                                       {"weights", model.weights}}},
                 {"train", toml::table{{"epochs", train.epochs},

@@ -20,6 +20,7 @@ ModelOptions modelOptions(const TrainConfig& c) {
   m.ground_every_stage = c.model.ground_every_stage;
   m.decoder_norm = parseNorm(c.model.decoder_norm);
   m.matching_gain = c.model.matching_gain;
+  m.output_subpixels = c.model.output_subpixels;
   m.encoder_norm = parseNorm(c.model.encoder_norm);
   m.keep_prob = c.model.keep_prob;
   m.check();

@@ -58,6 +58,8 @@ struct RunModel {
   double temperature = 1;
   std::string temperature_source = "uncalibrated";
   torch::Device device{torch::kCPU};
+  // The heat map's cells per satellite pixel and axis (model.output_subpixels; 1 for CVR).
+  int subpixels() const { return cvr ? 1 : config.model.output_subpixels; }
 
   RunModel(const fs::path& run, const std::string& weights, torch::Device dev) : dir(run), device(dev) {
     if (!fs::is_directory(run)) throw Error("eval", run.string() + ": no such run folder");
@@ -139,6 +141,8 @@ void checkSameInputs(const TrainConfig& a, const TrainConfig& b, const fs::path&
 
 // ------------------------------------------------------------------ per-sample results
 
+// Positions in satellite pixels (pixel-corner frame), whatever the heat map's cell size; prob and
+// peak are probabilities of the heat map's cells (1 / k px wide at model.output_subpixels k).
 struct Sample {
   std::int64_t index = 0;
   std::string name;
@@ -223,7 +227,7 @@ void calibrate(RunModel& m, const EvalOptions& o) {
     if (c.train.val_batches > 0 && nb++ >= static_cast<std::size_t>(c.train.val_batches)) break;
     const TorchBatch tb = toTorch(*batch);
     fit.add(m.rawLogits(normaliseImages(tb["ground"], norm), normaliseImages(tb["satellite"], norm)),
-            tb["cam"].to(torch::kDouble));
+            tb["cam"].to(torch::kDouble) * static_cast<double>(m.subpixels()));
     progress.add(static_cast<std::uint64_t>(batch->size));
   }
   progress.finish();
@@ -277,16 +281,19 @@ std::vector<Sample> localize(Nets nets, const EvalOptions& o, const DatasetReque
       const torch::Tensor z = nets.ours->rawLogits(g, s).to(torch::kDouble);
       const torch::Tensor maps = torch::softmax(nets.ours->calibrated(z).flatten(1), 1).view(z.sizes());
       const torch::Tensor raw = nets.ours->temperature == 1 ? maps : torch::softmax(z.flatten(1), 1).view(z.sizes());
-      const torch::Tensor mode = heatmapMode(maps);
+      // The map's cells are 1 / k px: the mode's centre and the truth's cell through k.
+      const double k = nets.ours->subpixels();
+      const torch::Tensor mode = heatmapMode(maps) / k;
       const torch::Tensor peak = std::get<0>(maps.flatten(1).max(1));
-      const std::int64_t L = maps.size(1);
+      const std::int64_t L_map = maps.size(1);
       for (int i = 0; i < batch->size; ++i) {
         Sample& r = out[first + i];
         r.ox = mode[i][0].item<double>();
         r.oy = mode[i][1].item<double>();
         // A semi-positive's camera may lie a few pixels outside its image: no cell, probability 0.
-        const bool inside = r.tx >= 0 && r.tx < L && r.ty >= 0 && r.ty < L;
-        const std::int64_t row = static_cast<std::int64_t>(r.ty), col = static_cast<std::int64_t>(r.tx);
+        const double mx = r.tx * k, my = r.ty * k;
+        const bool inside = mx >= 0 && mx < L_map && my >= 0 && my < L_map;
+        const std::int64_t row = static_cast<std::int64_t>(my), col = static_cast<std::int64_t>(mx);
         r.prob = inside ? maps[i][row][col].item<double>() : 0.0;
         r.prob_raw = inside ? raw[i][row][col].item<double>() : 0.0;
         r.peak = peak[i].item<double>();
@@ -332,15 +339,15 @@ Orientation orientationTest(RunModel& ours, const EvalOptions& o, const std::str
   for (auto* v : {&out.angle_error_deg, &out.joint_error_m}) v->reserve(dataset->size() / 16);
   Progress progress("eval " + split_label + " orientation", dataset->size() / 16);
   torch::NoGradGuard no_grad;
-  const std::int64_t L = c.model.satellite_size;
+  const std::int64_t k = ours.subpixels(), L_map = static_cast<std::int64_t>(c.model.satellite_size) * k;
   while (auto batch = ld.next()) {
     if (batch->size != 16)
       throw Error("eval", "orientation test: a batch of " + std::to_string(batch->size) + " samples, not 16");
     const TorchBatch tb = toTorch(*batch);
     const torch::Tensor lg = ours.logits(normaliseImages(tb["ground"], norm), normaliseImages(tb["satellite"], norm));
     const std::int64_t flat = lg.flatten().argmax().item<std::int64_t>();
-    const int k = static_cast<int>(flat / (L * L));
-    const std::int64_t cell = flat % (L * L);
+    const int turn = static_cast<int>(flat / (L_map * L_map));
+    const std::int64_t cell = flat % (L_map * L_map);
     const torch::Tensor heading = tb["heading"].to(torch::kDouble).flatten();
     int truth = 0;
     double best = 1e9;
@@ -350,12 +357,14 @@ Orientation orientationTest(RunModel& ours, const EvalOptions& o, const std::str
       if (h < best) best = h, truth = j;
     }
     const torch::Tensor cam = tb["cam"].to(torch::kDouble);
-    const double px = static_cast<double>(cell % L) + 0.5, py = static_cast<double>(cell / L) + 0.5;
-    const double err = std::hypot(px - cam[k][0].item<double>(), py - cam[k][1].item<double>()) *
-                       tb["mpp"].to(torch::kDouble).flatten()[k].item<double>();
-    out.predicted.push_back(k);
+    // The cell's centre in satellite pixels.
+    const double px = (static_cast<double>(cell % L_map) + 0.5) / static_cast<double>(k),
+                 py = (static_cast<double>(cell / L_map) + 0.5) / static_cast<double>(k);
+    const double err = std::hypot(px - cam[turn][0].item<double>(), py - cam[turn][1].item<double>()) *
+                       tb["mpp"].to(torch::kDouble).flatten()[turn].item<double>();
+    out.predicted.push_back(turn);
     out.truth.push_back(truth);
-    out.angle_error_deg.push_back(classAngleError(k, truth, 16));
+    out.angle_error_deg.push_back(classAngleError(turn, truth, 16));
     out.joint_error_m.push_back(err);
     progress.add();
   }
@@ -405,9 +414,14 @@ std::string methodTitle(const std::string& m) {
   return m == "ours" ? "ours" : m == "cvr" ? "CVR" : m == "centre" ? "centre-only" : m;
 }
 
-// Per-method errors and probabilities of one subset (see the header for each definition).
-std::vector<MethodErrors> methodErrors(const std::vector<Sample>& s, int L, bool ours, const RunModel* cvr) {
+// Per-method errors and probabilities of one subset (see the header for each definition). L: the
+// satellite's side, px; k: the heat map's cells per px, on whose k L x k L grid the Gaussians of CVR
+// and centre-only are discretised too, so that every prob@GT is that of a cell of the same size.
+std::vector<MethodErrors> methodErrors(const std::vector<Sample>& s, int L, int k, bool ours, const RunModel* cvr) {
   std::vector<MethodErrors> out;
+  const auto cellProbability = [&](double mx, double my, double sigma_px, const Sample& r) {
+    return gaussianCellProbability(mx * k, my * k, sigma_px * k, r.tx * k, r.ty * k, L * k);
+  };
   if (ours) {
     MethodErrors m{"ours", {}, {}};
     for (const auto& r : s) {
@@ -420,7 +434,7 @@ std::vector<MethodErrors> methodErrors(const std::vector<Sample>& s, int L, bool
     MethodErrors m{"cvr", {}, {}};
     for (const auto& r : s) {
       m.error_m.push_back(std::hypot(r.cx - r.tx, r.cy - r.ty) * r.mpp);
-      m.prob.push_back(gaussianCellProbability(r.cx, r.cy, cvr->sigma_px, r.tx, r.ty, L));
+      m.prob.push_back(cellProbability(r.cx, r.cy, cvr->sigma_px, r));
     }
     out.push_back(std::move(m));
   }
@@ -433,14 +447,15 @@ std::vector<MethodErrors> methodErrors(const std::vector<Sample>& s, int L, bool
   const double sigma = s.empty() ? 1.0 : std::max(isotropicSigma(dx, dy), 1e-3);
   for (const auto& r : s) {
     m.error_m.push_back(std::hypot(L / 2.0 - r.tx, L / 2.0 - r.ty) * r.mpp);
-    m.prob.push_back(gaussianCellProbability(L / 2.0, L / 2.0, sigma, r.tx, r.ty, L));
+    m.prob.push_back(cellProbability(L / 2.0, L / 2.0, sigma, r));
   }
   out.push_back(std::move(m));
   return out;
 }
 
+// L_map: the heat map's side in cells (the uniform map's probability per cell).
 void addLocalization(Table& t, const std::string& split, const std::string& subset, const std::vector<MethodErrors>& ms,
-                     int L, const std::vector<Sample>& s) {
+                     int L_map, const std::vector<Sample>& s) {
   for (const auto& m : ms) {
     const Summary e = summarize(m.error_m), p = summarize(m.prob);
     t.add(split, subset, m.method, "samples", static_cast<double>(e.n));
@@ -450,7 +465,7 @@ void addLocalization(Table& t, const std::string& split, const std::string& subs
     t.add(split, subset, m.method, "median_prob_gt", p.median);
     for (double r : kWithinMetres) t.add(split, subset, m.method, withinMetric(r), shareWithin(m.error_m, r));
   }
-  t.add(split, subset, "uniform", "prob_gt", 1.0 / (static_cast<double>(L) * L));
+  t.add(split, subset, "uniform", "prob_gt", 1.0 / (static_cast<double>(L_map) * L_map));
   const auto centre = std::find_if(ms.begin(), ms.end(), [](const MethodErrors& m) { return m.method == "centre"; });
   for (const auto& m : ms) {
     if (m.method == "centre") continue;
@@ -526,6 +541,7 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
     const Sample& s = samples[p.second];
     figures::HeatmapCase hc;
     hc.size = L;
+    hc.map_subpixels = nets.ours ? nets.ours->subpixels() : 1;
     hc.ground_width = gw;
     hc.ground_height = gh;
     const torch::Tensor graw = tb["ground"].contiguous(), sraw = tb["satellite"].contiguous();
@@ -541,18 +557,20 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
       hc.ours_x = s.ox;
       hc.ours_y = s.oy;
       if (o.geotiff) {
-        // The heat map on the patch's georeference: world <- map pixels <- patch pixels (the heat
-        // map's cells are the patch's pixels).
+        // The heat map on the patch's georeference: world <- map pixels <- patch pixels <- heat-map
+        // cells (1 / k patch pixels each).
         const data::PatchGeometry g = robotcar->geometry(static_cast<std::size_t>(s.index), 0);
-        const geo::Affine2 world_from_patch =
-            robotcar->map().geoTransform().world_from_pixel() * g.patch_from_map.inverse();
+        const double k = hc.map_subpixels;
+        const geo::Affine2 world_from_patch = robotcar->map().geoTransform().world_from_pixel() *
+                                              g.patch_from_map.inverse() * geo::Affine2::scaling(1 / k, 1 / k);
         const torch::Tensor prob = torch::softmax(lg.flatten(1).to(torch::kDouble), 1).to(torch::kFloat).contiguous();
         const std::string tif =
             "heatmap_" + split_slug + "_" + p.first + "_" + std::to_string(count[p.first] + 1) + ".tif";
         fs::create_directories(geotiff_dir);
-        geo::writeFloatGeoTiff(geotiff_dir / tif, L, L, prob.data_ptr<float>(), geo::GeoTransform(world_from_patch),
-                               robotcar->map().crs(), "probability of the camera position (cvml-eval heat map)", false,
-                               "eval");
+        const int side = L * hc.map_subpixels;
+        geo::writeFloatGeoTiff(geotiff_dir / tif, side, side, prob.data_ptr<float>(),
+                               geo::GeoTransform(world_from_patch), robotcar->map().crs(),
+                               "probability of the camera position (cvml-eval heat map)", false, "eval");
         geotiff_list.push_back(tif);
       }
     }
@@ -596,6 +614,7 @@ EvalSummary runEvaluation(const EvalOptions& o) {
   nets.cvr = first.cvr ? &first : second.get();
   const TrainConfig& c = nets.data();
   const int L = c.model.satellite_size;
+  const int k = nets.ours ? nets.ours->subpixels() : 1, L_map = L * k;  // the heat map's cells per px, side
   const bool vigor = c.data.dataset == "vigor";
   if (!vigor && (o.semi_positives || !o.heading_noise.empty()))
     throw Error("eval", "--semi-positives and --heading-noise are VIGOR tests (this run is RobotCar)");
@@ -634,8 +653,8 @@ EvalSummary runEvaluation(const EvalOptions& o) {
     auto& figs = split_figures[label];
     // Positives / the test grid: the main subset.
     const std::vector<Sample> s = localize(nets, o, {split, false}, "positives", label);
-    const auto ms = methodErrors(s, L, nets.ours != nullptr, nets.cvr);
-    addLocalization(table, label, "positives", ms, L, s);
+    const auto ms = methodErrors(s, L, k, nets.ours != nullptr, nets.cvr);
+    addLocalization(table, label, "positives", ms, L_map, s);
     if (nets.ours) table.add(label, "positives", "ours", "temperature", nets.ours->temperature);
     for (std::size_t i = 0; i < s.size(); ++i) {
       const Sample& r = s[i];
@@ -677,15 +696,15 @@ EvalSummary runEvaluation(const EvalOptions& o) {
       DatasetRequest r{split, false};
       r.all_pairs = true;
       const auto sa = localize(nets, o, r, "positives + semi-positives", label);
-      addLocalization(table, label, "all", methodErrors(sa, L, nets.ours != nullptr, nets.cvr), L, sa);
+      addLocalization(table, label, "all", methodErrors(sa, L, k, nets.ours != nullptr, nets.cvr), L_map, sa);
     }
     std::vector<figures::Series> noise_series;
     for (double x : o.heading_noise) {
       DatasetRequest r{split, false};
       r.heading_noise_deg = x;
       const auto sn = localize(nets, o, r, "heading noise " + num(x), label);
-      const auto mn = methodErrors(sn, L, nets.ours != nullptr, nets.cvr);
-      addLocalization(table, label, "noise" + num(x), mn, L, sn);
+      const auto mn = methodErrors(sn, L, k, nets.ours != nullptr, nets.cvr);
+      addLocalization(table, label, "noise" + num(x), mn, L_map, sn);
       if (noise_series.empty())
         for (const auto& m : mn) noise_series.push_back({methodTitle(m.method), {}});
       for (std::size_t i = 0; i < mn.size(); ++i) noise_series[i].values.push_back(summarize(mn[i].error_m).median);
@@ -759,11 +778,15 @@ EvalSummary runEvaluation(const EvalOptions& o) {
           "; T moves no argmax, so no error)\n";
   md += "- dataset: " + c.data.dataset + ", satellite " + std::to_string(L) + " px, ground " +
         std::to_string(c.data.ground_width) + " x " + std::to_string(c.data.ground_height) + " px\n";
+  if (k > 1)
+    md += "- heat map: " + std::to_string(L_map) + " x " + std::to_string(L_map) + " cells of 1/" + std::to_string(k) +
+          " px (model.output_subpixels = " + std::to_string(k) +
+          "); every prob@GT below, CVR's and centre-only's too, is that of one such cell\n";
   md +=
       "- errors: metres between the true camera position and the prediction (our heat map's most probable cell); "
       "prob@GT: the probability of the cell holding the camera; centre-only predicts the patch centre (its Gaussian's "
-      "sigma fitted on the evaluated samples themselves); uniform = 1/L^2; within r m: the share of samples whose "
-      "error is at most r metres\n\n";
+      "sigma fitted on the evaluated samples themselves); uniform = 1/(cells per side)^2; within r m: the share of "
+      "samples whose error is at most r metres\n\n";
   const auto locTable = [&](const std::string& label, const std::string& subset, const std::string& heading) {
     md += "### " + heading + " (" + table.get(label, subset, methods.front(), "samples") + " samples)\n\n";
     md += "| method | mean error (m) | median error (m) | mean prob@GT | median prob@GT |";

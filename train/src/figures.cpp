@@ -230,8 +230,11 @@ void heatmapFigure(const fs::path& png, const HeatmapCase& c) {
     const float top = *std::max_element(c.log10_prob.begin(), c.log10_prob.end());
     script += "set palette defined (0 '#000004', 1 '#51127c', 2 '#b73779', 3 '#fc8961', 4 '#fcfdbf')\nset cbrange [" +
               formatDouble(std::floor(top) - 4) + ":" + formatDouble(std::ceil(top)) + "]\nset cblabel 'log_{10} p'\n";
-    plots += q("src/" + stem + "_log10p.f32") + " binary array=(" + L + "," + L +
-             ") format='%float' origin=(0.5,0.5) with image notitle, ";
+    // k L x k L cells of 1 / k px, drawn in satellite pixels: spacing 1 / k, the first centre at 0.5 / k.
+    const std::string side = std::to_string(c.size * c.map_subpixels), cell = formatDouble(1.0 / c.map_subpixels),
+                      first = formatDouble(0.5 / c.map_subpixels);
+    plots += q("src/" + stem + "_log10p.f32") + " binary array=(" + side + "," + side + ") dx=" + cell + " dy=" + cell +
+             " format='%float' origin=(" + first + "," + first + ") with image notitle, ";
   }
   plots += q("src/" + stem + "_satellite.rgb") + " binary array=(" + L + "," + L +
            ") format='%uchar%uchar%uchar' origin=(0.5,0.5) using 1:2:3:(" + (c.log10_prob.empty() ? "255" : "110") +

@@ -37,7 +37,8 @@ struct HeatmapCase {
   std::vector<std::uint8_t> ground_rgb;     // ground_height x ground_width x 3
   int size = 0;                             // L
   std::vector<std::uint8_t> satellite_rgb;  // L x L x 3
-  std::vector<float> log10_prob;            // L x L, row-major (empty for CVR-only runs)
+  int map_subpixels = 1;                    // k: the heat map's cells per satellite pixel and axis
+  std::vector<float> log10_prob;            // k L x k L, row-major (empty for CVR-only runs)
   double true_x = 0, true_y = 0;            // satellite pixels (pixel-corner frame)
   double ours_x = -1, ours_y = -1;          // < 0: absent
   double cvr_x = -1, cvr_y = -1;

@@ -73,6 +73,8 @@ void ModelOptions::check() const {
   if (heads < 1 || heads > 64) throw Error("train", "heads must be within 1 .. 64");
   if (!(keep_prob > 0 && keep_prob <= 1)) throw Error("train", "keep_prob must be within (0, 1]");
   if (!(matching_gain > 0 && matching_gain <= 1000)) throw Error("train", "matching_gain must be within (0, 1000]");
+  if (output_subpixels != 1 && output_subpixels != 2 && output_subpixels != 4)
+    throw Error("train", "output_subpixels must be 1, 2 or 4");
 }
 
 namespace {
@@ -361,7 +363,7 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
     // nothing is at L/8 or L/16.
     st.skip = (1 << level) <= o_.satellite_stride ? level : -1;
     const int skip_ch = st.skip >= 0 ? w[static_cast<std::size_t>(st.skip)] : 0;
-    if (level == 0) c = 1;
+    if (level == 0) c = o_.output_subpixels * o_.output_subpixels;
     const std::string name = "stage" + std::to_string(s);
     st.up = register_module(
         name + "_up",
@@ -489,6 +491,7 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
       x = st.conv2->forward(toFloat(x));
     }
   }
+  if (o_.output_subpixels > 1) x = torch::pixel_shuffle(x, o_.output_subpixels);
   out.logits = x.squeeze(1);
   out.ground = gd;
   return out;

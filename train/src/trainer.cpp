@@ -315,6 +315,9 @@ TrainResult runTraining(const TrainOptions& opt) {
 
   const auto norm = loader::parseNormalization(c.data.normalization);
   const std::int64_t L = c.model.satellite_size;
+  // The heat map: k L x k L cells of 1 / k px (model.output_subpixels k; k = 1 the paper's). Cameras
+  // and sigmas in map cells are k times those in satellite pixels, metres per cell 1 / k of m/px.
+  const std::int64_t k_sub = cvr ? 1 : c.model.output_subpixels, L_map = L * k_sub;
   TrainResult result;
   double wait_total = 0, time_total = 0, last_loss = std::nan("");
   const std::size_t per_epoch = c.train.steps_per_epoch > 0
@@ -335,9 +338,13 @@ TrainResult runTraining(const TrainOptions& opt) {
   // The heat-map target's sigma: constant (the loader's target) or narrowing with the rate.
   const double sigma0 = c.train.target_sigma_px > 0 ? c.train.target_sigma_px : loader::defaultTargetSigma(L);
   const bool sigma_scheduled = !cvr && c.train.target_sigma_final_px > 0;
+  // The loader's target is L x L: a finer map gets its target made here from the cameras.
+  const bool own_target = sigma_scheduled || k_sub > 1;
   if (sigma_scheduled)
     out.info("train: the heat-map target's sigma {:g} px, then with the rate's cosine down to {:g} px", sigma0,
              c.train.target_sigma_final_px);
+  if (k_sub > 1)
+    out.info("train: the heat map is {} x {} cells of 1/{} px (model.output_subpixels)", L_map, L_map, k_sub);
   // Mixed precision (train.precision): the training forward passes only; validation in float32.
   const bool bf16 = trainsInBf16(c.train, c.train.device);
   if (c.train.precision != "fp32")
@@ -383,11 +390,13 @@ TrainResult runTraining(const TrainOptions& opt) {
         loss = l_out = cvrLoss(pred, tb["cam"].to(device).to(torch::kFloat), L);
         l_sim = torch::zeros({});
       } else {
-        // The loader's target, or (target_sigma_final_px) one at this step's sigma from the cameras.
+        // The loader's target, or one from the cameras: at this step's sigma (target_sigma_final_px)
+        // and on the k L x k L map (output_subpixels).
+        const double sigma_px = sigma_scheduled ? scheduledTargetSigmaAt(c.train, schedule_at, sigma0) : sigma0;
+        const double k = static_cast<double>(k_sub);
         const torch::Tensor target =
-            sigma_scheduled
-                ? heatmapTargets(tb["cam"], L, scheduledTargetSigmaAt(c.train, schedule_at, sigma0)).to(device)
-                : tb["target"].to(device);
+            own_target ? heatmapTargets(tb["cam"].to(torch::kDouble) * k, L_map, sigma_px * k).to(device)
+                       : tb["target"].to(device);
         const int K = c.train.orientation_negatives;
         NetOutput o;
         if (K > 0) {
@@ -494,10 +503,11 @@ TrainResult runTraining(const TrainOptions& opt) {
         } else {
           const torch::Tensor logits = net->forward(ground, sat).logits.to(torch::kCPU);
           const torch::Tensor maps = torch::softmax(logits.flatten(1).to(torch::kDouble), 1).view(logits.sizes());
-          const LocalizationMetrics m = localizationMetrics(maps, cam, mpp);
+          const torch::Tensor cam_cells = cam * static_cast<double>(k_sub);
+          const LocalizationMetrics m = localizationMetrics(maps, cam_cells, mpp / static_cast<double>(k_sub));
           errors.insert(errors.end(), m.error_m.begin(), m.error_m.end());
           probs.insert(probs.end(), m.prob_at_gt.begin(), m.prob_at_gt.end());
-          temperature.add(logits, cam);
+          temperature.add(logits, cam_cells);
         }
       }
       if (!errors.empty()) {

@@ -16,6 +16,7 @@
 //   semi_positives = false                   keep_prob = 0.8   decoder_norm = "none" # | batch
 //                                            matching_gain = 1.0   encoder_norm = "none" # | batch
 //   orientation_noise_deg = 0.0              weights = ""            # torchvision vgg16 .pth
+//                                            output_subpixels = 1    # heat-map cells per px: 1|2|4
 //   augment = "none"       # vigor training: none | mirror | dihedral (loader::VigorAugment)
 //   satellite_cache_mb = 0 # vigor: decoded satellite images kept per worker process (MiB)
 //   ground_width = 640     ground_height = 320
@@ -24,7 +25,7 @@
 //   labels = "corrected"   # vigor: corrected labels' per-city m/px | "original" (VIGOR's 0.114)
 //   [train]
 //   epochs = 10   batch_size = 8   lr = 1e-5   beta = 1e4   temperature = 0.1   seed = 42
-//   target_sigma_px = 0 (the heat-map target's Gaussian sigma in network pixels; 0 = the paper's
+//   target_sigma_px = 0 (the heat-map target's Gaussian sigma in satellite pixels; 0 = the paper's
 //   4 px at L = 512, scaled to L: loader::defaultTargetSigma)   target_sigma_final_px = 0 (0 = that
 //   sigma throughout; > 0, cosine schedule only: the sigma follows the rate's cosine down to this,
 //   see scheduledTargetSigmaAt)
@@ -83,17 +84,19 @@ struct TrainConfig {
     std::string decoder_norm = "none";  // none (the paper's) | batch (ModelOptions::decoder_norm)
     std::string encoder_norm = "none";  // none (the paper's) | batch (ModelOptions::encoder_norm)
     double matching_gain = 1;           // ModelOptions::matching_gain (1 = the paper's)
+    int output_subpixels = 1;           // ModelOptions::output_subpixels: heat-map cells per px (1 = the paper's)
     double keep_prob = 0.8;
     std::string weights;
   } model;
   struct Optim {
     int epochs = 10, batch_size = 8;
     double lr = 1e-5, beta = 1e4, temperature = 0.1;
-    // The sigma of the Gaussian around the camera that L_out's target is (losses.hpp), in pixels of
-    // the network's L x L map; 0 = the paper's 4 px at L = 512 scaled to L (4 L / 512: 1 px at
-    // L = 128). It also sets L_sim's positive cells (those within 3.03 sigma of the camera). The
-    // optimum of L_out is the target itself, so sigma bounds how much probability a perfect network
-    // puts on the camera's cell (about 1 / (2 pi sigma^2) for sigma >= 1 px).
+    // The sigma of the Gaussian around the camera that L_out's target is (losses.hpp), in satellite
+    // pixels (at model.output_subpixels k the target is made on the k L x k L map, k sigma cells
+    // wide); 0 = the paper's 4 px at L = 512 scaled to L (4 L / 512: 1 px at L = 128). It also sets
+    // L_sim's positive cells (those within 3.03 sigma of the camera). The optimum of L_out is the
+    // target itself, so sigma bounds how much probability a perfect network puts on the camera's
+    // cell (about 1 / (2 pi (k sigma)^2) for k sigma >= 1 cell).
     double target_sigma_px = 0;
     // 0, or the target's sigma at the schedule's horizon (px, 0.1 .. L; lr_schedule = "cosine"
     // only): coarse to fine, the sigma above while the rate is constant, then the rate's cosine

@@ -13,8 +13,11 @@
 //   geotiff/*.tif    (--geotiff, RobotCar) those cases' heat maps on the patch's georeference
 //
 // Definitions (units: metres; positions in the network's satellite pixels, see eval_stats.hpp):
-// - ours: the heat map softmax(logits / T) over the L x L cells; the prediction is its most probable
-//   cell's centre; prob@GT its value in the cell holding the camera; confidence its peak value.
+// - ours: the heat map softmax(logits / T) over the k L x k L cells (cells of 1 / k px,
+//   model.output_subpixels = k; k = 1, L x L cells of one pixel, is the paper's); the prediction is
+//   its most probable cell's centre; prob@GT its value in the cell holding the camera; confidence
+//   its peak value. Every prob@GT of a report (CVR's, centre-only's, uniform's) is that of a cell
+//   of this size.
 //   T: the run's maximum-likelihood temperature on its validation split (metrics.hpp,
 //   TemperatureFit; metrics_epochs.csv's val_temperature of the epoch of the weights, or fitted here
 //   on the run's validation split for older runs and weights files), --temperature to override (1:
@@ -22,10 +25,10 @@
 //   depend on it; prob@GT and the peaks (so the confidence ranking's order) do.
 // - CVR: its regressed point; prob@GT from an isotropic Gaussian around it with sigma = the CVR
 //   run's validation cvr_sigma_px (metrics_epochs.csv, the epoch of the weights used), discretised
-//   on the map (eval_stats.hpp: gaussianCellProbability).
+//   on the heat map's cells (eval_stats.hpp: gaussianCellProbability).
 // - centre-only: the patch centre (L/2, L/2); prob@GT from a Gaussian at the centre whose sigma is
 //   fitted on the evaluated samples themselves (an oracle sigma: the most favourable to it).
-// - uniform: prob@GT = 1 / L^2 (the reference of the paper's Table 3).
+// - uniform: prob@GT = 1 / (k L)^2 (the reference of the paper's Table 3).
 // - subsets: "positives" (VIGOR's positive satellite image; RobotCar's test grid), "all" (VIGOR:
 //   positives + semi-positives), "noise<X>" (VIGOR: panorama shifted by U(-X, X) deg),
 //   "orientation" (16 orientations, one softmax over all 16 maps, the class of the highest cell;

@@ -37,7 +37,13 @@
 //             borders, where zero padding drops taps). decoder_norm = batch (not the paper's):
 //             a BatchNorm2d between each decoder conv but the last and its ReLU (the conv's bias
 //             then redundant but kept, so names stay); none (default) is the paper's decoder.
-//   output    logits [B, L, L]; the heat map is their softmax over all L * L cells.
+//   output    logits [B, L, L]; the heat map is their softmax over all L * L cells. output_subpixels
+//             k > 1 (not the paper's): the last conv gives k * k channels, rearranged (pixel
+//             shuffle, Shi et al., "Real-time single image and video super-resolution using an
+//             efficient sub-pixel convolutional neural network", CVPR 2016) into a map of kL x kL
+//             cells of 1 / k satellite px, channel a k + b of position (i, j) becoming cell
+//             (k i + a, k j + b): a finer map for the price of k * k - 1 more output channels.
+//             Everything downstream takes the map's side from the logits (heatmapSide below).
 // SAFA (spatial-aware feature aggregation, Shi et al. 2019): per head k, an attention map over
 // the h * w positions from the features' channel MEAN through FC (hw -> hw/2) and FC (hw/2 -> hw),
 // no activation between; the head's descriptor is the attention-weighted sum of the features;
@@ -94,6 +100,9 @@ struct ModelOptions {
   // faster. 1 is the paper's network. (g = 10 did not shorten the learning benchmark's plateau:
   // README, "Learning benchmark".)
   double matching_gain = 1;
+  // k: the heat map's cells per satellite pixel along each axis, 1 (the paper's), 2 or 4 (see the
+  // header comment); the map is k L x k L, a cell 1 / k px wide.
+  int output_subpixels = 1;
   int heads = 8;           // SAFA heads
   double keep_prob = 0.8;  // dropout keep probability on the conv4 / conv5 block outputs (training)
   void check() const;      // throws cvml::Error("train", ...) naming the violated constraint
@@ -142,8 +151,13 @@ class SafaImpl : public torch::nn::Module {
 };
 TORCH_MODULE(Safa);
 
+// The heat map's side in cells, k L (output_subpixels k).
+inline std::int64_t heatmapSide(const ModelOptions& o) {
+  return static_cast<std::int64_t>(o.satellite_size) * o.output_subpixels;
+}
+
 struct NetOutput {
-  torch::Tensor logits;    // [B, L, L]
+  torch::Tensor logits;    // [B, k L, k L] (k = output_subpixels; L x L at the paper's k = 1)
   torch::Tensor matching;  // [B, N, N] cosine similarities
   torch::Tensor ground;    // [B, D] the ground descriptors (L2-normalised; matching is their cosines)
 };
