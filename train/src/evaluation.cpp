@@ -561,15 +561,15 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
         // cells (1 / k patch pixels each).
         const data::PatchGeometry g = robotcar->geometry(static_cast<std::size_t>(s.index), 0);
         const double k = hc.map_subpixels;
-        const geo::Affine2 world_from_patch = robotcar->map().geoTransform().world_from_pixel() *
-                                              g.patch_from_map.inverse() * geo::Affine2::scaling(1 / k, 1 / k);
+        const geo::Affine2 world_from_cell = robotcar->map().geoTransform().world_from_pixel() *
+                                             g.patch_from_map.inverse() * geo::Affine2::scaling(1 / k, 1 / k);
         const torch::Tensor prob = torch::softmax(lg.flatten(1).to(torch::kDouble), 1).to(torch::kFloat).contiguous();
         const std::string tif =
             "heatmap_" + split_slug + "_" + p.first + "_" + std::to_string(count[p.first] + 1) + ".tif";
         fs::create_directories(geotiff_dir);
         const int side = L * hc.map_subpixels;
         geo::writeFloatGeoTiff(geotiff_dir / tif, side, side, prob.data_ptr<float>(),
-                               geo::GeoTransform(world_from_patch), robotcar->map().crs(),
+                               geo::GeoTransform(world_from_cell), robotcar->map().crs(),
                                "probability of the camera position (cvml-eval heat map)", false, "eval");
         geotiff_list.push_back(tif);
       }

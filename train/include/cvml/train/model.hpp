@@ -43,7 +43,9 @@
 //             efficient sub-pixel convolutional neural network", CVPR 2016) into a map of kL x kL
 //             cells of 1 / k satellite px, channel a k + b of position (i, j) becoming cell
 //             (k i + a, k j + b): a finer map for the price of k * k - 1 more output channels.
-//             Everything downstream takes the map's side from the logits (heatmapSide below).
+//             Positions stay in satellite pixels outside the network (a cell's centre is
+//             ((j + 0.5) / k, (i + 0.5) / k) px); the trainer and cvml-eval scale cameras by k
+//             into the map's cells and metres per cell by 1 / k.
 // SAFA (spatial-aware feature aggregation, Shi et al. 2019): per head k, an attention map over
 // the h * w positions from the features' channel MEAN through FC (hw -> hw/2) and FC (hw/2 -> hw),
 // no activation between; the head's descriptor is the attention-weighted sum of the features;
@@ -150,11 +152,6 @@ class SafaImpl : public torch::nn::Module {
   Pool pool_;
 };
 TORCH_MODULE(Safa);
-
-// The heat map's side in cells, k L (output_subpixels k).
-inline std::int64_t heatmapSide(const ModelOptions& o) {
-  return static_cast<std::int64_t>(o.satellite_size) * o.output_subpixels;
-}
 
 struct NetOutput {
   torch::Tensor logits;    // [B, k L, k L] (k = output_subpixels; L x L at the paper's k = 1)
