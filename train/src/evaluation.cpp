@@ -560,9 +560,9 @@ void heatmapCases(Nets nets, const EvalOptions& o, const std::string& split, con
         // The heat map on the patch's georeference: world <- map pixels <- patch pixels <- heat-map
         // cells (1 / k patch pixels each).
         const data::PatchGeometry g = robotcar->geometry(static_cast<std::size_t>(s.index), 0);
-        const double k = hc.map_subpixels;
+        const double cell_px = 1.0 / hc.map_subpixels;
         const geo::Affine2 world_from_cell = robotcar->map().geoTransform().world_from_pixel() *
-                                             g.patch_from_map.inverse() * geo::Affine2::scaling(1 / k, 1 / k);
+                                             g.patch_from_map.inverse() * geo::Affine2::scaling(cell_px, cell_px);
         const torch::Tensor prob = torch::softmax(lg.flatten(1).to(torch::kDouble), 1).to(torch::kFloat).contiguous();
         const std::string tif =
             "heatmap_" + split_slug + "_" + p.first + "_" + std::to_string(count[p.first] + 1) + ".tif";
