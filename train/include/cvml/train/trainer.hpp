@@ -16,7 +16,8 @@
 // With train.ema_decay (weight_average.hpp) validation sees, and both weights files hold, the
 // exponential moving average of the weights; Adam steps the raw ones (checkpoint.pt's model).
 // Units: errors in metres (the argmax cell's centre vs the camera pixel, times the sample's m/px);
-// prob_gt = the raw heat map's (softmax(logits)) value in the camera's cell. CVR: its offset
+// prob_gt = the raw heat map's (softmax(logits)) value in the camera's cell (1 / k px wide at
+// model.output_subpixels k, so comparable only between runs of the same k). CVR: its offset
 // prediction's error, and cvr_sigma_px = the RMS of its validation errors in pixels (its
 // Gaussian's sigma, paper Sec. 4.2).
 // The network: val_temperature = the maximum-likelihood temperature of its heat maps on that
