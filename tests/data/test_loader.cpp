@@ -762,6 +762,61 @@ TEST_CASE("loader: VIGOR dihedral augmentation keeps panorama bearings, satellit
   CHECK_THROWS_WITH(VigorDataset(bad), Catch::Contains("must be divisible by 4"));
 }
 
+TEST_CASE("loader: target_subpixels k puts the target on k S x k S cells of 1/k px, both datasets") {
+  // For a heat map finer than the satellite image (the trainer's model.output_subpixels): the
+  // same Gaussian, sigma in satellite pixels, sampled at the centres of cells 1/k px wide. Read
+  // back from each sample: the field's shape, the sum, the peak in the cell holding k * cam, and
+  // sigma from the peak's row (log(t[c-1] t[c+1] / t[c]^2) = -1 / sigma_cells^2 whatever the
+  // camera's offset in its cell): k * sigma cells, i.e. the k = 1 sample's sigma in pixels.
+  const auto check = [](const std::shared_ptr<Dataset>& ds, int S, int k, double sigma_px) {
+    const auto fields = ds->fields();
+    REQUIRE(fields[2].name == "target");
+    REQUIRE(fields[2].shape == std::vector<std::int64_t>{S * k, S * k});
+    LoaderOptions lo;
+    lo.batch_size = 1;
+    lo.shuffle = false;
+    lo.workers = 0;
+    Loader l(ds, lo);
+    int seen = 0;
+    while (auto b = l.next()) {
+      if (seen == 6) break;
+      const float* t = b->as<float>("target");
+      const float* cam = b->as<float>("cam");
+      const int n = S * k, col = static_cast<int>(std::floor(cam[0] * k)),
+                row = static_cast<int>(std::floor(cam[1] * k));
+      if (col < 1 || row < 0 || col + 1 >= n || row >= n) continue;  // the test needs the camera inside, off the edge
+      double sum = 0;
+      for (int c = 0; c < n * n; ++c) sum += t[c];
+      INFO("k " << k << " camera (" << cam[0] << ", " << cam[1] << ") px");
+      CHECK(sum == Approx(1.0).epsilon(1e-5));
+      // The peak (a camera on a cell boundary, k cam whole, ties its two cells: the one above it counts).
+      CHECK(t[static_cast<std::ptrdiff_t>(row) * n + col] >= *std::max_element(t, t + n * n) * (1 - 1e-6));
+      const float* r = t + static_cast<std::ptrdiff_t>(row) * n + col;
+      CHECK(1 / std::sqrt(-std::log(double(r[-1]) * r[1] / (double(r[0]) * r[0]))) ==
+            Approx(k * sigma_px).epsilon(1e-3));
+      ++seen;
+    }
+    CHECK(seen == 6);
+  };
+  for (int k : {1, 2, 4}) {
+    auto ro = robotcarOptions(data::SampleMode::kTest);
+    ro.target_subpixels = k;
+    check(std::make_shared<RobotCarDataset>(ro), 256, k, defaultTargetSigma(256));
+    VigorDatasetOptions vo = synthVigorTest(96, 128, 64);
+    vo.target_subpixels = k;
+    vo.target_sigma_px = 1.5;
+    check(std::make_shared<VigorDataset>(vo), vo.satellite_size, k, 1.5);
+  }
+  for (int bad : {0, kMaxTargetSubpixels + 1}) {
+    VigorDatasetOptions vo = synthVigorTest(96, 128, 64);
+    vo.target_subpixels = bad;
+    CHECK_THROWS_WITH(VigorDataset(vo), Catch::Contains("target_subpixels) must be within 1 .. 8"));
+    auto ro = robotcarOptions(data::SampleMode::kTest);
+    ro.target_subpixels = bad;
+    CHECK_THROWS_WITH(RobotCarDataset(ro), Catch::Contains("target_subpixels) must be within 1 .. 8"));
+  }
+}
+
 TEST_CASE("loader: the VIGOR satellite cache changes no byte and holds no more than its bound") {
   VigorDatasetOptions o = synthVigorTest(96, 128, 64);  // 27648 bytes a satellite image
   VigorDataset plain(o);

@@ -484,14 +484,17 @@ TEST_CASE("cvml-train: train.target_sigma_px sets the heat-map target's Gaussian
     const auto* cam = reinterpret_cast<const float*>(buf[3].data());
     REQUIRE(fields[2].name == "target");
     REQUIRE(fields[3].name == "cam");
-    const int L = c.model.satellite_size, row = static_cast<int>(cam[1]), col = static_cast<int>(cam[0]);
+    // The target's grid: k L x k L cells of 1/k px (model.output_subpixels k; 1 for CVR).
+    const int k = heatmapSubpixels(c), L = c.model.satellite_size * k;
+    REQUIRE(fields[2].shape == std::vector<std::int64_t>{L, L});
+    const int row = static_cast<int>(cam[1] * k), col = static_cast<int>(cam[0] * k);
     REQUIRE(col >= 1);
     REQUIRE(col + 1 < L);
     // With u the camera's offset from the centre of its cell, the cells beside it are at u - 1 and
     // u + 1: log(t[col - 1] t[col + 1] / t[col]^2) = (2 u^2 - (u - 1)^2 - (u + 1)^2) / 2 sigma^2
     // = -1 / sigma^2, whatever u.
     const float* t = target + static_cast<std::ptrdiff_t>(row) * L + col;
-    return 1 / std::sqrt(-std::log(double(t[-1]) * t[1] / (double(t[0]) * t[0])));
+    return 1 / std::sqrt(-std::log(double(t[-1]) * t[1] / (double(t[0]) * t[0]))) / k;  // in satellite px
   };
   const TrainConfig paper = TrainConfig::load("run.toml", {});
   CHECK(paper.train.target_sigma_px == 0);
@@ -499,6 +502,16 @@ TEST_CASE("cvml-train: train.target_sigma_px sets the heat-map target's Gaussian
   const TrainConfig narrow = TrainConfig::load("run.toml", {"train.target_sigma_px=0.5"});
   CHECK(sigmaOf(narrow) == Approx(0.5).epsilon(1e-3));
   CHECK_THAT(narrow.toToml(), Catch::Contains("target_sigma_px = 0.5"));
+  // On the network's finer map (model.output_subpixels = 2: 2 L x 2 L cells, sigma 2 cells = 1 px);
+  // CVR, which ignores the option, keeps the L x L target.
+  const TrainConfig fine = TrainConfig::load("run.toml", {"model.output_subpixels=2"});
+  CHECK(heatmapSubpixels(fine) == 2);
+  CHECK(sigmaOf(fine) == Approx(1.0).epsilon(1e-3));
+  CHECK(sigmaOf(TrainConfig::load("run.toml", {"model.output_subpixels=2", "train.target_sigma_px=0.5"})) ==
+        Approx(0.5).epsilon(1e-3));
+  const TrainConfig cvr_fine = TrainConfig::load("run.toml", {"model.output_subpixels=2", "model.arch=\"cvr\""});
+  CHECK(heatmapSubpixels(cvr_fine) == 1);
+  CHECK(sigmaOf(cvr_fine) == Approx(1.0).epsilon(1e-3));
   CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.target_sigma_px=0.05"}),
                     Catch::Contains("train.target_sigma_px must be 0"));
   CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.target_sigma_px=-1"}),

@@ -27,6 +27,10 @@ ModelOptions modelOptions(const TrainConfig& c) {
   return m;
 }
 
+int heatmapSubpixels(const TrainConfig& c) {
+  return c.model.arch == "cvr" ? 1 : c.model.output_subpixels;
+}
+
 std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const DatasetRequest& r) {
   loader::ImageFormat fmt{r.uint8 ? loader::Storage::kUInt8 : loader::parseStorage(c.data.storage),
                           loader::parseNormalization(c.data.normalization)};
@@ -47,6 +51,7 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
     o.satellite_size = c.model.satellite_size;
     o.satellite_cache_mb = c.data.satellite_cache_mb;
     o.target_sigma_px = c.train.target_sigma_px;  // 0 = the paper's, scaled to L (the loader's default)
+    o.target_subpixels = heatmapSubpixels(c);
     o.format = fmt;
     return std::make_shared<loader::VigorDataset>(o);
   }
@@ -65,6 +70,7 @@ std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& c, const Dataset
   o.ground_width = c.data.ground_width;
   o.ground_height = c.data.ground_height;
   o.target_sigma_px = c.train.target_sigma_px;
+  o.target_subpixels = heatmapSubpixels(c);
   o.format = fmt;
   return std::make_shared<loader::RobotCarDataset>(o);
 }

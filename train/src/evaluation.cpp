@@ -59,7 +59,7 @@ struct RunModel {
   std::string temperature_source = "uncalibrated";
   torch::Device device{torch::kCPU};
   // The heat map's cells per satellite pixel and axis (model.output_subpixels; 1 for CVR).
-  int subpixels() const { return cvr ? 1 : config.model.output_subpixels; }
+  int subpixels() const { return heatmapSubpixels(config); }
 
   RunModel(const fs::path& run, const std::string& weights, torch::Device dev) : dir(run), device(dev) {
     if (!fs::is_directory(run)) throw Error("eval", run.string() + ": no such run folder");

@@ -317,7 +317,7 @@ TrainResult runTraining(const TrainOptions& opt) {
   const std::int64_t L = c.model.satellite_size;
   // The heat map: k L x k L cells of 1 / k px (model.output_subpixels k; k = 1 the paper's). Cameras
   // and sigmas in map cells are k times those in satellite pixels, metres per cell 1 / k of m/px.
-  const std::int64_t k_sub = cvr ? 1 : c.model.output_subpixels, L_map = L * k_sub;
+  const std::int64_t k_sub = heatmapSubpixels(c), L_map = L * k_sub;
   TrainResult result;
   double wait_total = 0, time_total = 0, last_loss = std::nan("");
   const std::size_t per_epoch = c.train.steps_per_epoch > 0
@@ -338,8 +338,9 @@ TrainResult runTraining(const TrainOptions& opt) {
   // The heat-map target's sigma: constant (the loader's target) or narrowing with the rate.
   const double sigma0 = c.train.target_sigma_px > 0 ? c.train.target_sigma_px : loader::defaultTargetSigma(L);
   const bool sigma_scheduled = !cvr && c.train.target_sigma_final_px > 0;
-  // The loader's target is L x L: a finer map gets its target made here from the cameras.
-  const bool own_target = sigma_scheduled || k_sub > 1;
+  // The loader's target is on the k L x k L map already (makeDataset); a scheduled sigma needs one
+  // made here from the batch's cameras.
+  const bool own_target = sigma_scheduled;
   if (sigma_scheduled)
     out.info("train: the heat-map target's sigma {:g} px, then with the rate's cosine down to {:g} px", sigma0,
              c.train.target_sigma_final_px);
@@ -390,8 +391,8 @@ TrainResult runTraining(const TrainOptions& opt) {
         loss = l_out = cvrLoss(pred, tb["cam"].to(device).to(torch::kFloat), L);
         l_sim = torch::zeros({});
       } else {
-        // The loader's target, or one from the cameras: at this step's sigma (target_sigma_final_px)
-        // and on the k L x k L map (output_subpixels).
+        // The loader's target, or one from the cameras at this step's sigma (target_sigma_final_px),
+        // both on the k L x k L map (output_subpixels).
         const double sigma_px = sigma_scheduled ? scheduledTargetSigmaAt(c.train, schedule_at, sigma0) : sigma0;
         const double k = static_cast<double>(k_sub);
         const torch::Tensor target =

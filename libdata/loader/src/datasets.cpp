@@ -100,12 +100,18 @@ void gaussianTarget(float* out, int size, double x, double y, double sigma_px) {
       out[static_cast<std::size_t>(i) * size + j] = static_cast<float>(gy[i] * gx[j] * norm);
 }
 
+void gaussianTargetCells(float* out, int satellite_size, int subpixels, geo::Vec2 cam_px, double sigma_px) {
+  const double k = subpixels;
+  gaussianTarget(out, satellite_size * subpixels, cam_px.x * k, cam_px.y * k, sigma_px * k);
+}
+
 namespace {
 
-std::vector<FieldSpec> commonFields(int ground_w, int ground_h, int sat, const ImageFormat& fmt) {
+std::vector<FieldSpec> commonFields(int ground_w, int ground_h, int sat, int target_subpixels, const ImageFormat& fmt) {
+  const std::int64_t cells = static_cast<std::int64_t>(sat) * target_subpixels;
   return {{"ground", imageDType(fmt), imageShape(ground_w, ground_h, fmt)},
           {"satellite", imageDType(fmt), imageShape(sat, sat, fmt)},
-          {"target", DType::kFloat32, {sat, sat}},
+          {"target", DType::kFloat32, {cells, cells}},
           {"cam", DType::kFloat32, {2}},
           {"heading", DType::kFloat32, {1}},
           {"mpp", DType::kFloat32, {1}},
@@ -129,6 +135,13 @@ void checkImageSize(int w, int h, const char* what) {
     throw Error("loader", std::string(what) + " size must be within 8 .. 8192 px");
 }
 
+void checkTarget(double sigma_px, int subpixels) {
+  if (!(sigma_px >= 0)) throw Error("loader", "target sigma must be >= 0 px");
+  if (subpixels < 1 || subpixels > kMaxTargetSubpixels)
+    throw Error("loader", "the target's cells per pixel (target_subpixels) must be within 1 .. " +
+                              std::to_string(kMaxTargetSubpixels));
+}
+
 std::vector<std::uint8_t>& scratch(int which, std::size_t bytes) {
   thread_local std::vector<std::uint8_t> buf[3];
   buf[which].resize(bytes);
@@ -144,7 +157,7 @@ void RobotCarDatasetOptions::check() const {
   checkImageSize(ground_width, ground_height, "the ground image");
   if (root.empty()) throw Error("loader", "RobotCar: the split folder (root) is required");
   if (map.empty()) throw Error("loader", "RobotCar: the satellite map is required");
-  if (target_sigma_px < 0) throw Error("loader", "target sigma must be >= 0 px");
+  checkTarget(target_sigma_px, target_subpixels);
 }
 
 namespace {
@@ -180,7 +193,7 @@ std::size_t RobotCarDataset::size() const {
 }
 
 std::vector<FieldSpec> RobotCarDataset::fields() const {
-  return commonFields(o_.ground_width, o_.ground_height, o_.sampler.patch_size, o_.format);
+  return commonFields(o_.ground_width, o_.ground_height, o_.sampler.patch_size, o_.target_subpixels, o_.format);
 }
 
 void RobotCarDataset::prepare(SharedBlob& shared) {
@@ -291,7 +304,7 @@ void RobotCarDataset::sample(const SampleContext& ctx, const SampleOut& out) {
   auto& ground = scratch(1, static_cast<std::size_t>(o_.ground_width) * o_.ground_height * 3);
   data::decodeInto(o_.root / p.ground, ground.data(), o_.ground_width, o_.ground_height, "loader");
   storeImage(ground.data(), o_.ground_width, o_.ground_height, o_.format, out.field[kGround]);
-  gaussianTarget(out.as<float>(kTarget), S, g.cam_patch.x, g.cam_patch.y, o_.target_sigma_px);
+  gaussianTargetCells(out.as<float>(kTarget), S, o_.target_subpixels, g.cam_patch, o_.target_sigma_px);
   storeScalars(out, g.cam_patch.x, g.cam_patch.y, g.heading_deg, g.mpp, g.orientation,
                static_cast<std::int64_t>(ctx.index));
 }
@@ -304,7 +317,7 @@ void VigorDatasetOptions::check() const {
   if (root.empty() || split.empty()) throw Error("loader", "VIGOR: root and split are required");
   if (!(orientation_noise_deg >= 0 && orientation_noise_deg <= 180))
     throw Error("loader", "VIGOR: orientation noise must be within 0 .. 180 deg");
-  if (target_sigma_px < 0) throw Error("loader", "target sigma must be >= 0 px");
+  checkTarget(target_sigma_px, target_subpixels);
   if (!(satellite_cache_mb >= 0 && satellite_cache_mb <= 1 << 20))
     throw Error("loader", "VIGOR: the satellite cache must be within 0 .. 1048576 MiB");
   if (all_pairs && semi_positives)
@@ -423,7 +436,7 @@ VigorDataset::Where VigorDataset::locate(std::size_t index) const {
 }
 
 std::vector<FieldSpec> VigorDataset::fields() const {
-  return commonFields(o_.pano_width, o_.pano_height, o_.satellite_size, o_.format);
+  return commonFields(o_.pano_width, o_.pano_height, o_.satellite_size, o_.target_subpixels, o_.format);
 }
 
 void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
@@ -486,7 +499,7 @@ void VigorDataset::sample(const SampleContext& ctx, const SampleOut& out) {
   storeImage(sat.data(), S, S, o_.format, out.field[kSatellite]);
   const double scale = static_cast<double>(S) / data::kVigorSatelliteSizePx;
   const geo::Vec2 cam = g.apply(data::panoPixelInSatellite(p), data::kVigorSatelliteSizePx);
-  gaussianTarget(out.as<float>(kTarget), S, cam.x * scale, cam.y * scale, o_.target_sigma_px);
+  gaussianTargetCells(out.as<float>(kTarget), S, o_.target_subpixels, scale * cam, o_.target_sigma_px);
   const double shown = shift * 360.0 / W;  // the shift actually applied (whole columns)
   const double heading = std::fmod(360.0 - std::fmod(shown, 360.0), 360.0);
   storeScalars(out, cam.x * scale, cam.y * scale, heading, e.mpp640 / scale, k, static_cast<std::int64_t>(ctx.index));

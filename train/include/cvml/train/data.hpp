@@ -20,7 +20,12 @@ struct DatasetRequest {
   bool uint8 = false;            // raw RGB storage (for figures; the network input is normalised by the caller)
 };
 
+// The dataset's samples carry the heat-map target on the network's own map: k L x k L cells of
+// 1 / k px for heatmapSubpixels(config) = k (loader target_subpixels).
 std::shared_ptr<loader::Dataset> makeDataset(const TrainConfig& config, const DatasetRequest& request);
+// The heat map's cells per satellite pixel and axis: model.output_subpixels, 1 for CVR (which
+// regresses a point and ignores the option).
+int heatmapSubpixels(const TrainConfig& config);
 ModelOptions modelOptions(const TrainConfig& config);
 
 }  // namespace cvml::train

@@ -4,8 +4,10 @@
 // Fields of one sample (names as the trainer reads them):
 //   ground     image; kUInt8 storage: [H, W, 3] RGB as decoded; kFloat32: [3, H, W] normalised
 //   satellite  image; same layout, [S, S]
-//   target     float32 [S, S]: the Gaussian around the camera pixel (sigma = 4 px at S = 512,
-//              scaled with S), normalised to sum 1 -- the paper's smoothed one-hot target
+//   target     float32 [k S, k S]: the Gaussian around the camera pixel (sigma = 4 px at S = 512,
+//              scaled with S), normalised to sum 1 -- the paper's smoothed one-hot target -- on a
+//              grid of cells of 1 / k satellite px (target_subpixels k, for a heat map of k S x
+//              k S cells; k = 1 the paper's): the camera at k cam cells, sigma k sigma cells
 //   cam        float32 [2]: the camera in satellite pixels (x right, y down, pixel-corner frame:
 //              (0,0) = top-left corner of the top-left pixel)
 //   heading    float32 [1]: degrees. RobotCar: the camera heading in the patch, clockwise from
@@ -66,6 +68,10 @@ void gaussianTarget(float* out, int size, double x, double y, double sigma_px);
 inline double defaultTargetSigma(int size) {
   return 4.0 * size / 512.0;
 }
+// The target of a sample on the grid of target_subpixels k: size S k, camera and sigma in cells of
+// 1 / k px (cam_px and sigma_px in satellite pixels).
+void gaussianTargetCells(float* out, int satellite_size, int subpixels, geo::Vec2 cam_px, double sigma_px);
+inline constexpr int kMaxTargetSubpixels = 8;
 
 // ---------------------------------------------------------------- RobotCar
 
@@ -84,6 +90,7 @@ struct RobotCarDatasetOptions {
   int ground_width = 231, ground_height = 154;  // the seed's RobotCar input size
   ImageFormat format;
   double target_sigma_px = 0;  // 0 = defaultTargetSigma(patch_size)
+  int target_subpixels = 1;    // k: the target on k S x k S cells of 1 / k px (1 .. kMaxTargetSubpixels)
   void check() const;          // throws cvml::Error("loader", ...)
 };
 
@@ -160,6 +167,7 @@ struct VigorDatasetOptions {
   int satellite_size = 512;  // the satellite image, resized from 640 px
   ImageFormat format;
   double target_sigma_px = 0;  // 0 = defaultTargetSigma(satellite_size)
+  int target_subpixels = 1;    // k: the target on k S x k S cells of 1 / k px (1 .. kMaxTargetSubpixels)
   // Decoded satellite images (S x S RGB, before any augmentation) kept per process, least recently
   // used dropped first, up to this many MiB (0 = none). Worth it where images repeat within an
   // epoch: cvml-synth's dense cities (tens of panoramas per image) or semi-positives; VIGOR's own
