@@ -338,9 +338,6 @@ TrainResult runTraining(const TrainOptions& opt) {
   // The heat-map target's sigma: constant (the loader's target) or narrowing with the rate.
   const double sigma0 = c.train.target_sigma_px > 0 ? c.train.target_sigma_px : loader::defaultTargetSigma(L);
   const bool sigma_scheduled = !cvr && c.train.target_sigma_final_px > 0;
-  // The loader's target is on the k L x k L map already (makeDataset); a scheduled sigma needs one
-  // made here from the batch's cameras.
-  const bool own_target = sigma_scheduled;
   if (sigma_scheduled)
     out.info("train: the heat-map target's sigma {:g} px, then with the rate's cosine down to {:g} px", sigma0,
              c.train.target_sigma_final_px);
@@ -391,13 +388,13 @@ TrainResult runTraining(const TrainOptions& opt) {
         loss = l_out = cvrLoss(pred, tb["cam"].to(device).to(torch::kFloat), L);
         l_sim = torch::zeros({});
       } else {
-        // The loader's target, or one from the cameras at this step's sigma (target_sigma_final_px),
-        // both on the k L x k L map (output_subpixels).
+        // The loader's target (on the k L x k L map already: makeDataset), or, with a scheduled
+        // sigma (target_sigma_final_px), one made here from the batch's cameras at this step's sigma.
         const double sigma_px = sigma_scheduled ? scheduledTargetSigmaAt(c.train, schedule_at, sigma0) : sigma0;
         const double k = static_cast<double>(k_sub);
         const torch::Tensor target =
-            own_target ? heatmapTargets(tb["cam"].to(torch::kDouble) * k, L_map, sigma_px * k).to(device)
-                       : tb["target"].to(device);
+            sigma_scheduled ? heatmapTargets(tb["cam"].to(torch::kDouble) * k, L_map, sigma_px * k).to(device)
+                            : tb["target"].to(device);
         const int K = c.train.orientation_negatives;
         NetOutput o;
         if (K > 0) {
