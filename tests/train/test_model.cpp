@@ -501,6 +501,89 @@ TEST_CASE("model: ground_every_stage adds W_s g to each later stage's first conv
   CHECK_THROWS_WITH(CrossViewNet(bad), Catch::StartsWith("train: ground_every_stage needs a fusion with the ground"));
 }
 
+TEST_CASE("model: matching_every_stage appends cos(x, P_s g) to each stage's second conv input") {
+  ModelOptions o = small(128, 4, Fusion::kSM);
+  o.keep_prob = 1;
+  torch::manual_seed(9);
+  CrossViewNet plain(o);
+  o.matching_every_stage = true;
+  torch::manual_seed(9);
+  CrossViewNet matched(o);
+  const std::int64_t D = o.heads * plain->vgg_sat->widths()[4];
+  REQUIRE(matched->stages.size() == 5);
+  CHECK_FALSE(plain->stages[0].match.defined());
+  std::int64_t extra = 0;
+  for (std::size_t s = 0; s < 5; ++s) {
+    const auto& st = matched->stages[s];
+    const std::int64_t b = st.conv1->options.out_channels();
+    REQUIRE(st.match.defined());
+    CHECK(st.match.sizes().vec() == std::vector<std::int64_t>{b, D});
+    CHECK(st.conv2->options.in_channels() == b + 1);
+    CHECK(st.match.std().item<double>() > 0.5);                        // N(0, 1), not left at zero
+    extra += st.match.numel() + st.conv2->options.out_channels() * 9;  // P_s and conv2's taps on the score
+  }
+  CHECK(parameterCount(*matched) - parameterCount(*plain) == extra);
+  CHECK(matched->named_parameters().contains("stage4_match"));
+  const torch::Tensor ground = torch::randn({2, 3, 64, 128}), sat = torch::randn({2, 3, 128, 128});
+  matched->train();
+  matched->forward(ground, sat).logits.pow(2).mean().backward();
+  for (std::size_t s = 0; s < 5; ++s) CHECK(matched->stages[s].match.grad().abs().max().item<float>() > 0);
+  matched->eval();
+  torch::NoGradGuard ng;
+  // The plain network's weights with zero taps on the score: the plain network's function.
+  auto mp = matched->named_parameters();
+  for (const auto& kv : plain->named_parameters()) {
+    torch::Tensor dst = mp[kv.key()];
+    if (dst.sizes() == kv.value().sizes()) {
+      dst.copy_(kv.value());
+    } else {  // conv2.weight [c, b + 1, 3, 3]: plain's on the first b channels, zero on the score
+      dst.zero_();
+      dst.narrow(1, 0, kv.value().size(1)).copy_(kv.value());
+    }
+  }
+  const NetOutput a = plain->forward(ground, sat), m0 = matched->forward(ground, sat);
+  CHECK(torch::allclose(m0.logits, a.logits, 1e-5, 1e-6));
+  // Known answer: the last stage's conv1 weights zero, so its activations are relu(bias) at every
+  // position, and its conv2 only the score's centre tap (1): every logit of row r is then
+  // cos(relu(bias), P_4 g_r), g_r the ground descriptor.
+  auto& last = matched->stages[4];
+  last.conv1->weight.zero_();
+  last.conv1->bias.copy_(torch::linspace(-0.5, 1.5, last.conv1->bias.size(0)));
+  last.conv2->weight.zero_();
+  last.conv2->bias.zero_();
+  const std::int64_t b = last.conv1->options.out_channels();
+  last.conv2->weight[0][b][1][1] = 1.0f;
+  const torch::Tensor x = torch::relu(last.conv1->bias);
+  const NetOutput k = matched->forward(ground, sat);
+  for (int r : {0, 1}) {
+    INFO("ground row " << r);
+    const torch::Tensor q = torch::mv(last.match, k.ground[r]);
+    const double want = (x * q).sum().item<double>() / (x.norm().item<double>() * q.norm().item<double>());
+    CHECK(std::abs(want) > 0.05);
+    CHECK(k.logits[r].min().item<double>() == Approx(want).margin(1e-5));
+    CHECK(k.logits[r].max().item<double>() == Approx(want).margin(1e-5));
+  }
+  // The cosine ignores P_s's scale and flips with its sign.
+  last.match.mul_(3);
+  CHECK(torch::allclose(matched->forward(ground, sat).logits, k.logits, 1e-5, 1e-6));
+  last.match.neg_();
+  CHECK(torch::allclose(matched->forward(ground, sat).logits, -k.logits, 1e-5, 1e-6));
+  last.match.neg_();
+  // Channels-last and bfloat16 autocast: the same function (the score in float32).
+  for (std::size_t s = 0; s < 5; ++s) matched->stages[s].conv2->weight.normal_(0, 0.2);
+  const torch::Tensor ref = matched->forward(ground, sat).logits;
+  CHECK(ref.std().item<double>() > 0);
+  matched->setChannelsLast(true);
+  CHECK(torch::allclose(matched->forward(ground, sat).logits, ref, 1e-4, 1e-5));
+  torch::Tensor mixed;
+  {
+    const Bf16Autocast guard(true, torch::kCPU);
+    mixed = matched->forward(ground, sat).logits;
+  }
+  CHECK(mixed.scalar_type() == torch::kFloat);
+  CHECK((mixed - ref).abs().max().item<double>() < 0.1 * ref.std().item<double>());
+}
+
 TEST_CASE("model: upsample2x is the stride-2 transposed conv exactly, forward and gradients, NCHW and NHWC") {
   torch::manual_seed(5);
   struct Shape {

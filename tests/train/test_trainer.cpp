@@ -149,6 +149,10 @@ TEST_CASE("cvml-train: a few epochs on the synthetic VIGOR tree lower the loss, 
   const TrainConfig staged = TrainConfig::load("run.toml", {"model.ground_every_stage=true", "model.fusion=S+M+G"});
   CHECK(modelOptions(staged).ground_every_stage);
   CHECK_THAT(staged.toToml(), Catch::Contains("ground_every_stage = true"));
+  CHECK_FALSE(modelOptions(a).matching_every_stage);
+  const TrainConfig matched = TrainConfig::load("run.toml", {"model.matching_every_stage=true"});
+  CHECK(modelOptions(matched).matching_every_stage);
+  CHECK_THAT(matched.toToml(), Catch::Contains("matching_every_stage = true"));
   CHECK(modelOptions(a).matching_gain == 1);
   const TrainConfig gained = TrainConfig::load("run.toml", {"model.matching_gain=10"});
   CHECK(modelOptions(gained).matching_gain == 10);
@@ -253,6 +257,42 @@ TEST_CASE("target sigma schedule: constant, or the rate's cosine from sigma0 dow
   CHECK_THROWS_WITH(scheduledTargetSigmaAt(o, std::nan(""), 1.0), Catch::Contains("NaN"));
   o.lr_schedule = "constant";
   CHECK_THROWS_WITH(scheduledTargetSigmaAt(o, 0.5, 1.0), Catch::Contains("cosine"));
+}
+
+TEST_CASE("beta schedule: constant, or geometric with the rate's cosine from beta down to beta_final") {
+  TrainConfig::Optim o;
+  for (double t : {0.0, 0.5, 1.0}) CHECK(scheduledBetaAt(o, t) == 1e4);  // final 0: the paper's beta
+  o.lr_schedule = "cosine";
+  o.lr_final = 0.01;
+  o.lr_decay_start = 0.8;
+  CHECK(scheduledBetaAt(o, 0.95) == 1e4);
+  o.beta_final = 1e2;
+  // beta up to the decay's start, the geometric mean half way through it, beta_final from the
+  // horizon on; log(beta) follows the rate's cosine: log(beta / b1) / log(b0 / b1) = (lr / lr0 - f) / (1 - f).
+  for (double t : {-1.0, 0.0, 0.5, 0.8}) CHECK(scheduledBetaAt(o, t) == Approx(1e4).epsilon(1e-14));
+  CHECK(scheduledBetaAt(o, 0.9) == Approx(1e3).epsilon(1e-12));
+  CHECK(scheduledBetaAt(o, 1.0) == Approx(1e2).epsilon(1e-12));
+  CHECK(scheduledBetaAt(o, 3.0) == Approx(1e2).epsilon(1e-12));
+  for (double t : {0.82, 0.85, 0.93, 0.99}) {
+    const double lr_share = (scheduledLrAt(o, t) / o.lr - o.lr_final) / (1 - o.lr_final);
+    CHECK(std::log(scheduledBetaAt(o, t) / 1e2) / std::log(1e2) == Approx(lr_share).epsilon(1e-12));
+  }
+  CHECK_THROWS_WITH(scheduledBetaAt(o, std::nan("")), Catch::Contains("NaN"));
+  o.lr_schedule = "constant";
+  CHECK_THROWS_WITH(scheduledBetaAt(o, 0.5), Catch::Contains("cosine"));
+  // The config: within range, only with the cosine it follows, and written back.
+  writeConfig("run.toml", 1);
+  const TrainConfig lowered = TrainConfig::load("run.toml", {"train.beta_final=10", "train.lr_schedule=\"cosine\""});
+  CHECK(lowered.train.beta_final == 10);
+  CHECK_THAT(lowered.toToml(), Catch::Contains("beta_final = 10"));
+  CHECK(TrainConfig::load("run.toml", {}).train.beta_final == 0);
+  CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.beta_final=10"}),
+                    Catch::Contains("train.beta_final lowers beta with the rate's cosine: it needs train.lr_schedule"));
+  CHECK_THROWS_WITH(TrainConfig::load("run.toml", {"train.beta_final=-1", "train.lr_schedule=\"cosine\""}),
+                    Catch::Contains("train.beta_final must be >= 0"));
+  CHECK_THROWS_WITH(
+      TrainConfig::load("run.toml", {"train.beta_final=10", "train.beta=0", "train.lr_schedule=\"cosine\""}),
+      Catch::Contains("train.beta_final needs train.beta > 0"));
 }
 
 TEST_CASE("learning-rate schedules: a cosine over the horizon's tail after lr_decay_start") {
@@ -633,6 +673,25 @@ TEST_CASE("cvml-train: target_sigma_final_px trains towards the scheduled sigma'
   CHECK_THAT(readFile("to-narrow/log.txt", "test"),
              Catch::Contains("the heat-map target's sigma 1 px, then with the rate's cosine down to 0.5 px"));
   CHECK_THAT(readFile("wide/log.txt", "test"), !Catch::Contains("heat-map target's sigma"));
+}
+
+TEST_CASE("cvml-train: beta_final weighs L_sim by the scheduled beta at every step") {
+  // A horizon of one step: step 0 at beta = 1e4, every later step at beta_final = 10; the logged
+  // loss is loss_out + beta * loss_sim at that step's beta (float rounding of the sum).
+  writeConfig("run.toml", 1, "steps_per_epoch = 3\nval_batches = 1\nlr_schedule = \"cosine\"\nlr_final = 1\n");
+  trainOk("--config run.toml --set train.beta_final=10 --set train.schedule_steps=1 -o beta-low");
+  const auto loss = column("beta-low/metrics_steps.csv", "loss"),
+             out = column("beta-low/metrics_steps.csv", "loss_out"),
+             sim = column("beta-low/metrics_steps.csv", "loss_sim");
+  REQUIRE(loss.size() == 3);
+  for (std::size_t i = 0; i < 3; ++i) {
+    INFO("step " << i);
+    REQUIRE(sim[i] > 1e-3);
+    const double beta = i == 0 ? 1e4 : 10;
+    CHECK(loss[i] == Approx(out[i] + beta * sim[i]).epsilon(1e-5));
+  }
+  CHECK_THAT(readFile("beta-low/log.txt", "test"),
+             Catch::Contains("L_sim's weight beta 10000, then with the rate's cosine geometrically down to 10"));
 }
 
 TEST_CASE("cvml-train: bad input is one clear line before any training") {

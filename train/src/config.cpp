@@ -139,6 +139,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("model", "heads", c.model.heads);
   b.bind("model", "ground_pool", c.model.ground_pool);
   b.bind("model", "ground_every_stage", c.model.ground_every_stage);
+  b.bind("model", "matching_every_stage", c.model.matching_every_stage);
   b.bind("model", "decoder_norm", c.model.decoder_norm);
   b.bind("model", "encoder_norm", c.model.encoder_norm);
   b.bind("model", "matching_gain", c.model.matching_gain);
@@ -149,6 +150,7 @@ TrainConfig TrainConfig::load(const fs::path& path, const std::vector<std::strin
   b.bind("train", "batch_size", c.train.batch_size);
   b.bind("train", "lr", c.train.lr);
   b.bind("train", "beta", c.train.beta);
+  b.bind("train", "beta_final", c.train.beta_final);
   b.bind("train", "temperature", c.train.temperature);
   b.bind("train", "target_sigma_px", c.train.target_sigma_px);
   b.bind("train", "target_sigma_final_px", c.train.target_sigma_final_px);
@@ -223,6 +225,11 @@ void TrainConfig::check() const {
   if (train.batch_size < 1) bad("train.batch_size must be >= 1");
   if (!(train.lr > 0)) bad("train.lr must be > 0");
   if (!(train.beta >= 0)) bad("train.beta must be >= 0");
+  if (!(train.beta_final >= 0 && std::isfinite(train.beta_final))) bad("train.beta_final must be >= 0");
+  if (train.beta_final != 0 && train.lr_schedule != "cosine")
+    bad("train.beta_final lowers beta with the rate's cosine: it needs train.lr_schedule = \"cosine\"");
+  if (train.beta_final != 0 && !(train.beta > 0))
+    bad("train.beta_final needs train.beta > 0 (the schedule is geometric)");
   if (!(train.temperature > 0)) bad("train.temperature must be > 0");
   if (!(train.target_sigma_px == 0 || (train.target_sigma_px >= 0.1 && train.target_sigma_px <= model.satellite_size)))
     bad("train.target_sigma_px must be 0 (the paper's 4 px at L = 512, scaled) or within 0.1 .. model.satellite_size "
@@ -341,6 +348,13 @@ double scheduledTargetSigmaAt(const TrainConfig::Optim& train, double progress, 
   return s1 + (sigma0 - s1) * cosineShare(train, progress, "target sigma");
 }
 
+double scheduledBetaAt(const TrainConfig::Optim& train, double progress) {
+  if (train.beta_final == 0) return train.beta;
+  if (train.lr_schedule != "cosine") throw Error("train", "the beta schedule needs the cosine schedule");
+  const double c = cosineShare(train, progress, "beta");
+  return std::exp(c * std::log(train.beta) + (1 - c) * std::log(train.beta_final));
+}
+
 std::string TrainConfig::toToml() const {
   toml::table t{{"data", toml::table{{"dataset", data.dataset},
                                      {"root", data.root},
@@ -370,6 +384,7 @@ std::string TrainConfig::toToml() const {
                                       {"heads", model.heads},
                                       {"ground_pool", model.ground_pool},
                                       {"ground_every_stage", model.ground_every_stage},
+                                      {"matching_every_stage", model.matching_every_stage},
                                       {"decoder_norm", model.decoder_norm},
                                       {"encoder_norm", model.encoder_norm},
                                       {"matching_gain", model.matching_gain},
@@ -380,6 +395,7 @@ std::string TrainConfig::toToml() const {
                                       {"batch_size", train.batch_size},
                                       {"lr", train.lr},
                                       {"beta", train.beta},
+                                      {"beta_final", train.beta_final},
                                       {"temperature", train.temperature},
                                       {"target_sigma_px", train.target_sigma_px},
                                       {"target_sigma_final_px", train.target_sigma_final_px},

@@ -18,6 +18,7 @@ ModelOptions modelOptions(const TrainConfig& c) {
   m.heads = c.model.heads;
   m.ground_pool = c.model.ground_pool;
   m.ground_every_stage = c.model.ground_every_stage;
+  m.matching_every_stage = c.model.matching_every_stage;
   m.decoder_norm = parseNorm(c.model.decoder_norm);
   m.matching_gain = c.model.matching_gain;
   m.output_subpixels = c.model.output_subpixels;

@@ -370,10 +370,15 @@ CrossViewNetImpl::CrossViewNetImpl(const ModelOptions& options) : o_(options) {
         torch::nn::ConvTranspose2d(torch::nn::ConvTranspose2dOptions(in, a, 3).stride(2).padding(1).output_padding(1)));
     st.conv1 =
         register_module(name + "_conv1", torch::nn::Conv2d(torch::nn::Conv2dOptions(a + skip_ch, b, 3).padding(1)));
-    st.conv2 = register_module(name + "_conv2", torch::nn::Conv2d(torch::nn::Conv2dOptions(b, c, 3).padding(1)));
+    const int match_ch = o_.matching_every_stage ? 1 : 0;
+    st.conv2 =
+        register_module(name + "_conv2", torch::nn::Conv2d(torch::nn::Conv2dOptions(b + match_ch, c, 3).padding(1)));
     // Zeros, drawn from no generator: the other modules' weights stay those of the same seed
     // without the option.
     if (o_.ground_every_stage && s > 0) st.ground = register_parameter(name + "_ground", torch::zeros({b, D}));
+    // P_s: N(0, 1), drawn by initialise() after every conv (the convs' draws already differ from
+    // the plain network's: conv2 takes one more channel).
+    if (o_.matching_every_stage) st.match = register_parameter(name + "_match", torch::zeros({b, D}));
     if (o_.decoder_norm == Norm::kBatch) {
       st.norm1 = register_module(name + "_norm1", torch::nn::BatchNorm2d(b));
       if (level > 0) st.norm2 = register_module(name + "_norm2", torch::nn::BatchNorm2d(c));
@@ -407,6 +412,8 @@ void CrossViewNetImpl::initialise() {
   }
   for (auto& st : stages)
     if (st.ground.defined()) st.ground.zero_();
+  for (auto& st : stages)
+    if (st.match.defined()) st.match.normal_(0, 1);
 }
 
 NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Tensor& satellite) {
@@ -484,6 +491,16 @@ NetOutput CrossViewNetImpl::forward(const torch::Tensor& ground, const torch::Te
     // in x's dtype, so bfloat16 activations under Bf16Autocast stay bfloat16).
     if (st.ground.defined()) x = x + torch::matmul(gd, st.ground.t()).to(x.scalar_type()).unsqueeze(2).unsqueeze(3);
     x = normRelu(st.norm1, x);
+    if (st.match.defined()) {
+      // matching_every_stage: cos(x[:, :, i, j], P_s g) per position, in float32, as one more channel.
+      torch::Tensor score;
+      {
+        const FloatRegion fp32;
+        const torch::Tensor q = F::normalize(torch::matmul(gd, st.match.t()), F::NormalizeFuncOptions().dim(1));
+        score = (F::normalize(toFloat(x), F::NormalizeFuncOptions().dim(1)) * q.unsqueeze(2).unsqueeze(3)).sum(1, true);
+      }
+      x = torch::cat({x, score.to(x.scalar_type())}, 1).contiguous(fmt);
+    }
     if (i + 1 < stages.size()) {
       x = normRelu(st.norm2, st.conv2->forward(x));
     } else {

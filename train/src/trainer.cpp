@@ -341,6 +341,9 @@ TrainResult runTraining(const TrainOptions& opt) {
   if (sigma_scheduled)
     out.info("train: the heat-map target's sigma {:g} px, then with the rate's cosine down to {:g} px", sigma0,
              c.train.target_sigma_final_px);
+  if (!cvr && c.train.beta_final > 0)
+    out.info("train: L_sim's weight beta {:g}, then with the rate's cosine geometrically down to {:g}", c.train.beta,
+             c.train.beta_final);
   if (k_sub > 1)
     out.info("train: the heat map is {} x {} cells of 1/{} px (model.output_subpixels)", L_map, L_map, k_sub);
   // Mixed precision (train.precision): the training forward passes only; validation in float32.
@@ -422,7 +425,7 @@ TrainResult runTraining(const TrainOptions& opt) {
           l_out = heatmapLoss(o.logits, target);
           l_sim = infoNceLoss(o.matching, target, c.train.temperature);
         }
-        loss = l_out + c.train.beta * l_sim;
+        loss = l_out + scheduledBetaAt(c.train, schedule_at) * l_sim;
       }
       const double lr = scheduledLrAt(c.train, schedule_at);
       for (auto& group : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);

@@ -13,6 +13,7 @@
 //   city = ""              # vigor, see loader  decoder_floor = 16
 //   map = ""               # robotcar mosaic    heads = 8   ground_pool = true  # see ModelOptions
 //                                            ground_every_stage = false   # see ModelOptions
+//                                            matching_every_stage = false # see ModelOptions
 //   semi_positives = false                   keep_prob = 0.8   decoder_norm = "none" # | batch
 //                                            matching_gain = 1.0   encoder_norm = "none" # | batch
 //   orientation_noise_deg = 0.0              weights = ""            # torchvision vgg16 .pth
@@ -28,7 +29,8 @@
 //   target_sigma_px = 0 (the heat-map target's Gaussian sigma in satellite pixels; 0 = the paper's
 //   4 px at L = 512, scaled to L: loader::defaultTargetSigma)   target_sigma_final_px = 0 (0 = that
 //   sigma throughout; > 0, cosine schedule only: the sigma follows the rate's cosine down to this,
-//   see scheduledTargetSigmaAt)
+//   see scheduledTargetSigmaAt)   beta_final = 0 (0 = beta throughout; > 0, cosine schedule only:
+//   beta follows the rate's cosine geometrically down to this, see scheduledBetaAt)
 //   orientation_negatives = 0 (VIGOR: turned copies of each panorama as negatives, see Optim)
 //   orientation_right_angle_share = 0.2 (how often those turns are 90, 180 or 270 deg, see Optim)
 //   orientation_negatives_fraction = 1 (the share of each batch's samples that get them, see Optim)
@@ -81,6 +83,7 @@ struct TrainConfig {
     int decoder_floor = 16, heads = 8;
     bool ground_pool = true;
     bool ground_every_stage = false;    // ModelOptions::ground_every_stage (false = the paper's)
+    bool matching_every_stage = false;  // ModelOptions::matching_every_stage (false = the paper's)
     std::string decoder_norm = "none";  // none (the paper's) | batch (ModelOptions::decoder_norm)
     std::string encoder_norm = "none";  // none (the paper's) | batch (ModelOptions::encoder_norm)
     double matching_gain = 1;           // ModelOptions::matching_gain (1 = the paper's)
@@ -91,6 +94,12 @@ struct TrainConfig {
   struct Optim {
     int epochs = 10, batch_size = 8;
     double lr = 1e-5, beta = 1e4, temperature = 0.1;
+    // 0, or L_sim's weight at the schedule's horizon (lr_schedule = "cosine" only): beta while the
+    // rate is constant, then geometrically with the rate's cosine down to this one
+    // (scheduledBetaAt), so that while the rate decays more of the encoders' gradient comes from
+    // the heat map (under Adam beta sets the two losses' shares of it, not the step's size). CVR,
+    // which has no L_sim, ignores it.
+    double beta_final = 0;
     // The sigma of the Gaussian around the camera that L_out's target is (losses.hpp), in satellite
     // pixels (at model.output_subpixels k the target is made on the k L x k L map, k sigma cells
     // wide); 0 = the paper's 4 px at L = 512 scaled to L (4 L / 512: 1 px at L = 128). It also sets
@@ -187,6 +196,10 @@ double scheduledLr(const TrainConfig::Optim& train, std::int64_t step, std::int6
 // s1 + (sigma0 - s1) (1 + cos(pi u)) / 2 for s1 = target_sigma_final_px: sigma0 up to
 // lr_decay_start, their mean half way from there to the horizon, s1 from the horizon on.
 double scheduledTargetSigmaAt(const TrainConfig::Optim& train, double progress, double sigma0);
+// L_sim's weight at `progress` (as scheduledLrAt's): train.beta throughout when train.beta_final is
+// 0; otherwise, with c = (1 + cos(pi u)) / 2 and u as in scheduledLrAt, beta^c beta_final^(1 - c)
+// (geometric: halfway through the decay the geometric mean, e.g. 1e3 between 1e4 and 1e2).
+double scheduledBetaAt(const TrainConfig::Optim& train, double progress);
 
 // How many of a batch of `batch` samples get the orientation negatives at
 // train.orientation_negatives_fraction = `fraction`: round(fraction * batch), at least 1 and at

@@ -34,7 +34,13 @@
 //             g the ground descriptor and W_s [conv1's width, D] learned (zero at initialisation,
 //             so the network starts as without it): a per-channel shift, the same at every
 //             position, as if g were also constant input channels of that conv (but at the map's
-//             borders, where zero padding drops taps). decoder_norm = batch (not the paper's):
+//             borders, where zero padding drops taps). matching_every_stage (not the paper's;
+//             the multi-level matching of Xia et al.'s CCVPE, 2023): every stage appends to its
+//             first conv's activations (after its norm and ReLU, b channels) one channel, their
+//             cosine similarity at each position with P_s g (P_s [b, D] learned, N(0, 1) at
+//             initialisation; the cosine ignores its scale), so its second conv takes b + 1
+//             channels: a matching score at every scale down to L, not only M at N x N; computed
+//             in float32. decoder_norm = batch (not the paper's):
 //             a BatchNorm2d between each decoder conv but the last and its ReLU (the conv's bias
 //             then redundant but kept, so names stay); none (default) is the paper's decoder.
 //   output    logits [B, L, L]; the heat map is their softmax over all L * L cells. output_subpixels
@@ -55,7 +61,8 @@
 // encoder_norm = batch also "normK_J.weight|bias|running_mean|running_var|num_batches_tracked"),
 // safa_ground / safa_sat "w1" [heads, hw/2, hw], "b1" [heads, hw/2], "w2" [heads, hw, hw/2],
 // "b2" [heads, hw], decoder "stageS_up|stageS_conv1|stageS_conv2.weight|bias" (S from 0, coarse to fine),
-// with ground_every_stage "stageS_ground" [conv1's width, D] (S from 1) and, with decoder_norm =
+// with ground_every_stage "stageS_ground" [conv1's width, D] (S from 1), with matching_every_stage
+// "stageS_match" [conv1's width, D] (S from 0) and, with decoder_norm =
 // batch, "stageS_norm1|stageS_norm2.weight|bias|running_mean|running_var|num_batches_tracked".
 
 #include <torch/torch.h>
@@ -91,6 +98,9 @@ struct ModelOptions {
   // The ground descriptor at every decoder stage, not only the first's input (see the header
   // comment); needs a fusion with G (S+G or S+M+G). false is the paper's decoder.
   bool ground_every_stage = false;
+  // A matching score against the ground descriptor at every decoder stage (see the header
+  // comment); any fusion. false is the paper's decoder.
+  bool matching_every_stage = false;
   // Normalisation between the decoder's convs and their ReLUs (see the header comment).
   Norm decoder_norm = Norm::kNone;
   // Normalisation in both VGG16 encoders (both networks'): kBatch puts a BatchNorm2d between every
@@ -176,7 +186,8 @@ class CrossViewNetImpl : public torch::nn::Module {
   // rounding; see setChannelsLast below. Call after to(device).
   void setChannelsLast(bool on);
   // He (Kaiming normal, fan-in, ReLU gain) for every conv and transposed conv, zero biases; SAFA
-  // weights N(0, 0.005), biases 0.1 (VIGOR's SAFA initialisation); ground_every_stage's W_s zero.
+  // weights N(0, 0.005), biases 0.1 (VIGOR's SAFA initialisation); ground_every_stage's W_s zero;
+  // matching_every_stage's P_s N(0, 1), drawn after every conv's weights.
   // Deterministic given the torch::manual_seed set before construction.
   void initialise();
 
@@ -190,6 +201,8 @@ class CrossViewNetImpl : public torch::nn::Module {
     int skip = -1;  // 0 = conv1_2 ... 4 = conv5_3, -1 = none
     // ground_every_stage, stages after the first: W_s [conv1's out channels, D]; undefined otherwise.
     torch::Tensor ground;
+    // matching_every_stage: P_s [conv1's out channels, D]; undefined otherwise.
+    torch::Tensor match;
   };
   std::vector<Stage> stages;
 
