@@ -427,6 +427,25 @@ TEST_CASE("model: matching_gain g is the paper's network with the decoder's weig
   CHECK_THROWS_WITH(CrossViewNet(bad), Catch::StartsWith("train: matching_gain must be within (0, 1000]"));
 }
 
+namespace {
+// An NCHW network in eval mode against itself channels-last (the same function to float rounding)
+// and under bfloat16 autocast (float32 logits within a tenth of their spread); leaves it
+// channels-last.
+void checkChannelsLastAndAutocast(CrossViewNet& net, const torch::Tensor& ground, const torch::Tensor& sat) {
+  const torch::Tensor ref = net->forward(ground, sat).logits;
+  REQUIRE(ref.std().item<double>() > 0);
+  net->setChannelsLast(true);
+  CHECK(torch::allclose(net->forward(ground, sat).logits, ref, 1e-4, 1e-5));
+  torch::Tensor mixed;
+  {
+    const Bf16Autocast guard(true, torch::kCPU);
+    mixed = net->forward(ground, sat).logits;
+  }
+  CHECK(mixed.scalar_type() == torch::kFloat);
+  CHECK((mixed - ref).abs().max().item<double>() < 0.1 * ref.std().item<double>());
+}
+}  // namespace
+
 TEST_CASE("model: ground_every_stage adds W_s g to each later stage's first conv, zero at initialisation") {
   for (Fusion f : {Fusion::kSG, Fusion::kSMG}) {
     INFO("fusion " << fusionName(f));
@@ -485,16 +504,7 @@ TEST_CASE("model: ground_every_stage adds W_s g to each later stage's first conv
     }
     // Channels-last and bfloat16 autocast, W_s of every stage non-zero: the same function.
     for (std::size_t s = 1; s < 5; ++s) staged->stages[s].ground.normal_(0, 0.5);
-    const torch::Tensor ref = staged->forward(ground, sat).logits;
-    staged->setChannelsLast(true);
-    CHECK(torch::allclose(staged->forward(ground, sat).logits, ref, 1e-4, 1e-5));
-    torch::Tensor mixed;
-    {
-      const Bf16Autocast guard(true, torch::kCPU);
-      mixed = staged->forward(ground, sat).logits;
-    }
-    CHECK(mixed.scalar_type() == torch::kFloat);
-    CHECK((mixed - ref).abs().max().item<double>() < 0.1 * ref.std().item<double>());
+    checkChannelsLastAndAutocast(staged, ground, sat);
   }
   ModelOptions bad = small(128, 4, Fusion::kSM);
   bad.ground_every_stage = true;
@@ -571,17 +581,7 @@ TEST_CASE("model: matching_every_stage appends cos(x, P_s g) to each stage's sec
   last.match.neg_();
   // Channels-last and bfloat16 autocast: the same function (the score in float32).
   for (std::size_t s = 0; s < 5; ++s) matched->stages[s].conv2->weight.normal_(0, 0.2);
-  const torch::Tensor ref = matched->forward(ground, sat).logits;
-  CHECK(ref.std().item<double>() > 0);
-  matched->setChannelsLast(true);
-  CHECK(torch::allclose(matched->forward(ground, sat).logits, ref, 1e-4, 1e-5));
-  torch::Tensor mixed;
-  {
-    const Bf16Autocast guard(true, torch::kCPU);
-    mixed = matched->forward(ground, sat).logits;
-  }
-  CHECK(mixed.scalar_type() == torch::kFloat);
-  CHECK((mixed - ref).abs().max().item<double>() < 0.1 * ref.std().item<double>());
+  checkChannelsLastAndAutocast(matched, ground, sat);
 }
 
 TEST_CASE("model: upsample2x is the stride-2 transposed conv exactly, forward and gradients, NCHW and NHWC") {
